@@ -1,0 +1,121 @@
+"""The input delay the plant sees: a buffer of the commands issued, one per sample.
+
+Timing convention (used everywhere in the core): at sample ``k`` (time ``t_k = k h``)
+the controller reads the state, issues ``u_k``, and the plant then integrates over
+``[t_k, t_k + h)`` with the *delayed* command.  With ``tau = (d + f) h``, ``d`` a
+whole number and ``0 <= f < 1``, the delayed zero-order-hold signal
+``u(t - tau)`` over that period is
+
+* ``u_{k-d-1}`` for the first ``f h``, then ``u_{k-d}`` for the rest;
+
+commands before the first one are zero.  For ``tau`` a whole number of samples
+(``f = 0``) this is the plain shift by ``d`` samples; otherwise it is still the
+exact delayed ZOH signal, since the integrator splits the period at ``f h``.
+``f`` closer than 1e-9 to 0 or 1 is snapped, so ``0.05 s`` at 1 kHz is 50 samples.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from delay_control.core._jit import jit
+from delay_control.core.errors import ConfigError, InputError
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike, NDArray
+
+_SNAP = 1e-9
+
+
+def split_delay(delay: float, period: float, *, name: str = 'delay') -> tuple[int, float]:
+    """Return ``(d, f)`` with ``delay = (d + f) * period``, ``d >= 0``, ``0 <= f < 1``.
+
+    Raises:
+        ConfigError: ``delay`` is negative or not finite, or ``period`` is not positive.
+
+    """
+    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+        raise ConfigError(f'period must be a positive number of seconds, got {period!r}')
+    if not (isinstance(delay, (int, float, np.floating)) and math.isfinite(delay) and delay >= 0):
+        raise ConfigError(f'{name} must be a non-negative number of seconds, got {delay!r}')
+    samples = float(delay) / period
+    d = math.floor(samples)
+    f = samples - d
+    if f < _SNAP:
+        f = 0.0
+    elif f > 1.0 - _SNAP:
+        d, f = d + 1, 0.0
+    return int(d), float(f)
+
+
+@jit
+def ring_push(hist, state, u1, u2):  # type: ignore[no-untyped-def]
+    """Append ``(u1, u2)`` to ring ``hist`` (shape ``(H, 2)``); ``state[0]`` counts pushes."""
+    n = int(state[0])
+    i = n % hist.shape[0]
+    hist[i, 0] = u1
+    hist[i, 1] = u2
+    state[0] = n + 1
+
+
+@jit
+def ring_get(hist, state, j):  # type: ignore[no-untyped-def]
+    """Return the command pushed ``j`` pushes ago (``j = 0``: the newest), zero before the first."""
+    n = int(state[0])
+    if j >= n or j >= hist.shape[0]:
+        return 0.0, 0.0
+    i = (n - 1 - j) % hist.shape[0]
+    return hist[i, 0], hist[i, 1]
+
+
+class DelayLine:
+    """A batch of delay lines, one per run, each with its own delay.
+
+    Args:
+        delay: Seconds, a scalar or one per run.
+        period: Sample period, s.
+        batch: Number of runs (inferred from ``delay`` when it is an array).
+
+    """
+
+    def __init__(self, delay: ArrayLike, period: float, batch: int | None = None) -> None:
+        delays = np.atleast_1d(np.asarray(delay, dtype=np.float64))
+        if batch is not None:
+            delays = np.broadcast_to(delays, (batch,)).copy()
+        splits = [split_delay(float(tau), period) for tau in delays]
+        self.period = float(period)
+        self.samples = np.array([s[0] for s in splits], dtype=np.int64)
+        self.fraction = np.array([s[1] for s in splits], dtype=np.float64)
+        self._hist = np.zeros((delays.size, int(self.samples.max()) + 2, 2))
+        self._state = np.zeros((delays.size, 1))
+
+    @property
+    def batch(self) -> int:
+        """Number of runs."""
+        return int(self.samples.size)
+
+    def reset(self) -> None:
+        """Forget every command (the line outputs zero again)."""
+        self._hist[:] = 0.0
+        self._state[:] = 0.0
+
+    def push(self, u: ArrayLike) -> None:
+        """Enter the commands issued at this sample, shape ``(batch, 2)``."""
+        u = np.asarray(u, dtype=np.float64).reshape(self.batch, 2)
+        if not np.all(np.isfinite(u)):
+            raise InputError('delay line: command is not finite')
+        for b in range(self.batch):
+            ring_push(self._hist[b], self._state[b], u[b, 0], u[b, 1])
+
+    def output(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Return ``(u_early, u_late, f)`` for the period after the last push (see module doc)."""
+        early = np.empty((self.batch, 2))
+        late = np.empty((self.batch, 2))
+        for b in range(self.batch):
+            d = int(self.samples[b])
+            late[b] = ring_get(self._hist[b], self._state[b], d)
+            early[b] = ring_get(self._hist[b], self._state[b], d + 1)
+        return early, late, self.fraction.copy()

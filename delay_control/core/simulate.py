@@ -1,0 +1,278 @@
+"""The closed loop offline: arm, delay line and controller, many runs at once.
+
+:func:`simulate` advances every run of a batch in one compiled loop over time
+(``for run (over the cores): for k: law_step, delay, advance``); the controller step is the very
+:func:`~delay_control.core.controllers.law_step` the ROS node calls, so offline
+and online numbers agree.  Runs that share duration, rate and trajectory are
+batched together; the rest are grouped automatically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from delay_control.core._jit import jit, jit_parallel, prange
+from delay_control.core.arm import ArmParams, Disturbance
+from delay_control.core.controllers import NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
+from delay_control.core.delay_line import ring_get, ring_push, split_delay
+from delay_control.core.errors import ConfigError
+from delay_control.core.integrate import advance
+from delay_control.core.trajectory import SineProfile
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+RAD2DEG = 180.0 / math.pi
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One closed-loop run.
+
+    Attributes:
+        controller: The controller (its ``assumed_delay`` is ``tau_hat``).
+        delay: The actual input delay ``tau``, s.
+        duration: s.
+        rate_hz: Control rate.
+        arm: The simulated plant.
+        trajectory: The desired trajectory.
+        disturbance: Additive disturbance on the plant.
+        substeps: RK4 steps per control period.
+        initial_state: ``[q1, q2, dq1, dq2]`` at ``t = 0`` (rad, rad/s).
+        label: Free text carried into the result.
+
+    """
+
+    controller: ControllerSpec
+    delay: float = 0.0
+    duration: float = 20.0
+    rate_hz: float = 1000.0
+    arm: ArmParams = field(default_factory=ArmParams)
+    trajectory: SineProfile = field(default_factory=SineProfile)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    substeps: int = 1
+    initial_state: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    label: str = ''
+
+    def __post_init__(self) -> None:
+        """Validate the run's settings."""
+        if not isinstance(self.controller, ControllerSpec):
+            raise ConfigError(f'controller must be a ControllerSpec, got {type(self.controller).__name__}')
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ConfigError(f'rate_hz must be positive, got {self.rate_hz!r}')
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ConfigError(f'duration must be positive, got {self.duration!r}')
+        split_delay(self.delay, self.period, name='delay')
+        if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 1000):
+            raise ConfigError(f'substeps must be an integer in [1, 1000], got {self.substeps!r}')
+        x0 = tuple(float(v) for v in self.initial_state)
+        if len(x0) != 4 or not all(math.isfinite(v) for v in x0):
+            raise ConfigError(f'initial_state must be 4 finite numbers, got {self.initial_state!r}')
+        object.__setattr__(self, 'initial_state', x0)
+
+    @property
+    def period(self) -> float:
+        """Control period, s."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps."""
+        return int(round(self.duration * self.rate_hz))
+
+    def with_controller(self, **changes: Any) -> Experiment:
+        """Return a copy whose controller spec has ``changes``."""
+        return replace(self, controller=replace(self.controller, **changes))
+
+
+@dataclass
+class RunResult:
+    """Metrics of one run (errors in degrees, as the paper's tables).
+
+    Attributes:
+        experiment: What was run.
+        rms_deg: RMS tracking error per link.
+        max_deg: Maximum absolute tracking error per link.
+        peak_torque: Largest commanded torque magnitude per link, N m.
+        aborted: Whether a torque limit ended the run.
+        aborted_at: Time of the abort, s.
+        limit_hits: Steps at which a command reached a limit (clamp policy keeps going).
+        steps: Steps completed.
+        trace: With ``record=True``: ``t``, ``q``, ``q_ref``, ``u`` (sent), ``u_applied`` arrays.
+
+    """
+
+    experiment: Experiment
+    rms_deg: tuple[float, float]
+    max_deg: tuple[float, float]
+    peak_torque: tuple[float, float]
+    aborted: bool
+    aborted_at: float | None
+    limit_hits: int
+    steps: int
+    trace: dict[str, NDArray[np.float64]] | None = None
+
+    @property
+    def ok(self) -> bool:
+        """A run counts as good only if it never touched a torque limit."""
+        return not self.aborted and self.limit_hits == 0
+
+    def to_row(self) -> dict[str, Any]:
+        """Return the documented JSON row (see README, "JSON output")."""
+        exp = self.experiment
+        spec = exp.controller
+        return {
+            'controller': spec.kind,
+            'delay_ms': round(exp.delay * 1000.0, 6),
+            'assumed_delay_ms': round(spec.assumed_delay * 1000.0, 6),
+            'b_scale_percent': spec.b_scale_percent,
+            'rms_deg': list(self.rms_deg),
+            'max_deg': list(self.max_deg),
+            'peak_torque': list(self.peak_torque),
+            'aborted': self.aborted,
+            'aborted_at': self.aborted_at,
+            'limit_hits': self.limit_hits,
+            'ok': self.ok,
+            'steps': self.steps,
+            'duration': exp.duration,
+            'rate_hz': exp.rate_hz,
+            'gains': {k: list(v) for k, v in spec.gains.items()},
+            'torque_policy': spec.torque_policy,
+            'label': exp.label,
+        }
+
+
+# metrics columns
+M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N = range(7)
+NM = 7
+
+
+@jit
+def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substeps, rec_every, rec, m):  # type: ignore[no-untyped-def]
+    """Run one experiment to the end (or to its abort)."""
+    for k in range(ref.shape[0]):
+        t = k * h
+        qd1, qd2 = ref[k, 0], ref[k, 1]
+        e1 = qd1 - x[0]
+        e2 = qd2 - x[1]
+        u1, u2 = law_step(g, s, chist, h, t, x[0], x[1], x[2], x[3], qd1, qd2, ref[k, 2], ref[k, 3])
+        m[M_SQ1] += e1 * e1
+        m[M_SQ2] += e2 * e2
+        m[M_MAX1] = max(m[M_MAX1], abs(e1))
+        m[M_MAX2] = max(m[M_MAX2], abs(e2))
+        m[M_N] += 1.0
+        if s[S_ABORTED] > 0.0:
+            return
+        m[M_PK1] = max(m[M_PK1], abs(u1))
+        m[M_PK2] = max(m[M_PK2], abs(u2))
+        ring_push(dhist, dstate, u1, u2)
+        a1, a2 = ring_get(dhist, dstate, d)
+        c1, c2 = ring_get(dhist, dstate, d + 1)
+        # the actuator saturates whatever it is sent
+        a1 = min(max(a1, -plim[0]), plim[0])
+        a2 = min(max(a2, -plim[1]), plim[1])
+        c1 = min(max(c1, -plim[0]), plim[0])
+        c2 = min(max(c2, -plim[1]), plim[1])
+        if rec_every > 0 and k % rec_every == 0:
+            r = rec[k // rec_every]
+            r[0], r[1], r[2], r[3] = x[0], x[1], x[2], x[3]
+            r[4], r[5], r[6], r[7] = u1, u2, a1, a2
+        advance(p, dist, x, t, h, f, c1, c2, a1, a2, substeps)
+
+
+@jit_parallel
+def _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics):  # type: ignore[no-untyped-def]
+    # Runs are independent: one per thread at a time, each to its end.
+    for b in prange(x.shape[0]):
+        _run_one(
+            ref, p[b], dist[b], plim[b], x[b], gains[b], cstate[b], chist[b], dstate[b], dhist[b],
+            dd[b], df[b], h, substeps, rec_every, rec[b], metrics[b],
+        )  # fmt: skip
+
+
+def _group_key(exp: Experiment) -> tuple[Any, ...]:
+    return (exp.steps, exp.rate_hz, exp.trajectory, exp.substeps)
+
+
+def simulate(experiments: Experiment | Sequence[Experiment], *, record: bool | int = False) -> list[RunResult]:
+    """Run experiments offline, batched; return one result per experiment, in order.
+
+    Args:
+        experiments: One or many runs.
+        record: ``True`` (or a decimation ``n``) keeps a time series of every ``n``-th
+            step in ``RunResult.trace``.
+
+    """
+    exps = [experiments] if isinstance(experiments, Experiment) else list(experiments)
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, exp in enumerate(exps):
+        groups.setdefault(_group_key(exp), []).append(i)
+    results: list[RunResult | None] = [None] * len(exps)
+    for idx in groups.values():
+        for i, res in zip(idx, _simulate_group([exps[i] for i in idx], int(record))):
+            results[i] = res
+    return [r for r in results if r is not None]
+
+
+def _simulate_group(exps: list[Experiment], rec_every: int) -> list[RunResult]:
+    first = exps[0]
+    h = first.period
+    nsteps = first.steps
+    nb = len(exps)
+    t = np.arange(nsteps) * h
+    traj = first.trajectory.evaluate(t)
+    ref = np.ascontiguousarray(np.concatenate([traj.q, traj.dq], axis=1))
+    p = np.stack([e.arm.as_array() for e in exps])
+    dist = np.stack([e.disturbance.as_array() for e in exps])
+    x = np.array([e.initial_state for e in exps], dtype=np.float64)
+    gains = np.stack([e.controller.pack(h) for e in exps])
+    # The actuator saturates at the arm's limits; the controller enforces its own.
+    plim = np.array([e.arm.torque_limit for e in exps], dtype=np.float64)
+    cstate = np.zeros((nb, NS))
+    width = max(e.controller.window_samples(h) for e in exps)
+    chist = np.zeros((nb, width, 2))
+    splits = [split_delay(e.delay, h) for e in exps]
+    dd = np.array([s[0] for s in splits], dtype=np.int64)
+    df = np.array([s[1] for s in splits], dtype=np.float64)
+    dhist = np.zeros((nb, int(dd.max()) + 2, 2))
+    dstate = np.zeros((nb, 1))
+    nrec = (nsteps + rec_every - 1) // rec_every if rec_every > 0 else 0
+    rec = np.full((nb, max(nrec, 1), 8), np.nan)
+    metrics = np.zeros((nb, NM))
+    _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, first.substeps, rec_every, rec, metrics)
+    out = []
+    for b, exp in enumerate(exps):
+        m = metrics[b]
+        n = max(m[M_N], 1.0)
+        aborted = bool(cstate[b, S_ABORTED] > 0)
+        trace = None
+        if rec_every > 0:
+            k = np.arange(nrec) * rec_every
+            r = rec[b, :nrec]
+            trace = {
+                't': k * h,
+                'q': r[:, 0:2],
+                'dq': r[:, 2:4],
+                'q_ref': traj.q[k],
+                'u': r[:, 4:6],
+                'u_applied': r[:, 6:8],
+            }
+        out.append(
+            RunResult(
+                experiment=exp,
+                rms_deg=(math.sqrt(m[M_SQ1] / n) * RAD2DEG, math.sqrt(m[M_SQ2] / n) * RAD2DEG),
+                max_deg=(m[M_MAX1] * RAD2DEG, m[M_MAX2] * RAD2DEG),
+                peak_torque=(float(m[M_PK1]), float(m[M_PK2])),
+                aborted=aborted,
+                aborted_at=float(cstate[b, S_ABORT_T]) if aborted else None,
+                limit_hits=int(cstate[b, S_HITS]),
+                steps=int(m[M_N]),
+                trace=trace,
+            )
+        )
+    return out

@@ -1,0 +1,93 @@
+"""Build script for delay_control (ament_python).
+
+Two ways to install, both supported:
+
+* colcon (a ROS 2 user): ``setup.py install|develop``; ``setup.cfg`` sends the
+  console scripts to ``<prefix>/lib/delay_control``, where ``ros2 run`` looks.
+* pip into a virtual environment: a wheel always puts console scripts in
+  ``bin/``.  So that ``ros2 run``-style look-ups (``<prefix>/lib/<pkg>/<exe>``)
+  also work there, wheel builds add small launchers to ``lib/delay_control``.
+  They are only added for wheel builds, so colcon installs never see two files
+  for one path.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'delay_control'
+NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
+
+LAUNCHER = """#!/bin/sh
+# ros2-run launcher for a pip install: prefer the interpreter of this prefix.
+here=$(dirname "$0")
+py="$here/../../bin/python3"
+[ -x "$py" ] || py=python3
+exec "$py" -m {module} "$@"
+"""
+
+
+def wheel_launchers() -> list[str]:
+    """Write one launcher per node under build/ and return their paths."""
+    wheel_cmds = {'bdist_wheel', 'editable_wheel'}
+    if not wheel_cmds.intersection(sys.argv):
+        return []
+    out = os.path.join('build', 'ros2run')
+    os.makedirs(out, exist_ok=True)
+    paths = []
+    for node in NODES:
+        path = os.path.join(out, node)
+        with open(path, 'w', encoding='utf-8') as f:
+            f.write(LAUNCHER.format(module=f'{PACKAGE}.nodes.{node}'))
+        os.chmod(path, 0o755)
+        paths.append(path)
+    return paths
+
+
+data_files = [
+    ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+    (f'share/{PACKAGE}', ['package.xml']),
+    (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml'))),
+]
+launchers = wheel_launchers()
+if launchers:
+    data_files.append((f'lib/{PACKAGE}', launchers))
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'bench']),
+    package_data={PACKAGE: ['data/*.json']},
+    data_files=data_files,
+    python_requires='>=3.10',
+    # The ROS wheels are an extra, never a requirement: a colcon user has rclpy
+    # from apt, and a requirement pip cannot see would break the scripts.
+    install_requires=['numpy>=1.24', 'PyYAML>=6', 'mcap>=1.1', 'rosbags>=0.10'],
+    extras_require={
+        'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
+        'fast': ['numba>=0.58'],
+        'plots': ['matplotlib>=3.6'],
+        'test': [
+            'pytest>=7',
+            'mcap-ros2-support>=0.5',
+            'colcon-core',
+            'colcon-ros',
+            'colcon-python-setup-py',
+        ],
+    },
+    zip_safe=True,
+    maintainer='delay_control maintainers',
+    maintainer_email='delay_control@example.com',
+    description='Predictor-based input-delay compensation (Sharma et al. 2011) for ROS 2.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            *(f'{node} = {PACKAGE}.nodes.{node}:main' for node in NODES),
+            f'delay-control = {PACKAGE}.cli:main',
+        ],
+    },
+)
