@@ -1,0 +1,380 @@
+"""Every node's parameters, declared once: name, default, description, range.
+
+This module has no rclpy import.  The nodes declare their ROS parameters from
+these tables (and validate every change with :func:`check`); the offline tools
+read the same ROS parameter files (``node_name: ros__parameters:`` with ``/**:``
+for shared values) through :func:`load_params_file` and turn them into core
+objects, so one file drives a run offline, through ROS, and in the bag.
+
+A parameter's type is its default's: float, int, str, bool, or a list of floats
+or strings.  Angles are radians, times seconds, torques N m.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from delay_control.core.arm import ArmParams, Disturbance
+from delay_control.core.controllers import GAIN_NAMES, KINDS, POLICIES, ControllerSpec
+from delay_control.core.errors import ConfigError
+from delay_control.core.simulate import Experiment
+from delay_control.core.trajectory import SineProfile
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter of one node.
+
+    Attributes:
+        name: ROS parameter name (dots group, e.g. ``pd_ctr.kb``).
+        default: Default value; its type is the parameter's type.
+        description: What it means, with its unit.
+        lo: Lowest allowed value (each element, for lists).
+        hi: Highest allowed value (each element, for lists).
+        choices: Allowed strings.
+        length: Required list length (``None``: any; ``-1``: as many as ``joint_names``).
+        allow_empty: A list may also be empty (meaning "use the default rule").
+        read_only: May not change once the node runs.
+
+    """
+
+    name: str
+    default: Any
+    description: str
+    lo: float = -INF
+    hi: float = INF
+    choices: tuple[str, ...] | None = None
+    length: int | None = None
+    allow_empty: bool = False
+    read_only: bool = False
+
+    @property
+    def kind(self) -> str:
+        """One of ``bool``, ``int``, ``float``, ``str``, ``float[]``, ``str[]``."""
+        d = self.default
+        if isinstance(d, bool):
+            return 'bool'
+        if isinstance(d, int):
+            return 'int'
+        if isinstance(d, float):
+            return 'float'
+        if isinstance(d, str):
+            return 'str'
+        if isinstance(d, (list, tuple)) and d and isinstance(d[0], str):
+            return 'str[]'
+        return 'float[]'
+
+    def check(self, value: Any, n_joints: int = 2) -> str | None:
+        """Return why ``value`` is refused (naming this parameter), or ``None`` if it is fine."""
+        kind = self.kind
+        name = self.name
+        if kind == 'bool':
+            return None if isinstance(value, bool) else f'{name} must be true or false, got {value!r}'
+        if kind == 'str':
+            if not isinstance(value, str):
+                return f'{name} must be a string, got {value!r}'
+            if self.choices is not None and value not in self.choices:
+                return f'{name} must be one of {", ".join(self.choices)}, got {value!r}'
+            return None
+        if kind == 'str[]':
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) and v for v in value):
+                return f'{name} must be a list of non-empty strings, got {value!r}'
+            if len(set(value)) != len(value):
+                return f'{name} has duplicates: {list(value)!r}'
+            return self._check_length(list(value), n_joints)
+        values = [value] if kind in ('int', 'float') else value
+        if kind == 'float[]' and not isinstance(value, (list, tuple)):
+            return f'{name} must be a list of numbers, got {value!r}'
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                return f'{name} must be numeric, got {value!r}'
+            if kind == 'int' and not isinstance(v, int):
+                return f'{name} must be an integer, got {value!r}'
+            if not math.isfinite(v):
+                return f'{name} must be finite, got {value!r}'
+            if not self.lo <= v <= self.hi:
+                return f'{name} must be in [{self.lo:g}, {self.hi:g}], got {value!r}'
+        return self._check_length(values, n_joints) if kind == 'float[]' else None
+
+    def _check_length(self, values: list[Any], n_joints: int) -> str | None:
+        if self.allow_empty and not values:
+            return None
+        want = n_joints if self.length == -1 else self.length
+        if want is not None and len(values) != want:
+            return f'{self.name} must have {want} elements, got {len(values)}'
+        return None
+
+
+def _pair(name: str, default: list[float], description: str, lo: float = 0.0, hi: float = INF) -> Param:
+    return Param(name, default, description, lo=lo, hi=hi, length=2)
+
+
+JOINTS = Param('joint_names', ['joint1', 'joint2'], 'joint names, in the order of the arrays on the wire', length=2, read_only=True)
+RATE = Param('rate_hz', 1000.0, 'loop rate, Hz', lo=1.0, hi=10000.0, read_only=True)
+DIAG = Param('diagnostics_period', 1.0, 'period of /diagnostics messages, s', lo=0.05, hi=60.0)
+
+#: Default gains (per link; link 2 needs about ten times less than link 1).
+#: Tuned by ``delay-control tune`` for the paper's trajectory at 50 ms delay; see config/.
+DEFAULT_GAINS: dict[str, dict[str, list[float]]] = {
+    'pid': {'ka': [60.0, 6.0], 'alpha1': [10.0, 10.0], 'alpha2': [2.0, 2.0]},
+    'pid_ctr': {'ka': [60.0, 6.0], 'alpha1': [10.0, 10.0], 'alpha2': [2.0, 2.0]},
+    'pd': {'kb': [60.0, 6.0], 'alpha': [10.0, 10.0]},
+    'pd_ctr': {'kb': [60.0, 6.0], 'alpha': [10.0, 10.0]},
+}
+_GAIN_DOC = {
+    'ka': 'PID gain k_a of eq. (8), per link, N m s/rad',
+    'alpha1': 'alpha_1 of e2a = de1 + alpha_1 e1 (5), per link, 1/s',
+    'alpha2': 'alpha_2, the integral gain of eq. (8), per link, 1/s',
+    'kb': 'PD gain k_b of eq. (42), per link, N m s/rad',
+    'alpha': 'alpha of e2b = de1 + alpha e1 - B int u (37), per link, 1/s',
+}
+
+NODE_PARAMS: dict[str, tuple[Param, ...]] = {
+    'plant_sim': (
+        JOINTS,
+        RATE,
+        DIAG,
+        Param('p1', 3.473, 'inertia constant p1, kg m^2', lo=1e-6, hi=1e4, read_only=True),
+        Param('p2', 0.196, 'inertia constant p2, kg m^2', lo=1e-6, hi=1e4, read_only=True),
+        Param('p3', 0.242, 'inertia coupling constant p3, kg m^2', lo=0.0, hi=1e4, read_only=True),
+        _pair('fd', [5.3, 1.1], 'viscous friction per link, N m s'),
+        _pair('fs', [8.45, 2.35], 'Coulomb-like friction per link (times tanh(dq)), N m'),
+        _pair('torque_limit', [240.0, 20.0], 'actuator torque limit per link, N m', lo=1e-6),
+        Param('torque_policy', 'clamp', 'what a command beyond the limits does: clamp it, or abort the run', choices=POLICIES),
+        _pair('initial_position', [0.0, 0.0], 'joint positions at t = 0, rad', lo=-100.0, hi=100.0),
+        _pair('initial_velocity', [0.0, 0.0], 'joint velocities at t = 0, rad/s', lo=-100.0, hi=100.0),
+        _pair('disturbance_amplitude', [0.0, 0.0], 'additive disturbance amplitude per link, N m', lo=-1e4, hi=1e4),
+        _pair('disturbance_frequency', [0.0, 0.0], 'disturbance frequency per link, Hz', lo=0.0, hi=1e3),
+        _pair('disturbance_phase', [0.0, 0.0], 'disturbance phase per link, rad', lo=-100.0, hi=100.0),
+        Param('substeps', 1, 'RK4 steps per control period', lo=1, hi=1000, read_only=True),
+        Param('command_timeout', 0.05, 'a command older than this gives zero torque, s', lo=1e-4, hi=60.0),
+        Param('clock_mode', 'wall', 'wall: timers on the node clock; lockstep: own /clock, one step per command', choices=('wall', 'lockstep'), read_only=True),
+        Param('lockstep_timeout', 5.0, 'lockstep: warn when no command came back for this long (wall time), s', lo=0.01, hi=3600.0),
+    ),
+    'delay_relay': (
+        DIAG,
+        Param('delay', 0.05, 'injected input delay (the paper\'s software delay), s', lo=0.0, hi=10.0),
+        Param('message_type', 'std_msgs/msg/Float64MultiArray', 'type of the relayed messages (relayed serialized)', read_only=True),
+        Param('delay_model', 'constant', 'delay model', choices=('constant', 'uniform', 'gaussian', 'trace')),
+        Param('jitter', 0.0, 'uniform: half-width; gaussian: standard deviation of the added delay, s', lo=0.0, hi=10.0),
+        Param('delay_trace', [0.0], 'trace model: delays replayed in a loop, s', lo=0.0, hi=10.0),
+        Param('drop_probability', 0.0, 'probability that a message is dropped', lo=0.0, hi=1.0),
+        Param('seed', 0, 'random seed of the delay model and drops', lo=0, hi=2**31 - 1),
+        Param('max_rate_hz', 2000.0, 'highest input rate the buffer is sized for, Hz', lo=1.0, hi=1e5, read_only=True),
+        Param('lockstep', False, 'sample-shift mode for lockstep runs: one output per input (see README)', read_only=True),
+        Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0, read_only=True),
+    ),
+    'predictor_controller': (
+        JOINTS,
+        RATE,
+        DIAG,
+        Param('controller', 'pd_ctr', 'control law', choices=KINDS),
+        *(
+            _pair(f'{kind}.{g}', DEFAULT_GAINS[kind][g], f'{kind}: {_GAIN_DOC[g]}', lo=1e-9, hi=1e6)
+            for kind in KINDS
+            for g in GAIN_NAMES[kind]
+        ),
+        Param('assumed_delay', 0.05, 'tau_hat: the injected delay the predictor assumes, s', lo=0.0, hi=10.0),
+        Param('loop_delay', 0.0, 'delay the ROS loop adds beyond the relay (added to assumed_delay), s', lo=0.0, hi=1.0),
+        Param('b_matrix', [0.0], 'pd_ctr B, row-major 2x2; [] or [0.0]: M^-1 of the inertia model at q2 = 0', lo=-1e6, hi=1e6),
+        Param('b_scale_percent', 0.0, 'elementwise change of B, % (Table 2)', lo=-99.0, hi=1000.0),
+        Param('model.p1', 3.473, 'pid_ctr inertia model p1, kg m^2', lo=1e-6, hi=1e4),
+        Param('model.p2', 0.196, 'pid_ctr inertia model p2, kg m^2', lo=1e-6, hi=1e4),
+        Param('model.p3', 0.242, 'pid_ctr inertia model p3, kg m^2', lo=0.0, hi=1e4),
+        _pair('torque_limit', [240.0, 20.0], 'command limit per link, N m', lo=1e-6),
+        Param('torque_policy', 'abort', 'at a limit: abort (command zero from then on, as the paper) or clamp', choices=POLICIES),
+        Param('state_timeout', 0.02, 'joint_states older than this: command zero, s', lo=1e-4, hi=60.0),
+        Param('reference_timeout', 0.05, 'a reference older than this: command zero, s', lo=1e-4, hi=60.0),
+        Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)', choices=('timer', 'joint_states'), read_only=True),
+    ),
+    'trajectory_generator': (
+        JOINTS,
+        RATE,
+        DIAG,
+        Param('profile', 'paper', 'paper: 20 sin(1.5 t)(1 - exp(-0.01 t^3)) deg; sine: the parameters below', choices=('paper', 'sine')),
+        _pair('amplitude', [0.3490658503988659, 0.3490658503988659], 'sine amplitude per joint, rad', lo=-100.0, hi=100.0),
+        _pair('omega', [1.5, 1.5], 'sine angular frequency per joint, rad/s', lo=0.0, hi=1e4),
+        _pair('ramp', [0.01, 0.01], 'smooth start c of 1 - exp(-c t^3) per joint, 1/s^3 (0: none)', lo=0.0, hi=1e6),
+        _pair('offset', [0.0, 0.0], 'offset per joint, rad', lo=-100.0, hi=100.0),
+        _pair('phase', [0.0, 0.0], 'phase per joint, rad', lo=-100.0, hi=100.0),
+        Param('clock_mode', 'wall', 'wall: timer; lockstep: one reference per /clock tick', choices=('wall', 'lockstep'), read_only=True),
+    ),
+    # Not a node: settings of a whole run (the orchestrator and the offline tools).
+    'experiment': (
+        Param('duration', 20.0, 'length of the run, s', lo=1e-3, hi=86400.0),
+        Param('clock', 'wall', 'wall or lockstep', choices=('wall', 'lockstep')),
+        Param('label', '', 'free text stored with the results'),
+    ),
+}
+
+
+def param(node: str, name: str) -> Param:
+    """Return the declaration of ``node``'s parameter ``name``."""
+    for p in NODE_PARAMS[node]:
+        if p.name == name:
+            return p
+    raise ConfigError(f'{node} has no parameter {name!r}')
+
+
+def defaults(node: str) -> dict[str, Any]:
+    """Return ``node``'s default parameter values."""
+    return {p.name: p.default for p in NODE_PARAMS[node]}
+
+
+def check(node: str, values: Mapping[str, Any], *, unknown_ok: bool = False) -> list[str]:
+    """Return every reason ``values`` (a subset of ``node``'s parameters) is refused."""
+    table = {p.name: p for p in NODE_PARAMS[node]}
+    n_joints = len(values.get('joint_names', JOINTS.default))
+    errors = []
+    for name, value in values.items():
+        p = table.get(name)
+        if p is None:
+            if not unknown_ok and name not in ('use_sim_time',):
+                errors.append(f'{node}: unknown parameter {name!r}')
+            continue
+        msg = p.check(value, n_joints)
+        if msg:
+            errors.append(f'{node}: {msg}')
+    return errors
+
+
+def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a ROS parameter file into ``{node: {name: value}}`` with ``/**`` values spread.
+
+    Only this package's nodes (and ``experiment``) are taken; every value is checked,
+    and an unknown node or parameter name is an error (a misspelling must not pass).
+
+    Raises:
+        ConfigError: The file is unreadable, not in ROS layout, or has a bad value.
+
+    """
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f'cannot read parameter file {path}: {err}') from err
+    if not isinstance(doc, dict):
+        raise ConfigError(f'{path}: not a ROS parameter file (expected "node_name: ros__parameters: ...")')
+    flat: dict[str, dict[str, Any]] = {}
+    for key, body in doc.items():
+        if not isinstance(body, dict) or 'ros__parameters' not in body:
+            raise ConfigError(f'{path}: section {key!r} has no ros__parameters')
+        values = _flatten(body['ros__parameters'] or {})
+        flat[str(key).lstrip('/')] = values
+    shared = flat.pop('**', {})
+    out: dict[str, dict[str, Any]] = {}
+    errors: list[str] = []
+    for node in flat:
+        if node not in NODE_PARAMS:
+            errors.append(f'{path}: unknown node {node!r} (known: {", ".join(NODE_PARAMS)})')
+    for node in NODE_PARAMS:
+        names = {p.name for p in NODE_PARAMS[node]}
+        values = {k: v for k, v in shared.items() if k in names}
+        values.update(flat.get(node, {}))
+        errors += [f'{path}: {e}' for e in check(node, values)]
+        out[node] = values
+    unused = set(shared) - {p.name for ps in NODE_PARAMS.values() for p in ps} - {'use_sim_time'}
+    errors += [f'{path}: /**: unknown parameter {n!r}' for n in sorted(unused)]
+    if errors:
+        raise ConfigError('\n'.join(errors))
+    return out
+
+
+def _flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, name + '.'))
+        else:
+            out[name] = v
+    return out
+
+
+def merged(node: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    """Return ``node``'s defaults updated with ``values``."""
+    out = defaults(node)
+    out.update(values)
+    return out
+
+
+def controller_spec(values: Mapping[str, Any], *, include_loop_delay: bool = True) -> ControllerSpec:
+    """Build the core controller from ``predictor_controller`` parameter values."""
+    v = merged('predictor_controller', values)
+    kind = v['controller']
+    bmat = v['b_matrix']
+    if list(bmat) in ([], [0.0]):
+        b_matrix = None
+    elif len(bmat) == 4:
+        b_matrix = [[bmat[0], bmat[1]], [bmat[2], bmat[3]]]
+    else:
+        raise ConfigError(f'b_matrix must have 4 elements (row-major 2x2) or be empty, got {list(bmat)!r}')
+    model = ArmParams(p1=v['model.p1'], p2=v['model.p2'], p3=v['model.p3'])
+    tau_hat = v['assumed_delay'] + (v['loop_delay'] if include_loop_delay else 0.0)
+    return ControllerSpec(
+        kind=kind,
+        gains={g: v[f'{kind}.{g}'] for g in GAIN_NAMES[kind]},
+        assumed_delay=tau_hat,
+        b_matrix=b_matrix,
+        b_scale_percent=v['b_scale_percent'],
+        inertia_model=model,
+        torque_limit=tuple(v['torque_limit']),
+        torque_policy=v['torque_policy'],
+    )
+
+
+def arm_params(values: Mapping[str, Any]) -> ArmParams:
+    """Build the simulated arm from ``plant_sim`` parameter values."""
+    v = merged('plant_sim', values)
+    return ArmParams(p1=v['p1'], p2=v['p2'], p3=v['p3'], fd=tuple(v['fd']), fs=tuple(v['fs']), torque_limit=tuple(v['torque_limit']))
+
+
+def disturbance(values: Mapping[str, Any]) -> Disturbance:
+    """Build the plant's disturbance from ``plant_sim`` parameter values."""
+    v = merged('plant_sim', values)
+    return Disturbance(
+        amplitude=tuple(v['disturbance_amplitude']),
+        frequency=tuple(v['disturbance_frequency']),
+        phase=tuple(v['disturbance_phase']),
+    )
+
+
+def trajectory(values: Mapping[str, Any]) -> SineProfile:
+    """Build the desired trajectory from ``trajectory_generator`` parameter values."""
+    v = merged('trajectory_generator', values)
+    if v['profile'] == 'paper':
+        return SineProfile.paper()
+    return SineProfile(amplitude=v['amplitude'], omega=v['omega'], ramp=v['ramp'], offset=v['offset'], phase=v['phase'])
+
+
+def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
+    """Build the offline experiment a parameter set describes.
+
+    The offline loop has no transport: the total delay is exactly the relay's
+    ``delay``, so ``loop_delay`` is left out of ``tau_hat`` (as in lockstep runs).
+    """
+    plant = merged('plant_sim', config.get('plant_sim', {}))
+    relay = merged('delay_relay', config.get('delay_relay', {}))
+    exp = merged('experiment', config.get('experiment', {}))
+    if relay['delay_model'] != 'constant' or relay['drop_probability'] > 0:
+        raise ConfigError('the offline simulator models a constant delay without drops (delay_relay.delay_model)')
+    return Experiment(
+        controller=controller_spec(config.get('predictor_controller', {}), include_loop_delay=False),
+        delay=relay['delay'],
+        duration=exp['duration'],
+        rate_hz=plant['rate_hz'],
+        arm=arm_params(plant),
+        trajectory=trajectory(config.get('trajectory_generator', {})),
+        disturbance=disturbance(plant),
+        substeps=plant['substeps'],
+        initial_state=(*plant['initial_position'], *plant['initial_velocity']),
+        label=exp['label'],
+    )
