@@ -1,0 +1,173 @@
+"""Each controller against a direct transcription of its equation in the paper."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from delay_control.core.arm import ArmParams, inverse_mass_matrix
+from delay_control.core.controllers import Controller, ControllerSpec, default_b_matrix
+from delay_control.core.delay_line import DelayLine, split_delay
+from delay_control.core.errors import ConfigError, InputError
+
+H = 1e-3
+BIG = (1e9, 1e9)  # limits out of the way of the equation checks
+PID = {'ka': (40.0, 5.0), 'alpha1': (8.0, 12.0), 'alpha2': (1.5, 3.0)}
+PD = {'kb': (50.0, 4.0), 'alpha': (9.0, 11.0)}
+
+
+def _inputs(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    q, dq, qr, dqr = (rng.normal(size=(n, 2)) * s for s in (0.3, 1.0, 0.3, 1.0))
+    return q, dq, qr, dqr
+
+
+def _run(spec: ControllerSpec, n: int = 300, seed: int = 0) -> np.ndarray:
+    c = Controller(spec, H)
+    q, dq, qr, dqr = _inputs(n, seed)
+    return np.array([c.step(k * H, q[k], dq[k], qr[k], dqr[k])[0] for k in range(n)])
+
+
+def _window(us: list[np.ndarray], k: int, tau: float) -> np.ndarray:
+    """h * (u_{k-1} + ... + u_{k-d}) + f h u_{k-d-1}: the ZOH integral over [t_k - tau, t_k)."""
+    d, f = split_delay(tau, H)
+    past = lambda j: us[k - j] if k - j >= 0 else np.zeros(2)  # noqa: E731
+    return H * sum((past(j) for j in range(1, d + 1)), np.zeros(2)) + f * H * past(d + 1)
+
+
+@pytest.mark.parametrize('tau', [0.0, 0.001, 0.02, 0.0235])
+def test_pd_ctr_is_eq_37_42(tau: float) -> None:
+    spec = ControllerSpec('pd_ctr', PD, assumed_delay=tau, torque_limit=BIG, torque_policy='clamp')
+    got = _run(spec)
+    q, dq, qr, dqr = _inputs(len(got))
+    b = default_b_matrix()
+    kb, alpha = np.array(PD['kb']), np.array(PD['alpha'])
+    us: list[np.ndarray] = []
+    for k in range(len(got)):
+        e1, de1 = qr[k] - q[k], dqr[k] - dq[k]
+        us.append(kb * (de1 + alpha * e1 - b @ _window(us, k, tau)))
+    np.testing.assert_allclose(got, np.array(us), rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize('tau', [0.0, 0.003, 0.0117])
+def test_pid_ctr_is_eq_8(tau: float) -> None:
+    spec = ControllerSpec('pid_ctr', PID, assumed_delay=tau, torque_limit=BIG, torque_policy='clamp')
+    got = _run(spec)
+    q, dq, qr, dqr = _inputs(len(got))
+    arm = ArmParams()
+    ka, a1, a2 = (np.array(PID[k]) for k in ('ka', 'alpha1', 'alpha2'))
+    d, f = split_delay(tau, H)
+    us: list[np.ndarray] = []
+    integral = np.zeros(2)
+    integrand = np.zeros(2)
+    e2a0 = None
+    for k in range(len(got)):
+        e2a = (dqr[k] - dq[k]) + a1 * (qr[k] - q[k])
+        e2a0 = e2a if e2a0 is None else e2a0
+        integral = integral + H * integrand
+        u = ka * (e2a + integral) - ka * e2a0
+        us.append(u)
+        past = lambda j: us[k - j] if k - j >= 0 else np.zeros(2)  # noqa: E731
+        u_hat_delayed = (1 - f) * past(d) + f * past(d + 1)
+        integrand = a2 * e2a + inverse_mass_matrix(arm, q[k]) @ (u_hat_delayed - u)
+    np.testing.assert_allclose(got, np.array(us), rtol=1e-11, atol=1e-8)
+
+
+def test_pd_is_traditional_pd() -> None:
+    got = _run(ControllerSpec('pd', PD, torque_limit=BIG, torque_policy='clamp'))
+    q, dq, qr, dqr = _inputs(len(got))
+    want = np.array(PD['kb']) * ((dqr - dq) + np.array(PD['alpha']) * (qr - q))
+    np.testing.assert_allclose(got, want, rtol=1e-13)
+
+
+def test_pid_is_eq_8_without_predictor() -> None:
+    got = _run(ControllerSpec('pid', PID, assumed_delay=0.05, torque_limit=BIG, torque_policy='clamp'))
+    q, dq, qr, dqr = _inputs(len(got))
+    ka, a1, a2 = (np.array(PID[k]) for k in ('ka', 'alpha1', 'alpha2'))
+    e2a = (dqr - dq) + a1 * (qr - q)
+    integral = np.vstack([np.zeros(2), np.cumsum(H * a2 * e2a, axis=0)[:-1]])
+    np.testing.assert_allclose(got, ka * (e2a + integral) - ka * e2a[0], rtol=1e-11, atol=1e-9)
+
+
+def test_ctr_with_zero_assumed_delay_is_the_traditional_law() -> None:
+    for ctr, plain, gains in (('pd_ctr', 'pd', PD), ('pid_ctr', 'pid', PID)):
+        a = _run(ControllerSpec(ctr, gains, assumed_delay=0.0, torque_limit=BIG, torque_policy='clamp'), seed=3)
+        b = _run(ControllerSpec(plain, gains, assumed_delay=0.0, torque_limit=BIG, torque_policy='clamp'), seed=3)
+        np.testing.assert_array_equal(a, b)
+    # and the predictor term does change things once tau_hat > 0
+    a = _run(ControllerSpec('pid_ctr', PID, assumed_delay=0.01, torque_limit=BIG, torque_policy='clamp'))
+    b = _run(ControllerSpec('pid', PID, assumed_delay=0.01, torque_limit=BIG, torque_policy='clamp'))
+    assert np.max(np.abs(a - b)) > 1e-3
+
+
+@pytest.mark.parametrize('tau', [0.005, 0.0125])
+def test_window_is_the_torque_still_in_flight(tau: float) -> None:
+    """The pd_ctr window equals the part of the sent commands the plant has yet to apply.
+
+    With the delay line the plant uses, the commands issued before t_k deliver
+    exactly int_{t_k}^{t_k + tau} of torque after t_k: the predictor's window must
+    equal that (an off-by-one window would be a wrong assumed delay).
+    """
+    n = 120
+    rng = np.random.default_rng(5)
+    us = [rng.normal(size=2) for _ in range(n)]
+    k = 80
+    line = DelayLine(tau, H)
+    delivered = np.zeros(2)
+    for j in range(n):
+        # after t_k only the commands issued before k count: later ones are zeroed
+        line.push(us[j] if j < k else np.zeros(2))
+        early, late, f = line.output()
+        if j >= k:
+            delivered += H * (f[0] * early[0] + (1 - f[0]) * late[0])
+    np.testing.assert_allclose(_window(us, k, tau), delivered, rtol=1e-12)
+
+
+def test_torque_limit_abort_and_clamp() -> None:
+    spec = ControllerSpec('pd', {'kb': (1000.0, 1000.0), 'alpha': (1.0, 1.0)}, torque_limit=(240.0, 20.0))
+    c = Controller(spec, H)
+    np.testing.assert_allclose(c.step(0.0, [0, 0], [0, 0], [0.01, 0.0], [0, 0]), [[10.0, 0.0]])
+    out = c.step(H, [0, 0], [0, 0], [0.0, 0.1], [0, 0])  # 1000 * 0.1 = 100 N m > 20
+    assert np.all(out == 0) and c.aborted[0] and c.abort_time[0] == pytest.approx(H)
+    assert np.all(c.step(2 * H, [0, 0], [0, 0], [0.0, 0.0], [0, 0]) == 0)  # stays off
+    clamp = Controller(ControllerSpec('pd', spec.gains, torque_policy='clamp'), H)
+    np.testing.assert_array_equal(clamp.step(0.0, [0, 0], [0, 0], [1.0, -1.0], [0, 0]), [[240.0, -20.0]])
+    assert clamp.limit_hits[0] == 1 and not clamp.aborted[0]
+
+
+def test_batch_rows_are_independent() -> None:
+    specs = [ControllerSpec('pd_ctr', PD, assumed_delay=0.01, torque_limit=BIG, torque_policy='clamp'),
+             ControllerSpec('pid_ctr', PID, assumed_delay=0.02, torque_limit=BIG, torque_policy='clamp')]
+    batch = Controller(specs, H)
+    q, dq, qr, dqr = _inputs(50)
+    out = np.array([batch.step(k * H, q[k], dq[k], qr[k], dqr[k]) for k in range(50)])
+    for i, spec in enumerate(specs):
+        np.testing.assert_array_equal(out[:, i], _run(spec, n=50))
+
+
+def test_bad_inputs_and_settings_raise_clear_errors() -> None:
+    with pytest.raises(ConfigError, match='unknown controller'):
+        ControllerSpec('lqr', PD)
+    with pytest.raises(ConfigError, match='kb'):
+        ControllerSpec('pd', {'kb': (-1.0, 2.0), 'alpha': (1.0, 1.0)})
+    with pytest.raises(ConfigError, match='missing gain'):
+        ControllerSpec('pid', {'ka': 1.0})
+    with pytest.raises(ConfigError, match='unknown gain'):
+        ControllerSpec('pd', {**PD, 'ki': 1.0})
+    with pytest.raises(ConfigError, match='assumed_delay'):
+        ControllerSpec('pd_ctr', PD, assumed_delay=-0.1)
+    with pytest.raises(ConfigError, match='positive definite'):
+        ControllerSpec('pd_ctr', PD, b_matrix=[[1.0, 2.0], [2.0, 1.0]])
+    with pytest.raises(ConfigError, match='torque_policy'):
+        ControllerSpec('pd', PD, torque_policy='ignore')
+    c = Controller(ControllerSpec('pd', PD), H)
+    with pytest.raises(InputError, match='q'):
+        c.step(0.0, [math.nan, 0.0], [0, 0], [0, 0], [0, 0])
+    with pytest.raises(InputError, match='shape'):
+        c.step(0.0, [0.0, 0.0, 0.0], [0, 0], [0, 0], [0, 0])
+    with pytest.raises(InputError, match='time'):
+        c.step(math.inf, [0.0, 0.0], [0, 0], [0, 0], [0, 0])
+    # a refused step leaves the state alone
+    assert not c.state.any()
