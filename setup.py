@@ -64,15 +64,19 @@ setup(
     package_data={PACKAGE: ['data/*.json']},
     data_files=data_files,
     python_requires='>=3.10',
-    # The ROS wheels are an extra, never a requirement: a colcon user has rclpy
-    # from apt, and a requirement pip cannot see would break the scripts.
-    install_requires=['numpy>=1.24', 'PyYAML>=6', 'mcap>=1.1', 'rosbags>=0.10'],
+    # Only what apt provides too (python3-numpy, python3-yaml): colcon's
+    # easy-install scripts check install_requires at start, so a requirement a
+    # ROS user lacks would stop `ros2 run`.  The ROS wheels, bag I/O, numba and
+    # matplotlib are extras; code that needs one says so when it is missing.
+    install_requires=['numpy>=1.24', 'PyYAML>=6'],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
+        'bag': ['mcap>=1.1', 'rosbags>=0.10', 'zstandard'],
         'fast': ['numba>=0.58'],
         'plots': ['matplotlib>=3.6'],
         'test': [
             'pytest>=7',
+            'pytest-timeout',
             'mcap-ros2-support>=0.5',
             'colcon-core',
             'colcon-ros',
