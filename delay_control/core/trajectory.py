@@ -91,7 +91,8 @@ class SineProfile:
         arg = w * t + np.asarray(self.phase)
         s0, c0 = np.sin(arg), np.cos(arg)
         s1, s2, s3 = w * c0, -(w**2) * s0, -(w**3) * c0
-        e = np.exp(-c * t**3)
+        # ramp c = 0 means no smooth start: the factor (1 - e) is 1, so e = 0
+        e = np.where(c > 0, np.exp(-c * t**3), 0.0)
         g0 = 1.0 - e
         g1 = 3.0 * c * t**2 * e
         g2 = (6.0 * c * t - 9.0 * c**2 * t**4) * e

@@ -1,0 +1,267 @@
+"""The paper's injected input delay: a timestamped buffer between ``input`` and ``output``.
+
+Messages are relayed serialized (a ``raw=True`` subscription, bytes published), so any
+``message_type`` works; the type only has to be installed.
+
+Wall mode
+    Each message is stamped on arrival with the node clock and given a delay ``delay_i``
+    from ``delay_model``: ``constant`` (``delay``), ``uniform`` (``delay`` +- ``jitter``),
+    ``gaussian`` (``delay`` + N(0, ``jitter``), clipped at 0) or ``trace`` (``delay_trace``
+    replayed cyclically; ``delay`` is then not used).  It is released once the clock
+    reaches ``max(stamp + delay_i, previous release)``, so nothing is reordered.
+    ``drop_probability`` drops messages; the draws come from a numpy Generator seeded
+    with ``seed`` (one drop draw, then one delay draw, per message), so a run is
+    reproducible.  A release thread sleeps to each absolute release time (a timer, even
+    at a high rate, quantises the delay by its period), and every arrival also releases
+    what is due (a zero-delay message goes out at once from the subscription callback).
+    The buffer holds ``(max delay) * max_rate_hz * 1.5 + 100`` messages; a message that
+    would overflow it is refused (counted, warned) - the buffered ones keep their times.
+    Changing ``delay`` (or the model) at run time applies to messages arriving from then
+    on; messages already buffered keep their release times.
+lockstep: true
+    A pure sample shift, independent of any clock: input ``i`` is due as the output for
+    input ``i + d_i`` (``d_i = round(delay_i * rate_hz)``, never earlier than the one
+    before).  Every input produces exactly one output: the newest due message (older ones
+    due at the same input are superseded and counted), or while nothing is due - the
+    first ``d`` inputs, or a dropped message - the previous output (a zero-initialised
+    ``message_type`` before any).
+
+Diagnostics add the applied-delay error (actual hold time minus ``delay_i``, i.e. minus
+``delay`` for the constant model; in lockstep zero by construction) and the applied
+delay itself: mean, p99 and max, in ms.  ``missed_deadlines`` counts messages released
+more than ``1 / rate_hz`` late.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.serialization import serialize_message
+
+from delay_control.nodes._common import (
+    OK,
+    QOS_LOCKSTEP,
+    QOS_PUB,
+    QOS_SUB,
+    THROTTLE,
+    WARN,
+    Diagnostics,
+    LoopStats,
+    SchemaParams,
+    message_class,
+    percentiles_ms,
+    run,
+)
+
+_MARGIN = 100
+_MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace'}
+
+
+class DelayRelay(Node):
+    """Relays ``input`` to ``output`` after the injected delay."""
+
+    def __init__(self, node_name: str = 'delay_relay', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.params = SchemaParams(self, 'delay_relay', on_change=self._on_params)
+        v = self.params.values
+        self.msg_type = message_class(v['message_type'])
+        self.lockstep = bool(v['lockstep'])
+        self.rate_hz = float(v['rate_hz'])
+        self._rng = np.random.default_rng(v['seed'])
+        self.counters = {'received': 0, 'relayed': 0, 'dropped': 0, 'overflow': 0, 'superseded': 0}
+        self._index = 0  # inputs seen
+        self._last_release = -(2**62)  # wall: ns; lockstep: input index
+        self._errors: list[int] = []  # hold time minus delay_i, ns
+        self._held: list[int] = []  # hold time (arrival to publication), ns
+        self._new_overflow = 0
+        self._lock = threading.Condition()
+        self._queue: deque[tuple[int, int, int, bytes]] = deque()  # (release, arrival, delay_i, data)
+        self.capacity = self._capacity()
+        self.stats = LoopStats()
+        qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
+        self._pub = self.create_publisher(self.msg_type, 'output', QOS_LOCKSTEP if self.lockstep else QOS_PUB)
+        self._sub = self.create_subscription(self.msg_type, 'input', self._on_input, qos, raw=True)
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        if self.lockstep:
+            self._last_out = serialize_message(self.msg_type())
+        else:
+            self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
+            self._thread.start()
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status)
+
+    # --- model ---------------------------------------------------------------------------
+
+    def _max_delay(self) -> float:
+        v = self.params.values
+        model = v['delay_model']
+        if model == 'trace':
+            return max(v['delay_trace'])
+        if model == 'uniform':
+            return v['delay'] + v['jitter']
+        if model == 'gaussian':
+            return v['delay'] + 5.0 * v['jitter']
+        return v['delay']
+
+    def _capacity(self) -> int:
+        return int(math.ceil(self._max_delay() * self.params['max_rate_hz'] * 1.5)) + _MARGIN
+
+    def _draw(self, i: int) -> tuple[bool, float]:
+        """Return ``(dropped, delay_i)`` for input ``i``: one drop draw, then one delay draw."""
+        v = self.params.values
+        dropped = bool(self._rng.random() < v['drop_probability'])
+        model = v['delay_model']
+        if model == 'uniform':
+            d = v['delay'] + self._rng.uniform(-v['jitter'], v['jitter'])
+        elif model == 'gaussian':
+            d = v['delay'] + self._rng.normal(0.0, v['jitter'])
+        elif model == 'trace':
+            trace = v['delay_trace']
+            d = trace[i % len(trace)]
+        else:
+            d = v['delay']
+        return dropped, max(0.0, float(d))
+
+    def _on_params(self, changed: set[str]) -> None:
+        if changed & _MODEL:
+            with self._lock:
+                self.capacity = self._capacity()
+        if 'seed' in changed:
+            self._rng = np.random.default_rng(self.params['seed'])
+        if 'diagnostics_period' in changed:
+            self.diag.set_period(self.params['diagnostics_period'])
+
+    # --- input ---------------------------------------------------------------------------
+
+    def _on_input(self, data: bytes) -> None:
+        i = self._index
+        self._index += 1
+        self.counters['received'] += 1
+        self.stats.tick()
+        dropped, delay_i = self._draw(i)
+        if self.lockstep:
+            self._lockstep_input(i, dropped, delay_i, data)
+            return
+        if dropped:
+            self.counters['dropped'] += 1
+            return
+        now = self.get_clock().now().nanoseconds
+        delay_ns = round(delay_i * 1e9)
+        with self._lock:
+            if len(self._queue) >= self.capacity:
+                self._overflow()
+            else:
+                self._last_release = max(now + delay_ns, self._last_release)
+                self._queue.append((self._last_release, now, delay_ns, data))
+                self._lock.notify()
+            self._release_due(now)
+
+    def _overflow(self) -> None:
+        self.counters['overflow'] += 1
+        self._new_overflow += 1
+        self.get_logger().warning(
+            f'buffer full ({self.capacity} messages): newest message refused '
+            '(input faster than max_rate_hz?)', throttle_duration_sec=THROTTLE)
+
+    def _release_due(self, now: int) -> None:
+        """Publish every message due by ``now``, in order (the caller holds the lock)."""
+        q = self._queue
+        clock = self.get_clock()
+        while q and q[0][0] <= now:
+            _, arrival, delay_ns, data = q.popleft()
+            self._pub.publish(data)
+            self.counters['relayed'] += 1
+            self.stats.steps()
+            held = clock.now().nanoseconds - arrival
+            self._held.append(held)
+            self._errors.append(held - delay_ns)
+
+    def _release_loop(self) -> None:
+        """Sleep to each absolute release time; arrivals also release what is due."""
+        clock = self.get_clock()
+        while True:
+            with self._lock:
+                if self._stop:
+                    return
+                if not self._queue:
+                    self._lock.wait(0.1)
+                    continue
+                now = clock.now().nanoseconds
+                release = self._queue[0][0]
+                if release > now:
+                    self._lock.wait(min((release - now) * 1e-9, 0.01))
+                    continue
+                try:
+                    self._release_due(now)
+                except Exception:  # noqa: BLE001 - the node is being destroyed
+                    return
+
+    # --- lockstep --------------------------------------------------------------------------
+
+    def _lockstep_input(self, i: int, dropped: bool, delay_i: float, data: bytes) -> None:
+        q = self._queue
+        if dropped:
+            self.counters['dropped'] += 1
+        elif len(q) >= self.capacity:
+            self._overflow()
+        else:
+            due = max(i + round(delay_i * self.rate_hz), self._last_release)
+            self._last_release = due
+            q.append((due, i, 0, data))
+        released = None
+        while q and q[0][0] <= i:
+            if released is not None:
+                self.counters['superseded'] += 1
+            released = q.popleft()
+        if released is not None:
+            self._last_out = released[3]
+            self.counters['relayed'] += 1
+            self._errors.append(0)
+            self._held.append(round((i - released[1]) * 1e9 / self.rate_hz))
+        self.stats.steps()
+        self._pub.publish(self._last_out)
+
+    # --- diagnostics -------------------------------------------------------------------------
+
+    def _status(self) -> tuple[int, str, dict[str, Any]]:
+        values: dict[str, Any] = {'mode': 'lockstep' if self.lockstep else 'wall', 'delay_s': self.params['delay'],
+                                  'delay_model': self.params['delay_model']}
+        with self._lock:
+            values.update(self.stats.report())
+            errs, self._errors = self._errors, []
+            held, self._held = self._held, []
+        values.update({f'delay_error_{k}': v for k, v in percentiles_ms(errs).items()})
+        values.update({f'applied_delay_{k}': v for k, v in percentiles_ms(held).items()})
+        values.update(self.counters)
+        values['buffered'] = len(self._queue)
+        values['capacity'] = self.capacity
+        values['missed_deadlines'] = sum(1 for e in errs if e > 1e9 / self.rate_hz)
+        level, message = OK, 'relaying'
+        if self._new_overflow:
+            level, message = WARN, f'{self._new_overflow} messages refused: buffer full'
+            self._new_overflow = 0
+        return level, message, values
+
+    def destroy_node(self) -> None:
+        """Stop the release thread, then destroy the node."""
+        if getattr(self, '_thread', None) is not None:
+            with self._lock:
+                self._stop = True
+                self._lock.notify()
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node (``--ros-args`` as usual)."""
+    return run(DelayRelay, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,356 @@
+"""The simulated two-link arm as a ROS node.
+
+Publishes ``joint_states`` (sensor_msgs/JointState: ``name`` = ``joint_names``; position
+rad, velocity rad/s; effort = the torque actually applied over the period that ended at
+this sample, N m; ``header.stamp`` = the time of the sample) and takes
+``effort_controller/commands`` (std_msgs/Float64MultiArray in ``joint_names`` order, the
+topic of ros2_control's effort forward_command_controller).  The arm is integrated by the
+core's ``rk4_hold`` with the command held over each period (zero-order hold).
+
+clock_mode=wall
+    A timer paced by :class:`~delay_control.nodes._common.Pacer`: at the tick for sample
+    ``j`` the arm is integrated over ``[t_{j-1}, t_j)`` with the torque latched at
+    ``t_{j-1}``, ``x(t_j)`` is published, and the newest command that had arrived by
+    ``t_j`` is latched for the next period (sample and hold).  A command older than
+    ``command_timeout`` gives zero torque.
+    The command subscription is best effort, which matches reliable and best-effort
+    publishers alike.
+clock_mode=lockstep
+    No timer steps the arm.  The node publishes ``/clock`` (rosgraph_msgs/Clock) and
+    ``joint_states`` for ``t_k``, then waits for exactly one command message (from the
+    lockstep relay); its arrival integrates ``[t_k, t_k + h)``, advances ``k`` and
+    publishes the next sample.  Stepping starts once ``joint_states`` has a subscriber,
+    the command topic a publisher and ``/clock`` a subscriber, and then a short settle
+    (0.5 s); every lockstep topic is reliable, transient local, keep_last 100, so no first
+    message is lost even by a node that joins later.  An empty command (the relay's
+    zero-initialised placeholder before the first real command) means zero torque; any
+    other bad command is counted, warned about, and also gives zero torque for that step
+    (the step is not skipped, so the loop never stalls).
+
+Torque beyond ``torque_limit``: clamped, or with ``torque_policy=abort`` the arm gets zero
+torque from then on (error logged, diagnostics ERROR; setting ``torque_policy`` again
+re-arms it) and the node keeps publishing its state.
+
+Diagnostics (about every ``diagnostics_period``): loop rate, period percentiles (wall),
+missed deadlines, counts of bad/stale commands, and ``command_latency_*``: the time from
+a command's arrival to the tick that latches it (wall mode) - the plant's share of the
+input delay; in lockstep ``command_wait_*``, the wall time from publishing a sample to
+the command's return.  The total delay from a command's issue to its
+application adds the controller-to-plant transport and the relay's delay (the relay
+reports its own); the node tests measure the total end to end through ``effort``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from delay_control import params as schema
+from delay_control.core.errors import ConfigError
+from delay_control.core.integrate import rk4_hold
+from delay_control.nodes._common import (
+    ERROR,
+    OK,
+    QOS_LOCKSTEP,
+    QOS_PUB,
+    QOS_SUB,
+    THROTTLE,
+    WARN,
+    Diagnostics,
+    LoopStats,
+    Pacer,
+    SchemaParams,
+    percentiles_ms,
+    run,
+    set_stamp,
+    steady_clock,
+)
+
+#: Lockstep: wall time the graph must stay connected before stepping starts, s.
+SETTLE = 0.5
+_MODEL_PARAMS = {'fd', 'fs', 'torque_limit', 'torque_policy', 'disturbance_amplitude', 'disturbance_frequency',
+                 'disturbance_phase'}
+
+
+def _validate(values: dict[str, Any]) -> str | None:
+    try:
+        schema.arm_params(values)
+        schema.disturbance(values)
+    except ConfigError as err:
+        return f'plant_sim: {err}'
+    return None
+
+
+class PlantSim(Node):
+    """The arm: state out on ``joint_states``, torque in on ``effort_controller/commands``."""
+
+    def __init__(self, node_name: str = 'plant_sim', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.params = SchemaParams(self, 'plant_sim', validate=_validate, on_change=self._on_params)
+        v = self.params.values
+        self.joint_names = list(v['joint_names'])
+        self.rate_hz = float(v['rate_hz'])
+        self.period = 1.0 / self.rate_hz
+        self.lockstep = v['clock_mode'] == 'lockstep'
+        self.substeps = int(v['substeps'])
+        self._load_model()
+        rk4_hold(self._p, self._dist, np.zeros(4), 0.0, self.period, 0.0, 0.0, 1)  # load the compiled kernel now
+        #: ``[q1, q2, dq1, dq2]`` at sample ``k``.
+        self.x = np.array([*v['initial_position'], *v['initial_velocity']], dtype=np.float64)
+        self.k = 0
+        self.aborted = False
+        self.counters = {'commands': 0, 'bad_commands': 0, 'stale_steps': 0, 'clamped_steps': 0,
+                         'placeholder_commands': 0, 'ignored_before_start': 0}
+        self._held = (0.0, 0.0)  # torque latched for the current period
+        self._applied = (0.0, 0.0)  # torque applied over the period that just ended
+        # wall mode: recent good commands (arrival time on the node clock, torque), oldest first
+        self._cmds: deque[tuple[int, tuple[float, float]]] = deque(maxlen=256)
+        self._last_latched = -1
+        self._latency: list[int] = []
+        self._new_problems = 0
+        self.stats = LoopStats()
+        self._msg = JointState(name=self.joint_names)
+
+        sub_qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
+        self._state_pub = self.create_publisher(JointState, 'joint_states', QOS_LOCKSTEP if self.lockstep else QOS_PUB)
+        self._cmd_sub = self.create_subscription(
+            Float64MultiArray, 'effort_controller/commands', self._on_command, sub_qos)
+        if self.lockstep:
+            self.running = False
+            self._ready_since: float | None = None
+            self._published_mono = time.monotonic()
+            self._waits: list[int] = []
+            self._clock_msg = Clock()
+            self._clock_pub = self.create_publisher(Clock, '/clock', QOS_LOCKSTEP)
+            self._start_timer = self.create_timer(0.02, self._try_start, clock=steady_clock())
+        else:
+            self.running = True
+            self.pacer = Pacer(self.rate_hz)
+            self._timer = self.create_timer(self.period, self._on_timer)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status)
+
+    # --- parameters ------------------------------------------------------------------
+
+    def _load_model(self) -> None:
+        v = self.params.values
+        self._p = schema.arm_params(v).as_array()
+        self._dist = schema.disturbance(v).as_array()
+        self._limit = tuple(float(a) for a in v['torque_limit'])
+        self._abort_policy = v['torque_policy'] == 'abort'
+
+    def _on_params(self, changed: set[str]) -> None:
+        if changed & _MODEL_PARAMS:
+            self._load_model()
+        if 'torque_policy' in changed and self.aborted:
+            self.aborted = False
+            self.get_logger().info('torque_policy set: torque abort re-armed')
+        if 'diagnostics_period' in changed:
+            self.diag.set_period(self.params['diagnostics_period'])
+
+    # --- commands --------------------------------------------------------------------
+
+    def _parse(self, msg: Float64MultiArray) -> tuple[float, float] | None:
+        """Return the command, or ``None`` (counted and warned) if it is unusable."""
+        data = msg.data
+        n = len(self.joint_names)
+        if len(data) != n:
+            self.counters['bad_commands'] += 1
+            self._new_problems += 1
+            self.get_logger().warning(
+                f'command dropped: {len(data)} values, expected {n} ({", ".join(self.joint_names)})',
+                throttle_duration_sec=THROTTLE)
+            return None
+        u1, u2 = float(data[0]), float(data[1])
+        if not (math.isfinite(u1) and math.isfinite(u2)):
+            self.counters['bad_commands'] += 1
+            self._new_problems += 1
+            self.get_logger().warning(f'command dropped: not finite {[u1, u2]}', throttle_duration_sec=THROTTLE)
+            return None
+        return u1, u2
+
+    def _limited(self, u: tuple[float, float]) -> tuple[float, float]:
+        if self.aborted:
+            return 0.0, 0.0
+        u1, u2 = u
+        l1, l2 = self._limit
+        if abs(u1) <= l1 and abs(u2) <= l2:
+            return u1, u2
+        if self._abort_policy:
+            self.aborted = True
+            self.get_logger().error(
+                f'torque {[u1, u2]} beyond torque_limit {list(self._limit)} at sample {self.k}: '
+                'aborted, applying zero torque from now on')
+            return 0.0, 0.0
+        self.counters['clamped_steps'] += 1
+        return min(max(u1, -l1), l1), min(max(u2, -l2), l2)
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        if self.lockstep:
+            self._lockstep_step(msg)
+            return
+        u = self._parse(msg)
+        if u is None:
+            return
+        self.counters['commands'] += 1
+        self._cmds.append((self.get_clock().now().nanoseconds, u))
+
+    # --- wall mode ---------------------------------------------------------------------
+
+    def _on_timer(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        self.stats.tick()
+        due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
+        for j in due:
+            if j > 0:
+                self._integrate((j - 1) * self.period)
+            self.k = j
+            stamp = self.pacer.time_ns(j)
+            self._publish(stamp)
+            self._latch(stamp, now)
+        self.stats.steps(len(due))
+
+    def _latch(self, t_ns: int, now_ns: int) -> None:
+        """Sample and hold at ``t_ns``: the newest command that had arrived by then drives the next period.
+
+        (When a late tick catches up several samples, a command that arrived after a
+        sample's time is not applied from that sample on: the delay never shrinks.)
+        """
+        cmds = self._cmds
+        while len(cmds) > 1 and cmds[1][0] <= t_ns:
+            cmds.popleft()
+        if not cmds or cmds[0][0] > t_ns:
+            u = (0.0, 0.0)
+        elif t_ns - cmds[0][0] > self.params['command_timeout'] * 1e9:
+            u = (0.0, 0.0)
+            self.counters['stale_steps'] += 1
+            self._new_problems += 1
+            self.get_logger().warning(
+                f'no command for more than command_timeout = {self.params["command_timeout"]} s: zero torque',
+                throttle_duration_sec=THROTTLE)
+        else:
+            rx, u = cmds[0]
+            if rx != self._last_latched:
+                self._last_latched = rx
+                self._latency.append(now_ns - rx)
+        self._held = self._limited(u)
+
+    def _integrate(self, t: float) -> None:
+        u1, u2 = self._held
+        rk4_hold(self._p, self._dist, self.x, t, self.period, u1, u2, self.substeps)
+        self._applied = self._held
+
+    def _publish(self, stamp: int) -> None:
+        m = self._msg
+        set_stamp(m.header.stamp, stamp)
+        x = self.x
+        m.position = [float(x[0]), float(x[1])]
+        m.velocity = [float(x[2]), float(x[3])]
+        m.effort = [float(self._applied[0]), float(self._applied[1])]
+        self._state_pub.publish(m)
+
+    # --- lockstep ----------------------------------------------------------------------
+
+    def sample_ns(self, k: int) -> int:
+        """Lockstep: the sim time of sample ``k``, ns."""
+        return round(k * 1e9 / self.rate_hz)
+
+    def _try_start(self) -> None:
+        if self.running:
+            return
+        subs = self._state_pub.get_subscription_count()
+        pubs = self.count_publishers(self._cmd_sub.topic_name)
+        clocks = self._clock_pub.get_subscription_count()
+        now = time.monotonic()
+        if subs < 1 or pubs < 1 or clocks < 1:
+            self._ready_since = None
+            self.get_logger().info(
+                f'lockstep: waiting for the loop (joint_states subscribers {subs}, command publishers {pubs}, '
+                f'/clock subscribers {clocks})', throttle_duration_sec=THROTTLE)
+            return
+        if self._ready_since is None:
+            self._ready_since = now
+            return
+        if now - self._ready_since < SETTLE:
+            return
+        self.destroy_timer(self._start_timer)
+        self.running = True
+        self.get_logger().info('lockstep: loop connected, stepping')
+        self._publish_lockstep()
+
+    def _publish_lockstep(self) -> None:
+        stamp = self.sample_ns(self.k)
+        set_stamp(self._clock_msg.clock, stamp)
+        self._clock_pub.publish(self._clock_msg)
+        self._publish(stamp)
+        self._published_mono = time.monotonic()
+
+    def _lockstep_step(self, msg: Float64MultiArray) -> None:
+        if not self.running:
+            self.counters['ignored_before_start'] += 1
+            return
+        self.stats.tick()
+        self._waits.append(int((time.monotonic() - self._published_mono) * 1e9))
+        if len(msg.data) == 0:
+            self.counters['placeholder_commands'] += 1
+            u = (0.0, 0.0)
+        else:
+            got = self._parse(msg)
+            if got is None:
+                u = (0.0, 0.0)
+            else:
+                self.counters['commands'] += 1
+                u = got
+        self._held = self._limited(u)
+        self._integrate(self.k * self.period)
+        self.k += 1
+        self.stats.steps()
+        self._publish_lockstep()
+
+    # --- diagnostics -------------------------------------------------------------------
+
+    def _status(self) -> tuple[int, str, dict[str, Any]]:
+        values: dict[str, Any] = {'clock_mode': 'lockstep' if self.lockstep else 'wall', 'sample': self.k,
+                                  'sim_time_s': self.k * self.period}
+        values.update(self.stats.report())
+        values['missed_deadlines'] = 0 if self.lockstep else self.pacer.missed
+        values.update(self.counters)
+        level, message = OK, 'running'
+        if self.lockstep:
+            waits = percentiles_ms(self._waits)
+            self._waits = []
+            values.update({f'command_wait_{k}': v for k, v in waits.items()})
+            waited = time.monotonic() - self._published_mono
+            if not self.running:
+                level, message = WARN, 'lockstep: waiting for the loop to connect'
+            elif waited > self.params['lockstep_timeout']:
+                level, message = WARN, f'lockstep: no command came back for {waited:.1f} s (sample {self.k})'
+                self.get_logger().warning(message, throttle_duration_sec=THROTTLE)
+        else:
+            lat = percentiles_ms(self._latency)
+            self._latency = []
+            values.update({f'command_latency_{k}': v for k, v in lat.items()})
+            if not self._cmds:
+                message = 'running, no command received yet (zero torque)'
+        if self._new_problems:
+            level, message = WARN, f'{self._new_problems} bad or stale commands in the last period'
+            self._new_problems = 0
+        if self.aborted:
+            level, message = ERROR, 'aborted: a command exceeded torque_limit; applying zero torque'
+        return level, message, values
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node (``--ros-args`` as usual)."""
+    return run(PlantSim, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

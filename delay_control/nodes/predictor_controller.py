@@ -1,0 +1,337 @@
+"""The paper's controllers (PID, PD, PID+CTR, PD+CTR) as a ROS node.
+
+Inputs, joints matched by name (any order, other joints ignored):
+
+* ``joint_states`` (sensor_msgs/JointState): position and velocity are used; effort and
+  other joints are ignored, NaN there included.  A joint of ``joint_names`` missing from
+  the message is an error naming it, and gives a zero command.  A NaN position or
+  velocity of one of our joints drops the message (warned, counted): it never reaches
+  the output.
+* ``reference`` (trajectory_msgs/JointTrajectory, one point: positions, velocities,
+  accelerations; ``header.stamp`` = the time the setpoint is for).  Same rules.
+
+Output: ``effort_command`` (std_msgs/Float64MultiArray in ``joint_names`` order), exactly
+one per control step.  The time handed to the core is the joint state's stamp, counted
+from the first state's stamp (the core uses differences only; an absolute ROS time in
+seconds would lose sub-microsecond resolution in a float).  An abort time in the log is
+on that scale.
+
+trigger=timer
+    Steps at ``rate_hz`` (a paced timer, exact long-run rate) on the newest state and
+    reference.  No state yet, a state older than ``state_timeout``, no reference or one
+    older than ``reference_timeout``, or a missing joint: zero command, warned (throttled),
+    diagnostics WARN.  Subscriptions are best effort (they match any publisher).
+trigger=joint_states (lockstep)
+    Steps once per joint_states message, with the reference whose stamp equals the
+    state's (a few are buffered; if it has not come yet, the step waits for it).  If a
+    newer reference arrives first, the matching one is lost: zero command for that state.
+    A state that cannot be used (missing joint, NaN) also gives a zero command, so every
+    state gets exactly one command and a lockstep loop never stalls.  Timeouts do not
+    apply: the state is the clock.  All topics reliable, keep_last 100.
+
+A change of any parameter the core controller is built from (``controller``, gains,
+``assumed_delay``, ``loop_delay``, ``b_matrix``, ``b_scale_percent``, ``model.*``,
+``torque_limit``, ``torque_policy``) rebuilds it: its state resets (integral and
+predictor window empty, abort cleared).  So does a state stamp going backwards (a
+restarted plant), and resuming after a fault that commanded zero.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict, deque
+from typing import Any
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from delay_control import params as schema
+from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
+from delay_control.core.errors import ConfigError
+from delay_control.nodes._common import (
+    ERROR,
+    OK,
+    QOS_LOCKSTEP,
+    QOS_PUB,
+    QOS_SUB,
+    THROTTLE,
+    WARN,
+    Diagnostics,
+    LoopStats,
+    Pacer,
+    SchemaParams,
+    run,
+    stamp_ns,
+)
+
+_SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
+                'model.p3', 'torque_limit', 'torque_policy'} | {f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
+#: References kept while waiting for the matching state (lockstep).
+_REF_BUFFER = 100
+
+
+def _validate(values: dict[str, Any]) -> str | None:
+    try:
+        schema.controller_spec(values)
+    except ConfigError as err:
+        return f'predictor_controller: {err}'
+    return None
+
+
+class _Bad:
+    """An input that cannot be used: ``drop`` (NaN: keep the previous one) or an error (zero command)."""
+
+    __slots__ = ('text', 'drop')
+
+    def __init__(self, text: str, drop: bool = False) -> None:
+        self.text, self.drop = text, drop
+
+
+class _Sample:
+    """One parsed input: positions, velocities, stamp (ns)."""
+
+    __slots__ = ('q', 'dq', 'stamp')
+
+    def __init__(self, q: tuple[float, float], dq: tuple[float, float], stamp: int) -> None:
+        self.q, self.dq, self.stamp = q, dq, stamp
+
+
+class PredictorController(Node):
+    """Tracks ``reference`` with the configured law, publishing ``effort_command``."""
+
+    def __init__(self, node_name: str = 'predictor_controller', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.params = SchemaParams(self, 'predictor_controller', validate=_validate, on_change=self._on_params)
+        v = self.params.values
+        self.joint_names = list(v['joint_names'])
+        self.rate_hz = float(v['rate_hz'])
+        self.lockstep = v['trigger'] == 'joint_states'
+        self.counters = {'steps': 0, 'zero_commands': 0, 'bad_states': 0, 'bad_references': 0, 'stale_states': 0,
+                         'stale_references': 0, 'missing_references': 0, 'rebuilds': 0}
+        self._index_cache: dict[tuple[str, ...], list[int] | str] = {}
+        self._build()
+        Controller(self.spec, 1.0 / self.rate_hz).step(0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # warm-up
+        self._state: _Sample | None = None
+        self._state_error: str | None = None  # the newest state could not be used (missing joint)
+        self._ref: _Sample | None = None
+        self._ref_error: str | None = None
+        self._last_t: int | None = None
+        self._t_base: int | None = None  # stamp of the first state stepped: the core's t = 0
+        self._faulted = False
+        self._abort_logged = False
+        self._problem: str | None = None
+        self._new_problems = 0
+        self.stats = LoopStats()
+        self._out = Float64MultiArray()
+
+        qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
+        pub_qos = QOS_LOCKSTEP if self.lockstep else QOS_PUB
+        self._pub = self.create_publisher(Float64MultiArray, 'effort_command', pub_qos)
+        self._state_sub = self.create_subscription(JointState, 'joint_states', self._on_state, qos)
+        self._ref_sub = self.create_subscription(JointTrajectory, 'reference', self._on_reference, qos)
+        if self.lockstep:
+            self._pending: deque[_Sample | None] = deque()
+            self._refs: OrderedDict[int, _Sample] = OrderedDict()
+            self._newest_ref = -(2**62)
+        else:
+            self.pacer = Pacer(self.rate_hz)
+            self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status)
+
+    # --- core controller ---------------------------------------------------------------
+
+    def _build(self) -> None:
+        self.spec = schema.controller_spec(self.params.values)
+        self.controller = Controller(self.spec, 1.0 / self.rate_hz)
+        self._abort_logged = False
+
+    def _on_params(self, changed: set[str]) -> None:
+        if changed & _SPEC_PARAMS:
+            self._build()
+            self.counters['rebuilds'] += 1
+            self.get_logger().info(f'controller rebuilt ({", ".join(sorted(changed))} changed): state reset')
+        if 'diagnostics_period' in changed:
+            self.diag.set_period(self.params['diagnostics_period'])
+
+    # --- parsing ------------------------------------------------------------------------
+
+    def _indices(self, names: Any) -> list[int] | str:
+        """Positions of our joints in ``names``, or the error naming the missing ones."""
+        key = tuple(names)
+        got = self._index_cache.get(key)
+        if got is None:
+            where = {n: i for i, n in enumerate(key)}
+            missing = [n for n in self.joint_names if n not in where]
+            got = f'joint(s) {", ".join(missing)} missing' if missing else [where[n] for n in self.joint_names]
+            if len(self._index_cache) > 64:
+                self._index_cache.clear()
+            self._index_cache[key] = got
+        return got
+
+    def _parse(self, what: str, names: Any, pos: Any, vel: Any, stamp: int) -> _Sample | _Bad:
+        idx = self._indices(names)
+        if isinstance(idx, str):
+            return _Bad(f'{what}: {idx} (have {list(names)})')
+        if max(idx) >= len(pos) or max(idx) >= len(vel):
+            return _Bad(f'{what}: {len(pos)} positions and {len(vel)} velocities for {len(names)} joints')
+        i, j = idx
+        q = (float(pos[i]), float(pos[j]))
+        dq = (float(vel[i]), float(vel[j]))
+        if not all(math.isfinite(a) for a in (*q, *dq)):
+            return _Bad(f'{what}: position/velocity not finite: q={list(q)}, dq={list(dq)}', drop=True)
+        return _Sample(q, dq, stamp)
+
+    def _bad(self, counter: str, bad: _Bad) -> None:
+        self.counters[counter] += 1
+        self._new_problems += 1
+        self._problem = bad.text
+        if bad.drop:
+            self.get_logger().warning(f'dropped {bad.text}', throttle_duration_sec=THROTTLE)
+        else:
+            self.get_logger().error(f'{bad.text}: commanding zero', throttle_duration_sec=THROTTLE)
+
+    def _on_state(self, msg: JointState) -> None:
+        got = self._parse('joint_states', msg.name, msg.position, msg.velocity, stamp_ns(msg.header.stamp))
+        if isinstance(got, _Bad):
+            self._bad('bad_states', got)
+        if self.lockstep:
+            self._pending.append(got if isinstance(got, _Sample) else None)  # one command per state
+            self._drain()
+        elif isinstance(got, _Sample):
+            self._state, self._state_error = got, None
+        elif not got.drop:
+            self._state_error = got.text  # a missing joint: zero command while it lasts
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        if len(msg.points) != 1:
+            got: _Sample | _Bad = _Bad(f'reference: {len(msg.points)} points, expected 1')
+        else:
+            pt = msg.points[0]
+            got = self._parse('reference', msg.joint_names, pt.positions, pt.velocities, stamp_ns(msg.header.stamp))
+        if isinstance(got, _Bad):
+            self._bad('bad_references', got)
+            if not self.lockstep and not got.drop:
+                self._ref_error = got.text
+            return
+        if self.lockstep:
+            self._refs[got.stamp] = got
+            self._newest_ref = max(self._newest_ref, got.stamp)
+            while len(self._refs) > _REF_BUFFER:
+                self._refs.popitem(last=False)
+            self._drain()
+            return
+        self._ref, self._ref_error = got, None
+
+    # --- stepping ---------------------------------------------------------------------------
+
+    def _compute(self, state: _Sample, ref: _Sample) -> tuple[float, float]:
+        if self._last_t is not None and state.stamp < self._last_t:
+            self.get_logger().warning('joint_states stamp went backwards: controller reset')
+            self._build()
+        if self._faulted:
+            self._faulted = False
+            self._build()  # resuming after commanding zero: start from rest
+        self._last_t = state.stamp
+        if self._t_base is None:
+            self._t_base = state.stamp
+        # the stamp, less a constant (the core only takes differences): exact to the ns
+        u = self.controller.step((state.stamp - self._t_base) * 1e-9, state.q, state.dq, ref.q, ref.dq)[0]
+        if self.controller.aborted[0] and not self._abort_logged:
+            self._abort_logged = True
+            self.get_logger().error(
+                f'torque limit reached at t = {float(self.controller.abort_time[0]):.4f} s: '
+                f'aborted (torque_policy=abort), commanding zero')
+        self.counters['steps'] += 1
+        return float(u[0]), float(u[1])
+
+    def _publish(self, u: tuple[float, float] | None) -> None:
+        if u is None:
+            self.counters['zero_commands'] += 1
+            self._faulted = True
+            u = (0.0, 0.0)
+        self._out.data = [u[0], u[1]]
+        self._pub.publish(self._out)
+
+    def _drain(self) -> None:
+        """Lockstep: step every pending state whose reference is here (in order)."""
+        while self._pending:
+            state = self._pending[0]
+            if state is None:
+                self._pending.popleft()
+                self._publish(None)
+                continue
+            ref = self._refs.get(state.stamp)
+            if ref is None and self._newest_ref <= state.stamp:
+                return  # wait for it
+            self._pending.popleft()
+            self.stats.tick()
+            self.stats.steps()
+            if ref is None:
+                self._bad('missing_references', _Bad(f'no reference stamped {state.stamp * 1e-9:.6f} s'))
+                self._publish(None)
+                continue
+            for stamp in [s for s in self._refs if s <= state.stamp]:
+                del self._refs[stamp]
+            self._publish(self._compute(state, ref))
+
+    def _on_timer(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        self.stats.tick()
+        due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
+        for _ in due:
+            self._publish(self._timer_step(now))
+        self.stats.steps(len(due))
+
+    def _timer_step(self, now: int) -> tuple[float, float] | None:
+        v = self.params.values
+        state, ref = self._state, self._ref
+        if self._state_error or self._ref_error:
+            return None
+        if state is None or ref is None:
+            self._problem = f'waiting for {"joint_states" if state is None else "reference"}'
+            self.get_logger().warning(f'{self._problem}: commanding zero', throttle_duration_sec=THROTTLE)
+            return None
+        if now - state.stamp > v['state_timeout'] * 1e9:
+            self._stale('stale_states', f'joint_states {(now - state.stamp) * 1e-9:.3f} s old '
+                        f'(state_timeout {v["state_timeout"]} s)')
+            return None
+        if now - ref.stamp > v['reference_timeout'] * 1e9:
+            self._stale('stale_references', f'reference {(now - ref.stamp) * 1e-9:.3f} s old '
+                        f'(reference_timeout {v["reference_timeout"]} s)')
+            return None
+        return self._compute(state, ref)
+
+    def _stale(self, counter: str, text: str) -> None:
+        self.counters[counter] += 1
+        self._new_problems += 1
+        self._problem = text
+        self.get_logger().warning(f'{text}: commanding zero', throttle_duration_sec=THROTTLE)
+
+    # --- diagnostics ---------------------------------------------------------------------
+
+    def _status(self) -> tuple[int, str, dict[str, Any]]:
+        values: dict[str, Any] = {'controller': self.spec.kind, 'trigger': self.params['trigger'],
+                                  'tau_hat_s': self.spec.assumed_delay}
+        values.update(self.stats.report())
+        values['missed_deadlines'] = 0 if self.lockstep else self.pacer.missed
+        values.update(self.counters)
+        values['limit_hits'] = int(self.controller.limit_hits[0])
+        level, message = OK, 'controlling'
+        if self._new_problems or (not self.lockstep and (self._state is None or self._ref is None)):
+            level, message = WARN, self._problem or 'waiting for inputs'
+            self._new_problems = 0
+        if self.controller.aborted[0]:
+            level = ERROR
+            message = f'aborted at t = {float(self.controller.abort_time[0]):.4f} s: torque limit reached'
+        return level, message, values
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node (``--ros-args`` as usual)."""
+    return run(PredictorController, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

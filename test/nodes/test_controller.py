@@ -1,0 +1,163 @@
+"""predictor_controller alone, fed by the test."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from delay_control import params as schema
+from delay_control.core.controllers import Controller
+from delay_control.nodes._common import QOS_LOCKSTEP, WARN, set_stamp
+from delay_control.nodes.predictor_controller import PredictorController
+
+NAN = math.nan
+
+
+def _state(stamp_ns, q, dq, names=('joint1', 'joint2')):
+    """A joint_state_broadcaster-like message: any order, an extra joint, NaN efforts."""
+    m = JointState(name=list(names), position=[float(v) for v in q], velocity=[float(v) for v in dq],
+                   effort=[NAN] * len(names))
+    set_stamp(m.header.stamp, stamp_ns)
+    return m
+
+
+def _reordered(stamp_ns, q, dq):
+    """Our two joints as joint2, an extra joint, joint1."""
+    return _state(stamp_ns, [q[1], 7.0, q[0]], [dq[1], NAN, dq[0]], ('joint2', 'gripper', 'joint1'))
+
+
+def _ref(stamp_ns, q, dq, names=('joint2', 'joint1')):
+    """A reference with the joints in reverse order."""
+    m = JointTrajectory(joint_names=list(names))
+    set_stamp(m.header.stamp, stamp_ns)
+    order = [1, 0] if names[0] == 'joint2' else [0, 1]
+    m.points = [JointTrajectoryPoint(positions=[float(q[i]) for i in order], velocities=[float(dq[i]) for i in order],
+                                     accelerations=[0.0, 0.0])]
+    return m
+
+
+def _wire(ros, qos):
+    cmds = []
+    ros.probe.create_subscription(Float64MultiArray, 'effort_command', lambda m: cmds.append(list(m.data)), qos)
+    state_pub = ros.probe.create_publisher(JointState, 'joint_states', qos)
+    ref_pub = ros.probe.create_publisher(JointTrajectory, 'reference', qos)
+    return cmds, state_pub, ref_pub
+
+
+def _connected(ros, ctl, *pubs):
+    return ros.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs)
+                          and ctl.count_subscribers(ctl._pub.topic_name) >= 1, 5.0)
+
+
+@pytest.mark.parametrize('kind', ['pd_ctr', 'pid_ctr'])
+def test_lockstep_commands_equal_core_controller(ros, kind) -> None:
+    values = {'trigger': 'joint_states', 'controller': kind, 'assumed_delay': 0.0105}
+    cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    rng = np.random.default_rng(3)
+    n = 60
+    q, dq = rng.normal(size=(n, 2)) * 0.2, rng.normal(size=(n, 2))
+    qr, dqr = rng.normal(size=(n, 2)) * 0.2, rng.normal(size=(n, 2))
+    core = Controller(schema.controller_spec(values), 1e-3)
+    want = []
+    for k in range(n):
+        stamp = 5_000_000_000 + k * 1_000_000
+        # the node counts time from the first state's stamp
+        want.append(core.step((stamp - 5_000_000_000) * 1e-9, q[k], dq[k], qr[k], dqr[k])[0].tolist())
+        if k % 3 == 0:  # reference after the state: the step waits for it
+            state_pub.publish(_reordered(stamp, q[k], dq[k]))
+            ros.spin_for(0.01)
+            assert len(cmds) == k
+            ref_pub.publish(_ref(stamp, qr[k], dqr[k]))
+        else:
+            ref_pub.publish(_ref(stamp, qr[k], dqr[k]))
+            state_pub.publish(_reordered(stamp, q[k], dq[k]))
+        assert ros.spin_until(lambda k=k: len(cmds) == k + 1, 5.0)
+    assert cmds == want  # bit for bit
+    assert ctl.counters['steps'] == n and ctl.counters['zero_commands'] == 0
+
+
+def test_lockstep_bad_states_and_lost_reference_give_one_zero_command_each(ros) -> None:
+    cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
+    ctl = ros.node(PredictorController, {'trigger': 'joint_states', 'controller': 'pd'})
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    ms = 1_000_000
+    ref_pub.publish(_ref(0, [0.1, 0.1], [0.0, 0.0]))
+    state_pub.publish(_state(0, [0.0, 0.0], [0.0, 0.0]))
+    assert ros.spin_until(lambda: len(cmds) == 1)
+    assert cmds[0] != [0.0, 0.0]
+    state_pub.publish(_state(ms, [NAN, 0.0], [0.0, 0.0]))  # NaN position: never reaches the output
+    assert ros.spin_until(lambda: len(cmds) == 2)
+    state_pub.publish(_state(2 * ms, [0.0], [0.0], names=('joint1',)))  # joint2 missing
+    assert ros.spin_until(lambda: len(cmds) == 3)
+    state_pub.publish(_state(3 * ms, [0.0, 0.0], [0.0, 0.0]))  # its reference never comes ...
+    ros.spin_for(0.02)
+    assert len(cmds) == 3
+    ref_pub.publish(_ref(4 * ms, [0.1, 0.1], [0.0, 0.0]))  # ... a newer one does
+    assert ros.spin_until(lambda: len(cmds) == 4)
+    assert cmds[1:] == [[0.0, 0.0]] * 3
+    assert ctl.counters['bad_states'] == 2 and ctl.counters['missing_references'] == 1
+
+
+def test_timer_mode_matches_core_and_handles_bad_inputs(ros) -> None:
+    values = {'controller': 'pd', 'state_timeout': 0.3, 'reference_timeout': 5.0, 'diagnostics_period': 0.1}
+    cmds, state_pub, ref_pub = _wire(ros, 100)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    now = ctl.get_clock().now().nanoseconds
+    q, dq, qr, dqr = [0.1, -0.2], [0.5, 0.3], [0.3, 0.1], [0.0, 0.2]
+    want = Controller(schema.controller_spec(values), 1e-3).step(now * 1e-9, q, dq, qr, dqr)[0].tolist()
+    ref_pub.publish(_ref(now, qr, dqr))
+    state_pub.publish(_reordered(now, q, dq))
+    assert ros.spin_until(lambda: cmds and cmds[-1] == want, 3.0)
+    # a NaN position is dropped: the previous state stays in use
+    state_pub.publish(_reordered(now + 1000, [NAN, 0.0], dq))
+    assert ros.spin_until(lambda: ctl.counters['bad_states'] == 1, 2.0)
+    n = len(cmds)
+    ros.spin_for(0.02)
+    assert all(c == want for c in cmds[n:])
+    # a missing joint: an error naming it, and zero commands
+    state_pub.publish(_state(now + 2000, [0.1], [0.5], names=('joint1',)))
+    assert ros.spin_until(lambda: cmds[-1] == [0.0, 0.0], 2.0)
+    assert 'joint2' in ctl._state_error
+    level, message, _ = ctl._status()
+    assert level == WARN and 'joint2' in message
+    # a good state again, then nothing: stale after state_timeout, zero torque
+    state_pub.publish(_reordered(ctl.get_clock().now().nanoseconds, q, dq))
+    assert ros.spin_until(lambda: cmds[-1] == want, 2.0)
+    assert ros.spin_until(lambda: cmds[-1] == [0.0, 0.0] and ctl.counters['stale_states'] > 0, 3.0)
+    # a reference older than reference_timeout (changed at run time): zero torque as well
+    assert ctl.set_parameters([Parameter('reference_timeout', value=0.05)])[0].successful
+    assert ctl.counters['rebuilds'] == 0  # not a controller parameter
+    state_pub.publish(_reordered(ctl.get_clock().now().nanoseconds, q, dq))
+    assert ros.spin_until(lambda: ctl.counters['stale_references'] > 0, 2.0)
+    assert cmds[-1] == [0.0, 0.0]
+    values = ctl._status()[2]
+    assert values['loop_rate_hz'] > 0 and 'period_p99_ms' in values and 'missed_deadlines' in values
+
+
+def _plain(v):
+    return v if isinstance(v, (str, float, int)) else list(v)
+
+
+def test_parameter_changes_refused_and_accepted(ros) -> None:
+    ctl = ros.node(PredictorController, {'trigger': 'joint_states'})
+    for name, value in (('pd_ctr.kb', [-60.0, 6.0]), ('controller', 'pdq'), ('b_matrix', [1.0, 2.0, 2.0, 1.0]),
+                        ('assumed_delay', -0.01), ('torque_limit', [240.0]), ('trigger', 'timer')):
+        old = ctl.get_parameter(name).value
+        res = ctl.set_parameters([Parameter(name, value=value)])[0]
+        assert not res.successful, name
+        assert name in res.reason, res.reason
+        assert _plain(ctl.get_parameter(name).value) == _plain(old)
+    assert ctl.counters['rebuilds'] == 0
+    assert ctl.set_parameters([Parameter('pd_ctr.kb', value=[30.0, 3.0])])[0].successful
+    assert ctl.spec.gains['kb'] == (30.0, 3.0) and ctl.counters['rebuilds'] == 1
+    assert ctl.set_parameters([Parameter('controller', value='pid_ctr')])[0].successful
+    assert ctl.spec.kind == 'pid_ctr' and ctl.counters['rebuilds'] == 2

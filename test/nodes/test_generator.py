@@ -1,0 +1,66 @@
+"""trajectory_generator alone."""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from trajectory_msgs.msg import JointTrajectory
+
+from delay_control.core.trajectory import SineProfile
+from delay_control.nodes._common import QOS_LOCKSTEP, set_stamp, stamp_ns
+from delay_control.nodes.trajectory_generator import TrajectoryGenerator
+
+
+def _check(msgs, profile, t0_ns):
+    for m in msgs:
+        assert list(m.joint_names) == ['joint1', 'joint2'] and len(m.points) == 1
+        t = (stamp_ns(m.header.stamp) - t0_ns) * 1e-9
+        ref = profile.evaluate(t)
+        p = m.points[0]
+        np.testing.assert_allclose(p.positions, ref.q, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(p.velocities, ref.dq, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(p.accelerations, ref.ddq, rtol=0, atol=1e-10)
+
+
+def test_wall_reference_equals_core_trajectory_at_stamps(ros) -> None:
+    got = []
+    ros.probe.create_subscription(JointTrajectory, 'reference', got.append, 1000)
+    values = {'profile': 'sine', 'amplitude': [0.2, -0.1], 'omega': [3.0, 5.0], 'ramp': [50.0, 20.0],
+              'offset': [0.05, 0.0], 'phase': [0.3, 0.0]}
+    gen = ros.node(TrajectoryGenerator, values)
+    assert ros.spin_until(lambda: len(got) >= 200, 10.0)
+    profile = SineProfile(amplitude=(0.2, -0.1), omega=(3.0, 5.0), ramp=(50.0, 20.0), offset=(0.05, 0.0),
+                          phase=(0.3, 0.0))
+    stamps = [stamp_ns(m.header.stamp) for m in got]
+    assert all(b - a == 1_000_000 for a, b in zip(stamps, stamps[1:]))  # exact rate, none lost
+    assert (stamps[0] - gen.t0_ns) % 1_000_000 == 0
+    _check(got, profile, gen.t0_ns)
+    assert np.ptp([m.points[0].positions[0] for m in got]) > 0.01  # it moves
+    # a profile change applies from the next sample, time goes on
+    assert gen.set_parameters([Parameter('amplitude', value=[0.4, -0.1])])[0].successful
+    n = len(got)
+    assert ros.spin_until(lambda: len(got) >= n + 20, 5.0)
+    _check(got[n + 5:], SineProfile(amplitude=(0.4, -0.1), omega=(3.0, 5.0), ramp=(50.0, 20.0), offset=(0.05, 0.0),
+                                    phase=(0.3, 0.0)), gen.t0_ns)
+    res = gen.set_parameters([Parameter('profile', value='square')])[0]
+    assert not res.successful and 'profile' in res.reason
+
+
+def test_lockstep_one_reference_per_clock_tick(ros) -> None:
+    got = []
+    ros.probe.create_subscription(JointTrajectory, 'reference', got.append, QOS_LOCKSTEP)
+    clock = ros.probe.create_publisher(Clock, '/clock', QOS_LOCKSTEP)
+    gen = ros.node(TrajectoryGenerator, {'clock_mode': 'lockstep', 'use_sim_time': True})
+    assert ros.spin_until(lambda: clock.get_subscription_count() >= 1
+                          and gen.count_subscribers(gen._pub.topic_name) >= 1, 5.0)
+    start = 3_000_000_000
+    for k in range(30):
+        msg = Clock()
+        set_stamp(msg.clock, start + k * 1_000_000)
+        clock.publish(msg)
+        assert ros.spin_until(lambda k=k: len(got) == k + 1, 5.0)
+    assert [stamp_ns(m.header.stamp) for m in got] == [start + k * 1_000_000 for k in range(30)]
+    assert gen.t0_ns == start
+    _check(got, SineProfile.paper(), start)
+    assert got[0].points[0].positions.tolist() == [0.0, 0.0]  # t = 0 at the first tick
