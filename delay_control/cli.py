@@ -1,11 +1,179 @@
-"""The ``delay-control`` command line (placeholder until the subcommands land)."""
+"""``delay-control``: run, sweep, tune and analyse delay-compensation experiments.
+
+Each subcommand is a thin layer over library functions; errors the user can fix
+(bad config, bad flags) print one clear message and exit 2.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from delay_control import configs
+from delay_control.core.controllers import KINDS, POLICIES
+from delay_control.core.errors import DelayControlError
+from delay_control.core.simulate import RunResult, simulate
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point."""
-    print('delay-control: no subcommands yet', file=sys.stderr)
-    return 2
+def _add_experiment_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--config', type=Path, help='ROS parameter file (default: config/default.yaml)')
+    p.add_argument('--controller', choices=KINDS, help='control law (overrides the config)')
+    p.add_argument('--delay', type=float, metavar='S', help='actual input delay, s (the predictor assumes it too)')
+    p.add_argument('--assumed-delay', type=float, metavar='S', help='delay the predictor assumes, s')
+    p.add_argument('--duration', type=float, metavar='S', help='length of the run, s')
+    p.add_argument('--b-scale', type=float, metavar='PCT', help='elementwise change of B, %% (pd_ctr)')
+    p.add_argument('--torque-policy', choices=POLICIES, help='at a torque limit: abort (the paper) or clamp')
+
+
+def _experiment(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    cfg = configs.load(args.config or configs.default_config())
+    return configs.experiment_with(
+        cfg,
+        controller=args.controller,
+        delay=args.delay,
+        assumed_delay=args.assumed_delay,
+        duration=args.duration,
+        b_scale_percent=args.b_scale,
+        torque_policy=args.torque_policy,
+    )
+
+
+def _describe(res: RunResult) -> str:
+    e = res.experiment
+    status = 'completed' if res.ok else (f'ABORTED at t = {res.aborted_at:.3f} s (torque limit)' if res.aborted else f'touched a torque limit {res.limit_hits} times (clamped)')
+    return '\n'.join([
+        f'controller {e.controller.kind}, delay {e.delay * 1e3:g} ms, assumed {e.controller.assumed_delay * 1e3:g} ms, '
+        f'{e.duration:g} s at {e.rate_hz:g} Hz: {status}',
+        f'  RMS error       link1 {res.rms_deg[0]:8.4f} deg   link2 {res.rms_deg[1]:8.4f} deg',
+        f'  max |error|     link1 {res.max_deg[0]:8.4f} deg   link2 {res.max_deg[1]:8.4f} deg',
+        f'  peak |torque|   link1 {res.peak_torque[0]:8.3f} N m   link2 {res.peak_torque[1]:8.3f} N m',
+    ])  # fmt: skip
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """One closed loop offline."""
+    res = simulate(_experiment(args))[0]
+    if args.json:
+        print(json.dumps({'rows': [res.to_row()]}, indent=2))
+    else:
+        print(_describe(res))
+    return 0 if res.ok or res.experiment.controller.torque_policy == 'clamp' else 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """The main job: one full closed-loop experiment with summary and figures."""
+    from delay_control import figures
+
+    exp = _experiment(args)
+    t0 = time.perf_counter()
+    res = simulate(exp, record=True)[0]
+    wall = time.perf_counter() - t0
+    out = args.out or Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{exp.controller.kind}_{exp.delay * 1e3:g}ms')
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {'mode': 'offline', **res.to_row(), 'config': str(args.config or configs.default_config()), 'wall_time_s': wall}
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2), encoding='utf-8')
+    print('offline closed loop (core simulator; the ROS orchestrator is not available yet)')
+    print(_describe(res))
+    assert res.trace is not None
+    try:
+        written = figures.plot_runs(
+            [{'label': exp.controller.kind, **res.trace}], out / 'run.png', title=f'{exp.controller.kind}, {exp.delay * 1e3:g} ms'
+        )
+        print('figures: ' + ', '.join(str(p) for p in written))
+    except figures.FigureError as err:
+        print(f'no figures: {err}', file=sys.stderr)
+    print(f'summary: {out / "summary.json"}')
+    return 0 if res.ok else 1
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """A whole table of the paper, batched, beside the paper's numbers."""
+    from delay_control import sweep
+
+    t0 = time.perf_counter()
+    print(f'table {args.table}: simulating ...', file=sys.stderr, flush=True)
+    cells, results = sweep.run_table(args.table, torque_policy=args.torque_policy)
+    print(f'table {args.table}: {len(cells)} runs in {time.perf_counter() - t0:.2f} s', file=sys.stderr)
+    rows = sweep.rows(cells, results, args.table)
+    if args.json:
+        Path(args.json).write_text(sweep.to_json(rows), encoding='utf-8')
+    if args.csv:
+        Path(args.csv).write_text(sweep.to_csv(rows), encoding='utf-8')
+    print(sweep.format_table(args.table, cells, results))
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Find gains for a table's cells (see README, "Tuning")."""
+    from delay_control import sweep
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    out = sweep.tune_table(
+        args.table,
+        controllers=args.controllers,
+        delays_ms=args.delays,
+        rounds=args.rounds,
+        write=args.write,
+        progress=progress,
+    )
+    text = json.dumps({'rows': out}, indent=2)
+    if args.json:
+        Path(args.json).write_text(text, encoding='utf-8')
+    print(text)
+    return 0 if all(r['admissible'] for r in out) else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``delay-control``."""
+    parser = argparse.ArgumentParser(prog='delay-control', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    p = sub.add_parser('run', help='the main job: one full closed-loop experiment, summary and figures')
+    _add_experiment_flags(p)
+    p.add_argument('--out', type=Path, help='output directory (default: runs/<time>_<controller>_<delay>)')
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser('sim', help='one closed loop offline; print its metrics')
+    _add_experiment_flags(p)
+    p.add_argument('--json', action='store_true', help='print the JSON rows instead of text')
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser('sweep', help="one of the paper's tables, batched, beside the paper's numbers")
+    p.add_argument('--table', type=int, choices=(1, 2, 3), required=True)
+    p.add_argument('--json', metavar='FILE', help='write the JSON rows here')
+    p.add_argument('--csv', metavar='FILE', help='write a CSV here')
+    p.add_argument('--torque-policy', choices=POLICIES, default='abort', help='abort (the paper, default) or clamp')
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser('tune', help="find gains for a table's cells, with margins (batched)")
+    p.add_argument('--table', type=int, choices=(1, 2, 3), required=True)
+    p.add_argument('--controllers', nargs='+', choices=KINDS, help='only these (default: the table\'s)')
+    p.add_argument('--delays', nargs='+', type=float, metavar='MS', help='Table 1: only these delays, ms')
+    p.add_argument('--rounds', type=int, default=2, help='coordinate-descent rounds (default 2)')
+    p.add_argument('--write', action='store_true', help='update the gains in config/')
+    p.add_argument('--json', metavar='FILE', help='write the results here too')
+    p.set_defaults(func=cmd_tune)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``delay-control``."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except DelayControlError as err:
+        print(f'delay-control {args.command}: error: {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'delay-control {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -84,8 +84,8 @@ G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY, G_MP1, G_MP2, G_MP3 = range(11, 19)
 NG = 19
 # Layout of one row of the state array.
 S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED = range(8)
-S_ABORTED, S_ABORT_T, S_HITS, S_COUNT = range(8, 12)
-NS = 12
+S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2 = range(8, 14)
+NS = 14
 
 
 def _pair(name: str, value: object) -> tuple[float, float]:
@@ -113,8 +113,9 @@ class ControllerSpec:
         kind: One of :data:`KINDS`.
         gains: Per-link gains by name (:data:`GAIN_NAMES`), each a pair of floats.
         assumed_delay: ``tau_hat``, s (ignored by ``pid`` and ``pd``).
-        b_matrix: ``B`` of ``pd_ctr`` (2x2, symmetric positive definite); default
-            :func:`default_b_matrix` scaled by ``b_scale_percent``.
+        b_matrix: Base ``B`` of ``pd_ctr`` (2x2); ``None``: :func:`default_b_matrix`.
+            The ``B`` used (:attr:`b_effective`, symmetric positive definite) is this
+            scaled by ``b_scale_percent``.
         b_scale_percent: Elementwise change of the default ``B``, % (Table 2).
         inertia_model: The arm whose ``M^-1(q)`` ``pid_ctr`` uses.
         torque_limit: Per link, N m.
@@ -153,18 +154,24 @@ class ControllerSpec:
         object.__setattr__(self, 'torque_limit', lim)
         if not math.isfinite(self.b_scale_percent) or self.b_scale_percent <= -100:
             raise ConfigError(f'b_scale_percent must be finite and > -100, got {self.b_scale_percent!r}')
-        if self.b_matrix is None:
-            bmat = default_b_matrix() * (1.0 + self.b_scale_percent / 100.0)
-        else:
-            bmat = np.asarray(self.b_matrix, dtype=np.float64)
-            if bmat.shape != (2, 2):
-                raise ConfigError(f'b_matrix must be 2x2, got shape {bmat.shape}')
-            bmat = bmat * (1.0 + self.b_scale_percent / 100.0)
+        # b_matrix stays the unscaled base (None: the default), so that copying a spec
+        # with dataclasses.replace never applies b_scale_percent twice
+        if self.b_matrix is not None:
+            base = np.asarray(self.b_matrix, dtype=np.float64)
+            if base.shape != (2, 2):
+                raise ConfigError(f'b_matrix must be 2x2, got shape {base.shape}')
+            object.__setattr__(self, 'b_matrix', tuple(map(tuple, base.tolist())))
+        bmat = self.b_effective
         if not np.all(np.isfinite(bmat)) or not np.allclose(bmat, bmat.T, rtol=1e-12, atol=0):
             raise ConfigError(f'b_matrix must be finite and symmetric, got {bmat.tolist()}')
         if np.any(np.linalg.eigvalsh(bmat) <= 0):
             raise ConfigError(f'b_matrix must be positive definite, got {bmat.tolist()}')
-        object.__setattr__(self, 'b_matrix', tuple(map(tuple, bmat.tolist())))
+
+    @property
+    def b_effective(self) -> NDArray[np.float64]:
+        """``B`` as used: the base matrix (default :func:`default_b_matrix`) times ``1 + b_scale_percent/100``."""
+        base = default_b_matrix() if self.b_matrix is None else np.asarray(self.b_matrix, dtype=np.float64)
+        return base * (1.0 + self.b_scale_percent / 100.0)
 
     @property
     def compensated(self) -> bool:
@@ -185,7 +192,7 @@ class ControllerSpec:
         row[G_A1], row[G_A2] = self.gains[names[1]]
         if len(names) > 2:
             row[G_C1], row[G_C2] = self.gains[names[2]]
-        (row[G_B11], row[G_B12]), (row[G_B21], row[G_B22]) = self.b_matrix
+        (row[G_B11], row[G_B12]), (row[G_B21], row[G_B22]) = self.b_effective.tolist()
         d, f = split_delay(self.assumed_delay if self.compensated else 0.0, period, name='assumed_delay')
         row[G_DHAT], row[G_FHAT] = d, f
         row[G_LIM1], row[G_LIM2] = self.torque_limit
@@ -199,7 +206,7 @@ class ControllerSpec:
             'controller': self.kind,
             'gains': {k: list(v) for k, v in self.gains.items()},
             'assumed_delay': self.assumed_delay,
-            'b_matrix': [list(r) for r in self.b_matrix],
+            'b_matrix': self.b_effective.tolist(),
             'b_scale_percent': self.b_scale_percent,
             'torque_limit': list(self.torque_limit),
             'torque_policy': self.torque_policy,
@@ -238,13 +245,10 @@ def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type:
         w1 = 0.0
         w2 = 0.0
         if kind == 3:
-            for j in range(dhat):
-                a, b = ring_get(hist, s[S_COUNT:], j)
-                w1 += a
-                w2 += b
+            # s[S_W*] = u_{k-1} + ... + u_{k-d}, kept as a running sum (O(1) per step)
             a, b = ring_get(hist, s[S_COUNT:], dhat)
-            w1 = h * (w1 + fhat * a)
-            w2 = h * (w2 + fhat * b)
+            w1 = h * (s[S_W1] + fhat * a)
+            w2 = h * (s[S_W2] + fhat * b)
         u1 = g[G_K1] * (de1 + g[G_A1] * e1 - (g[G_B11] * w1 + g[G_B12] * w2))
         u2 = g[G_K2] * (de2 + g[G_A2] * e2 - (g[G_B21] * w1 + g[G_B22] * w2))
     # torque limit
@@ -261,6 +265,11 @@ def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type:
         u1 = min(max(u1, -lim1), lim1)
         u2 = min(max(u2, -lim2), lim2)
     ring_push(hist, s[S_COUNT:], u1, u2)
+    if kind == 3 and dhat > 0:
+        # u_k enters the window of step k + 1, u_{k-d} leaves it
+        a, b = ring_get(hist, s[S_COUNT:], dhat)
+        s[S_W1] += u1 - a
+        s[S_W2] += u2 - b
     if kind <= 1:
         s[S_G1] = g[G_C1] * r1
         s[S_G2] = g[G_C2] * r2

@@ -147,6 +147,18 @@ def test_batch_rows_are_independent() -> None:
         np.testing.assert_array_equal(out[:, i], _run(spec, n=50))
 
 
+def test_b_scaling_is_applied_once_however_often_a_spec_is_copied() -> None:
+    from dataclasses import replace
+
+    spec = ControllerSpec('pd_ctr', PD, assumed_delay=0.1, b_scale_percent=-75.0)
+    np.testing.assert_allclose(spec.b_effective, 0.25 * default_b_matrix(), rtol=1e-15)
+    copied = replace(replace(spec, torque_policy='clamp'), assumed_delay=0.05)
+    np.testing.assert_array_equal(copied.b_effective, spec.b_effective)
+    np.testing.assert_array_equal(copied.pack(H)[7:11], spec.pack(H)[7:11])
+    given = ControllerSpec('pd_ctr', PD, b_matrix=[[2.0, 0.5], [0.5, 1.0]], b_scale_percent=100.0)
+    np.testing.assert_array_equal(replace(given, torque_policy='clamp').b_effective, [[4.0, 1.0], [1.0, 2.0]])
+
+
 def test_bad_inputs_and_settings_raise_clear_errors() -> None:
     with pytest.raises(ConfigError, match='unknown controller'):
         ControllerSpec('lqr', PD)

@@ -1,0 +1,42 @@
+# Table 1 at 10 ms input delay.
+# Gains from `delay-control tune --table 1 --write` (the procedure: README, "Tuning";
+# delay_control/core/tune.py). Loads unchanged with `--ros-args --params-file`.
+/**:
+  ros__parameters:
+    joint_names: [joint1, joint2]
+    rate_hz: 1000.0
+experiment:
+  ros__parameters: {duration: 20.0, clock: wall, label: ''}
+plant_sim:
+  ros__parameters:
+    p1: 3.473
+    p2: 0.196
+    p3: 0.242
+    fd: [5.3, 1.1]
+    fs: [8.45, 2.35]
+    torque_limit: [240.0, 20.0]
+    substeps: 1
+delay_relay:
+  ros__parameters: {delay: 0.01}
+trajectory_generator:
+  ros__parameters: {profile: paper}
+predictor_controller:
+  ros__parameters:
+    controller: pd_ctr
+    assumed_delay: 0.01
+    loop_delay: 0.001
+    torque_policy: abort
+    pid:
+      ka: [139.495, 3.684]
+      alpha1: [33.429, 60.0]
+      alpha2: [16.0, 16.0]
+    pid_ctr:
+      ka: [1027.809, 52.8195]
+      alpha1: [60.0, 60.0]
+      alpha2: [16.0, 16.0]
+    pd:
+      kb: [71.687, 7.1687]
+      alpha: [60.0, 60.0]
+    pd_ctr:
+      kb: [1027.809, 52.8195]
+      alpha: [60.0, 60.0]

@@ -1,0 +1,169 @@
+"""The experiment configuration files in ``config/`` (ROS parameter files).
+
+* ``default.yaml``: the main job: the paper's trajectory for 20 s, PD+CTR at 50 ms.
+* ``table1_<NNN>ms.yaml``: Table 1 at one delay; gains for all four controllers
+  (``controller`` picks one; the sweep runs each).
+* ``table2.yaml``: PD+CTR at 100 ms with gains robust to the ``B`` scalings of Table 2.
+* ``table3.yaml``: PD+CTR and PID+CTR at 100 ms with gains robust to the assumed-delay
+  errors of Table 3.
+
+Every file loads unchanged with ``--ros-args --params-file``.  The gains in them
+come from ``delay-control tune --table N --write`` (see README, "Tuning").
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from delay_control import params
+from delay_control.core.errors import ConfigError
+from delay_control.core.experiments import paper_tables
+from delay_control.core.simulate import Experiment
+
+PACKAGE = 'delay_control'
+
+
+def config_dir() -> Path:
+    """Return the directory holding the configuration files.
+
+    Order: ``$DELAY_CONTROL_CONFIG_DIR``; the checkout's ``config/`` next to the
+    package; the installed ``share/delay_control/config`` (ament index, else
+    ``sys.prefix``).
+    """
+    env = os.environ.get('DELAY_CONTROL_CONFIG_DIR')
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parent.parent / 'config'
+    if here.is_dir():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory(PACKAGE)) / 'config'
+    except Exception:  # noqa: BLE001 - ament index absent or package not registered
+        import sys
+
+        return Path(sys.prefix) / 'share' / PACKAGE / 'config'
+
+
+def default_config() -> Path:
+    """The main job's configuration."""
+    return config_dir() / 'default.yaml'
+
+
+def table_config(table: int, delay_ms: float | None = None) -> Path:
+    """The configuration file of a table (Table 1: of one delay)."""
+    if table == 1:
+        if delay_ms is None:
+            raise ConfigError('Table 1 has one configuration per delay: give delay_ms')
+        return config_dir() / f'table1_{int(round(delay_ms)):03d}ms.yaml'
+    if table in (2, 3):
+        return config_dir() / f'table{table}.yaml'
+    raise ConfigError(f'no table {table!r}')
+
+
+def load(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read and check a parameter file (see :func:`delay_control.params.load_params_file`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f'configuration file {path} does not exist')
+    return params.load_params_file(path)
+
+
+def override(config: Mapping[str, Mapping[str, Any]], node: str, **values: Any) -> dict[str, dict[str, Any]]:
+    """Return a copy of ``config`` with ``node``'s parameters ``values`` set (and checked)."""
+    errors = params.check(node, values)
+    if errors:
+        raise ConfigError('\n'.join(errors))
+    out = {n: dict(v) for n, v in config.items()}
+    out.setdefault(node, {}).update(values)
+    return out
+
+
+def table_base(table: int) -> Callable[[str, float], Experiment]:
+    """Return ``base(controller, delay)`` reading the table's configuration files."""
+    cache: dict[Path, dict[str, dict[str, Any]]] = {}
+
+    def base(kind: str, delay: float) -> Experiment:
+        path = table_config(table, delay * 1000.0 if table == 1 else None)
+        if path not in cache:
+            cache[path] = load(path)
+        cfg = override(cache[path], 'predictor_controller', controller=kind)
+        return params.experiment(cfg)
+
+    return base
+
+
+def write(path: str | Path, config: Mapping[str, Mapping[str, Any]], header: str) -> None:
+    """Write ``config`` (``{node: {dotted.name: value}}``) as a ROS parameter file."""
+    doc: dict[str, Any] = {}
+    for node, values in config.items():
+        tree: dict[str, Any] = {}
+        for name, value in values.items():
+            *groups, leaf = name.split('.')
+            at = tree
+            for g in groups:
+                at = at.setdefault(g, {})
+            at[leaf] = list(value) if isinstance(value, tuple) else value
+        doc[node] = {'ros__parameters': tree}
+    text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+    comment = ''.join(f'# {line}\n' if line else '#\n' for line in header.splitlines())
+    Path(path).write_text(comment + text, encoding='utf-8')
+
+
+def experiment_with(
+    config: Mapping[str, Mapping[str, Any]],
+    *,
+    controller: str | None = None,
+    delay: float | None = None,
+    assumed_delay: float | None = None,
+    duration: float | None = None,
+    b_scale_percent: float | None = None,
+    torque_policy: str | None = None,
+) -> Experiment:
+    """Build the offline experiment of ``config`` with command-line style overrides.
+
+    A new ``delay`` without an ``assumed_delay`` makes the predictor assume the new delay.
+    """
+    cfg = {n: dict(v) for n, v in config.items()}
+    ctrl: dict[str, Any] = {}
+    if controller is not None:
+        ctrl['controller'] = controller
+    if assumed_delay is not None:
+        ctrl['assumed_delay'] = assumed_delay
+    elif delay is not None:
+        ctrl['assumed_delay'] = delay
+    if b_scale_percent is not None:
+        ctrl['b_scale_percent'] = b_scale_percent
+    if torque_policy is not None:
+        ctrl['torque_policy'] = torque_policy
+    if ctrl:
+        cfg = override(cfg, 'predictor_controller', **ctrl)
+    if delay is not None:
+        cfg = override(cfg, 'delay_relay', delay=delay)
+    if duration is not None:
+        cfg = override(cfg, 'experiment', duration=duration)
+    return params.experiment(cfg)
+
+
+def table1_delays_ms() -> list[int]:
+    """The delays of Table 1, ms."""
+    return [int(d) for d in paper_tables()['table1']['delays_ms']]
+
+
+__all__ = [
+    'config_dir',
+    'default_config',
+    'experiment_with',
+    'load',
+    'override',
+    'table1_delays_ms',
+    'table_base',
+    'table_config',
+    'write',
+]

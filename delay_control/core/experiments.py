@@ -1,0 +1,123 @@
+"""The paper's Tables 1-3 as experiment matrices, and the paper's numbers.
+
+* Table 1: the four controllers at seven delays (1-200 ms), assumed delay = actual.
+* Table 2: PD+CTR at 100 ms, every element of ``B`` changed by a percentage.
+* Table 3: PD+CTR and PID+CTR at an actual delay of 100 ms, the assumed delay
+  off by a percentage.
+
+Each table's gains come from a base experiment per cell (built by the caller
+from the configuration files); this module only says which runs make a table
+and where the paper's number for each run is.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from importlib import resources
+from typing import Any
+
+from delay_control.core.controllers import KINDS
+from delay_control.core.errors import ConfigError
+from delay_control.core.simulate import Experiment
+
+TABLES = (1, 2, 3)
+TABLE3_DELAY = 0.1
+TABLE2_DELAY = 0.1
+
+
+def paper_tables() -> dict[str, Any]:
+    """Return the paper's Tables 1-3 (``delay_control/data/paper_tables.json``, degrees)."""
+    text = resources.files('delay_control').joinpath('data/paper_tables.json').read_text(encoding='utf-8')
+    return json.loads(text)  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of a table and the paper's result for it.
+
+    Attributes:
+        table: 1, 2 or 3.
+        key: The cell's column value: delay in ms (Table 1), % change of ``B`` (Table 2),
+            % error of the assumed delay (Table 3).
+        experiment: What to run.
+        paper_rms: The paper's RMS error per link, deg.
+        paper_max: The paper's maximum absolute error per link, deg (Table 1 only).
+
+    """
+
+    table: int
+    key: float
+    experiment: Experiment
+    paper_rms: tuple[float, float]
+    paper_max: tuple[float, float] | None = None
+
+    @property
+    def controller(self) -> str:
+        """The cell's controller name."""
+        return self.experiment.controller.kind
+
+
+def table_cells(table: int, base: Callable[[str, float], Experiment]) -> list[Cell]:
+    """Return the runs of ``table``.
+
+    Args:
+        table: 1, 2 or 3.
+        base: ``base(controller, delay_s)`` returns the experiment (gains, plant, ...)
+            to use for that controller at that actual delay; its assumed delay is
+            replaced as the table requires.
+
+    """
+    paper = paper_tables()
+    cells: list[Cell] = []
+    if table == 1:
+        t1 = paper['table1']
+        for kind in KINDS:
+            for i, ms in enumerate(t1['delays_ms']):
+                exp = base(kind, ms / 1000.0)
+                exp = replace(exp, delay=ms / 1000.0).with_controller(assumed_delay=ms / 1000.0)
+                cells.append(Cell(1, ms, exp, _pair(t1['rms'][kind][i]), _pair(t1['max_abs'][kind][i])))
+    elif table == 2:
+        t2 = paper['table2']
+        for pct, rms in zip(t2['percent_change'], t2['rms']):
+            exp = replace(base('pd_ctr', TABLE2_DELAY), delay=TABLE2_DELAY)
+            exp = exp.with_controller(assumed_delay=TABLE2_DELAY, b_scale_percent=float(pct))
+            cells.append(Cell(2, pct, exp, _pair(rms)))
+    elif table == 3:
+        t3 = paper['table3']
+        for kind in ('pd_ctr', 'pid_ctr'):
+            for pct, rms in zip(t3['percent_error'], t3['rms'][kind]):
+                exp = replace(base(kind, TABLE3_DELAY), delay=TABLE3_DELAY)
+                exp = exp.with_controller(assumed_delay=TABLE3_DELAY * (1.0 + pct / 100.0))
+                cells.append(Cell(3, pct, exp, _pair(rms)))
+    else:
+        raise ConfigError(f'table must be one of {TABLES}, got {table!r}')
+    return cells
+
+
+def _pair(v: Any) -> tuple[float, float]:
+    return float(v[0]), float(v[1])
+
+
+def robust_conditions(table: int) -> list[Callable[[Experiment], Experiment]]:
+    """What Table 2 or 3 varies, as conditions for tuning gains robust to it."""
+    paper = paper_tables()
+    if table == 2:
+        return [
+            (lambda e, p=float(p): e.with_controller(b_scale_percent=p))
+            for p in paper['table2']['percent_change']
+            if p != 0
+        ]
+    if table == 3:
+        return [
+            (lambda e, p=float(p): e.with_controller(assumed_delay=e.delay * (1.0 + p / 100.0)))
+            for p in paper['table3']['percent_error']
+            if p != 0
+        ]
+    raise ConfigError(f'only Tables 2 and 3 have robustness conditions, not {table!r}')
+
+
+def group_rows(cells: list[Cell], rows: list[Mapping[str, Any]]) -> dict[tuple[str, float], Mapping[str, Any]]:
+    """Index result rows by ``(controller, key)`` (rows in the order of ``cells``)."""
+    return {(c.controller, c.key): r for c, r in zip(cells, rows)}

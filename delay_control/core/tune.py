@@ -1,0 +1,216 @@
+"""Gain tuning in the spirit of the paper's, with margins, batched.
+
+The paper tuned by hand: best tracking without reaching a torque limit, and
+traditional PID/PD gains lowered where the compensated controllers' gains would
+saturate.  Gains that merely minimise the error sit on a stability edge, so
+this procedure also demands margin.  For one controller at one delay:
+
+1. A tied search for a start: link 2's ``k`` tied to link 1's by a fixed ratio
+   (:attr:`Grid.ratios`), both links sharing ``alpha`` (PID: ``alpha2`` at the middle
+   of its grid), over the grid of link 1.  Where no tied point is admissible, start from the lowest gains.
+2. From that start, and again from the lowest gains (coordinate descent can stop
+   in a local optimum; the better of the two ends wins): for link 1, then link 2
+   (the other link's gains held), run every grid point of that link's
+   ``(k, alpha)``, then (PID) of its ``alpha2``, under every *check* condition:
+
+   * nominal;
+   * the actual delay 10 % longer, and one sample longer, than assumed;
+   * twice the gain ``k`` (a 6 dB gain margin);
+   * any extra conditions (Tables 2 and 3: every ``B`` scaling or assumed-delay
+     error of the table), so those gains survive what the table varies.
+
+   A grid point is *admissible* when no run of it touches a torque limit
+   (runs use the ``abort`` policy, so an inadmissible one stops early).  Among
+   admissible points keep the one with the lowest score: ``rms_link1 + rms_link2``
+   of the nominal run, in degrees (averaged with any extra *scored* conditions).
+   The same admissibility and score pick the start in step 1.
+3. Repeat step 2 for ``rounds`` rounds.
+
+Every run of a step is one batched :func:`~delay_control.core.simulate.simulate`
+call.  The result is deterministic: same inputs, same gains.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from delay_control.core.controllers import GAIN_NAMES
+from delay_control.core.errors import ConfigError
+from delay_control.core.simulate import Experiment, RunResult, simulate
+
+Condition = Callable[[Experiment], Experiment]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Candidate values per gain name and link.
+
+    Attributes:
+        k: Values of ``ka``/``kb`` per link.
+        alpha: Values of ``alpha1``/``alpha`` (both links).
+        alpha2: Values of the PID integral gain ``alpha2`` (both links).
+        ratios: Link 2 ``k`` over link 1 ``k`` tried in the tied start search.
+
+    """
+
+    k: tuple[tuple[float, ...], tuple[float, ...]] = (
+        tuple(np.geomspace(5.0, 2000.0, 10).round(3)),
+        tuple(np.geomspace(0.5, 200.0, 10).round(4)),
+    )
+    alpha: tuple[float, ...] = tuple(np.geomspace(1.0, 60.0, 8).round(3))
+    alpha2: tuple[float, ...] = (0.25, 1.0, 4.0, 16.0)
+    ratios: tuple[float, ...] = (0.05, 0.1)
+
+
+def margin_conditions(period: float) -> dict[str, Condition]:
+    """The margin checks of step 2 (names are reported with the result)."""
+    return {
+        'delay +10%': lambda e: replace(e, delay=e.delay * 1.1),
+        'delay +1 sample': lambda e: replace(e, delay=e.delay + period),
+        'gain x2': _double_gain,
+    }
+
+
+def _double_gain(exp: Experiment) -> Experiment:
+    spec = exp.controller
+    name = GAIN_NAMES[spec.kind][0]
+    gains = dict(spec.gains)
+    gains[name] = tuple(2.0 * v for v in gains[name])
+    return exp.with_controller(gains=gains)
+
+
+@dataclass
+class TuneResult:
+    """Outcome of :func:`tune`.
+
+    Attributes:
+        gains: The chosen gains (per name, per link).
+        score: Its score (mean of ``rms1 + rms2`` over the scored conditions), deg.
+        nominal: The nominal run with these gains.
+        admissible: Whether any admissible point was found (else ``gains`` is the
+            least bad start point and must not be used).
+        evaluated: Number of simulated runs.
+        history: ``(link, gains, score)`` after each step (link -1: the tied start).
+
+    """
+
+    gains: dict[str, tuple[float, float]]
+    score: float
+    nominal: RunResult | None
+    admissible: bool
+    evaluated: int
+    history: list[tuple[int, dict[str, tuple[float, float]], float]] = field(default_factory=list)
+
+
+def tune(
+    base: Experiment,
+    *,
+    grid: Grid | None = None,
+    scored: Sequence[Condition] = (),
+    checked: Sequence[Condition] = (),
+    rounds: int = 2,
+    progress: Callable[[str], None] | None = None,
+) -> TuneResult:
+    """Tune ``base.controller``'s gains at ``base.delay`` (see the module doc).
+
+    Args:
+        base: The experiment; its controller's kind and assumed delay are kept.
+        grid: Candidate values.
+        scored: Extra conditions that count in the score (and are checked).
+        checked: Extra conditions that are only checked.
+        rounds: Coordinate-descent rounds over the two links.
+        progress: Called with a line of text after each step.
+
+    """
+    grid = grid or Grid()
+    if rounds < 1:
+        raise ConfigError(f'rounds must be >= 1, got {rounds}')
+    kind = base.controller.kind
+    names = GAIN_NAMES[kind]
+    is_pid = kind.startswith('pid')
+    # abort at a limit: an inadmissible run stops there (most of the grid), and an
+    # admissible one never touches a limit, so its score is the same as under clamp
+    base = base.with_controller(torque_policy='abort')
+    score_conds: list[Condition] = [lambda e: e, *scored]
+    check_conds: list[Condition] = [*margin_conditions(base.period).values(), *checked]
+    lowest: dict[str, list[float]] = {names[0]: [grid.k[0][0], grid.k[1][0]], names[1]: [grid.alpha[0]] * 2}
+    if is_pid:
+        lowest[names[2]] = [grid.alpha2[0]] * 2
+    per = len(score_conds) + len(check_conds)
+    evaluated = 0
+    history: list[tuple[int, dict[str, tuple[float, float]], float]] = []
+
+    def search(candidates: list[dict[str, list[float]]], best: tuple[float, dict[str, list[float]]]) -> tuple[float, dict[str, list[float]]]:
+        """Run every candidate under every condition; return the best admissible (or ``best``)."""
+        nonlocal evaluated
+        exps: list[Experiment] = []
+        for g in candidates:
+            exp = base.with_controller(gains={n: tuple(v) for n, v in g.items()})
+            exps += [c(exp) for c in score_conds] + [c(exp) for c in check_conds]
+        res = simulate(exps)
+        evaluated += len(exps)
+        for i, g in enumerate(candidates):
+            runs = res[i * per:(i + 1) * per]
+            if all(r.ok for r in runs):
+                score = float(np.mean([sum(r.rms_deg) for r in runs[: len(score_conds)]]))
+                if score < best[0]:
+                    best = (score, g)
+        return best
+
+    def note(link: int, best: tuple[float, dict[str, list[float]]], what: str) -> None:
+        history.append((link, {n: tuple(v) for n, v in best[1].items()}, best[0]))
+        if progress:
+            progress(f'{kind} delay {base.delay * 1e3:g} ms: {what}: score {best[0]:.4f} deg')
+
+    # 1. tied start
+    tied = []
+    for k1, ratio, alpha in itertools.product(grid.k[0], grid.ratios, grid.alpha):
+        g = {names[0]: [float(k1), float(k1) * ratio], names[1]: [float(alpha)] * 2}
+        if is_pid:
+            g[names[2]] = [grid.alpha2[len(grid.alpha2) // 2]] * 2
+        tied.append(g)
+    start = search(tied, (np.inf, lowest))
+    note(-1, start, 'tied start')
+    # 2.-3. coordinate descent from the tied start and from the lowest gains; keep the better
+    starts = [start, (np.inf, lowest)] if np.isfinite(start[0]) else [start]
+    results = []
+    for n_start, best in enumerate(starts):
+        for rnd, link in itertools.product(range(rounds), (0, 1)):
+            # (k, alpha) jointly, then the PID's alpha2 on its own: the integral gain
+            # matters least and a joint 3-D grid would cost four times as much
+            steps = [(names[:2], [grid.k[link], grid.alpha])]
+            if is_pid:
+                steps.append((names[2:], [grid.alpha2]))
+            for step_names, axes in steps:
+                candidates = []
+                for point in itertools.product(*axes):
+                    g = {n: list(v) for n, v in best[1].items()}
+                    for n, val in zip(step_names, point):
+                        g[n][link] = float(val)
+                    candidates.append(g)
+                best = search(candidates, best)
+            note(link, best, f'start {n_start + 1} round {rnd + 1} link {link + 1}')
+        results.append(best)
+    best_score, gains = min(results, key=lambda r: r[0])
+    admissible = bool(np.isfinite(best_score))
+    final = {n: (float(v[0]), float(v[1])) for n, v in gains.items()}
+    nominal = simulate(base.with_controller(gains=final))[0] if admissible else None
+    return TuneResult(final, best_score, nominal, admissible, evaluated, history)
+
+
+def tuned_row(result: TuneResult) -> dict[str, Any]:
+    """Return a JSON-friendly summary of a tuning result."""
+    nominal = result.nominal
+    return {
+        'gains': {k: list(v) for k, v in result.gains.items()},
+        'score_deg': result.score,
+        'admissible': result.admissible,
+        'evaluated_runs': result.evaluated,
+        'rms_deg': list(nominal.rms_deg) if nominal else None,
+        'peak_torque': list(nominal.peak_torque) if nominal else None,
+    }

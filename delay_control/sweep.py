@@ -1,0 +1,213 @@
+"""Run the paper's tables offline, compare with the paper, tune their gains.
+
+The command line (:mod:`delay_control.cli`) is a thin layer over these functions.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from delay_control import configs, params
+from delay_control.core.controllers import KINDS
+from delay_control.core.experiments import Cell, robust_conditions, table_cells
+from delay_control.core.simulate import Experiment, RunResult, simulate
+from delay_control.core.tune import TuneResult, tune, tuned_row
+
+TITLES = {
+    1: 'Table 1: RMS and max |error| per link (deg) by input delay; ours (paper)',
+    2: 'Table 2: PD+CTR at 100 ms, B changed elementwise from M^-1; RMS error (deg); ours (paper)',
+    3: 'Table 3: actual delay 100 ms, assumed delay off by a percentage; RMS error (deg); ours (paper)',
+}
+LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
+
+
+def run_table(table: int, *, torque_policy: str = 'abort') -> tuple[list[Cell], list[RunResult]]:
+    """Simulate every cell of ``table`` with the gains in ``config/``, batched."""
+    cells = table_cells(table, configs.table_base(table))
+    exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
+    return cells, simulate(exps)
+
+
+def rows(cells: Sequence[Cell], results: Sequence[RunResult], table: int | None = None) -> list[dict[str, Any]]:
+    """The documented JSON rows, with the paper's numbers beside ours."""
+    out = []
+    for cell, res in zip(cells, results):
+        row = res.to_row()
+        row['table'] = cell.table if table is None else table
+        row['paper_rms_deg'] = list(cell.paper_rms)
+        row['paper_max_deg'] = list(cell.paper_max) if cell.paper_max else None
+        out.append(row)
+    return out
+
+
+def _fmt(ours: Sequence[float], paper: Sequence[float] | None, res: RunResult) -> list[str]:
+    flag = '' if res.ok else ('!' if res.aborted else '*')
+    return [
+        f'{o:.3f}{flag} ({p:.3f})' if paper is not None else f'{o:.3f}{flag}'
+        for o, p in zip(ours, paper if paper is not None else [None, None])
+    ]
+
+
+def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult]) -> str:
+    """Our numbers beside the paper's, laid out as the paper's table."""
+    by = {(c.controller, c.key): (c, r) for c, r in zip(cells, results)}
+    kinds = [k for k in KINDS if any(c.controller == k for c in cells)]
+    keys = list(dict.fromkeys(c.key for c in cells))
+    head_key = {1: 'delay ms', 2: 'B change %', 3: 'delay error %'}[table]
+    header = [head_key] + [f'{LABELS[k]} {link}' for k in kinds for link in ('link1', 'link2')]
+    blocks = [('RMS', 'rms_deg', 'paper_rms')]
+    if table == 1:
+        blocks.append(('max |e|', 'max_deg', 'paper_max'))
+    lines = [TITLES[table]]
+    for name, attr, pattr in blocks:
+        body = []
+        for key in keys:
+            line = [f'{key:+g}' if table != 1 else f'{key:g}']
+            for k in kinds:
+                cell, res = by[(k, key)]
+                line += _fmt(getattr(res, attr), getattr(cell, pattr), res)
+            body.append(line)
+        widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
+        lines.append(f'{name}:')
+        lines += ['  '.join(v.rjust(w) for v, w in zip(r, widths)) for r in [header, *body]]
+    if not all(r.ok for r in results):
+        lines.append('* touched a torque limit (clamped)   ! aborted at a torque limit: the trial would have ended')
+    return '\n'.join(lines)
+
+
+def to_json(rows_: Sequence[dict[str, Any]]) -> str:
+    """The documented JSON document ``{"rows": [...]}``."""
+    return json.dumps({'rows': list(rows_)}, indent=2)
+
+
+def to_csv(rows_: Sequence[dict[str, Any]]) -> str:
+    """One line per run; pairs become ``_1``/``_2`` columns."""
+    flat = []
+    for r in rows_:
+        f: dict[str, Any] = {}
+        for k, v in r.items():
+            if k == 'gains':
+                for g, vals in v.items():
+                    f[f'gain_{g}_1'], f[f'gain_{g}_2'] = vals
+            elif isinstance(v, list):
+                f[f'{k}_1'], f[f'{k}_2'] = v
+            elif v is not None or k in ('aborted_at',):
+                f[k] = v
+        flat.append(f)
+    fields = list(dict.fromkeys(k for f in flat for k in f))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator='\n')
+    w.writeheader()
+    w.writerows(flat)
+    return buf.getvalue()
+
+
+# --- tuning -----------------------------------------------------------------------
+
+TUNE_HEADER = """{title}
+Gains from `delay-control tune --table {table} --write` (the procedure: README, "Tuning";
+delay_control/core/tune.py). Loads unchanged with `--ros-args --params-file`.
+{extra}"""
+
+
+def _template(delay: float, controller: str, clock: str = 'wall') -> dict[str, dict[str, Any]]:
+    plant = params.defaults('plant_sim')
+    return {
+        '/**': {'joint_names': ['joint1', 'joint2'], 'rate_hz': 1000.0},
+        'experiment': {'duration': 20.0, 'clock': clock, 'label': ''},
+        'plant_sim': {k: plant[k] for k in ('p1', 'p2', 'p3', 'fd', 'fs', 'torque_limit', 'substeps')},
+        'delay_relay': {'delay': delay},
+        'trajectory_generator': {'profile': 'paper'},
+        # loop_delay: what a wall-clock ROS loop adds to the relay's delay (one sample of
+        # read-compute-write); the offline and lockstep loops add none and ignore it.
+        'predictor_controller': {'controller': controller, 'assumed_delay': delay, 'loop_delay': 0.001, 'torque_policy': 'abort'},
+    }
+
+
+def _gains_params(kind: str, res: TuneResult) -> dict[str, list[float]]:
+    return {f'{kind}.{g}': [round(v, 6) for v in vals] for g, vals in res.gains.items()}
+
+
+def tune_table(
+    table: int,
+    *,
+    controllers: Sequence[str] | None = None,
+    delays_ms: Sequence[float] | None = None,
+    rounds: int = 2,
+    write: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Tune the gains of ``table``'s cells; with ``write``, update the files in ``config/``."""
+    out: list[dict[str, Any]] = []
+
+    def base_exp(kind: str, delay: float, path: Any) -> Experiment:
+        try:
+            cfg = configs.load(path)
+        except Exception:  # noqa: BLE001 - no file yet: start from the template
+            cfg = _template(delay, kind)
+            cfg.pop('/**')
+        cfg = configs.override(cfg, 'predictor_controller', controller=kind, assumed_delay=delay)
+        cfg = configs.override(cfg, 'delay_relay', delay=delay)
+        return params.experiment(cfg)
+
+    if table == 1:
+        for ms in delays_ms or configs.table1_delays_ms():
+            path = configs.table_config(1, ms)
+            delay = ms / 1000.0
+            cfg = _template(delay, 'pd_ctr')
+            for kind in controllers or KINDS:
+                res = tune(base_exp(kind, delay, path), rounds=rounds, progress=progress)
+                out.append({'table': 1, 'controller': kind, 'delay_ms': ms, **tuned_row(res)})
+                if res.admissible:
+                    cfg['predictor_controller'].update(_gains_params(kind, res))
+            if write:
+                _merge_write(path, cfg, TUNE_HEADER.format(title=f'Table 1 at {ms:g} ms input delay.', table=1, extra=''))
+                if ms == 50:
+                    _merge_write(
+                        configs.default_config(),
+                        {**cfg, 'experiment': {**cfg['experiment'], 'label': 'default: PD+CTR at 50 ms'}},
+                        TUNE_HEADER.format(
+                            title='The main job: the paper\'s trajectory for 20 s, PD+CTR at 50 ms delay, wall clock.',
+                            table=1,
+                            extra='Same gains as table1_050ms.yaml.',
+                        ),
+                    )
+    else:
+        path = configs.table_config(table)
+        delay = 0.1
+        kinds = controllers or (['pd_ctr'] if table == 2 else ['pd_ctr', 'pid_ctr'])
+        cfg = _template(delay, kinds[0])
+        for kind in kinds:
+            res = tune(base_exp(kind, delay, path), checked=robust_conditions(table), rounds=rounds, progress=progress)
+            out.append({'table': table, 'controller': kind, 'delay_ms': 100, **tuned_row(res)})
+            if res.admissible:
+                cfg['predictor_controller'].update(_gains_params(kind, res))
+        if write:
+            what = 'the B scalings of Table 2' if table == 2 else 'the assumed-delay errors of Table 3'
+            _merge_write(
+                path,
+                cfg,
+                TUNE_HEADER.format(
+                    title=f'Table {table} at 100 ms input delay.',
+                    table=table,
+                    extra=f'Every cell of the table is a margin check, so the gains are robust to {what}.',
+                ),
+            )
+    return out
+
+
+def _merge_write(path: Any, cfg: dict[str, dict[str, Any]], header: str) -> None:
+    """Write ``cfg``, keeping gains of controllers that were not tuned this time."""
+    try:
+        old = configs.load(path)
+    except Exception:  # noqa: BLE001 - no usable old file
+        old = {}
+    new = cfg['predictor_controller']
+    ctrl = {k: v for k, v in new.items() if '.' not in k}
+    ctrl.update({k: v for k, v in old.get('predictor_controller', {}).items() if '.' in k})
+    ctrl.update({k: v for k, v in new.items() if '.' in k})
+    configs.write(path, {**cfg, 'predictor_controller': ctrl}, header)

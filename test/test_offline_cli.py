@@ -1,0 +1,88 @@
+"""The delay-control command line, in process."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from delay_control import configs
+from delay_control.cli import main
+from delay_control.core.experiments import paper_tables
+
+
+def test_sim_json_is_the_documented_row(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['sim', '--controller', 'pd_ctr', '--delay', '0.05', '--duration', '2', '--json']) == 0
+    doc = json.loads(capsys.readouterr().out)
+    (row,) = doc['rows']
+    assert row['controller'] == 'pd_ctr' and row['delay_ms'] == 50 and row['assumed_delay_ms'] == 50
+    assert len(row['rms_deg']) == len(row['max_deg']) == len(row['peak_torque']) == 2
+    assert row['aborted'] is False and row['aborted_at'] is None
+    assert set(row['gains']) == {'kb', 'alpha'}
+
+
+def test_sim_text(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['sim', '--controller', 'pid', '--delay', '0.01', '--duration', '1']) == 0
+    out = capsys.readouterr().out
+    assert 'controller pid, delay 10 ms' in out and 'RMS error' in out
+
+
+def test_sweep_table2_writes_json_and_csv(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    js, cs = tmp_path / 't2.json', tmp_path / 't2.csv'
+    assert main(['sweep', '--table', '2', '--json', str(js), '--csv', str(cs)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith('Table 2') and '(1.172)' in out  # the paper's number beside ours
+    rows = json.loads(js.read_text())['rows']
+    assert [r['b_scale_percent'] for r in rows] == paper_tables()['table2']['percent_change']
+    assert all(r['controller'] == 'pd_ctr' and r['delay_ms'] == 100 for r in rows)
+    with cs.open() as f:
+        lines = list(csv.DictReader(f))
+    assert len(lines) == len(rows) and float(lines[0]['rms_deg_1']) == pytest.approx(rows[0]['rms_deg'][0])
+
+
+def test_sweep_table1_has_every_cell(tmp_path: Path) -> None:
+    js = tmp_path / 't1.json'
+    assert main(['sweep', '--table', '1', '--json', str(js)]) == 0
+    rows = json.loads(js.read_text())['rows']
+    assert len(rows) == 28
+    assert {(r['controller'], r['delay_ms']) for r in rows} == {
+        (k, d) for k in ('pid', 'pid_ctr', 'pd', 'pd_ctr') for d in configs.table1_delays_ms()
+    }
+    assert all(r['ok'] for r in rows), [(r['controller'], r['delay_ms']) for r in rows if not r['ok']]
+
+
+def test_run_writes_summary_and_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / 'run'
+    assert main(['run', '--duration', '2', '--out', str(out)]) == 0
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['controller'] == 'pd_ctr' and summary['delay_ms'] == 50
+    for name in ('run_error.png', 'run_torque.png'):
+        assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.mark.parametrize(
+    ('content', 'needle'),
+    [
+        ('predictor_controller:\n  ros__parameters:\n    controller: lqr\n', 'controller'),
+        ('delay_relay:\n  ros__parameters:\n    delay: -0.1\n', 'delay'),
+        ('predictor_controller:\n  ros__parameters:\n    asumed_delay: 0.1\n', "unknown parameter 'asumed_delay'"),
+        ('plant_sim:\n  ros__parameters:\n    fd: [1.0]\n', 'fd'),
+        ('controler:\n  ros__parameters: {}\n', "unknown node 'controler'"),
+        ('just text\n', 'not a ROS parameter file'),
+    ],
+)
+def test_bad_config_is_refused_with_its_name(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str, needle: str) -> None:
+    path = tmp_path / 'bad.yaml'
+    path.write_text(content)
+    assert main(['sim', '--config', str(path)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and 'Traceback' not in err
+
+
+def test_bad_flags(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['sim', '--delay', '-1']) == 2
+    assert 'delay' in capsys.readouterr().err
+    assert main(['sim', '--config', '/nonexistent.yaml']) == 2
+    assert 'does not exist' in capsys.readouterr().err
