@@ -159,6 +159,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--write', action='store_true', help='update the gains in config/')
     p.add_argument('--json', metavar='FILE', help='write the results here too')
     p.set_defaults(func=cmd_tune)
+
+    from delay_control import cli_bag  # report, replay, resim, play, bag info|recover
+
+    cli_bag.add_subcommands(sub)
     return parser
 
 

@@ -1,0 +1,507 @@
+"""A recorded run as numpy arrays: the topics the analyses need, decoded in one pass.
+
+:func:`load_recording` opens a bag (complete or cut short), finds the topics
+(names are configurable; see :func:`resolve_topic` for how a name is matched),
+and decodes them chunk by chunk: the MCAP file is read once, and the serialised
+bytes of a topic are turned into arrays every :data:`DECODE_BYTES` bytes, so
+memory holds the decoded arrays (what is kept), not the whole file.
+
+Conventions of this project's bags (the recorder's contract):
+
+* ``joint_states`` (sensor_msgs/JointState): stamp = sample time; effort = the
+  torque applied over the period that *ended* at the stamp (the plant node's rule);
+* ``reference`` (trajectory_msgs/JointTrajectory, one point; stamp = the time the
+  setpoint is for);
+* ``effort_command`` (Float64MultiArray, one per control step, ``joint_names`` order);
+* ``effort_controller/commands`` (Float64MultiArray, the relay's delayed output);
+* the configuration ``{node: {param: value}}`` in the bag's metadata.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from delay_control.bag import Bag, EmptyBagError, RawMessages, open_bag
+from delay_control.bag.decoders import (
+    JOINT_STATE,
+    MULTI_ARRAY,
+    TRAJECTORY,
+    decode_joint_states,
+    decode_joint_trajectory,
+    decode_multi_array,
+)
+
+from .errors import AnalysisError, MissingTopicError, WrongTypeError
+
+#: Serialised bytes of one topic gathered before they are decoded (bounds the raw memory).
+DECODE_BYTES = 16 << 20
+#: Nodes whose parameters may hold ``joint_names`` / ``rate_hz``, in the order they are looked up.
+_SHARED_NODES = ('predictor_controller', 'plant_sim', 'trajectory_generator', '/**', '**')
+
+
+@dataclass(frozen=True)
+class TopicNames:
+    """Topic names of the four roles (relative or absolute) and which the user gave.
+
+    Attributes:
+        joint_states: Measured state (JointState).
+        reference: Desired trajectory (JointTrajectory).
+        command: The controller's output (Float64MultiArray).
+        applied: What the plant receives, e.g. the relay's output (Float64MultiArray).
+        explicit: Roles whose name was given on the command line (no fallback by type then).
+    """
+
+    joint_states: str = 'joint_states'
+    reference: str = 'reference'
+    command: str = 'effort_command'
+    applied: str = 'effort_controller/commands'
+    explicit: frozenset[str] = frozenset()
+
+    def name(self, role: str) -> str:
+        """The configured name of ``role``."""
+        return str(getattr(self, role))
+
+
+#: Message type of each role.
+ROLE_TYPES = {'joint_states': JOINT_STATE, 'reference': TRAJECTORY, 'command': MULTI_ARRAY, 'applied': MULTI_ARRAY}
+_FLAGS = {'joint_states': '--joint-states-topic', 'reference': '--reference-topic', 'command': '--command-topic',
+          'applied': '--applied-topic'}
+
+
+@dataclass
+class JointSeries:
+    """A joint-indexed topic; arrays ``(N, J)`` by joint name, rows in log-time order.
+
+    Attributes:
+        topic: Topic name in the bag.
+        joints: Column names.
+        stamp: ``header.stamp``, int64 ns.
+        log_time: Log (receive) time, int64 ns.
+        position: Positions, rad (NaN where a message lacks the joint).
+        velocity: Velocities, rad/s.
+        extra: ``effort`` (JointState, N m); ``None`` for the reference (not needed, not kept).
+    """
+
+    topic: str
+    joints: list[str]
+    stamp: np.ndarray
+    log_time: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    extra: np.ndarray | None
+
+    def __len__(self) -> int:
+        """Number of messages."""
+        return int(self.stamp.size)
+
+    def select(self, joints: Sequence[str]) -> JointSeries:
+        """The same series with columns ``joints`` (which must all be present); no copy if nothing changes."""
+        if list(joints) == self.joints:
+            return self
+        idx = [self.joints.index(j) for j in joints]
+        extra = self.extra[:, idx] if self.extra is not None else None
+        return JointSeries(self.topic, list(joints), self.stamp, self.log_time, self.position[:, idx],
+                           self.velocity[:, idx], extra)
+
+
+@dataclass
+class CommandSeries:
+    """A Float64MultiArray topic: ``data`` ``(N, K)`` (NaN-padded), rows in log-time order.
+
+    An empty message (the lockstep relay's placeholder before its first real
+    command) is a row of NaN; the plant applies zero torque for it.
+    """
+
+    topic: str
+    log_time: np.ndarray
+    data: np.ndarray
+
+    def __len__(self) -> int:
+        """Number of messages."""
+        return int(self.log_time.size)
+
+
+@dataclass
+class Recording:
+    """What :func:`load_recording` read from one bag.
+
+    Attributes:
+        path: The bag.
+        bag: The opened bag (summary, truncation reports, stored configuration).
+        config: The stored configuration ``{node: {param: value}}`` or ``None``.
+        joints: The analysed joints (columns of ``states`` and ``reference``).
+        joints_from: Where ``joints`` came from (``--joint-names``, ``config``, ``messages``).
+        states: The measured states.
+        reference: The reference, if read.
+        command: The controller's commands, if in the bag.
+        applied: The applied commands (relay output), if in the bag.
+        topics: Role -> resolved topic name (``None``: not in the bag).
+        load_seconds: Wall time spent reading and decoding.
+    """
+
+    path: Path
+    bag: Bag
+    config: dict[str, Any] | None
+    joints: list[str]
+    joints_from: str
+    states: JointSeries
+    reference: JointSeries | None
+    command: CommandSeries | None
+    applied: CommandSeries | None
+    topics: dict[str, str | None] = field(default_factory=dict)
+    load_seconds: float = 0.0
+
+    @property
+    def name(self) -> str:
+        """Short name of the bag (its directory or file name)."""
+        path = self.path.parent if self.path.name == 'metadata.yaml' else self.path
+        return path.stem if path.suffix == '.mcap' else path.name
+
+    @property
+    def command_joints(self) -> list[str]:
+        """Joint of each command column: ``joint_names`` of the configuration, else the analysed joints."""
+        names = config_joint_names(self.config)
+        return names if names is not None else list(self.joints)
+
+    def command_columns(self, series: CommandSeries) -> np.ndarray:
+        """``series.data`` reordered to the analysed joints (NaN where a column is absent)."""
+        names = self.command_joints
+        out = np.full((len(series), len(self.joints)), np.nan)
+        for j, joint in enumerate(self.joints):
+            if joint in names and names.index(joint) < series.data.shape[1]:
+                out[:, j] = series.data[:, names.index(joint)]
+        return out
+
+
+# -- configuration access ---------------------------------------------------------------
+
+
+def config_value(config: Mapping[str, Any] | None, node: str, name: str, default: Any = None) -> Any:
+    """Value of ``node``'s parameter ``name`` in a stored configuration (``default`` if absent)."""
+    if not isinstance(config, Mapping):
+        return default
+    section = config.get(node)
+    if isinstance(section, Mapping) and name in section:
+        return section[name]
+    for shared in ('/**', '**'):
+        section = config.get(shared)
+        if isinstance(section, Mapping) and name in section:
+            return section[name]
+    return default
+
+
+def _shared(config: Mapping[str, Any] | None, name: str) -> Any:
+    if not isinstance(config, Mapping):
+        return None
+    for node in _SHARED_NODES:
+        section = config.get(node)
+        if isinstance(section, Mapping) and name in section:
+            return section[name]
+    return None
+
+
+def config_joint_names(config: Mapping[str, Any] | None) -> list[str] | None:
+    """``joint_names`` of the stored configuration, or ``None``."""
+    names = _shared(config, 'joint_names')
+    if isinstance(names, (list, tuple)) and names and all(isinstance(n, str) for n in names):
+        return list(names)
+    return None
+
+
+def config_rate_hz(config: Mapping[str, Any] | None) -> float | None:
+    """``rate_hz`` of the stored configuration, or ``None``."""
+    rate = _shared(config, 'rate_hz')
+    return float(rate) if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0 else None
+
+
+def stored_config(bag: Bag) -> dict[str, Any] | None:
+    """The bag's configuration if it is a ``{node: {param: value}}`` mapping, else ``None``."""
+    config = bag.config
+    return config if isinstance(config, dict) else None
+
+
+# -- topics -----------------------------------------------------------------------------
+
+
+def resolve_topic(bag: Bag, name: str, msgtype: str, *, explicit: bool = False) -> str | None:
+    """Find the topic a name means in ``bag``.
+
+    In order: the name as given; with or without a leading ``/``; a topic that
+    ends in ``/name`` (a namespaced recording), preferring one of ``msgtype``;
+    unless the name was given explicitly, the only topic of ``msgtype`` (bags of
+    other tools, e.g. ``/arm/setpoint``).
+
+    Returns:
+        The topic name in the bag, or ``None``.
+    """
+    topics = bag.topics
+    bare = name.strip('/')
+    for cand in (name, '/' + bare, bare):
+        if cand in topics:
+            return cand
+    suffix = [t for t in topics if t.endswith('/' + bare)]
+    typed = [t for t in suffix if topics[t].msgtype == msgtype]
+    if len(typed) == 1:
+        return typed[0]
+    if len(suffix) == 1:
+        return suffix[0]
+    if not explicit and msgtype in (JOINT_STATE, TRAJECTORY):
+        same = [t for t, info in topics.items() if info.msgtype == msgtype]
+        if len(same) == 1:
+            return same[0]
+    return None
+
+
+def _listing(bag: Bag) -> str:
+    return ', '.join(f'{t} ({i.msgtype}, {i.message_count})' for t, i in sorted(bag.topics.items())) or 'none'
+
+
+def _resolve(bag: Bag, topics: TopicNames, role: str, required: bool) -> str | None:
+    name, msgtype = topics.name(role), ROLE_TYPES[role]
+    # a topic named on the command line must be there, even for an optional role
+    required = required or role in topics.explicit
+    found = resolve_topic(bag, name, msgtype, explicit=role in topics.explicit)
+    if found is None:
+        if required:
+            msg = (f'bag {bag.path} has no {role.replace("_", " ")} topic {name!r} ({msgtype}); '
+                   f'topics: {_listing(bag)}; name it with {_FLAGS[role]}')
+            raise MissingTopicError(msg)
+        return None
+    info = bag.topics[found]
+    if info.msgtype != msgtype:
+        msg = (f'topic {found} of bag {bag.path} has type {info.msgtype or "unknown"}, not {msgtype} '
+               f'(needed as the {role.replace("_", " ")} topic; name another with {_FLAGS[role]})')
+        if required:
+            raise WrongTypeError(msg)
+        return None
+    if info.message_count == 0:
+        if required:
+            raise MissingTopicError(f'topic {found} of bag {bag.path} holds no messages (needed as {role})')
+        return None
+    return found
+
+
+# -- streaming decode ---------------------------------------------------------------------
+
+
+@dataclass
+class _Part:
+    names: list[str]
+    stamp: np.ndarray
+    log_time: np.ndarray
+    arrays: tuple[np.ndarray, ...]
+
+
+def _js_part(raw: RawMessages, bag: Bag) -> _Part:
+    a = decode_joint_states(raw, bag.typestore)
+    return _Part(a.joints, a.stamp, a.log_time, (a.position, a.velocity, a.effort))
+
+
+def _jt_part(raw: RawMessages, bag: Bag) -> _Part:
+    a = decode_joint_trajectory(raw, bag.typestore)
+    return _Part(a.joints, a.stamp, a.log_time, (a.positions, a.velocities))
+
+
+def _ma_part(raw: RawMessages, bag: Bag) -> _Part:
+    a = decode_multi_array(raw, bag.typestore)
+    return _Part([], a.log_time, a.log_time, (a.data,))
+
+
+_DECODE: dict[str, Callable[[RawMessages, Bag], _Part]] = {JOINT_STATE: _js_part, TRAJECTORY: _jt_part,
+                                                            MULTI_ARRAY: _ma_part}
+
+
+class _Accumulator:
+    """Gathers one topic's batches and decodes them every DECODE_BYTES bytes."""
+
+    def __init__(self, bag: Bag, topic: str) -> None:
+        self.bag, self.topic = bag, topic
+        self.msgtype = bag.topics[topic].msgtype
+        self.decode = _DECODE[self.msgtype]
+        self.batches: list[Any] = []
+        self.pending = 0
+        self.parts: list[_Part] = []
+
+    def add(self, batch: Any) -> None:
+        self.batches.append(batch)
+        self.pending += int(batch.data.size)
+        if self.pending >= DECODE_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.batches:
+            raw = RawMessages.concat(self.topic, self.msgtype, self.batches)
+            self.batches, self.pending = [], 0
+            self.parts.append(self.decode(raw, self.bag))
+
+
+def _merge_joint(parts: list[_Part], topic: str) -> JointSeries:
+    # Filled into preallocated arrays, each part dropped once copied: the peak is the result
+    # plus one part, not twice the topic.
+    names = list(dict.fromkeys(n for p in parts for n in p.names))
+    total = sum(p.stamp.size for p in parts)
+    width = len(parts[0].arrays) if parts else 2
+    stamp = np.empty(total, dtype=np.int64)
+    log_time = np.empty(total, dtype=np.int64)
+    same = all(p.names == names for p in parts)
+    shape = (total, len(names))
+    arrays = [np.empty(shape) if same else np.full(shape, np.nan) for _ in range(width)]
+    row = 0
+    while parts:
+        p = parts.pop(0)
+        n = p.stamp.size
+        stamp[row : row + n], log_time[row : row + n] = p.stamp, p.log_time
+        cols = [names.index(x) for x in p.names]  # a part may list other joints (one appearing later)
+        for k in range(width):
+            values = p.arrays[k]
+            if cols == list(range(len(names))) and values.shape[1] == len(names):
+                arrays[k][row : row + n] = values
+            elif values.shape[1]:
+                arrays[k][row : row + n, cols[: values.shape[1]]] = values[:, : len(cols)]
+        row += n
+    extra = arrays[2] if width > 2 else None
+    return _sorted(JointSeries(topic, names, stamp, log_time, arrays[0], arrays[1], extra))
+
+
+def _sorted(series: JointSeries) -> JointSeries:
+    # Chunks come in file order; a foreign writer may interleave log times across chunks.
+    lt = series.log_time
+    if lt.size > 1 and (np.diff(lt) < 0).any():
+        o = np.argsort(lt, kind='stable')
+        extra = series.extra[o] if series.extra is not None else None
+        return JointSeries(series.topic, series.joints, series.stamp[o], lt[o], series.position[o],
+                           series.velocity[o], extra)
+    return series
+
+
+def _merge_commands(parts: list[_Part], topic: str) -> CommandSeries:
+    width = max((p.arrays[0].shape[1] for p in parts), default=0)
+    log_time = np.concatenate([p.log_time for p in parts]) if parts else np.zeros(0, dtype=np.int64)
+    data = np.full((log_time.size, width), np.nan)
+    row = 0
+    while parts:
+        p = parts.pop(0)
+        n, k = p.arrays[0].shape
+        data[row : row + n, :k] = p.arrays[0]
+        row += n
+    if log_time.size > 1 and (np.diff(log_time) < 0).any():
+        o = np.argsort(log_time, kind='stable')
+        log_time, data = log_time[o], data[o]
+    return CommandSeries(topic, log_time, data)
+
+
+def read_topics(bag: Bag, topics: Sequence[str]) -> dict[str, JointSeries | CommandSeries]:
+    """Decode several topics of ``bag`` in one pass over its files.
+
+    Raises:
+        EmptyBagError: The bag holds no messages.
+        DecodeError: A message does not deserialise.
+    """
+    if bag.message_count == 0:
+        why = '; '.join(r.reason for r in bag.reports if r.truncated)
+        raise EmptyBagError(f'bag {bag.path} holds no messages' + (f' (truncated: {why})' if why else ''))
+    accs = {t: _Accumulator(bag, t) for t in topics}
+    for fi, mf in enumerate(bag.files):
+        owner = {cid: t for t in topics for f, cid in bag.topics[t].channels if f == fi}
+        if owner:
+            for cid, batch in mf.batches(owner):
+                accs[owner[cid]].add(batch)
+    out: dict[str, JointSeries | CommandSeries] = {}
+    for t, acc in accs.items():
+        acc.flush()
+        if acc.msgtype == MULTI_ARRAY:
+            out[t] = _merge_commands(acc.parts, t)
+        else:
+            out[t] = _merge_joint(acc.parts, t)
+    return out
+
+
+# -- joints -----------------------------------------------------------------------------
+
+
+def _pick_joints(
+    states: JointSeries, reference: JointSeries | None, given: Sequence[str] | None, config: Mapping[str, Any] | None
+) -> tuple[list[str], str]:
+    if given:
+        joints, source = list(given), '--joint-names'
+    elif (names := config_joint_names(config)) is not None:
+        joints, source = names, 'config'
+    else:
+        joints = [j for j in states.joints if reference is None or j in reference.joints]
+        if not joints:
+            msg = (f'joint_states ({states.topic}: {", ".join(states.joints) or "no names"}) and the reference '
+                   f'({reference.topic if reference else "-"}: {", ".join(reference.joints) if reference else "-"}) '
+                   'share no joint; name them with --joint-names')
+            raise AnalysisError(msg)
+        return joints, 'messages'
+    hint = ' (from the stored configuration; override with --joint-names)' if source == 'config' else ''
+    for series, what in ((states, 'joint_states'), (reference, 'reference')):
+        if series is None:
+            continue
+        missing = [j for j in joints if j not in series.joints]
+        if missing:
+            msg = (f'joint(s) {", ".join(missing)} not in {what} topic {series.topic} '
+                   f'(it has {", ".join(series.joints) or "no joint names"}){hint}')
+            raise AnalysisError(msg)
+    return joints, source
+
+
+def load_recording(
+    path: str | os.PathLike[str],
+    *,
+    topics: TopicNames | None = None,
+    joints: Sequence[str] | None = None,
+    need: Sequence[str] = ('joint_states', 'reference'),
+    want: Sequence[str] = ('command', 'applied'),
+) -> Recording:
+    """Open a bag and decode the topics of the roles in ``need`` (required) and ``want`` (if present).
+
+    Args:
+        path: Bag directory, its ``metadata.yaml`` or an ``.mcap`` file.
+        topics: Topic names of the roles (default :class:`TopicNames`).
+        joints: Joints to analyse; default ``joint_names`` of the stored
+            configuration, else the JointState joints that the reference also has.
+        need: Roles that must be in the bag.
+        want: Roles read when present.
+
+    Raises:
+        NotABagError: ``path`` is not a bag.
+        MissingTopicError: A needed topic is missing or empty.
+        WrongTypeError: A needed topic has another type.
+        AnalysisError: The joints do not fit the topics.
+    """
+    start = time.perf_counter()
+    names = topics or TopicNames()
+    bag = open_bag(path)
+    roles = ['joint_states', *[r for r in ('reference', 'command', 'applied') if r in need or r in want]]
+    resolved: dict[str, str | None] = {}
+    for role in roles:
+        resolved[role] = _resolve(bag, names, role, required=role in need or role == 'joint_states')
+    wanted = list(dict.fromkeys(t for t in resolved.values() if t is not None))
+    data = read_topics(bag, wanted)
+    states = data[resolved['joint_states']]  # type: ignore[index]
+    assert isinstance(states, JointSeries)
+    reference = data[resolved['reference']] if resolved.get('reference') else None
+    config = stored_config(bag)
+    picked, source = _pick_joints(states, reference, joints, config)  # type: ignore[arg-type]
+    rec = Recording(
+        path=Path(path),
+        bag=bag,
+        config=config,
+        joints=picked,
+        joints_from=source,
+        states=states.select(picked),
+        reference=reference.select(picked) if isinstance(reference, JointSeries) else None,
+        command=data[resolved['command']] if resolved.get('command') else None,  # type: ignore[arg-type]
+        applied=data[resolved['applied']] if resolved.get('applied') else None,  # type: ignore[arg-type]
+        topics=resolved,
+    )
+    rec.load_seconds = time.perf_counter() - start
+    return rec

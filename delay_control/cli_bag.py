@@ -1,0 +1,213 @@
+"""The bag subcommands of ``delay-control``: report, replay, resim, play, bag info/recover.
+
+:func:`add_subcommands` adds them to the main parser (``delay_control.cli``), whose
+error convention they follow: an error the user can fix raises a
+:class:`~delay_control.core.errors.DelayControlError`.  Heavy imports
+(numpy analyses, matplotlib, rclpy for ``play``) happen inside the commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from delay_control.core.controllers import KINDS
+
+#: ``replay`` without an override succeeds when every command matches within this, N m.
+REPLAY_TOLERANCE = 1e-9
+
+
+def _topic_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group('topics (relative or absolute; a namespaced /ns/NAME is found too)')
+    g.add_argument('--joint-states-topic', metavar='NAME', help='sensor_msgs/JointState (default joint_states)')
+    g.add_argument('--reference-topic', metavar='NAME', help='trajectory_msgs/JointTrajectory (default reference)')
+    g.add_argument('--command-topic', metavar='NAME', help="the controller's Float64MultiArray (default effort_command)")
+    g.add_argument('--applied-topic', metavar='NAME',
+                   help='what the plant receives, Float64MultiArray (default effort_controller/commands)')
+    p.add_argument('--joint-names', nargs='+', metavar='NAME',
+                   help='joints to analyse (default: joint_names of the stored config, else from the messages)')
+
+
+def _topics(args: argparse.Namespace) -> Any:
+    from delay_control.analysis.recording import TopicNames
+
+    given = {role: getattr(args, f'{role}_topic') for role in ('joint_states', 'reference', 'command', 'applied')}
+    explicit = frozenset(role for role, name in given.items() if name)
+    return TopicNames(**{role: name for role, name in given.items() if name}, explicit=explicit)
+
+
+def _default_out(first: Path) -> Path:
+    # Beside the first bag when that directory is writable, else ./report.
+    bag = first.resolve()
+    parent = (bag.parent if bag.name == 'metadata.yaml' else bag).parent
+    return parent / 'report' if os.access(parent, os.W_OK) else Path('report')
+
+
+# -- report ---------------------------------------------------------------------------------
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Analyse one or more bags; print the report, write it and the figures to --out."""
+    from delay_control.analysis import report
+    from delay_control.analysis.errors import AnalysisError
+    from delay_control.analysis.recording import load_recording
+    from delay_control.figures import FigureError
+
+    options = report.ReportOptions(effort_timing=args.effort_timing, max_delay_s=args.max_delay)
+    reports = []
+    for bag in args.bags:
+        rec = load_recording(bag, topics=_topics(args), joints=args.joint_names)
+        reports.append(report.analyse(rec, options))
+    out = args.out or _default_out(args.bags[0])
+    print(report.format_markdown(reports), end='')
+    try:
+        written = [report.write_report(reports, out, args.format)]
+        if not args.no_figures:
+            try:
+                written += report.write_figures(reports, out, '.svg' if args.svg else '.png')
+            except FigureError as err:
+                print(f'no figures: {err}', file=sys.stderr)
+    except OSError as err:
+        raise AnalysisError(f'cannot write the report to {out}: {err}') from err
+    print('written: ' + ', '.join(str(p) for p in written))
+    return 0
+
+
+# -- replay / resim -------------------------------------------------------------------------
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Feed the recorded inputs through a core controller; compare with the recorded commands."""
+    from delay_control.analysis import replay
+    from delay_control.analysis.recording import load_recording
+
+    rec = load_recording(args.bag, topics=_topics(args), joints=args.joint_names,
+                         need=('joint_states', 'reference', 'command'), want=())
+    res = replay.replay(rec, controller=args.controller, gains=args.gains)
+    print(replay.format_result(res))
+    if args.figure:
+        print(f'figure: {replay.plot(res, rec, args.figure)}')
+    if res.override:
+        return 0
+    if res.max_abs_diff <= REPLAY_TOLERANCE:
+        return 0
+    print(f'commands differ from the recording: max |difference| {res.max_abs_diff:.3g} N m > {REPLAY_TOLERANCE:g} N m '
+          f'(first at command {res.first_mismatch}){replay.hint(res, rec)}', file=sys.stderr)
+    return 1
+
+
+def cmd_resim(args: argparse.Namespace) -> int:
+    """Re-simulate the bag's configuration offline; print it beside the recorded run."""
+    from delay_control.analysis import resim
+    from delay_control.analysis.recording import load_recording
+
+    rec = load_recording(args.bag, topics=_topics(args), joints=args.joint_names, need=('joint_states',),
+                         want=('reference',))
+    res = resim.resimulate(rec)
+    print(resim.format_result(res))
+    if args.figure:
+        print(f'figure: {resim.plot(res, args.figure)}')
+    return 0
+
+
+# -- play -----------------------------------------------------------------------------------
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """Publish the recorded messages with their timing (rclpy needed only here)."""
+    from delay_control.analysis import play
+
+    return play.play(
+        args.bag, rate=args.rate, topics=args.topics, loop=args.loop, clock_hz=args.clock, delay_s=args.delay,
+        wait_s=args.wait_for_subscribers, ros_args=args.ros_args,
+    )
+
+
+# -- bag info / recover ---------------------------------------------------------------------
+
+
+def cmd_bag_info(args: argparse.Namespace) -> int:
+    """Topics, types, counts, duration and stored configuration of a bag."""
+    from delay_control.bag import bag_info, format_info
+
+    info = bag_info(args.bag)
+    print(json.dumps(info, indent=2, default=str) if args.json else format_info(info))
+    return 0
+
+
+def cmd_bag_recover(args: argparse.Namespace) -> int:
+    """Rewrite a cut-short bag as a complete one."""
+    from delay_control.bag import recover_bag
+
+    print(recover_bag(args.bag, keep_original=not args.no_keep_original, force=args.force))
+    return 0
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number: {text!r}') from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f'must be positive, got {text}')
+    return value
+
+
+def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add report, replay, resim, play and bag (info, recover) to a subparsers action."""
+    p = sub.add_parser('report', help='errors, delays, timing and drops of recorded runs; figures')
+    p.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='bag directories or .mcap files')
+    p.add_argument('--out', type=Path, metavar='DIR', help='output directory (default: report/ beside the first bag)')
+    p.add_argument('--format', choices=('md', 'csv', 'json'), default='md', help='report file format (default md)')
+    p.add_argument('--svg', action='store_true', help='figures as SVG instead of PNG')
+    p.add_argument('--no-figures', action='store_true', help='write no figures')
+    p.add_argument('--effort-timing', choices=('end', 'start'), default='end',
+                   help="JointState effort is the torque over the period ending (default, this project's plant) "
+                        'or starting at the stamp')
+    p.add_argument('--max-delay', type=_positive, default=1.0, metavar='S', help='largest delay searched, s (default 1)')
+    _topic_flags(p)
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser('replay', help='feed recorded inputs through a core controller; compare with the recorded commands')
+    p.add_argument('bag', type=Path, metavar='BAG')
+    p.add_argument('--controller', choices=KINDS, help='another control law than the recorded one')
+    p.add_argument('--gains', type=Path, metavar='FILE',
+                   help='gains: a ROS parameter file (its predictor_controller section) or a YAML mapping gain -> values')
+    p.add_argument('--figure', type=Path, metavar='FILE', help='plot recorded and replayed commands (.png or .svg)')
+    _topic_flags(p)
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser('resim', help="re-simulate the bag's configuration offline, beside the recorded result")
+    p.add_argument('bag', type=Path, metavar='BAG')
+    p.add_argument('--figure', type=Path, metavar='FILE', help='plot recorded and simulated positions (.png or .svg)')
+    _topic_flags(p)
+    p.set_defaults(func=cmd_resim)
+
+    p = sub.add_parser('play', help='publish the recorded messages into ROS with their timing (like ros2 bag play)')
+    p.add_argument('bag', type=Path, metavar='BAG')
+    p.add_argument('--rate', type=_positive, default=1.0, help='playback speed factor (default 1)')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics (default all)')
+    p.add_argument('--loop', action='store_true', help='play again and again until interrupted')
+    p.add_argument('--clock', type=_positive, nargs='?', const=40.0, metavar='HZ',
+                   help='publish /clock from the log times at HZ (default 40) while playing')
+    p.add_argument('--delay', type=float, default=0.0, metavar='S', help='wait S seconds before playing')
+    p.add_argument('--wait-for-subscribers', type=float, nargs='?', const=10.0, default=0.0, metavar='S',
+                   help='before playing, wait up to S s (default 10) until every topic has a subscriber')
+    p.add_argument('--ros-args', nargs=argparse.REMAINDER, default=[], help='arguments for rclpy (remaps, ...)')
+    p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser('bag', help='inspect or repair a bag')
+    bsub = p.add_subparsers(dest='bag_command', required=True)
+    q = bsub.add_parser('info', help='topics, types, counts, duration and stored configuration')
+    q.add_argument('bag', type=Path, metavar='BAG')
+    q.add_argument('--json', action='store_true', help='print JSON')
+    q.set_defaults(func=cmd_bag_info)
+    q = bsub.add_parser('recover', help='rewrite a cut-short bag as a complete one (original kept as .orig)')
+    q.add_argument('bag', type=Path, metavar='BAG')
+    q.add_argument('--no-keep-original', action='store_true', help='do not keep the original file')
+    q.add_argument('--force', action='store_true', help='rewrite complete files too')
+    q.set_defaults(func=cmd_bag_recover)

@@ -1,0 +1,36 @@
+"""Child processes of the analysis tests: started with this session's ROS environment, stopped by pid."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from delay_control.ros_env import ros_environ
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def start_cli(argv: Sequence[str], log: Path) -> subprocess.Popen[bytes]:
+    """Start ``python -m delay_control.cli argv`` with this session's ROS environment."""
+    with open(log, 'wb') as out:
+        return subprocess.Popen([sys.executable, '-m', 'delay_control.cli', *argv], cwd=ROOT,
+                                env=ros_environ(int(os.environ['ROS_DOMAIN_ID'])), stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def stop(proc: subprocess.Popen[bytes], grace: float = 5.0) -> None:
+    """Stop ``proc`` by its pid: SIGINT, then SIGTERM, then SIGKILL, waiting for it each time."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout=grace)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+    proc.wait()
