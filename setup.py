@@ -81,6 +81,7 @@ setup(
             'colcon-core',
             'colcon-ros',
             'colcon-python-setup-py',
+            'colcon-bash',
         ],
     },
     zip_safe=True,
