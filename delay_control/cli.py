@@ -64,36 +64,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0 if res.ok or res.experiment.controller.torque_policy == 'clamp' else 1
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    """The main job: one full closed-loop experiment with summary and figures."""
-    from delay_control import figures
-
-    exp = _experiment(args)
-    t0 = time.perf_counter()
-    res = simulate(exp, record=True)[0]
-    wall = time.perf_counter() - t0
-    out = args.out or Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{exp.controller.kind}_{exp.delay * 1e3:g}ms')
-    out.mkdir(parents=True, exist_ok=True)
-    summary = {'mode': 'offline', **res.to_row(), 'config': str(args.config or configs.default_config()), 'wall_time_s': wall}
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2), encoding='utf-8')
-    print('offline closed loop (core simulator; the ROS orchestrator is not available yet)')
-    print(_describe(res))
-    assert res.trace is not None
-    try:
-        written = figures.plot_runs(
-            [{'label': exp.controller.kind, **res.trace}], out / 'run.png', title=f'{exp.controller.kind}, {exp.delay * 1e3:g} ms'
-        )
-        print('figures: ' + ', '.join(str(p) for p in written))
-    except figures.FigureError as err:
-        print(f'no figures: {err}', file=sys.stderr)
-    print(f'summary: {out / "summary.json"}')
-    return 0 if res.ok else 1
-
-
 def cmd_sweep(args: argparse.Namespace) -> int:
     """A whole table of the paper, batched, beside the paper's numbers."""
     from delay_control import sweep
 
+    if args.through_ros:
+        from delay_control.run.cli import cmd_sweep_through_ros
+
+        return cmd_sweep_through_ros(args)
     t0 = time.perf_counter()
     print(f'table {args.table}: simulating ...', file=sys.stderr, flush=True)
     cells, results = sweep.run_table(args.table, torque_policy=args.torque_policy)
@@ -134,9 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='delay-control', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', required=True)
 
-    p = sub.add_parser('run', help='the main job: one full closed-loop experiment, summary and figures')
-    _add_experiment_flags(p)
-    p.add_argument('--out', type=Path, help='output directory (default: runs/<time>_<controller>_<delay>)')
+    from delay_control.run.cli import add_run_arguments, add_sweep_arguments, cmd_run
+
+    p = sub.add_parser('run', help='the main job: one experiment through the ROS 2 nodes, recorded to a bag, summarised')
+    add_run_arguments(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('sim', help='one closed loop offline; print its metrics')
@@ -149,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--json', metavar='FILE', help='write the JSON rows here')
     p.add_argument('--csv', metavar='FILE', help='write a CSV here')
     p.add_argument('--torque-policy', choices=POLICIES, default='abort', help='abort (the paper, default) or clamp')
+    p.add_argument('--through-ros', action='store_true',
+                   help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers')
+    add_sweep_arguments(p)
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser('tune', help="find gains for a table's cells, with margins (batched)")

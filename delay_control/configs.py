@@ -28,6 +28,13 @@ from delay_control.core.simulate import Experiment
 PACKAGE = 'delay_control'
 
 
+class _NoAliasDumper(yaml.SafeDumper):
+    """Write shared values out in full: rcl's parameter parser refuses YAML aliases."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
 def config_dir() -> Path:
     """Return the directory holding the configuration files.
 
@@ -111,7 +118,7 @@ def write(path: str | Path, config: Mapping[str, Mapping[str, Any]], header: str
                 at = at.setdefault(g, {})
             at[leaf] = list(value) if isinstance(value, tuple) else value
         doc[node] = {'ros__parameters': tree}
-    text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+    text = yaml.dump(doc, Dumper=_NoAliasDumper, sort_keys=False, default_flow_style=None, width=100)
     comment = ''.join(f'# {line}\n' if line else '#\n' for line in header.splitlines())
     Path(path).write_text(comment + text, encoding='utf-8')
 

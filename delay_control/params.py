@@ -120,6 +120,9 @@ def _pair(name: str, default: list[float], description: str, lo: float = 0.0, hi
 JOINTS = Param('joint_names', ['joint1', 'joint2'], 'joint names, in the order of the arrays on the wire', length=2, read_only=True)
 RATE = Param('rate_hz', 1000.0, 'loop rate, Hz', lo=1.0, hi=10000.0, read_only=True)
 DIAG = Param('diagnostics_period', 1.0, 'period of /diagnostics messages, s', lo=0.05, hi=60.0)
+#: Orchestrated runs: publish nothing until ~/start (see nodes._common.RunGate).
+PAUSED = Param('start_paused', False, 'publish nothing (no timer output, no diagnostics) until a ~/start request',
+               read_only=True)
 
 #: Default gains (per link; link 2 needs about ten times less than link 1).
 #: Tuned by ``delay-control tune`` for the paper's trajectory at 50 ms delay; see config/.
@@ -158,6 +161,8 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('command_timeout', 0.05, 'a command older than this gives zero torque, s', lo=1e-4, hi=60.0),
         Param('clock_mode', 'wall', 'wall: timers on the node clock; lockstep: own /clock, one step per command', choices=('wall', 'lockstep'), read_only=True),
         Param('lockstep_timeout', 5.0, 'lockstep: warn when no command came back for this long (wall time), s', lo=0.01, hi=3600.0),
+        Param('max_steps', 0, 'lockstep: stop stepping after this many samples (0: no limit)', lo=0, hi=2**62, read_only=True),
+        PAUSED,
     ),
     'delay_relay': (
         DIAG,
@@ -171,6 +176,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('max_rate_hz', 2000.0, 'highest input rate the buffer is sized for, Hz', lo=1.0, hi=1e5, read_only=True),
         Param('lockstep', False, 'sample-shift mode for lockstep runs: one output per input (see README)', read_only=True),
         Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0, read_only=True),
+        PAUSED,
     ),
     'predictor_controller': (
         JOINTS,
@@ -194,6 +200,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('state_timeout', 0.02, 'joint_states older than this: command zero, s', lo=1e-4, hi=60.0),
         Param('reference_timeout', 0.05, 'a reference older than this: command zero, s', lo=1e-4, hi=60.0),
         Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)', choices=('timer', 'joint_states'), read_only=True),
+        PAUSED,
     ),
     'trajectory_generator': (
         JOINTS,
@@ -206,6 +213,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('offset', [0.0, 0.0], 'offset per joint, rad', lo=-100.0, hi=100.0),
         _pair('phase', [0.0, 0.0], 'phase per joint, rad', lo=-100.0, hi=100.0),
         Param('clock_mode', 'wall', 'wall: timer; lockstep: one reference per /clock tick', choices=('wall', 'lockstep'), read_only=True),
+        PAUSED,
     ),
     # Not a node: settings of a whole run (the orchestrator and the offline tools).
     'experiment': (
@@ -258,7 +266,8 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        # libyaml's loader where present: the sweep reads a file per table row
+        doc = yaml.load(path.read_text(encoding='utf-8'), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError(f'cannot read parameter file {path}: {err}') from err
     if not isinstance(doc, dict):

@@ -53,15 +53,6 @@ def test_sweep_table1_has_every_cell(tmp_path: Path) -> None:
     assert all(r['ok'] for r in rows), [(r['controller'], r['delay_ms']) for r in rows if not r['ok']]
 
 
-def test_run_writes_summary_and_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / 'run'
-    assert main(['run', '--duration', '2', '--out', str(out)]) == 0
-    summary = json.loads((out / 'summary.json').read_text())
-    assert summary['controller'] == 'pd_ctr' and summary['delay_ms'] == 50
-    for name in ('run_error.png', 'run_torque.png'):
-        assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
-
-
 @pytest.mark.parametrize(
     ('content', 'needle'),
     [

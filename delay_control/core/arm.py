@@ -214,11 +214,18 @@ def accel(p, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
-@jit
-def inverse_inertia(p1, p2, p3, q2):  # type: ignore[no-untyped-def]
-    """Return ``(Minv11, Minv12, Minv22)`` of the model ``(p1, p2, p3)`` at ``q2``."""
+def inverse_inertia_py(p1, p2, p3, q2):  # type: ignore[no-untyped-def]
+    """Return ``(Minv11, Minv12, Minv22)`` of the model ``(p1, p2, p3)`` at ``q2``.
+
+    Plain Python; :func:`inverse_inertia` is the same function compiled, for the
+    kernels.  Python callers use this one: a compiled function called from Python
+    pays for loading its machine code once per process.
+    """
     c2 = np.cos(q2)
     m11 = p1 + 2.0 * p3 * c2
     m12 = p2 + p3 * c2
     det = m11 * p2 - m12 * m12
     return p2 / det, -m12 / det, m11 / det
+
+
+inverse_inertia = jit(inverse_inertia_py)

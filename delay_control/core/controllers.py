@@ -56,7 +56,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from delay_control.core._jit import jit
-from delay_control.core.arm import ArmParams, inverse_inertia
+from delay_control.core.arm import ArmParams, inverse_inertia, inverse_inertia_py
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError, InputError
 
@@ -101,7 +101,7 @@ def _pair(name: str, value: object) -> tuple[float, float]:
 def default_b_matrix(model: ArmParams | None = None) -> NDArray[np.float64]:
     """Return ``M^-1`` of ``model`` (default: the paper's arm) at ``q2 = B_CONFIG_Q2``."""
     m = model or ArmParams()
-    i11, i12, i22 = inverse_inertia(m.p1, m.p2, m.p3, B_CONFIG_Q2)
+    i11, i12, i22 = inverse_inertia_py(m.p1, m.p2, m.p3, B_CONFIG_Q2)
     return np.array([[i11, i12], [i12, i22]])
 
 

@@ -8,7 +8,7 @@ Nothing here computes physics or control; it adapts ROS to the core.
   one) and refuses a bad runtime change with a reason naming the parameter.
 * QoS: :data:`QOS_SUB` (best effort) matches reliable *and* best-effort publishers;
   :data:`QOS_PUB` (reliable) matches both kinds of subscription.  Lockstep topics use
-  :data:`QOS_LOCKSTEP` at both ends (reliable, transient local, keep_last 100): a lost
+  :data:`QOS_LOCKSTEP` at both ends (reliable, transient local, keep_last 1000): a lost
   message would stall the loop, only one message is ever in flight per topic, and a
   node that joins late still gets the first messages (so the start cannot lose them).
   A lockstep subscription therefore needs a reliable, transient-local publisher (every
@@ -17,6 +17,8 @@ Nothing here computes physics or control; it adapts ROS to the core.
   sample whose time has come (catching up after a late tick), so the long-run rate is
   the nominal one even though a lone timer fires slightly less often.
 * :class:`LoopStats` and :class:`Diagnostics`: the ``/diagnostics`` status of a node.
+* :class:`RunGate`: the orchestrator's hold on a node (``~/start``, ``~/stop``) and the
+  exact count of every message the node published.
 * :func:`run`: the Jazzy ``main()`` pattern with an explicit executor.
 """
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import array
 import importlib
+import json
 import math
 import signal
 import threading
@@ -41,14 +44,19 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
 
 from delay_control import params as schema
 from delay_control.core.errors import ConfigError
 
 QOS_SUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
-QOS_PUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# depth 1000 (1 s at 1 kHz): a reliable subscriber (a recorder) that stalls for a while
+# gets the samples it missed resent from this history; with 10 it lost them after 10 ms.
+QOS_PUB = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# depth 1000: a reliable subscriber (a recorder) that falls behind the loop for a while
+# still gets every sample resent; at 100 one was lost in 100000 on a busy machine.
 QOS_LOCKSTEP = QoSProfile(
-    depth=100,
+    depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
     history=HistoryPolicy.KEEP_LAST,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -361,10 +369,13 @@ class Diagnostics:
     diagnostics keep coming under sim time and while a lockstep loop waits.
     """
 
-    def __init__(self, node: Node, period: float, build: Callable[[], tuple[int, str, Mapping[str, Any]]]) -> None:
+    def __init__(self, node: Node, period: float, build: Callable[[], tuple[int, str, Mapping[str, Any]]],
+                 gate: RunGate | None = None) -> None:
         self._node = node
         self._build = build
-        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._gate = gate
+        pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._pub = gate.publisher(pub) if gate is not None else pub
         self._clock = steady_clock()
         self._timer = node.create_timer(period, self.publish, clock=self._clock)
         self.last: DiagnosticStatus | None = None
@@ -375,7 +386,9 @@ class Diagnostics:
         self._timer = self._node.create_timer(period, self.publish, clock=self._clock)
 
     def publish(self) -> None:
-        """Build and publish the status now."""
+        """Build and publish the status now (nothing while a :class:`RunGate` holds the node)."""
+        if self._gate is not None and not self._gate.running:
+            return
         level, message, values = self._build()
         st = DiagnosticStatus(
             level=bytes([level]) if isinstance(level, int) else level,
@@ -388,6 +401,106 @@ class Diagnostics:
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(arr)
+
+
+# --- orchestration -----------------------------------------------------------------------
+
+
+class CountedPublisher:
+    """A publisher that counts what it published (every other attribute is the publisher's)."""
+
+    __slots__ = ('_pub', 'count')
+
+    def __init__(self, pub: Any) -> None:
+        self._pub = pub
+        self.count = 0
+
+    def publish(self, msg: Any) -> None:
+        """Publish ``msg`` (a message or serialized bytes) and count it."""
+        self._pub.publish(msg)
+        self.count += 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._pub, name)
+
+
+class RunGate:
+    """The orchestrator's hold on a node: ``~/start``, ``~/stop`` and exact publication counts.
+
+    With ``paused`` (the ``start_paused`` parameter) the node publishes nothing - no
+    timer-driven output, no diagnostics - until a ``~/start`` request (std_srvs/Trigger),
+    so that a recorder connected beforehand gets every message the node ever sends.
+    Message-driven (lockstep) outputs are not held: they only flow once the loop runs,
+    and holding one would stall the loop.  ``~/stop`` ends all publishing for good and
+    replies (``message``, JSON) with ``{"node", "published": {topic: count}, "counters"}``:
+    the counts are final, and a recorder can be drained until it holds them.  (Waiting
+    for acknowledgements here would cost up to a heartbeat period, seconds, per node.)
+    ``~/status`` replies with ``{"node", "running", "published", "matched": {topic:
+    matched subscriptions}}``: an orchestrator starts the node once every subscriber it
+    sees in the graph is matched, so that no first message is lost.
+
+    Args:
+        node: The node.
+        paused: Wait for ``~/start``.
+        counters: Returns the node's own counters for the stop reply.
+        lock: Held while stopping (a node that publishes from another thread).
+
+    """
+
+    def __init__(self, node: Node, paused: bool, counters: Callable[[], Mapping[str, Any]] | None = None,
+                 lock: Any = None) -> None:
+        self._node = node
+        self._counters = counters
+        self._lock = lock
+        self.started = not paused
+        self.stopped = False
+        self._pubs: list[CountedPublisher] = []
+        node.create_service(Trigger, '~/start', self._on_start)
+        node.create_service(Trigger, '~/stop', self._on_stop)
+        node.create_service(Trigger, '~/status', self._on_status)
+
+    @property
+    def running(self) -> bool:
+        """Whether the node may publish now (started and not stopped)."""
+        return self.started and not self.stopped
+
+    def publisher(self, pub: Any) -> CountedPublisher:
+        """Wrap ``pub`` so that what it publishes is counted."""
+        counted = CountedPublisher(pub)
+        self._pubs.append(counted)
+        return counted
+
+    def counts(self) -> dict[str, int]:
+        """Messages published so far, by resolved topic name."""
+        out: dict[str, int] = {}
+        for p in self._pubs:
+            out[p.topic_name] = out.get(p.topic_name, 0) + p.count
+        return out
+
+    def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002
+        body = {'node': self._node.get_fully_qualified_name(), 'running': self.running, 'published': self.counts(),
+                'matched': {p.topic_name: p.get_subscription_count() for p in self._pubs}}
+        response.success, response.message = True, json.dumps(body)
+        return response
+
+    def _on_start(self, request: Any, response: Any) -> Any:  # noqa: ARG002
+        if self.stopped:
+            response.success, response.message = False, 'stopped: a node is not restarted'
+            return response
+        self.started = True
+        response.success, response.message = True, 'started'
+        return response
+
+    def _on_stop(self, request: Any, response: Any) -> Any:  # noqa: ARG002
+        if self._lock is not None:
+            with self._lock:
+                self.stopped = True
+        else:
+            self.stopped = True
+        body = {'node': self._node.get_fully_qualified_name(), 'published': self.counts(),
+                'counters': dict(self._counters()) if self._counters is not None else {}}
+        response.success, response.message = True, json.dumps(body, default=str)
+        return response
 
 
 # --- executors and main ----------------------------------------------------------------

@@ -18,10 +18,14 @@ From the shell, the whole loop in one process (a parameter file's ``node_name:``
 sections reach each node, ``/**:`` all of them; remaps apply to every node)::
 
     python -m delay_control.nodes.compose --ros-args --params-file loop.yaml
+
+``--without plant_sim`` (before ``--ros-args``; repeatable) leaves a node out, e.g. to
+run the loop against an external drive.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -78,11 +82,13 @@ def shutdown(executor: Any, nodes: list[Node]) -> None:
 RELAY_REMAPS = ['--ros-args', '-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands']
 
 
-def loop_specs(overrides: dict[str, dict[str, Any]] | None = None, **common: Any) -> list[NodeSpec]:
+def loop_specs(overrides: dict[str, dict[str, Any]] | None = None, without: Iterable[str] = (),
+               **common: Any) -> list[NodeSpec]:
     """The four nodes of the closed loop, wired: generator, controller, relay, plant.
 
     Args:
         overrides: ``{node_kind: {parameter: value}}`` per node (e.g. ``{'plant_sim': {...}}``).
+        without: Node kinds to leave out (e.g. ``['plant_sim']`` for an external drive).
         **common: Node keyword arguments for all four (``namespace``, ``context``, ...).
 
     """
@@ -93,9 +99,16 @@ def loop_specs(overrides: dict[str, dict[str, Any]] | None = None, **common: Any
     from delay_control.nodes.trajectory_generator import TrajectoryGenerator  # noqa: PLC0415
 
     overrides = overrides or {}
+    skip = set(without)
+    kinds = ((TrajectoryGenerator, 'trajectory_generator'), (PredictorController, 'predictor_controller'),
+             (DelayRelay, 'delay_relay'), (PlantSim, 'plant_sim'))
+    unknown = skip - {kind for _, kind in kinds}
+    if unknown:
+        raise ConfigError(f'--without: no node {", ".join(sorted(unknown))} (known: {", ".join(k for _, k in kinds)})')
     specs: list[NodeSpec] = []
-    for cls, kind in ((TrajectoryGenerator, 'trajectory_generator'), (PredictorController, 'predictor_controller'),
-                      (DelayRelay, 'delay_relay'), (PlantSim, 'plant_sim')):
+    for cls, kind in kinds:
+        if kind in skip:
+            continue
         kwargs = dict(common)
         if kind in overrides:
             kwargs['parameter_overrides'] = to_params(overrides[kind])
@@ -113,14 +126,17 @@ def main(args: list[str] | None = None) -> int:
     as for separate processes (lockstep: set the plant's ``clock_mode``, the relay's
     ``lockstep``, the controller's ``trigger`` and the generator's ``clock_mode``, and
     ``use_sim_time`` for the controller and generator).  Runs until SIGINT/SIGTERM.
+    ``--without NAME`` (not a ROS argument) leaves a node out.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # as rclpy.init would: sys.argv (program name first) unless given
+    without, rest = _without(list(sys.argv if args is None else args))
+    rclpy.init(args=rest, signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
     executor = make_executor()
     nodes: list[Node] = []
     code = 0
     try:
-        nodes = add_nodes(executor, loop_specs())
+        nodes = add_nodes(executor, loop_specs(without=without))
         spin(executor, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -131,6 +147,22 @@ def main(args: list[str] | None = None) -> int:
         shutdown(executor, nodes)
         rclpy.try_shutdown()
     return code
+
+
+def _without(argv: list[str]) -> tuple[list[str], list[str]]:
+    """Split ``--without NAME`` pairs (before ``--ros-args``) from the other arguments."""
+    without: list[str] = []
+    rest: list[str] = []
+    it = iter(argv)
+    in_ros = False
+    for a in it:
+        if a == '--ros-args':
+            in_ros = True
+        if not in_ros and a == '--without':
+            without.append(next(it, ''))
+            continue
+        rest.append(a)
+    return without, rest
 
 
 if __name__ == '__main__':

@@ -24,7 +24,12 @@ lockstep: true
     before).  Every input produces exactly one output: the newest due message (older ones
     due at the same input are superseded and counted), or while nothing is due - the
     first ``d`` inputs, or a dropped message - the previous output (a zero-initialised
-    ``message_type`` before any).
+    ``message_type`` before any; see :func:`placeholder`).
+
+Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
+no diagnostics are published before ``~/start`` (the relay only ever outputs what comes
+in); ``~/stop`` ends publishing - what is still buffered is not released - and replies
+with the exact counts.
 
 Diagnostics add the applied-delay error (actual hold time minus ``delay_i``, i.e. minus
 ``delay`` for the constant model; in lockstep zero by construction) and the applied
@@ -41,7 +46,7 @@ from typing import Any
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 
 from delay_control.nodes._common import (
     OK,
@@ -52,6 +57,7 @@ from delay_control.nodes._common import (
     WARN,
     Diagnostics,
     LoopStats,
+    RunGate,
     SchemaParams,
     message_class,
     percentiles_ms,
@@ -60,6 +66,29 @@ from delay_control.nodes._common import (
 
 _MARGIN = 100
 _MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace'}
+
+
+def placeholder(msg_type: type) -> bytes:
+    """The zero-initialised ``msg_type``, serialized without trailing alignment padding.
+
+    Fast CDR aligns an empty float64 sequence even at the end of a message (an empty
+    Float64MultiArray is 20 bytes, 4 of them padding); readers that follow the CDR rule
+    (rosbags) refuse such a recording.  The shortest prefix that still deserializes to
+    the same message is read alike by rclpy, rosbags and mcap_ros2.
+    """
+    full = serialize_message(msg_type())
+    empty = msg_type()
+    best = full
+    for cut in range(1, 8):
+        if len(full) - cut < 4:
+            break
+        try:
+            if deserialize_message(full[:-cut], msg_type) != empty:
+                break
+        except Exception:  # noqa: BLE001 - too short: the previous one was the shortest
+            break
+        best = full[:-cut]
+    return best
 
 
 class DelayRelay(Node):
@@ -84,16 +113,18 @@ class DelayRelay(Node):
         self.capacity = self._capacity()
         self.stats = LoopStats()
         qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
-        self._pub = self.create_publisher(self.msg_type, 'output', QOS_LOCKSTEP if self.lockstep else QOS_PUB)
+        self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: dict(self.counters), lock=self._lock)
+        self._pub = self.gate.publisher(
+            self.create_publisher(self.msg_type, 'output', QOS_LOCKSTEP if self.lockstep else QOS_PUB))
         self._sub = self.create_subscription(self.msg_type, 'input', self._on_input, qos, raw=True)
         self._stop = False
         self._thread: threading.Thread | None = None
         if self.lockstep:
-            self._last_out = serialize_message(self.msg_type())
+            self._last_out = placeholder(self.msg_type)
         else:
             self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
             self._thread.start()
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
 
     # --- model ---------------------------------------------------------------------------
 
@@ -139,6 +170,8 @@ class DelayRelay(Node):
     # --- input ---------------------------------------------------------------------------
 
     def _on_input(self, data: bytes) -> None:
+        if self.gate.stopped:
+            return
         i = self._index
         self._index += 1
         self.counters['received'] += 1
@@ -172,7 +205,7 @@ class DelayRelay(Node):
         """Publish every message due by ``now``, in order (the caller holds the lock)."""
         q = self._queue
         clock = self.get_clock()
-        while q and q[0][0] <= now:
+        while q and q[0][0] <= now and not self.gate.stopped:
             _, arrival, delay_ns, data = q.popleft()
             self._pub.publish(data)
             self.counters['relayed'] += 1

@@ -21,11 +21,18 @@ clock_mode=lockstep
     lockstep relay); its arrival integrates ``[t_k, t_k + h)``, advances ``k`` and
     publishes the next sample.  Stepping starts once ``joint_states`` has a subscriber,
     the command topic a publisher and ``/clock`` a subscriber, and then a short settle
-    (0.5 s); every lockstep topic is reliable, transient local, keep_last 100, so no first
+    (0.5 s); every lockstep topic is reliable, transient local, keep_last 1000, so no first
     message is lost even by a node that joins later.  An empty command (the relay's
     zero-initialised placeholder before the first real command) means zero torque; any
     other bad command is counted, warned about, and also gives zero torque for that step
     (the step is not skipped, so the loop never stalls).
+
+Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
+nothing is published before ``~/start`` (wall: the first tick after it is sample 0;
+lockstep: stepping also waits for it); ``~/stop`` ends publishing and replies with the
+exact counts.  ``max_steps`` (lockstep) ends stepping after that many samples: samples
+``0 .. max_steps - 1`` are published, the command for the last one is taken and
+stepping stops (``finished`` in the diagnostics, published at once).
 
 Torque beyond ``torque_limit``: clamped, or with ``torque_policy=abort`` the arm gets zero
 torque from then on (error logged, diagnostics ERROR; setting ``torque_policy`` again
@@ -67,6 +74,7 @@ from delay_control.nodes._common import (
     Diagnostics,
     LoopStats,
     Pacer,
+    RunGate,
     SchemaParams,
     percentiles_ms,
     run,
@@ -108,7 +116,7 @@ class PlantSim(Node):
         self.k = 0
         self.aborted = False
         self.counters = {'commands': 0, 'bad_commands': 0, 'stale_steps': 0, 'clamped_steps': 0,
-                         'placeholder_commands': 0, 'ignored_before_start': 0}
+                         'placeholder_commands': 0, 'ignored_before_start': 0, 'ignored_after_end': 0}
         self._held = (0.0, 0.0)  # torque latched for the current period
         self._applied = (0.0, 0.0)  # torque applied over the period that just ended
         # wall mode: recent good commands (arrival time on the node clock, torque), oldest first
@@ -118,9 +126,13 @@ class PlantSim(Node):
         self._new_problems = 0
         self.stats = LoopStats()
         self._msg = JointState(name=self.joint_names)
+        self.max_steps = int(v['max_steps'])
+        self.finished = False
+        self.gate = RunGate(self, bool(v['start_paused']), counters=self._final_counters)
 
         sub_qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
-        self._state_pub = self.create_publisher(JointState, 'joint_states', QOS_LOCKSTEP if self.lockstep else QOS_PUB)
+        self._state_pub = self.gate.publisher(
+            self.create_publisher(JointState, 'joint_states', QOS_LOCKSTEP if self.lockstep else QOS_PUB))
         self._cmd_sub = self.create_subscription(
             Float64MultiArray, 'effort_controller/commands', self._on_command, sub_qos)
         if self.lockstep:
@@ -129,13 +141,13 @@ class PlantSim(Node):
             self._published_mono = time.monotonic()
             self._waits: list[int] = []
             self._clock_msg = Clock()
-            self._clock_pub = self.create_publisher(Clock, '/clock', QOS_LOCKSTEP)
+            self._clock_pub = self.gate.publisher(self.create_publisher(Clock, '/clock', QOS_LOCKSTEP))
             self._start_timer = self.create_timer(0.02, self._try_start, clock=steady_clock())
         else:
             self.running = True
             self.pacer = Pacer(self.rate_hz)
             self._timer = self.create_timer(self.period, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
 
     # --- parameters ------------------------------------------------------------------
 
@@ -188,6 +200,7 @@ class PlantSim(Node):
             self.get_logger().error(
                 f'torque {[u1, u2]} beyond torque_limit {list(self._limit)} at sample {self.k}: '
                 'aborted, applying zero torque from now on')
+            self.diag.publish()  # tell a watching orchestrator now, not at the next period
             return 0.0, 0.0
         self.counters['clamped_steps'] += 1
         return min(max(u1, -l1), l1), min(max(u2, -l2), l2)
@@ -205,6 +218,8 @@ class PlantSim(Node):
     # --- wall mode ---------------------------------------------------------------------
 
     def _on_timer(self) -> None:
+        if not self.gate.running:
+            return
         now = self.get_clock().now().nanoseconds
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
@@ -263,7 +278,7 @@ class PlantSim(Node):
         return round(k * 1e9 / self.rate_hz)
 
     def _try_start(self) -> None:
-        if self.running:
+        if self.running or not self.gate.running:
             return
         subs = self._state_pub.get_subscription_count()
         pubs = self.count_publishers(self._cmd_sub.topic_name)
@@ -296,6 +311,9 @@ class PlantSim(Node):
         if not self.running:
             self.counters['ignored_before_start'] += 1
             return
+        if self.finished or self.gate.stopped:
+            self.counters['ignored_after_end'] += 1
+            return
         self.stats.tick()
         self._waits.append(int((time.monotonic() - self._published_mono) * 1e9))
         if len(msg.data) == 0:
@@ -312,13 +330,21 @@ class PlantSim(Node):
         self._integrate(self.k * self.period)
         self.k += 1
         self.stats.steps()
+        if self.max_steps and self.k >= self.max_steps:
+            self.finished = True
+            self.get_logger().info(f'lockstep: {self.k} samples done (max_steps): stepping stopped')
+            self.diag.publish()  # the orchestrator waits for this
+            return
         self._publish_lockstep()
 
     # --- diagnostics -------------------------------------------------------------------
 
+    def _final_counters(self) -> dict[str, Any]:
+        return {'samples': self.k, 'finished': self.finished, 'aborted': self.aborted, **self.counters}
+
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'clock_mode': 'lockstep' if self.lockstep else 'wall', 'sample': self.k,
-                                  'sim_time_s': self.k * self.period}
+                                  'sim_time_s': self.k * self.period, 'finished': self.finished}
         values.update(self.stats.report())
         values['missed_deadlines'] = 0 if self.lockstep else self.pacer.missed
         values.update(self.counters)
@@ -330,6 +356,8 @@ class PlantSim(Node):
             waited = time.monotonic() - self._published_mono
             if not self.running:
                 level, message = WARN, 'lockstep: waiting for the loop to connect'
+            elif self.finished:
+                message = f'lockstep: finished after {self.k} samples (max_steps)'
             elif waited > self.params['lockstep_timeout']:
                 level, message = WARN, f'lockstep: no command came back for {waited:.1f} s (sample {self.k})'
                 self.get_logger().warning(message, throttle_duration_sec=THROTTLE)

@@ -27,7 +27,12 @@ trigger=joint_states (lockstep)
     newer reference arrives first, the matching one is lost: zero command for that state.
     A state that cannot be used (missing joint, NaN) also gives a zero command, so every
     state gets exactly one command and a lockstep loop never stalls.  Timeouts do not
-    apply: the state is the clock.  All topics reliable, keep_last 100.
+    apply: the state is the clock.  All topics reliable, keep_last 1000.
+
+Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
+the timer publishes nothing before ``~/start`` (the inputs are still taken); ``~/stop``
+ends publishing and replies with the exact counts.  An abort publishes the diagnostics
+at once, so that an orchestrator learns of it without waiting a period.
 
 A change of any parameter the core controller is built from (``controller``, gains,
 ``assumed_delay``, ``loop_delay``, ``b_matrix``, ``b_scale_percent``, ``model.*``,
@@ -61,6 +66,7 @@ from delay_control.nodes._common import (
     Diagnostics,
     LoopStats,
     Pacer,
+    RunGate,
     SchemaParams,
     run,
     stamp_ns,
@@ -125,10 +131,13 @@ class PredictorController(Node):
         self._new_problems = 0
         self.stats = LoopStats()
         self._out = Float64MultiArray()
+        self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {
+            **self.counters, 'aborted': bool(self.controller.aborted[0]),
+            'limit_hits': int(self.controller.limit_hits[0])})
 
         qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
         pub_qos = QOS_LOCKSTEP if self.lockstep else QOS_PUB
-        self._pub = self.create_publisher(Float64MultiArray, 'effort_command', pub_qos)
+        self._pub = self.gate.publisher(self.create_publisher(Float64MultiArray, 'effort_command', pub_qos))
         self._state_sub = self.create_subscription(JointState, 'joint_states', self._on_state, qos)
         self._ref_sub = self.create_subscription(JointTrajectory, 'reference', self._on_reference, qos)
         if self.lockstep:
@@ -138,7 +147,7 @@ class PredictorController(Node):
         else:
             self.pacer = Pacer(self.rate_hz)
             self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
 
     # --- core controller ---------------------------------------------------------------
 
@@ -193,6 +202,8 @@ class PredictorController(Node):
             self.get_logger().error(f'{bad.text}: commanding zero', throttle_duration_sec=THROTTLE)
 
     def _on_state(self, msg: JointState) -> None:
+        if self.gate.stopped:
+            return
         got = self._parse('joint_states', msg.name, msg.position, msg.velocity, stamp_ns(msg.header.stamp))
         if isinstance(got, _Bad):
             self._bad('bad_states', got)
@@ -243,6 +254,7 @@ class PredictorController(Node):
             self.get_logger().error(
                 f'torque limit reached at t = {float(self.controller.abort_time[0]):.4f} s: '
                 f'aborted (torque_policy=abort), commanding zero')
+            self.diag.publish()  # tell a watching orchestrator now, not at the next period
         self.counters['steps'] += 1
         return float(u[0]), float(u[1])
 
@@ -277,6 +289,8 @@ class PredictorController(Node):
             self._publish(self._compute(state, ref))
 
     def _on_timer(self) -> None:
+        if not self.gate.running:
+            return
         now = self.get_clock().now().nanoseconds
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)

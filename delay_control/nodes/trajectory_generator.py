@@ -1,8 +1,9 @@
 """The desired trajectory as a ROS node: ``reference`` (trajectory_msgs/JointTrajectory).
 
 Each message has one point (positions, velocities, accelerations from the core's
-``SineProfile``, the paper's by default) for ``joint_names``; ``header.stamp`` is the time
-the point is for, ``time_from_start`` is zero.
+``SineProfile``, the paper's by default) for ``joint_names``; ``effort`` is zeros (no
+feed-forward; an empty array would be serialized with a padding rosbags cannot read);
+``header.stamp`` is the time the point is for, ``time_from_start`` is zero.
 
 clock_mode=wall
     A paced timer at ``rate_hz`` (exact long-run rate): sample ``k`` is stamped
@@ -11,7 +12,11 @@ clock_mode=wall
 clock_mode=lockstep
     One reference per ``/clock`` message, stamped with that clock time and evaluated at
     ``t = clock - first clock`` (the first /clock message is ``t = 0``).  Reliable,
-    keep_last 100, so none is lost.
+    keep_last 1000, so none is lost.
+
+Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
+nothing is published before ``~/start`` (wall: the first tick after it is ``t = 0``);
+``~/stop`` ends publishing and replies with the exact counts.
 
 A change of the profile parameters applies from the next sample (time is not reset).
 """
@@ -34,6 +39,7 @@ from delay_control.nodes._common import (
     Diagnostics,
     LoopStats,
     Pacer,
+    RunGate,
     SchemaParams,
     run,
     set_stamp,
@@ -64,14 +70,18 @@ class TrajectoryGenerator(Node):
         self.profile = schema.trajectory(v)
         self.t0_ns: int | None = None
         self.published = 0
+        # zeros, not empty: Fast CDR pads an empty float64 sequence, which rosbags cannot read
+        self._no_effort = [0.0] * len(self.joint_names)
         self.stats = LoopStats()
-        self._pub = self.create_publisher(JointTrajectory, 'reference', QOS_LOCKSTEP if self.lockstep else QOS_PUB)
+        self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {'published': self.published})
+        self._pub = self.gate.publisher(
+            self.create_publisher(JointTrajectory, 'reference', QOS_LOCKSTEP if self.lockstep else QOS_PUB))
         if self.lockstep:
             self._clock_sub = self.create_subscription(Clock, '/clock', self._on_clock, QOS_LOCKSTEP)
         else:
             self.pacer = Pacer(self.rate_hz)
             self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
 
     def _on_params(self, changed: set[str]) -> None:
         if changed & _PROFILE:
@@ -84,11 +94,14 @@ class TrajectoryGenerator(Node):
         msg = JointTrajectory(joint_names=self.joint_names)
         set_stamp(msg.header.stamp, stamp)
         msg.points = [JointTrajectoryPoint(
-            positions=ref.q.tolist(), velocities=ref.dq.tolist(), accelerations=ref.ddq.tolist())]
+            positions=ref.q.tolist(), velocities=ref.dq.tolist(), accelerations=ref.ddq.tolist(),
+            effort=self._no_effort)]
         self._pub.publish(msg)
         self.published += 1
 
     def _on_timer(self) -> None:
+        if not self.gate.running:
+            return
         now = self.get_clock().now().nanoseconds
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
@@ -99,6 +112,8 @@ class TrajectoryGenerator(Node):
         self.stats.steps(len(due))
 
     def _on_clock(self, msg: Clock) -> None:
+        if self.gate.stopped:
+            return
         now = stamp_ns(msg.clock)
         if self.t0_ns is None:
             self.t0_ns = now

@@ -1,0 +1,113 @@
+"""``delay-control run`` and ``delay-control sweep --through-ros``: the command-line layer.
+
+``delay_control.cli`` wires these in; ``python -m delay_control.run ...`` runs them on
+their own (same flags, same exit codes).
+
+Exit codes of ``run``: 0 for a run that completed; 1 for one that failed (a node died,
+aborted at a torque limit, or did not come up: the message names it); 130 after Ctrl-C
+(everything stopped cleanly, the bag complete); 2 for an error the user can fix,
+raised as :class:`~delay_control.core.errors.DelayControlError` before anything starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from delay_control.core.controllers import KINDS
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags of ``delay-control run``."""
+    p.add_argument('--config', type=Path, help='ROS parameter file (default: config/default.yaml)')
+    p.add_argument('--controller', choices=KINDS, help='control law (overrides the config)')
+    p.add_argument('--delay', type=float, metavar='S', help='actual input delay, s (the predictor assumes it too)')
+    p.add_argument('--assumed-delay', type=float, metavar='S', help='delay the predictor assumes, s')
+    p.add_argument('--duration', type=float, metavar='S', help='length of the run, s')
+    p.add_argument('--clock', choices=('wall', 'lockstep'), help='wall clock at 1 kHz, or lockstep sim time '
+                   '(default: experiment.clock of the config)')
+    p.add_argument('--plant', choices=('sim', 'external'), default='sim',
+                   help='sim: plant_sim; external: a drive that publishes joint_states and takes '
+                        'effort_controller/commands (ros2_control)')
+    p.add_argument('--single-process', action='store_true', help='all nodes in one process on one executor')
+    p.add_argument('--out', type=Path, help='output directory (default: runs/<time>_<controller>_<delay>_<clock>)')
+    p.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
+                   help='longest wait for the nodes to come up and connect (default 60)')
+    p.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run one experiment through the ROS stack; print and write its summary."""
+    from delay_control.run import summary as summ  # noqa: PLC0415
+    from delay_control.run.orchestrator import Orchestrator  # noqa: PLC0415
+    from delay_control.run.plan import make_plan  # noqa: PLC0415
+
+    plan = make_plan(config=args.config, controller=args.controller, delay=args.delay,
+                     assumed_delay=args.assumed_delay, duration=args.duration, clock=args.clock,
+                     plant=args.plant, single_process=args.single_process, out=args.out)
+    outcome = Orchestrator(plan, startup_timeout=args.startup_timeout).run()
+    s = summ.build(plan, outcome)
+    print(summ.format_text(s))
+    if outcome.status == 'completed' and not getattr(args, 'no_figures', False):
+        try:
+            s['figures'] = [str(p) for p in summ.figures(plan)]
+            print('  figures         ' + ', '.join(s['figures']))
+        except Exception as err:  # noqa: BLE001 - no figures is not a failed run
+            print(f'  figures         not written: {err}', file=sys.stderr)
+    path = summ.write(s, plan.out)
+    print(f'  summary         {path}')
+    if outcome.error is not None:
+        what = 'interrupted' if outcome.status == 'interrupted' else 'failed'
+        print(f'delay-control run: {what}: {outcome.error}', file=sys.stderr)
+    return outcome.exit_code
+
+
+def cmd_sweep_through_ros(args: argparse.Namespace) -> int:
+    """Every cell of ``--table`` through the ROS stack, beside the paper's and the offline numbers."""
+    from delay_control.run.sweep import run_table  # noqa: PLC0415
+
+    return run_table(args)
+
+
+def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags ``sweep --through-ros`` uses (``delay_control.cli`` has ``--table`` already)."""
+    p.add_argument('--duration', type=float, metavar='S', help='shorten every cell to S seconds')
+    p.add_argument('--out', type=Path, help='one bag per cell under this directory (default runs/table<N>_<time>)')
+    p.add_argument('--clock', choices=('wall', 'lockstep'), default='lockstep', help='default lockstep')
+    p.add_argument('--multi-process', action='store_true', help='a process per node (default: one process)')
+    p.add_argument('--startup-timeout', type=float, default=60.0, metavar='S')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """``python -m delay_control.run [run flags]`` or ``python -m delay_control.run sweep --table N``."""
+    parser = argparse.ArgumentParser(prog='python -m delay_control.run', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command')
+    p = sub.add_parser('run', help='one experiment through ROS')
+    add_run_arguments(p)
+    p.set_defaults(func=cmd_run)
+    p = sub.add_parser('sweep', help='a table of the paper through ROS')
+    p.add_argument('--table', type=int, choices=(1, 2, 3), required=True)
+    p.add_argument('--through-ros', action='store_true', help='(implied)')
+    p.add_argument('--json', metavar='FILE', help='write the rows here too')
+    add_sweep_arguments(p)
+    p.set_defaults(func=cmd_sweep_through_ros)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m delay_control.run``; ``run`` is the default subcommand."""
+    from delay_control.core.errors import DelayControlError  # noqa: PLC0415
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ('run', 'sweep', '-h', '--help'):
+        argv = ['run', *argv]
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except DelayControlError as err:
+        print(f'delay-control {args.command}: error: {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'delay-control {args.command}: interrupted', file=sys.stderr)
+        return 130

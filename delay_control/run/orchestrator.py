@@ -1,0 +1,449 @@
+"""One run through the ROS stack: start, connect, start the experiment, stop, drain, close.
+
+The sequence (:meth:`Orchestrator.run`):
+
+1. ``<out>/params.yaml`` and the recorder's spec are written; the recorder and the nodes
+   are started (each its own process, or the four nodes in one), every one paused
+   (``start_paused``), with stdout/stderr in ``<out>/logs/<name>.log``.
+2. *Connected* is read from the ROS graph, never from a fixed sleep: every node name is
+   there (once), every edge has its publishers and subscribers, every node's publishers
+   have matched every subscriber the graph shows (``~/status``), and the recorder has
+   matched every publisher of every topic it records.
+3. *Start*: ``~/start`` in order.  Wall clock: plant, relay, controller, then the
+   generator; the generator's first sample is the trajectory's ``t = 0``, and the run's
+   duration counts from it.  The few milliseconds before it hold the arm at rest (the
+   controller commands zero without a reference) and are in the bag; the metrics match
+   states to references by stamp, so they start at ``t = 0``.  Lockstep: generator,
+   controller, relay, then the plant, which steps exactly ``duration * rate`` times.
+4. *Stop* after the duration (wall time from the start; lockstep: when the plant reports
+   ``finished``), or at once when a node dies, aborts (torque limit), or the user presses
+   Ctrl-C: ``~/stop`` on every node (each replies with the exact count of what it
+   published, after its subscribers acknowledged it), the recorder is drained until it
+   holds those counts, then every process gets SIGINT (SIGTERM, SIGKILL after timeouts)
+   and the recorder closes the bag.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import delay_control
+from delay_control.nodes._common import QOS_LOCKSTEP, QOS_PUB
+from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ
+from delay_control.run import procs
+from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
+from delay_control.run.plan import RunPlan, write_params
+from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
+
+#: Relay remaps that close the loop (as nodes/compose.py).
+RELAY_REMAPS = ['-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands']
+JOINT_STATE, TRAJECTORY = 'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory'
+MULTI_ARRAY, DIAGNOSTICS, CLOCK = 'std_msgs/msg/Float64MultiArray', 'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock'
+#: (SIGINT, SIGTERM) timeouts when stopping processes, s: after a completed run, after a failure.
+STOP_TIMEOUTS = (3.0, 2.0)
+FAIL_TIMEOUTS = (0.7, 0.3)
+_TICK = 0.02
+
+
+@dataclass
+class Outcome:
+    """What a run did (the summary adds the bag's numbers).
+
+    Attributes:
+        status: ``completed``, ``failed`` or ``interrupted``.
+        error: Why it did not complete.
+        domain_id: The ROS domain it ran on.
+        connect_s: Wall time from the first process start to *connected*.
+        run_s: Wall time from the start of the experiment to its stop.
+        published: Exact messages published per topic (from the nodes' stop replies).
+        recorded: Messages in the bag per topic.
+        node_reports: Every node's stop reply (counters).
+        diagnostics: The newest diagnostics values per node.
+        cpu_s: CPU seconds per process, read just before stopping.
+        stopped_by: How each process ended (SIGINT, ...).
+
+    """
+
+    status: str = 'failed'
+    error: RunError | None = None
+    domain_id: int = 0
+    connect_s: float = 0.0
+    run_s: float = 0.0
+    published: dict[str, int] = field(default_factory=dict)
+    recorded: dict[str, int] = field(default_factory=dict)
+    node_reports: dict[str, dict[str, Any]] = field(default_factory=dict)
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    stopped_by: dict[str, str] = field(default_factory=dict)
+    recorder_ok: bool = True
+
+    @property
+    def exit_code(self) -> int:
+        """0 completed, 130 interrupted, 1 failed."""
+        return {'completed': 0, 'interrupted': 130}.get(self.status, 1)
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """utime + stime of ``pid`` from /proc, s (``None`` if it is gone)."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def domain() -> int:
+    """The user's ROS_DOMAIN_ID, else a free one claimed for this process."""
+    given = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    if given:
+        try:
+            return int(given)
+        except ValueError:
+            raise RunSetupError(f'ROS_DOMAIN_ID must be an integer, got {given!r}') from None
+    return claim_domain()
+
+
+class _Signals:
+    """SIGINT/SIGTERM set a flag while the run is on (the previous handlers come back after)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Signals:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread: the caller handles signals
+                break
+        return self
+
+    def _handler(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+        self.count += 1
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class Orchestrator:
+    """Runs one :class:`RunPlan` (see module doc).
+
+    Args:
+        plan: What to run.
+        startup_timeout: Longest wait for the processes to come up and connect, s.
+        log: Progress lines go here.
+
+    """
+
+    def __init__(self, plan: RunPlan, *, startup_timeout: float = 60.0,
+                 log: Callable[[str], None] | None = None) -> None:
+        self.plan = plan
+        self.startup_timeout = startup_timeout
+        self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.children: list[procs.Child] = []
+        self.recorder: procs.Child | None = None
+        self.outcome = Outcome()
+        self._owner: dict[str, procs.Child] = {}  # node name -> its process
+        self._signals = _Signals()
+        self.sup: Any = None
+
+    # --- set-up -----------------------------------------------------------------------
+
+    def _topics(self) -> list[dict[str, Any]]:
+        lock = self.plan.lockstep
+        depth = (QOS_LOCKSTEP if lock else QOS_PUB).depth  # what the publishers offer
+        topics = [topic_spec('/joint_states', JOINT_STATE, transient_local=lock, depth=depth),
+                  topic_spec('/reference', TRAJECTORY, transient_local=lock, depth=depth),
+                  topic_spec('/effort_command', MULTI_ARRAY, transient_local=lock, depth=depth),
+                  topic_spec('/effort_controller/commands', MULTI_ARRAY, transient_local=lock, depth=depth),
+                  topic_spec('/diagnostics', DIAGNOSTICS)]
+        if lock:
+            topics.append(topic_spec('/clock', CLOCK, transient_local=True, depth=depth))
+        return topics
+
+    def edges(self) -> dict[str, tuple[list[str], list[str]]]:
+        """``topic: (publishing nodes, subscribing nodes)`` this run needs (names, for the messages)."""
+        ext = self.plan.plant == 'external'
+        plant = 'the external drive' if ext else 'plant_sim'
+        edges = {
+            '/joint_states': ([plant], ['predictor_controller', RECORDER]),
+            '/reference': (['trajectory_generator'], ['predictor_controller', RECORDER]),
+            '/effort_command': (['predictor_controller'], ['delay_relay', RECORDER]),
+            '/effort_controller/commands': (['delay_relay'], [plant, RECORDER]),
+            '/diagnostics': (list(self.plan.nodes), [RECORDER]),
+        }
+        if self.plan.lockstep:
+            edges['/clock'] = (['plant_sim'], ['trajectory_generator', RECORDER])
+        return edges
+
+    def _prepare(self) -> dict[str, str]:
+        plan = self.plan
+        if plan.bag.exists() and any(plan.bag.iterdir()):
+            raise RunSetupError(f'{plan.bag} exists already: give another --out (a bag is never written over)')
+        (plan.out / 'logs').mkdir(parents=True, exist_ok=True)
+        write_params(plan)
+        spec = {'bag': str(plan.bag), 'compression': 'zstd', 'config': plan.stored_config(), 'topics': self._topics()}
+        (plan.out / 'recorder.json').write_text(json.dumps(spec, indent=1, default=str), encoding='utf-8')
+        dom = domain()
+        self.outcome.domain_id = dom
+        apply_to_this_process(dom)  # this process's own node (rclpy reads it at init)
+        env = ros_environ(dom)
+        # the children import the very delay_control this process runs (a checkout or the install)
+        root = str(Path(delay_control.__file__).resolve().parent.parent)
+        env['PYTHONPATH'] = os.pathsep.join([root, *filter(None, [env.get('PYTHONPATH')])])
+        return env
+
+    def _start_processes(self, env: dict[str, str]) -> None:
+        plan = self.plan
+        logs = plan.out / 'logs'
+        common = ['--ros-args', '--params-file', str(plan.params_file.resolve())]
+        sim = ['-p', f'use_sim_time:={"true" if plan.lockstep else "false"}']
+        self.recorder = procs.start('recorder', procs.python_module(
+            'delay_control.run.recorder', '--spec', str((plan.out / 'recorder.json').resolve()), '--ros-args', *sim),
+            env, logs / 'recorder.log')
+        self.children.append(self.recorder)
+        self._owner[RECORDER] = self.recorder
+        if plan.single_process:
+            extra = ['--without', 'plant_sim'] if plan.plant == 'external' else []
+            child = procs.start('loop', procs.python_module('delay_control.nodes.compose', *extra, *common),
+                                env, logs / 'loop.log')
+            self.children.append(child)
+            for n in plan.nodes:
+                self._owner[n] = child
+            return
+        for n in plan.nodes:
+            remaps = RELAY_REMAPS if n == 'delay_relay' else []
+            child = procs.start(n, procs.python_module(f'delay_control.nodes.{n}', *common, *remaps), env,
+                                logs / f'{n}.log')
+            self.children.append(child)
+            self._owner[n] = child
+
+    def _write_pids(self) -> None:
+        # so that whoever runs us (a test, a user) can find and stop every process of the run
+        pids = {c.name: c.pid for c in self.children}
+        (self.plan.out / 'pids.json').write_text(json.dumps(pids), encoding='utf-8')
+
+    # --- watching ---------------------------------------------------------------------
+
+    def _check(self) -> None:
+        """Raise if a process died, a node aborted, or the user interrupted."""
+        for child in self.children:
+            if not child.alive():
+                names = [n for n, c in self._owner.items() if c is child]
+                who = child.name if len(names) <= 1 else f'{child.name} ({", ".join(names)})'
+                raise NodeFailed(who, f'process {child.death()} (pid {child.pid})', child.tail())
+        if self.sup is not None and self.sup.aborts:
+            node, message = self.sup.aborts[0]
+            child = self._owner.get(node)
+            raise NodeFailed(node, f'aborted the run: {message}', child.tail() if child else '')
+        if self._signals.count:
+            raise RunInterrupted
+
+    def _missing(self) -> list[str]:
+        """What keeps the run from being connected, in words (empty: connected)."""
+        sup = self.sup
+        names = sup.node_names()
+        out: list[str] = []
+        for n in (*self.plan.nodes, RECORDER):
+            k = names.count(n)
+            if k == 0:
+                out.append(f'node {n} is not in the graph')
+            elif k > 1:
+                out.append(f'{k} nodes are called {n}: another run is on ROS domain {self.outcome.domain_id}')
+        for topic, (pubs, subs) in self.edges().items():
+            np_, ns = sup.count_publishers(topic), sup.count_subscribers(topic)
+            if np_ < len(pubs):
+                out.append(f'{topic} has {np_} of {len(pubs)} publishers ({", ".join(pubs)})')
+            if ns < len(subs):
+                out.append(f'{topic} has {ns} of {len(subs)} subscribers ({", ".join(subs)})')
+        if out:
+            return out
+        # every service the run will call is discovered now: no call waits for discovery later
+        for service in [f'/{n}/{what}' for n in self.plan.nodes for what in ('status', 'start', 'stop')]:
+            if not sup.ready(service):
+                out.append(f'service {service} is not available yet')
+        if out:
+            return out
+        for n in self.plan.nodes:
+            reply = sup.call(f'/{n}/status', 1.0, self._owner[n].alive)
+            if reply is None:
+                out.append(f'node {n} does not answer /{n}/status')
+                continue
+            for topic, matched in reply.get('matched', {}).items():
+                seen = sup.count_subscribers(topic)
+                if matched < seen:
+                    out.append(f'{n}: its {topic} publisher has matched {matched} of the {seen} subscribers')
+        reply = sup.call(f'/{RECORDER}/status', 1.0, self._owner[RECORDER].alive)
+        if reply is None:
+            out.append(f'{RECORDER} does not answer')
+        else:
+            for topic, matched in reply.get('matched', {}).items():
+                seen = sup.count_publishers(topic)
+                if matched < seen:
+                    out.append(f'recorder: {topic} has matched {matched} of the {seen} publishers')
+        return out
+
+    def _wait_connected(self) -> None:
+        t0 = time.monotonic()
+        missing: list[str] = ['nothing checked yet']
+        while True:
+            self._check()
+            missing = self._missing()
+            if not missing:
+                self.outcome.connect_s = time.monotonic() - t0
+                return
+            if time.monotonic() - t0 > self.startup_timeout:
+                break
+            self.sup.spin(0.05)
+        # name the node: the first one missing from the graph, else the first one named
+        blame = next((m.split()[1] for m in missing if m.startswith('node ')), None)
+        child = self._owner.get(blame) if blame else None
+        raise NodeFailed(blame, f'not up and connected after {self.startup_timeout:g} s: ' + '; '.join(missing),
+                         child.tail() if child else '')
+
+    # --- the experiment ---------------------------------------------------------------
+
+    def _start_nodes(self) -> None:
+        order = list(self.plan.nodes)
+        if self.plan.lockstep:
+            order = ['trajectory_generator', 'predictor_controller', 'delay_relay', 'plant_sim']
+        for n in order:
+            reply = self.sup.call(f'/{n}/start', 5.0, self._owner[n].alive)
+            self._check()
+            if reply is None or not reply.get('success'):
+                raise NodeFailed(n, f'refused or did not answer /{n}/start: {reply}', self._owner[n].tail())
+
+    def _wait_done(self, t_start: float) -> None:
+        plan = self.plan
+        last_sample, last_change = '', time.monotonic()
+        stall = max(10.0, 3.0 * float(plan.config['plant_sim']['diagnostics_period']))
+        while True:
+            self._check()
+            now = time.monotonic()
+            if not plan.lockstep:
+                if now - t_start >= plan.duration:
+                    return
+                self.sup.spin(min(_TICK, plan.duration - (now - t_start)))
+                continue
+            st = self.sup.status.get('plant_sim')
+            if st is not None and st.value('finished') == 'True':
+                return
+            sample = st.value('sample') if st is not None else ''
+            if sample != last_sample:
+                last_sample, last_change = sample, now
+            elif now - last_change > stall:
+                raise NodeFailed(None, f'the lockstep loop stalled: no progress for {stall:g} s '
+                                       f'(plant_sim at sample {sample or 0} of {plan.steps})')
+            self.sup.spin(_TICK)
+
+    # --- shutting down ----------------------------------------------------------------
+
+    def _stop_nodes(self, failed: bool) -> None:
+        out = self.outcome
+        for child in self.children:
+            cpu = cpu_seconds(child.pid) if child.alive() else None
+            if cpu is not None:
+                out.cpu_s[child.name] = cpu
+        published: dict[str, int] = {}
+        order = list(reversed(self.plan.nodes)) if not self.plan.lockstep else list(self.plan.nodes)
+        for n in order:
+            child = self._owner[n]
+            if not child.alive():
+                continue
+            reply = self.sup.call(f'/{n}/stop', 1.0 if failed else 5.0, child.alive)
+            if reply is None:
+                continue
+            out.node_reports[n] = reply
+            for topic, count in reply.get('published', {}).items():
+                published[topic] = published.get(topic, 0) + int(count)
+        out.published = published
+        out.diagnostics = {n: dict(s.values, level=str(s.level), message=s.message) for n, s in self.sup.status.items()}
+
+    def _drain(self, failed: bool) -> None:
+        """Wait until the recorder holds every message the nodes said they published."""
+        out = self.outcome
+        rec = self.recorder
+        if rec is None or not rec.alive():
+            out.recorder_ok = False
+            return
+        end = time.monotonic() + (1.0 if failed else 5.0)
+        while True:
+            reply = self.sup.call(f'/{RECORDER}/status', max(0.1, end - time.monotonic()), rec.alive)
+            if reply is not None:
+                out.recorded = {k: int(v) for k, v in reply.get('counts', {}).items()}
+                if all(out.recorded.get(t, 0) >= n for t, n in out.published.items()):
+                    return
+            if time.monotonic() > end or not rec.alive():
+                return
+            self.sup.spin(0.05)
+
+    def _shutdown(self) -> None:
+        # a failed run ends at once (short timeouts); a completed or interrupted one cleanly,
+        # unless the user presses Ctrl-C again
+        failed = self.outcome.status == 'failed' or self._signals.count > 1
+        if self.sup is not None:
+            try:
+                self._stop_nodes(failed)
+                self._drain(failed)
+            except Exception as err:  # noqa: BLE001 - whatever happens, the processes are stopped below
+                self.log(f'while stopping: {type(err).__name__}: {err}')
+        procs.stop(self.children, FAIL_TIMEOUTS if failed else STOP_TIMEOUTS)
+        out = self.outcome
+        out.stopped_by = {c.name: c.how_stopped or c.death() for c in self.children}
+        rec = self.recorder
+        if rec is not None and rec.proc.returncode != 0:
+            out.recorder_ok = False
+            if out.status == 'completed':  # the bag may not be complete: not a completed run
+                out.status = 'failed'
+                out.error = NodeFailed('recorder', f'{rec.death()} while closing the bag', rec.tail())
+        if self.sup is not None:
+            self.sup.close()
+            self.sup = None
+
+    # --- the whole run ------------------------------------------------------------------
+
+    def run(self) -> Outcome:
+        """Run the plan; the outcome says how it went (processes are always stopped)."""
+        from delay_control.run.supervisor import Supervisor  # rclpy: only when a run starts
+
+        plan = self.plan
+        out = self.outcome
+        env = self._prepare()
+        t_start = time.monotonic()
+        with self._signals:
+            try:
+                self.sup = Supervisor()
+                self.log(f'run: {plan.clock} clock, plant {plan.plant}, '
+                         f'{"one process" if plan.single_process else "a process per node"}, ROS domain '
+                         f'{out.domain_id}; logs in {plan.out / "logs"}')
+                try:
+                    self._start_processes(env)
+                finally:
+                    self._write_pids()
+                self._wait_connected()
+                self.log(f'run: connected after {out.connect_s:.2f} s; starting '
+                         f'{f"{plan.steps} lockstep steps" if plan.lockstep else f"{plan.duration:g} s on the wall clock"}')
+                self._start_nodes()
+                t_start = time.monotonic()
+                self._wait_done(t_start)
+                out.run_s = time.monotonic() - t_start
+                out.status = 'completed'
+            except RunInterrupted as err:
+                out.status, out.error = 'interrupted', err
+                out.run_s = time.monotonic() - t_start
+            except RunError as err:
+                out.status, out.error = 'failed', err
+                out.run_s = time.monotonic() - t_start
+            finally:
+                self._shutdown()
+        return out

@@ -1,0 +1,230 @@
+"""What one run will do: the merged, checked configuration and the mode's settings.
+
+:func:`make_plan` turns a parameter file plus command-line overrides into a
+:class:`RunPlan` - every value checked before anything starts - and
+:func:`write_params` writes the file every node is started with
+(``--ros-args --params-file <out>/params.yaml``).
+
+Rules (see :mod:`delay_control.run`):
+
+* a new ``--delay`` without ``--assumed-delay`` makes the predictor assume the new delay;
+* wall clock: the controller assumes ``assumed_delay + loop_delay`` (the node adds the
+  configured ``loop_delay``, one sample of read-compute-write by default);
+* lockstep: ``loop_delay = 0`` (the loop's total delay is exactly the relay's), plant
+  ``clock_mode=lockstep`` with ``max_steps = duration * rate``, relay ``lockstep=true``,
+  controller ``trigger=joint_states``, generator ``clock_mode=lockstep``, and
+  ``use_sim_time=true`` for every node but the plant;
+* every node starts paused (``start_paused``): the orchestrator starts it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from delay_control import configs, params
+from delay_control.core.delay_line import split_delay
+from delay_control.core.errors import ConfigError
+
+#: The loop's nodes, in the order they are started in wall-clock mode (the generator
+#: last: its first sample is the trajectory's t = 0).
+NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
+CLOCKS = ('wall', 'lockstep')
+PLANTS = ('sim', 'external')
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """One run, fully decided.
+
+    Attributes:
+        config: ``{node: {param: value}}`` as the nodes get it (plus ``experiment``).
+        clock: ``wall`` or ``lockstep``.
+        plant: ``sim`` (plant_sim) or ``external`` (a real drive publishes joint_states).
+        single_process: All nodes in one process (nodes/compose.py).
+        out: Output directory.
+        config_path: The parameter file the run started from.
+        flags: The command-line choices, as given (stored in the bag).
+
+    """
+
+    config: dict[str, dict[str, Any]]
+    clock: str
+    plant: str
+    single_process: bool
+    out: Path
+    config_path: Path
+    flags: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def duration(self) -> float:
+        """Length of the run, s."""
+        return float(self.config['experiment']['duration'])
+
+    @property
+    def rate_hz(self) -> float:
+        """The loop rate, Hz."""
+        return float(self.config['plant_sim']['rate_hz'])
+
+    @property
+    def steps(self) -> int:
+        """Samples of a lockstep run."""
+        return int(round(self.duration * self.rate_hz))
+
+    @property
+    def lockstep(self) -> bool:
+        """Whether the run steps in lockstep."""
+        return self.clock == 'lockstep'
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
+        """The nodes this run starts (no plant_sim with an external drive)."""
+        return tuple(n for n in NODES if not (n == 'plant_sim' and self.plant == 'external'))
+
+    @property
+    def bag(self) -> Path:
+        """The bag directory."""
+        return self.out / 'bag'
+
+    @property
+    def params_file(self) -> Path:
+        """The parameter file every node is started with."""
+        return self.out / 'params.yaml'
+
+    def stored_config(self) -> dict[str, Any]:
+        """What goes into the bag: the parameters by node plus ``run`` (flags and mode)."""
+        run = {'clock': self.clock, 'plant': self.plant, 'single_process': self.single_process,
+               'config_file': str(self.config_path), 'params_file': str(self.params_file),
+               'steps': self.steps if self.lockstep else None, 'flags': self.flags}
+        return {**{n: dict(v) for n, v in self.config.items()}, 'run': run}
+
+
+def _set(cfg: dict[str, dict[str, Any]], node: str, **values: Any) -> dict[str, dict[str, Any]]:
+    return configs.override(cfg, node, **values)
+
+
+def make_plan(
+    *,
+    config: Path | None = None,
+    controller: str | None = None,
+    delay: float | None = None,
+    assumed_delay: float | None = None,
+    duration: float | None = None,
+    clock: str | None = None,
+    plant: str = 'sim',
+    single_process: bool = False,
+    out: Path | None = None,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> RunPlan:
+    """Merge ``config`` (default: configs.default_config()) with the flags and check it all.
+
+    Args:
+        overrides: Further ``{node: {param: value}}`` (e.g. a sweep cell's ``b_scale_percent``).
+
+    Raises:
+        ConfigError: A value is refused (the message names it); nothing has been started.
+
+    """
+    path = Path(config) if config is not None else configs.default_config()
+    cfg = configs.load(path)
+    flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
+             'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process}
+    if plant not in PLANTS:
+        raise ConfigError(f'--plant must be one of {", ".join(PLANTS)}, got {plant!r}')
+    ctrl: dict[str, Any] = {}
+    if controller is not None:
+        ctrl['controller'] = controller
+    if assumed_delay is not None:
+        ctrl['assumed_delay'] = assumed_delay
+    elif delay is not None:
+        ctrl['assumed_delay'] = delay  # a new delay: the predictor assumes it
+    if ctrl:
+        cfg = _set(cfg, 'predictor_controller', **ctrl)
+    if delay is not None:
+        cfg = _set(cfg, 'delay_relay', delay=delay)
+    if duration is not None:
+        cfg = _set(cfg, 'experiment', duration=duration)
+    if clock is not None:
+        cfg = _set(cfg, 'experiment', clock=clock)
+    for node, values in (overrides or {}).items():
+        cfg = _set(cfg, node, **dict(values))
+    cfg = {n: params.merged(n, cfg.get(n, {})) for n in (*NODES, 'experiment')}
+    mode = cfg['experiment']['clock']
+    if plant == 'external' and mode == 'lockstep':
+        raise ConfigError('--plant external runs on the wall clock: a real drive cannot step in lockstep '
+                          '(experiment.clock / --clock)')
+    cfg = _mode(cfg, mode)
+    _check(cfg, mode)
+    if out is None:
+        c = cfg['predictor_controller']
+        out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{cfg["delay_relay"]["delay"] * 1e3:g}ms_{mode}')
+    return RunPlan(cfg, mode, plant, single_process, Path(out), path, flags)
+
+
+def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:
+    """Set what the clock mode requires of every node (see module doc)."""
+    lock = mode == 'lockstep'
+    steps = int(round(cfg['experiment']['duration'] * cfg['plant_sim']['rate_hz']))
+    cfg = _set(cfg, 'plant_sim', clock_mode=mode, max_steps=steps if lock else 0, start_paused=True)
+    cfg = _set(cfg, 'delay_relay', lockstep=lock, start_paused=True)
+    ctrl = {'trigger': 'joint_states' if lock else 'timer', 'start_paused': True}
+    if lock:
+        ctrl['loop_delay'] = 0.0
+    cfg = _set(cfg, 'predictor_controller', **ctrl)
+    cfg = _set(cfg, 'trajectory_generator', clock_mode=mode, start_paused=True)
+    for node in ('delay_relay', 'predictor_controller', 'trajectory_generator'):
+        cfg[node]['use_sim_time'] = lock
+    cfg['plant_sim']['use_sim_time'] = False
+    return cfg
+
+
+def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
+    """The cross-node checks a single node cannot make; and the core objects build."""
+    errors: list[str] = []
+    rates = {n: float(cfg[n]['rate_hz']) for n in NODES}
+    if len(set(rates.values())) > 1:
+        errors.append('rate_hz differs between nodes: ' + ', '.join(f'{n} {r:g}' for n, r in rates.items()))
+    names = {n: list(cfg[n]['joint_names']) for n in ('plant_sim', 'predictor_controller', 'trajectory_generator')}
+    if len({tuple(v) for v in names.values()}) > 1:
+        errors.append('joint_names differ between nodes: ' + ', '.join(f'{n} {v}' for n, v in names.items()))
+    rate = rates['plant_sim']
+    steps = cfg['experiment']['duration'] * rate
+    if steps < 1:
+        errors.append(f'experiment.duration {cfg["experiment"]["duration"]} s is shorter than one sample at {rate:g} Hz')
+    relay = cfg['delay_relay']
+    if mode == 'lockstep':
+        try:
+            _, frac = split_delay(relay['delay'], 1.0 / rate, name='delay_relay.delay')
+        except ConfigError as err:
+            errors.append(str(err))
+        else:
+            if frac:
+                errors.append(f'delay_relay.delay {relay["delay"]} s is not a whole number of samples at {rate:g} Hz '
+                              '(the lockstep relay shifts by whole samples)')
+        if not math.isclose(steps, round(steps), abs_tol=1e-6):
+            errors.append(f'experiment.duration {cfg["experiment"]["duration"]} s is not a whole number of samples '
+                          f'at {rate:g} Hz')
+    for what, build in (('predictor_controller', lambda: params.controller_spec(cfg['predictor_controller'])),
+                        ('plant_sim', lambda: (params.arm_params(cfg['plant_sim']), params.disturbance(cfg['plant_sim']))),
+                        ('trajectory_generator', lambda: params.trajectory(cfg['trajectory_generator']))):
+        try:
+            build()
+        except (ConfigError, ValueError) as err:
+            errors.append(f'{what}: {err}')
+    if errors:
+        raise ConfigError('\n'.join(errors))
+
+
+def write_params(plan: RunPlan) -> Path:
+    """Write ``<out>/params.yaml``: the merged configuration, loadable unchanged by every node."""
+    header = (f'delay-control run: the merged, checked configuration of this run ({plan.clock} clock, '
+              f'plant {plan.plant}).\nFrom {plan.config_path} and the flags {plan.flags}.\n'
+              'Every node was started with --ros-args --params-file <this file>.')
+    configs.write(plan.params_file, plan.config, header)  # writes no YAML aliases (rcl refuses them)
+    # the file must read back as it was meant (the nodes' own loader is rcl's; this one is ours)
+    params.load_params_file(plan.params_file)
+    return plan.params_file

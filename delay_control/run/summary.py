@@ -1,0 +1,366 @@
+"""What a run shows: tracking error, torques, applied delay, loop timing, drops, message counts.
+
+The numbers come from the bag.  Tracking error, peak torques, the measured delay and
+the stamp timing come from :func:`delay_control.analysis.report.analyse` (reference at
+each state's stamp minus the measured position; see :mod:`delay_control.analysis.metrics`);
+where that package cannot be imported, :func:`own_metrics` computes the error and peak
+torques from :func:`delay_control.bag.open_bag` arrays the same way (exact stamp
+matches, linear interpolation otherwise).  Loop timing and drops also come from the
+nodes' ``/diagnostics`` in the bag and their final counters; the message counts compare
+what every node said it published (exact, from its stop reply) with what the bag holds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from delay_control.run.orchestrator import Outcome
+from delay_control.run.plan import RunPlan
+
+RAD2DEG = 180.0 / math.pi
+#: Diagnostics keys reported per node (loop timing).
+_TIMING = ('loop_rate_hz', 'period_p50_ms', 'period_p99_ms', 'period_max_ms')
+#: Counters that mean a message was dropped, refused or replaced, per node.
+_DROPS = {'delay_relay': ('dropped', 'overflow', 'superseded'),
+          'plant_sim': ('bad_commands', 'stale_steps', 'clamped_steps'),
+          'predictor_controller': ('zero_commands', 'bad_states', 'bad_references', 'stale_states',
+                                   'stale_references', 'missing_references')}
+
+
+def _num(text: Any) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _finite(values: list[float]) -> list[float]:
+    return [v for v in values if math.isfinite(v)]
+
+
+# --- arrays from the bag -------------------------------------------------------------------
+
+
+def series(bag: Any, joints: list[str]) -> dict[str, np.ndarray]:
+    """States, reference at their stamps, commands held at their stamps; ``t`` from the first reference."""
+    states = bag.joint_states('/joint_states', joints)
+    ref = bag.joint_trajectory('/reference', joints)
+    order = np.argsort(states.stamp, kind='stable')
+    stamp = states.stamp[order]
+    q = states.position[order]
+    r_order = np.argsort(ref.stamp, kind='stable')
+    r_stamp, r_pos = ref.stamp[r_order], ref.positions[r_order]
+    inside = (stamp >= r_stamp[0]) & (stamp <= r_stamp[-1]) if r_stamp.size else np.zeros(stamp.size, bool)
+    q_ref = np.full_like(q, np.nan)
+    for j in range(len(joints)):
+        q_ref[inside, j] = np.interp(stamp[inside].astype(np.float64), r_stamp.astype(np.float64), r_pos[:, j])
+    u = np.full_like(q, np.nan)
+    if '/effort_command' in bag.topics and bag.topics['/effort_command'].message_count:
+        cmd = bag.multi_array('/effort_command')
+        idx = np.searchsorted(cmd.log_time, stamp, side='right') - 1
+        ok = idx >= 0
+        k = min(cmd.data.shape[1], len(joints))
+        u[ok, :k] = cmd.data[idx[ok], :k]
+    t0 = r_stamp[0] if r_stamp.size else (stamp[0] if stamp.size else 0)
+    keep = inside
+    return {'t': (stamp[keep] - t0) * 1e-9, 'q': q[keep], 'q_ref': q_ref[keep], 'u': np.nan_to_num(u[keep]),
+            'effort': states.effort[order][keep]}
+
+
+def own_metrics(bag: Any, joints: list[str]) -> dict[str, Any]:
+    """Error and peak torques from ``open_bag`` arrays (when delay_control.analysis is absent)."""
+    s = series(bag, joints)
+    e = (s['q_ref'] - s['q']) * RAD2DEG
+    return {
+        'error': {'rms_deg': [float(np.sqrt(np.mean(e[:, j] ** 2))) if e.size else math.nan for j in range(e.shape[1])],
+                  'max_deg': [float(np.max(np.abs(e[:, j]))) if e.size else math.nan for j in range(e.shape[1])],
+                  'samples': int(e.shape[0]), 'matching': 'reference interpolated at each state stamp'},
+        'torque': {'peak_command': [float(np.max(np.abs(s['u'][:, j]))) if s['u'].size else math.nan
+                                    for j in range(len(joints))],
+                   'peak_applied': [float(np.nanmax(np.abs(s['effort'][:, j]))) if s['effort'].size else math.nan
+                                    for j in range(len(joints))]},
+        'measured_delay': {}, 'timing_ms': {},
+    }
+
+
+def _analysis(bag_path: Path) -> tuple[dict[str, Any], str]:
+    """The analysis package's report of the bag, else :func:`own_metrics`; and which one it was."""
+    try:
+        from delay_control.analysis.recording import load_recording  # noqa: PLC0415
+        from delay_control.analysis.report import analyse  # noqa: PLC0415
+    except ImportError:
+        from delay_control.bag import open_bag  # noqa: PLC0415
+
+        bag = open_bag(bag_path)
+        return own_metrics(bag, list(bag.config['plant_sim']['joint_names'])), 'delay_control.run.summary.own_metrics'
+    return analyse(load_recording(bag_path)).data, 'delay_control.analysis.report.analyse'
+
+
+def lockstep_shift(bag: Any, rate_hz: float, max_samples: int = 10000) -> dict[str, Any] | None:
+    """Lockstep: the applied delay as the sample shift between the commands and the relay's output.
+
+    One message per step on both topics, in order, so the shift is exact: the smallest
+    ``d`` with ``output[i + d] == command[i]`` for every ``i``.  (Log times are no help
+    here: the recorder's sim clock lags its messages.)  ``effort_matches`` checks that
+    the plant applied exactly that: the effort of state ``k + 1`` is output ``k``.
+    """
+    if not all(t in bag.topics and bag.topics[t].message_count for t in ('/effort_command', '/effort_controller/commands')):
+        return None
+    cmd = bag.multi_array('/effort_command').data
+    out = bag.multi_array('/effort_controller/commands').data
+    n = min(len(cmd), len(out))
+    if n == 0 or cmd.shape[1] != out.shape[1]:
+        return None
+    for d in range(min(n, max_samples)):
+        if np.array_equal(out[d:n], cmd[: n - d]):
+            break
+    else:
+        return {'samples': None, 'ms': None, 'method': 'no exact shift found'}
+    res: dict[str, Any] = {'samples': d, 'ms': d * 1e3 / rate_hz,
+                           'method': 'exact sample shift from effort_command to the relay output'}
+    if '/joint_states' in bag.topics:
+        eff = bag.joint_states('/joint_states').effort
+        m = min(len(eff) - 1, n)
+        # the plant clamps at its torque limit; compare where the command was within it
+        ok = np.isfinite(out[:m]).all(axis=1)
+        res['effort_matches'] = bool(np.array_equal(eff[1:m + 1][ok], out[:m][ok])) if m > 0 else None
+    return res
+
+
+# --- diagnostics ---------------------------------------------------------------------------
+
+
+def diagnostics_by_node(bag: Any) -> dict[str, list[dict[str, str]]]:
+    """Every recorded diagnostics status, by node name (no leading /), in order."""
+    out: dict[str, list[dict[str, str]]] = {}
+    if '/diagnostics' not in bag.topics or not bag.topics['/diagnostics'].message_count:
+        return out
+    for sample in bag.diagnostics('/diagnostics'):
+        for st in sample.status:
+            out.setdefault(st.name.lstrip('/'), []).append({**st.values, 'level': str(st.level), 'message': st.message})
+    return out
+
+
+def timing(diag: dict[str, list[dict[str, str]]]) -> dict[str, dict[str, float]]:
+    """Per node: median loop rate and period p50, worst p99 and max over the run; missed deadlines."""
+    out: dict[str, dict[str, float]] = {}
+    for node, rows in diag.items():
+        # the first window may include the wait before the start, the last one the stop
+        core = rows[1:-1] if len(rows) > 2 else rows
+        d: dict[str, float] = {}
+        rates = _finite([_num(r.get('loop_rate_hz')) for r in core])
+        d['loop_rate_hz'] = float(np.median(rates)) if rates else math.nan
+        p50 = _finite([_num(r.get('period_p50_ms')) for r in core])
+        d['period_p50_ms'] = float(np.median(p50)) if p50 else math.nan
+        for key in ('period_p99_ms', 'period_max_ms'):
+            vals = _finite([_num(r.get(key)) for r in rows])
+            d[key] = max(vals) if vals else math.nan
+        d['missed_deadlines'] = _num(rows[-1].get('missed_deadlines'))
+        out[node] = d
+    return out
+
+
+def relay_delay(diag: dict[str, list[dict[str, str]]]) -> dict[str, float] | None:
+    """The delay the relay applied, from its diagnostics: mean (weighted by relayed messages), p99, max, ms."""
+    rows = diag.get('delay_relay')
+    if not rows:
+        return None
+    means, weights, p99, mx = [], [], [], []
+    last_relayed = 0.0
+    for r in rows:
+        relayed = _num(r.get('relayed'))
+        n = relayed - last_relayed if math.isfinite(relayed) else math.nan
+        last_relayed = relayed if math.isfinite(relayed) else last_relayed
+        m = _num(r.get('applied_delay_mean_ms'))
+        if math.isfinite(m) and n > 0:
+            means.append(m)
+            weights.append(n)
+        p99 += _finite([_num(r.get('applied_delay_p99_ms'))])
+        mx += _finite([_num(r.get('applied_delay_max_ms'))])
+    if not means:
+        return None
+    return {'mean_ms': float(np.average(means, weights=weights)), 'p99_ms': max(p99) if p99 else math.nan,
+            'max_ms': max(mx) if mx else math.nan}
+
+
+# --- the summary ---------------------------------------------------------------------------
+
+
+def messages(outcome: Outcome) -> dict[str, dict[str, Any]]:
+    """Published (exact, from the nodes) against recorded, per topic."""
+    out: dict[str, dict[str, Any]] = {}
+    for topic in sorted(set(outcome.published) | set(outcome.recorded)):
+        pub = outcome.published.get(topic)
+        rec = outcome.recorded.get(topic, 0)
+        out[topic] = {'published': pub, 'recorded': rec, 'lost': None if pub is None else max(pub - rec, 0)}
+    return out
+
+
+def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
+    """The summary of a run (``summary.json``)."""
+    from delay_control.bag import bag_info, open_bag  # noqa: PLC0415
+
+    ctrl, relay = plan.config['predictor_controller'], plan.config['delay_relay']
+    tau_hat = ctrl['assumed_delay'] + (0.0 if plan.lockstep else ctrl['loop_delay'])
+    err = outcome.error
+    summary: dict[str, Any] = {
+        'status': outcome.status,
+        'exit_code': outcome.exit_code,
+        'failed_node': err.node if err is not None else None,
+        'reason': err.reason if err is not None else None,
+        'clock': plan.clock, 'plant': plan.plant, 'single_process': plan.single_process,
+        'ros_domain_id': outcome.domain_id,
+        'controller': ctrl['controller'], 'delay_ms': relay['delay'] * 1e3,
+        'assumed_delay_ms': ctrl['assumed_delay'] * 1e3, 'tau_hat_ms': tau_hat * 1e3,
+        'duration_s': plan.duration, 'rate_hz': plan.rate_hz, 'steps': plan.steps if plan.lockstep else None,
+        'connect_s': outcome.connect_s, 'run_s': outcome.run_s,
+        'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by,
+        'params_file': str(plan.params_file), 'bag': str(plan.bag),
+    }
+    msgs = messages(outcome)
+    checked = [m for m in msgs.values() if m['published'] is not None]
+    summary['messages'] = msgs
+    summary['lossless'] = bool(checked) and all(m['lost'] == 0 for m in checked) and outcome.recorder_ok
+    reports = outcome.node_reports
+    summary['dropped'] = {n: {k: reports[n].get('counters', {}).get(k) for k in keys}
+                          for n, keys in _DROPS.items() if n in reports}
+    try:
+        bag = open_bag(plan.bag)
+    except Exception as exc:  # noqa: BLE001 - a run that died early may have no readable bag
+        summary['bag_error'] = f'{type(exc).__name__}: {exc}'
+        return summary
+    info = bag_info(bag)
+    summary['bag_info'] = {'messages': info['message_count'], 'truncated': info['truncated'],
+                           'bytes': sum(f['size'] for f in info['files']),
+                           'metadata_yaml': (plan.bag / 'metadata.yaml').is_file()}
+    diag = diagnostics_by_node(bag)
+    summary['timing'] = timing(diag)
+    summary['applied_delay'] = {'configured_ms': relay['delay'] * 1e3, 'relay_diagnostics': relay_delay(diag)}
+    if plan.lockstep:
+        try:
+            summary['applied_delay']['lockstep_shift'] = lockstep_shift(bag, plan.rate_hz)
+        except Exception as exc:  # noqa: BLE001 - a bag cut short by a failure
+            summary['applied_delay']['lockstep_shift'] = {'error': f'{type(exc).__name__}: {exc}'}
+    try:
+        data, source = _analysis(plan.bag)
+    except Exception as exc:  # noqa: BLE001 - e.g. no reference recorded before a node died
+        summary['metrics_error'] = f'{type(exc).__name__}: {exc}'
+        return summary
+    summary['metrics_from'] = source
+    summary['error_deg'] = {'rms': data['error']['rms_deg'], 'max': data['error']['max_deg'],
+                            'matching': data['error'].get('matching')}
+    summary['peak_torque'] = {'command': data['torque']['peak_command'], 'applied': data['torque']['peak_applied']}
+    if not plan.lockstep:  # from log times: wall clock only (see lockstep_shift)
+        summary['applied_delay']['measured'] = data.get('measured_delay', {})
+    summary['timing']['stamps_ms'] = data.get('timing_ms', {})
+    return summary
+
+
+def _f(v: Any, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return '-'
+    return f'{v:.{digits}f}' if isinstance(v, float) else str(v)
+
+
+def format_text(s: dict[str, Any]) -> str:
+    """The summary as a few readable lines."""
+    head = (f'run {s["status"].upper()}: {s["controller"]}, delay {s["delay_ms"]:g} ms, predictor assumes '
+            f'{s["tau_hat_ms"]:g} ms, {s["duration_s"]:g} s, {s["clock"]} clock, plant {s["plant"]}, '
+            f'{"one process" if s["single_process"] else "a process per node"}')
+    lines = [head]
+    if s['reason']:
+        lines.append(f'  reason          {s["failed_node"] + ": " if s["failed_node"] else ""}{s["reason"]}')
+    if 'error_deg' in s:
+        e, tq = s['error_deg'], s['peak_torque']
+        lines.append(f'  RMS error       link1 {_f(e["rms"][0])} deg   link2 {_f(e["rms"][1])} deg')
+        lines.append(f'  max |error|     link1 {_f(e["max"][0])} deg   link2 {_f(e["max"][1])} deg')
+        pc = tq['command'] or [None, None]
+        lines.append(f'  peak |torque|   commanded {_f(pc[0], 3)} / {_f(pc[1], 3)} N m, applied '
+                     f'{_f(tq["applied"][0], 3)} / {_f(tq["applied"][1], 3)} N m')
+    elif 'metrics_error' in s:
+        lines.append(f'  metrics         not computed: {s["metrics_error"]}')
+    ad = s.get('applied_delay', {})
+    parts = []
+    rd = ad.get('relay_diagnostics')
+    if rd:
+        parts.append(f'relay (diagnostics) mean {_f(rd["mean_ms"], 3)}, p99 {_f(rd["p99_ms"], 3)}, '
+                     f'max {_f(rd["max_ms"], 3)} ms')
+    for key, what in (('relay', 'command -> relay output'), ('total', 'command -> applied effort')):
+        est = (ad.get('measured') or {}).get(key)
+        if est:
+            parts.append(f'measured {what} {_f(est["ms"], 3)} ms')
+    shift = ad.get('lockstep_shift')
+    if shift and shift.get('ms') is not None:
+        parts.append(f'measured shift command -> relay output {shift["samples"]} samples = {_f(shift["ms"], 3)} ms'
+                     + ('' if shift.get('effort_matches') is None else
+                        f', applied effort {"matches" if shift["effort_matches"] else "DIFFERS"}'))
+    if parts:
+        lines.append('  delay applied   ' + '; '.join(parts))
+    tm = s.get('timing', {})
+    tparts = [f'{n} {_f(d["loop_rate_hz"], 1)} Hz, p99 {_f(d["period_p99_ms"], 3)} ms, '
+              f'missed {_f(d["missed_deadlines"], 0)}' for n, d in tm.items() if n != 'stamps_ms']
+    if tparts:
+        lines.append('  loop timing     ' + '; '.join(tparts))
+    js = (tm.get('stamps_ms') or {}).get('joint_states_stamps')
+    if js:
+        lines.append(f'  state stamps    interval p50 {_f(js["p50"], 3)} ms, p99 {_f(js["p99"], 3)} ms, '
+                     f'max {_f(js["max"], 3)} ms')
+    msgs = s.get('messages', {})
+    if msgs:
+        text = ', '.join(f'{t} {m["recorded"]}/{_f(m["published"])}' for t, m in msgs.items())
+        lines.append(f'  recorded/published  {text}: ' + ('no message lost' if s['lossless'] else 'LOSS'))
+    drops = s.get('dropped', {})
+    if drops:
+        lines.append('  dropped         ' + '; '.join(
+            f'{n}: ' + ', '.join(f'{k} {v}' for k, v in d.items()) for n, d in drops.items()))
+    bi = s.get('bag_info')
+    if bi:
+        lines.append(f'  bag             {s["bag"]} ({bi["messages"]} messages, {bi["bytes"] / 1e6:.2f} MB'
+                     f'{", TRUNCATED" if bi["truncated"] else ""})')
+    elif 'bag_error' in s:
+        lines.append(f'  bag             {s["bag"]}: {s["bag_error"]}')
+    return '\n'.join(lines)
+
+
+def write(summary: dict[str, Any], out: Path) -> Path:
+    """Write ``<out>/summary.json``."""
+    path = out / 'summary.json'
+    path.write_text(json.dumps(_plain(summary), indent=2, default=_json_default, allow_nan=False), encoding='utf-8')
+    return path
+
+
+def _plain(value: Any) -> Any:
+    """NaN and infinities as ``null``: strict JSON, readable by every tool."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+def figures(plan: RunPlan) -> list[Path]:
+    """Tracking error and torque per link (figures.plot_runs) beside the bag."""
+    from delay_control import figures as figs  # noqa: PLC0415
+    from delay_control.bag import open_bag  # noqa: PLC0415
+
+    s = series(open_bag(plan.bag), list(plan.config['plant_sim']['joint_names']))
+    c = plan.config['predictor_controller']['controller']
+    title = f'{c}, {plan.config["delay_relay"]["delay"] * 1e3:g} ms, {plan.clock}'
+    return figs.plot_runs([{'label': c, **s}], plan.out / 'run.png', title=title)

@@ -1,0 +1,115 @@
+"""``delay-control sweep --table N --through-ros``: a paper table through the ROS stack.
+
+Every cell of the table (:func:`delay_control.core.experiments.table_cells`) becomes a
+run: the table's configuration file (:func:`delay_control.configs.table_config`) plus
+the cell's overrides - controller, delay, assumed delay, ``b_scale_percent`` (and
+``--duration``) - in lockstep, the four nodes in one process unless ``--multi-process``;
+one bag per cell under ``--out``.  Each cell's RMS error is printed beside the paper's
+and the offline core's (:func:`delay_control.core.simulate.simulate` of the very same
+experiment); in lockstep the two agree to rounding.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from delay_control import configs, params
+from delay_control.core.errors import ConfigError
+from delay_control.core.experiments import Cell, table_cells
+from delay_control.core.simulate import Experiment, simulate
+from delay_control.run.plan import RunPlan, make_plan
+
+LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
+
+
+def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, clock: str, single_process: bool,
+              torque_policy: str | None = None) -> tuple[RunPlan, Experiment]:
+    """The run of one cell and the offline experiment it must reproduce.
+
+    Raises:
+        ConfigError: The cell does not translate into node parameters exactly.
+
+    """
+    exp = cell.experiment
+    if duration is not None:
+        exp = replace(exp, duration=duration)
+    if torque_policy is not None:
+        exp = exp.with_controller(torque_policy=torque_policy)
+    spec = exp.controller
+    path = configs.table_config(table, exp.delay * 1000.0 if table == 1 else None)
+    ctrl: dict[str, Any] = {'b_scale_percent': spec.b_scale_percent, 'torque_policy': spec.torque_policy}
+    name = f'{cell.controller}_{cell.key:+g}'.replace('+', 'p').replace('-', 'm')
+    plan = make_plan(config=path, controller=spec.kind, delay=exp.delay, assumed_delay=spec.assumed_delay,
+                     duration=exp.duration, clock=clock, single_process=single_process, out=out / name,
+                     overrides={'predictor_controller': ctrl})
+    back = params.experiment(plan.config)
+    if replace(back, label=exp.label) != exp:
+        raise ConfigError(f'table {table} cell {cell.controller} {cell.key:g}: its node parameters do not give '
+                          f'the same experiment:\n  cell:   {exp}\n  params: {back}')
+    return plan, exp
+
+
+def _fmt(v: Any) -> str:
+    return f'{v:.4f}' if isinstance(v, float) and math.isfinite(v) else '-'
+
+
+def run_table(args: argparse.Namespace) -> int:
+    """Run every cell of ``args.table``; print and (``--json``) write the rows; 0 if every cell ran."""
+    from delay_control.run import summary as summ  # noqa: PLC0415
+    from delay_control.run.orchestrator import Orchestrator  # noqa: PLC0415
+
+    table = int(args.table)
+    duration = getattr(args, 'duration', None)
+    clock = getattr(args, 'clock', None) or 'lockstep'
+    single = not getattr(args, 'multi_process', False)
+    policy = getattr(args, 'torque_policy', None)
+    out = getattr(args, 'out', None) or Path('runs') / time.strftime(f'table{table}_%Y%m%d-%H%M%S')
+    cells = table_cells(table, configs.table_base(table))
+    plans = [cell_plan(table, c, Path(out), duration=duration, clock=clock, single_process=single,
+                       torque_policy=policy) for c in cells]  # every cell checked before anything starts
+    offline = simulate([exp for _, exp in plans])
+    rows: list[dict[str, Any]] = []
+    code = 0
+    print(f'table {table} through ROS ({clock}, {"one process" if single else "a process per node"}): '
+          f'{len(cells)} cells, bags under {out}', file=sys.stderr, flush=True)
+    header = f'{"controller":>10} {"key":>7} | {"paper RMS l1, l2":>17} | {"offline RMS l1, l2":>17} | {"ROS RMS l1, l2":>17} | status'
+    print(header)
+    for cell, (plan, exp), off in zip(cells, plans, offline):
+        outcome = Orchestrator(plan, startup_timeout=getattr(args, 'startup_timeout', 60.0),
+                               log=lambda line: None).run()
+        s = summ.build(plan, outcome)
+        ros = s.get('error_deg', {}).get('rms') or [math.nan, math.nan]
+        aborted = outcome.error is not None and 'abort' in outcome.error.reason
+        if outcome.status == 'interrupted':
+            summ.write(s, plan.out)
+            print('interrupted', file=sys.stderr)
+            return 130
+        consistent = outcome.status == 'completed' or (aborted and off.aborted)
+        if not consistent:
+            code = 1
+        status = outcome.status if not aborted else f'aborted ({"offline too" if off.aborted else "NOT offline"})'
+        if outcome.status == 'completed' and not s.get('lossless'):
+            status += ', MESSAGE LOSS'
+            code = 1
+        row = {'table': table, 'controller': cell.controller, 'key': cell.key, 'delay_ms': exp.delay * 1e3,
+               'assumed_delay_ms': exp.controller.assumed_delay * 1e3,
+               'b_scale_percent': exp.controller.b_scale_percent, 'duration_s': exp.duration,
+               'paper_rms_deg': list(cell.paper_rms), 'offline_rms_deg': list(off.rms_deg),
+               'offline_aborted': off.aborted, 'ros_rms_deg': ros, 'ros_max_deg': s.get('error_deg', {}).get('max'),
+               'status': outcome.status, 'reason': outcome.error.reason if outcome.error else None,
+               'lossless': s.get('lossless'), 'bag': str(plan.bag)}
+        rows.append(row)
+        summ.write(s, plan.out)
+        print(f'{LABELS.get(cell.controller, cell.controller):>10} {cell.key:>+7g} | '
+              f'{cell.paper_rms[0]:8.3f} {cell.paper_rms[1]:8.3f} | {_fmt(off.rms_deg[0]):>8} {_fmt(off.rms_deg[1]):>8} | '
+              f'{_fmt(ros[0]):>8} {_fmt(ros[1]):>8} | {status}', flush=True)
+    if getattr(args, 'json', None):
+        Path(args.json).write_text(json.dumps({'rows': rows}, indent=2, default=str), encoding='utf-8')
+    return code

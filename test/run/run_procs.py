@@ -1,0 +1,137 @@
+"""Helpers and fixtures of the orchestrator tests: ``python -m delay_control.run`` as a child, cleaned up.
+
+Not a conftest.py: the node tests import their conftest by the name ``conftest``, and a
+second one here would shadow it when both directories are collected.  Test modules
+import the fixtures from here.
+
+The session conftest has put this test run on a ROS domain of its own (localhost
+discovery); the orchestrator takes that domain (``ROS_DOMAIN_ID`` is set), so its nodes
+stay private.  Every orchestrator a test starts, and every process it started (listed in
+``<out>/pids.json``), is stopped when the test ends.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+
+from delay_control import configs
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _ours(pid: int) -> bool:
+    try:
+        return b'delay_control' in Path(f'/proc/{pid}/cmdline').read_bytes()
+    except OSError:
+        return False
+
+
+def kill_runs(under: Path) -> None:
+    """SIGKILL every process listed in a ``pids.json`` under ``under`` that is still ours."""
+    for path in under.rglob('pids.json'):
+        try:
+            pids = json.loads(path.read_text(encoding='utf-8'))
+        except (OSError, ValueError):
+            continue
+        for pid in pids.values():
+            if _ours(pid):
+                try:
+                    os.killpg(pid, signal.SIGKILL)
+                except OSError:
+                    pass
+
+
+class Orchestration:
+    """One ``python -m delay_control.run ...`` child of a test."""
+
+    def __init__(self, out: Path, args: list[str]) -> None:
+        self.out = out
+        self.log_path = out.parent / f'{out.name}.orchestrator.log'
+        env = dict(os.environ)
+        env['PYTHONUNBUFFERED'] = '1'
+        with open(self.log_path, 'wb') as log:
+            self.proc = subprocess.Popen([sys.executable, '-m', 'delay_control.run', *args, '--out', str(out)],
+                                         cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def text(self) -> str:
+        """What the orchestrator printed so far."""
+        return self.log_path.read_text(encoding='utf-8', errors='replace')
+
+    def wait_for(self, needle: str, timeout: float = 90.0) -> None:
+        """Wait until the orchestrator printed ``needle``."""
+        end = time.monotonic() + timeout
+        while needle not in self.text():
+            if self.proc.poll() is not None:
+                raise AssertionError(f'orchestrator ended (status {self.proc.returncode}) before {needle!r}:\n'
+                                     + self.text())
+            if time.monotonic() > end:
+                raise AssertionError(f'no {needle!r} after {timeout} s:\n' + self.text())
+            time.sleep(0.05)
+
+    def pids(self) -> dict[str, int]:
+        """The run's processes by name."""
+        return json.loads((self.out / 'pids.json').read_text(encoding='utf-8'))
+
+    def wait(self, timeout: float = 120.0) -> int:
+        """Wait for the orchestrator to end; its exit status."""
+        return self.proc.wait(timeout=timeout)
+
+    def summary(self) -> dict:
+        """Its summary.json."""
+        return json.loads((self.out / 'summary.json').read_text(encoding='utf-8'))
+
+    def close(self) -> None:
+        """Stop the orchestrator (SIGINT, SIGTERM, SIGKILL), then anything of the run still alive."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                continue
+        kill_runs(self.out)
+
+
+@pytest.fixture
+def orchestrate(tmp_path: Path) -> Iterator[Callable[..., Orchestration]]:
+    """Start orchestrators: ``orchestrate(name, *args)``; all are stopped at the end."""
+    started: list[Orchestration] = []
+
+    def start(name: str, *args: str) -> Orchestration:
+        o = Orchestration(tmp_path / name, list(args))
+        started.append(o)
+        return o
+
+    try:
+        yield start
+    finally:
+        for o in started:
+            o.close()
+
+
+def write_config(path: Path, **node_values: dict) -> Path:
+    """The default configuration with ``{node: {param: value}}`` changes, as a parameter file."""
+    cfg = configs.load(configs.default_config())
+    for node, values in node_values.items():
+        cfg = configs.override(cfg, node, **values)
+    configs.write(path, cfg, 'test configuration')
+    yaml.safe_load(path.read_text())  # it is a YAML file
+    return path
+
+
+@pytest.fixture
+def clamp_config(tmp_path: Path) -> Path:
+    """The default configuration with torque_policy clamp: a busy machine's timing cannot abort the run."""
+    return write_config(tmp_path / 'clamp.yaml', predictor_controller={'torque_policy': 'clamp'})

@@ -1,0 +1,111 @@
+"""Wall-clock runs: one that completes, and the ways one ends early (a node killed, Ctrl-C)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+
+from delay_control.bag import open_bag, recover_bag
+
+from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
+
+#: A run that outlasts every test below (each ends it early).
+LONG = '60'
+
+
+def test_wall_run_of_3_s_completes_with_a_summary(orchestrate, clamp_config) -> None:
+    """One process for the nodes (the cheaper mode on a busy machine); torques clamped, not aborted."""
+    o = orchestrate('wall', '--config', str(clamp_config), '--duration', '3', '--single-process')
+    code = o.wait(timeout=120)
+    text = o.text()
+    assert code == 0, text
+    s = o.summary()
+    assert s['status'] == 'completed' and s['clock'] == 'wall' and s['single_process'] is True
+    assert 2.9 < s['run_s'] < 4.0
+    assert s['lossless'] is True, s['messages']
+    assert len(s['error_deg']['rms']) == 2 and all(np.isfinite(s['error_deg']['rms']))
+    assert abs(s['tau_hat_ms'] - 51.0) < 1e-9  # assumed delay + the config's loop_delay of 1 ms
+    assert s['applied_delay']['relay_diagnostics']['mean_ms'] >= 50.0
+    assert s['messages']['/joint_states']['recorded'] > 1000
+    assert 'RMS error' in text and 'delay applied' in text and 'loop timing' in text
+    assert (o.out / 'run_error.png').is_file() and (o.out / 'logs' / 'loop.log').is_file()
+    bag = open_bag(o.out / 'bag')
+    assert not bag.truncated and (o.out / 'bag' / 'metadata.yaml').is_file()
+    # the recording starts together with the trajectory: its first reference is t = 0 ...
+    ref = bag.joint_trajectory('/reference', ['joint1', 'joint2'])
+    assert np.all(ref.positions[0] == 0.0)
+    # ... a few ms at most after the plant's first sample
+    js = bag.joint_states('/joint_states')
+    assert 0 <= ref.stamp.min() - js.stamp.min() < 200_000_000
+
+
+def _running(o) -> None:
+    o.wait_for('starting')
+    time.sleep(1.0)
+
+
+def test_a_killed_node_ends_the_run_within_2_s_naming_it(orchestrate, clamp_config) -> None:
+    o = orchestrate('killed', '--config', str(clamp_config), '--duration', LONG)
+    _running(o)
+    victim = o.pids()['predictor_controller']
+    killed_at = time.time_ns()
+    os.kill(victim, signal.SIGKILL)
+    t = time.monotonic()
+    code = o.wait(timeout=30)
+    took = time.monotonic() - t
+    text = o.text()
+    assert code not in (0, 130), text
+    assert took < 2.0, f'{took:.2f} s:\n{text}'
+    assert 'predictor_controller' in text and 'SIGKILL' in text
+    assert o.summary()['failed_node'] == 'predictor_controller'
+    bag = open_bag(o.out / 'bag')
+    assert not bag.truncated  # the recorder closed it
+    cmd = bag.multi_array('/effort_command')
+    # the controller's commands are there up to the kill
+    assert cmd.log_time.max() > killed_at - 200_000_000
+    js = bag.joint_states('/joint_states')
+    assert js.stamp.max() >= killed_at - 200_000_000
+    for pid in o.pids().values():
+        assert not os.path.exists(f'/proc/{pid}') or 'Z' in open(f'/proc/{pid}/stat').read().split()[2]
+
+
+def test_a_killed_recorder_leaves_a_bag_recover_bag_restores(orchestrate, clamp_config) -> None:
+    o = orchestrate('recorder', '--config', str(clamp_config), '--duration', LONG)
+    _running(o)
+    time.sleep(1.0)
+    killed_at = time.time_ns()
+    os.kill(o.pids()['recorder'], signal.SIGKILL)
+    code = o.wait(timeout=30)
+    text = o.text()
+    assert code not in (0, 130) and 'recorder' in text and 'SIGKILL' in text, text
+    assert not (o.out / 'bag' / 'metadata.yaml').exists()
+    assert open_bag(o.out / 'bag').truncated
+    report = recover_bag(o.out / 'bag')
+    assert report.messages > 0
+    bag = open_bag(o.out / 'bag')
+    assert not bag.truncated and (o.out / 'bag' / 'metadata.yaml').is_file()
+    js = bag.joint_states('/joint_states')
+    stamps = np.sort(js.stamp)
+    # all but at most the last second (the writer flushes every second)
+    assert stamps.max() >= killed_at - 1_000_000_000 - 100_000_000, (killed_at - stamps.max()) * 1e-9
+    assert bag.topics['/reference'].message_count > 0 and bag.config['run']['clock'] == 'wall'
+
+
+def test_sigint_stops_everything_cleanly_with_status_130(orchestrate, clamp_config) -> None:
+    o = orchestrate('sigint', '--config', str(clamp_config), '--duration', LONG)
+    _running(o)
+    o.proc.send_signal(signal.SIGINT)
+    code = o.wait(timeout=30)
+    text = o.text()
+    assert code == 130, text
+    s = o.summary()
+    assert s['status'] == 'interrupted'
+    assert set(s['stopped_by'].values()) == {'SIGINT'}, s['stopped_by']
+    assert s['lossless'] is True, s['messages']
+    bag = open_bag(o.out / 'bag')
+    assert not bag.truncated and (o.out / 'bag' / 'metadata.yaml').is_file()
+    for topic, m in s['messages'].items():
+        assert bag.topics[topic].message_count == m['published'], topic
