@@ -67,7 +67,9 @@ def test_a_killed_node_ends_the_run_within_2_s_naming_it(orchestrate, clamp_conf
     # the controller's commands are there up to the kill
     assert cmd.log_time.max() > killed_at - 200_000_000
     js = bag.joint_states('/joint_states')
-    assert js.stamp.max() >= killed_at - 200_000_000
+    # received up to the kill (log time: a plant that fell behind on a busy machine
+    # stamps its samples on the sample grid, which then lags the wall clock)
+    assert js.log_time.max() >= killed_at - 200_000_000
     for pid in o.pids().values():
         assert not os.path.exists(f'/proc/{pid}') or 'Z' in open(f'/proc/{pid}/stat').read().split()[2]
 
@@ -88,9 +90,10 @@ def test_a_killed_recorder_leaves_a_bag_recover_bag_restores(orchestrate, clamp_
     bag = open_bag(o.out / 'bag')
     assert not bag.truncated and (o.out / 'bag' / 'metadata.yaml').is_file()
     js = bag.joint_states('/joint_states')
-    stamps = np.sort(js.stamp)
-    # all but at most the last second (the writer flushes every second)
-    assert stamps.max() >= killed_at - 1_000_000_000 - 100_000_000, (killed_at - stamps.max()) * 1e-9
+    logged = np.sort(js.log_time)
+    # all but at most the last second (the writer flushes every second); log time is
+    # the recorder's clock, which is what its flushing follows
+    assert logged.max() >= killed_at - 1_000_000_000 - 100_000_000, (killed_at - logged.max()) * 1e-9
     assert bag.topics['/reference'].message_count > 0 and bag.config['run']['clock'] == 'wall'
 
 
