@@ -123,17 +123,18 @@ def write(path: str | Path, config: Mapping[str, Mapping[str, Any]], header: str
     Path(path).write_text(comment + text, encoding='utf-8')
 
 
-def experiment_with(
+def with_flags(
     config: Mapping[str, Mapping[str, Any]],
     *,
     controller: str | None = None,
     delay: float | None = None,
     assumed_delay: float | None = None,
     duration: float | None = None,
+    clock: str | None = None,
     b_scale_percent: float | None = None,
     torque_policy: str | None = None,
-) -> Experiment:
-    """Build the offline experiment of ``config`` with command-line style overrides.
+) -> dict[str, dict[str, Any]]:
+    """Return ``config`` with command-line style overrides applied (``None``: keep), each checked.
 
     A new ``delay`` without an ``assumed_delay`` makes the predictor assume the new delay.
     """
@@ -153,9 +154,15 @@ def experiment_with(
         cfg = override(cfg, 'predictor_controller', **ctrl)
     if delay is not None:
         cfg = override(cfg, 'delay_relay', delay=delay)
-    if duration is not None:
-        cfg = override(cfg, 'experiment', duration=duration)
-    return params.experiment(cfg)
+    run = {k: v for k, v in (('duration', duration), ('clock', clock)) if v is not None}
+    if run:
+        cfg = override(cfg, 'experiment', **run)
+    return cfg
+
+
+def experiment_with(config: Mapping[str, Mapping[str, Any]], **flags: Any) -> Experiment:
+    """Build the offline experiment of ``config`` with :func:`with_flags` overrides."""
+    return params.experiment(with_flags(config, **flags))
 
 
 def table1_delays_ms() -> list[int]:
@@ -167,6 +174,7 @@ __all__ = [
     'config_dir',
     'default_config',
     'experiment_with',
+    'with_flags',
     'load',
     'override',
     'table1_delays_ms',

@@ -135,21 +135,8 @@ def make_plan(
              'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process}
     if plant not in PLANTS:
         raise ConfigError(f'--plant must be one of {", ".join(PLANTS)}, got {plant!r}')
-    ctrl: dict[str, Any] = {}
-    if controller is not None:
-        ctrl['controller'] = controller
-    if assumed_delay is not None:
-        ctrl['assumed_delay'] = assumed_delay
-    elif delay is not None:
-        ctrl['assumed_delay'] = delay  # a new delay: the predictor assumes it
-    if ctrl:
-        cfg = _set(cfg, 'predictor_controller', **ctrl)
-    if delay is not None:
-        cfg = _set(cfg, 'delay_relay', delay=delay)
-    if duration is not None:
-        cfg = _set(cfg, 'experiment', duration=duration)
-    if clock is not None:
-        cfg = _set(cfg, 'experiment', clock=clock)
+    cfg = configs.with_flags(cfg, controller=controller, delay=delay, assumed_delay=assumed_delay,
+                             duration=duration, clock=clock)
     for node, values in (overrides or {}).items():
         cfg = _set(cfg, node, **dict(values))
     cfg = {n: params.merged(n, cfg.get(n, {})) for n in (*NODES, 'experiment')}
