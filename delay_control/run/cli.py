@@ -1,7 +1,6 @@
 """``delay-control run`` and ``delay-control sweep --through-ros``: the command-line layer.
 
-``delay_control.cli`` wires these in; ``python -m delay_control.run ...`` runs them on
-their own (same flags, same exit codes).
+``delay_control.cli`` wires these in (its ``main`` prints errors and maps Ctrl-C).
 
 Exit codes of ``run``: 0 for a run that completed; 1 for one that failed (a node died,
 aborted at a torque limit, or did not come up: the message names it); 130 after Ctrl-C
@@ -77,37 +76,3 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--clock', choices=('wall', 'lockstep'), default='lockstep', help='default lockstep')
     p.add_argument('--multi-process', action='store_true', help='a process per node (default: one process)')
     p.add_argument('--startup-timeout', type=float, default=60.0, metavar='S')
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """``python -m delay_control.run [run flags]`` or ``python -m delay_control.run sweep --table N``."""
-    parser = argparse.ArgumentParser(prog='python -m delay_control.run', description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest='command')
-    p = sub.add_parser('run', help='one experiment through ROS')
-    add_run_arguments(p)
-    p.set_defaults(func=cmd_run)
-    p = sub.add_parser('sweep', help='a table of the paper through ROS')
-    p.add_argument('--table', type=int, choices=(1, 2, 3), required=True)
-    p.add_argument('--through-ros', action='store_true', help='(implied)')
-    p.add_argument('--json', metavar='FILE', help='write the rows here too')
-    add_sweep_arguments(p)
-    p.set_defaults(func=cmd_sweep_through_ros)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``python -m delay_control.run``; ``run`` is the default subcommand."""
-    from delay_control.core.errors import DelayControlError  # noqa: PLC0415
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ('run', 'sweep', '-h', '--help'):
-        argv = ['run', *argv]
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except DelayControlError as err:
-        print(f'delay-control {args.command}: error: {err}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f'delay-control {args.command}: interrupted', file=sys.stderr)
-        return 130

@@ -1,4 +1,4 @@
-"""Helpers and fixtures of the orchestrator tests: ``python -m delay_control.run`` as a child, cleaned up.
+"""Helpers and fixtures of the orchestrator tests: ``python -m delay_control.cli run`` as a child, cleaned up.
 
 Not a conftest.py: the node tests import their conftest by the name ``conftest``, and a
 second one here would shadow it when both directories are collected.  Test modules
@@ -52,7 +52,7 @@ def kill_runs(under: Path) -> None:
 
 
 class Orchestration:
-    """One ``python -m delay_control.run ...`` child of a test."""
+    """One ``python -m delay_control.cli run ...`` child of a test."""
 
     def __init__(self, out: Path, args: list[str]) -> None:
         self.out = out
@@ -60,7 +60,7 @@ class Orchestration:
         env = dict(os.environ)
         env['PYTHONUNBUFFERED'] = '1'
         with open(self.log_path, 'wb') as log:
-            self.proc = subprocess.Popen([sys.executable, '-m', 'delay_control.run', *args, '--out', str(out)],
+            self.proc = subprocess.Popen([sys.executable, '-m', 'delay_control.cli', 'run', *args, '--out', str(out)],
                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True)
 

@@ -9,7 +9,12 @@ import pytest
 
 from delay_control import params
 from delay_control.core.errors import ConfigError
-from delay_control.run.cli import main
+from delay_control.cli import main as cli_main
+
+
+def main(argv: list[str]) -> int:
+    """``delay-control run ARGV``, in process."""
+    return cli_main(['run', *argv])
 from delay_control.run.plan import make_plan, write_params
 
 from run_procs import write_config

@@ -18,7 +18,7 @@ def test_table2_through_ros_equals_the_offline_core(tmp_path) -> None:
     rows_file = tmp_path / 'rows.json'
     try:
         proc = subprocess.run(
-            [sys.executable, '-m', 'delay_control.run', 'sweep', '--table', '2', '--through-ros', '--duration', '0.5',
+            [sys.executable, '-m', 'delay_control.cli', 'sweep', '--table', '2', '--through-ros', '--duration', '0.5',
              '--out', str(tmp_path / 'bags'), '--json', str(rows_file)],
             cwd=ROOT, capture_output=True, text=True, timeout=400, start_new_session=True)
     finally:
