@@ -9,6 +9,11 @@ Two ways to install, both supported:
   also work there, wheel builds add small launchers to ``lib/delay_control``.
   They are only added for wheel builds, so colcon installs never see two files
   for one path.
+
+Both build the core's C kernels (``delay_control/core/_kernels.c``) when a C
+compiler is at hand.  The extension is optional: without a compiler the install
+still succeeds and the core runs the same loops with numba or as plain Python.
+It uses no Python API (ctypes loads it), so Python headers are not needed.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import os
 import sys
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = 'delay_control'
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
@@ -57,11 +62,21 @@ launchers = wheel_launchers()
 if launchers:
     data_files.append((f'lib/{PACKAGE}', launchers))
 
+# IEEE semantics, so that C, numba and Python agree: no fast-math, no FMA contraction.
+kernels = Extension(
+    f'{PACKAGE}.core._kernels',
+    sources=[f'{PACKAGE}/core/_kernels.c'],
+    extra_compile_args=['-O2', '-std=c99', '-ffp-contract=off', '-fno-fast-math'],
+    libraries=['m'],
+    optional=True,
+)
+
 setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'bench']),
     package_data={PACKAGE: ['data/*.json']},
+    ext_modules=[kernels],
     data_files=data_files,
     python_requires='>=3.10',
     # Only what apt provides too (python3-numpy, python3-yaml): colcon's
@@ -84,7 +99,7 @@ setup(
             'colcon-bash',
         ],
     },
-    zip_safe=True,
+    zip_safe=False,
     maintainer='delay_control maintainers',
     maintainer_email='delay_control@example.com',
     description='Predictor-based input-delay compensation (Sharma et al. 2011) for ROS 2.',

@@ -4,8 +4,10 @@ Prints, from one run of this script:
   * wall time of the 28 runs in one batched simulate() call;
   * wall time of the same 28 runs, one simulate() call each, and the ratio;
   * wall time of the whole `delay-control sweep --table 1` command, start to finish
-    (a fresh process: imports, cached compiled kernels, config files, the table);
-  * for scale, one 20 s run in plain Python (NUMBA_DISABLE_JIT=1, the same code uncompiled).
+    (a fresh process: imports, kernels, config files, the table), median and worst of
+    five, with each kernel backend available (``DELAY_CONTROL_KERNELS``: the C kernels,
+    numba with its on-disk cache warm);
+  * for scale, one 20 s run in plain Python (the same kernels uncompiled).
 
 Run: bash scripts/dev bench   (or .venv/bin/python bench/bench_sweep.py)
 """
@@ -13,11 +15,13 @@ Run: bash scripts/dev bench   (or .venv/bin/python bench/bench_sweep.py)
 from __future__ import annotations
 
 import os
+import statistics
 import subprocess
 import sys
 import time
 
 from delay_control import configs
+from delay_control.core import _jit
 from delay_control.core.experiments import table_cells
 from delay_control.core.simulate import simulate
 
@@ -37,17 +41,24 @@ def main() -> None:
     assert all(a.rms_deg == b.rms_deg for a, b in zip(batched, single)), 'batched and single runs differ'
 
     cmd = [sys.executable, '-m', 'delay_control.cli', 'sweep', '--table', '1']
-    subprocess.run(cmd, check=True, capture_output=True)  # warm the compile cache if needed
-    t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True)
-    t_cmd = time.perf_counter() - t0
+    t_cmd = {}
+    for backend in ('native', 'numba'):
+        env = {**os.environ, _jit.ENV: backend}
+        if subprocess.run(cmd, env=env, capture_output=True).returncode != 0:  # also warms numba's cache
+            continue
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, env=env, check=True, capture_output=True)
+            times.append(time.perf_counter() - t0)
+        t_cmd[backend] = times
 
     code = (
         'import time; from delay_control import configs; from delay_control.core.simulate import simulate; '
         'e = configs.table_base(1)("pd_ctr", 0.05); t = time.perf_counter(); simulate(e); '
         'print(time.perf_counter() - t)'
     )
-    out = subprocess.run([sys.executable, '-c', code], env={**os.environ, 'NUMBA_DISABLE_JIT': '1'},
+    out = subprocess.run([sys.executable, '-c', code], env={**os.environ, _jit.ENV: 'python'},
                          check=True, capture_output=True, text=True)
     t_plain = float(out.stdout.strip())
 
@@ -55,8 +66,11 @@ def main() -> None:
     print(f'Table 1 sweep: {len(exps)} runs x {exps[0].duration:g} s at {exps[0].rate_hz:g} Hz = {steps:,} steps')
     print(f'  batched, one call        {t_batch:8.3f} s   ({steps / t_batch / 1e6:.2f} M run-steps/s)')
     print(f'  one call per run         {t_single:8.3f} s   (batched is {t_single / t_batch:.2f}x faster)')
-    print(f'  `delay-control sweep --table 1`, start to finish: {t_cmd:.3f} s')
-    print(f'  one 20 s run, plain Python (no numba): {t_plain:.3f} s '
+    print(f'  kernels in this process: {_jit.BACKEND}')
+    for backend, times in t_cmd.items():
+        print(f'  `delay-control sweep --table 1`, start to finish, {backend + " kernels":15s}: '
+              f'median {statistics.median(times):.3f} s, worst {max(times):.3f} s of {len(times)}')
+    print(f'  one 20 s run, plain Python: {t_plain:.3f} s '
           f'(the whole batched sweep is {t_plain / t_batch:.0f}x faster than this one run)')
     print(f'  cores: {os.cpu_count()}')
 

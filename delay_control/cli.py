@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from delay_control import configs
+from delay_control.core import _jit
 from delay_control.core.controllers import KINDS, POLICIES
 from delay_control.core.errors import DelayControlError
 from delay_control.core.simulate import RunResult, simulate
@@ -75,7 +76,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     print(f'table {args.table}: simulating ...', file=sys.stderr, flush=True)
     cells, results = sweep.run_table(args.table, torque_policy=args.torque_policy)
-    print(f'table {args.table}: {len(cells)} runs in {time.perf_counter() - t0:.2f} s', file=sys.stderr)
+    print(f'table {args.table}: {len(cells)} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)',
+          file=sys.stderr)  # fmt: skip
     rows = sweep.rows(cells, results, args.table)
     if args.json:
         Path(args.json).write_text(sweep.to_json(rows), encoding='utf-8')

@@ -44,6 +44,19 @@ def test_ament_index_finds_the_venv_install(venv_install: Path) -> None:
     assert (venv_install / 'share' / 'delay_control' / 'package.xml').is_file()
     shipped = {p.name for p in (venv_install / 'share' / 'delay_control' / 'config').glob('*.yaml')}
     assert shipped == {p.name for p in (TOP / 'config').glob('*.yaml')} and 'default.yaml' in shipped
+    # the C kernels were built and are the ones the installed package runs
+    assert _backend(sys.executable, env, cwd=venv_install) == 'native'
+
+
+def _backend(python: str, env: dict[str, str], cwd: Path, prelude: str = '') -> str:
+    """Return the kernel backend a fresh interpreter picks when it imports the package from ``cwd``."""
+    code = 'from delay_control.core import _jit, _native; print(_jit.BACKEND, _native.library_path())'
+    env = {k: v for k, v in env.items() if k != 'DELAY_CONTROL_KERNELS'}
+    out = subprocess.run(['bash', '-c', f'{prelude}exec {python} -c "{code}"'], env=env, cwd=cwd,
+                         capture_output=True, text=True, check=True, timeout=60)  # fmt: skip
+    backend, path = out.stdout.split()
+    assert not Path(path).is_relative_to(TOP / 'delay_control'), f'imported the checkout, not the install: {path}'
+    return backend
 
 
 def _start_and_interrupt(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[int, str]:
@@ -89,3 +102,4 @@ def test_colcon_build_installs_like_a_ros_package(tmp_path: Path) -> None:
     )
     assert code == 0, out
     assert 'Traceback' not in out, out
+    assert _backend(sys.executable, env, cwd=tmp_path, prelude=f'source {ws}/install/setup.bash && ') == 'native'

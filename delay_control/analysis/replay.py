@@ -36,7 +36,7 @@ import numpy as np
 import yaml
 
 from delay_control import params
-from delay_control.core._jit import jit
+from delay_control.core._jit import kernel
 from delay_control.core.controllers import GAIN_NAMES, Controller, ControllerSpec, law_step
 from delay_control.core.errors import ConfigError
 
@@ -106,7 +106,7 @@ class ReplayResult:
         return int(bad[0]) if bad.size else None
 
 
-@jit
+@kernel
 def _replay_loop(g, s, hist, h, tb, stamps, q, dq, qr, dqr, have, rec_zero, out, status):  # type: ignore[no-untyped-def]
     """Step the controller once per recorded command (see module doc); returns the restarts."""
     resets = 0

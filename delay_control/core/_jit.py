@@ -1,41 +1,104 @@
-"""Optional numba compilation of the hot loops.
+"""Which implementation of the hot loops runs: compiled C, numba, or plain Python.
 
-Every kernel in the core is plain Python over floats and numpy arrays, written
-in the subset numba compiles.  With numba installed they are compiled (and
-cached on disk); without it, or with ``NUMBA_DISABLE_JIT=1``, the very same
-functions run as Python.  Both give the same numbers; only the speed differs.
+Every kernel in the core is plain Python over floats and numpy arrays, written in
+the subset numba compiles; the Python function is the reference.  Three ways run it:
+
+``native``  the same loops transcribed to C (``_kernels.c``), built by ``setup.py``
+            when a compiler is at hand and loaded with ctypes: no compile step at run
+            time, so a fresh process starts fast (:mod:`delay_control.core._native`);
+``numba``   the Python source compiled by numba (the ``fast`` extra), cached on disk;
+``python``  the Python source as it is: slow, but needs nothing.
+
+The default is the first available in that order; ``DELAY_CONTROL_KERNELS=native|numba|python``
+chooses one (and fails loudly when it is not available).  ``NUMBA_DISABLE_JIT=1``
+still turns numba off.  All three give the same numbers to rounding (tested).
 """
 
 from __future__ import annotations
 
+import os
 from typing import Any, Callable, TypeVar
+
+from delay_control.core.errors import ConfigError
 
 F = TypeVar('F', bound=Callable[..., Any])
 
-try:  # pragma: no cover - exercised by whichever environment runs the tests
-    import numba as _numba
+ENV = 'DELAY_CONTROL_KERNELS'
+BACKENDS = ('native', 'numba', 'python')
 
-    HAVE_NUMBA = not _numba.config.DISABLE_JIT
-except ImportError:  # pragma: no cover
-    _numba = None
-    HAVE_NUMBA = False
+
+def _numba() -> Any:
+    try:
+        import numba  # noqa: PLC0415 - imported only when chosen: it costs 0.2-0.3 s
+    except ImportError:
+        return None
+    return None if numba.config.DISABLE_JIT else numba
+
+
+def _select() -> tuple[str, Any, Any]:
+    from delay_control.core import _native  # noqa: PLC0415
+
+    want = os.environ.get(ENV, '').strip().lower()
+    if want and want not in BACKENDS:
+        raise ConfigError(f'{ENV}={want!r}: choose one of {", ".join(BACKENDS)}')
+    if want in ('', 'native'):
+        lib = _native.load()
+        if lib is not None:
+            return 'native', lib, None
+        if want:
+            raise ConfigError(f'{ENV}=native, but the compiled kernels are not built (no C compiler at install?)')
+    if want in ('', 'numba'):
+        nb = _numba()
+        if nb is not None:
+            return 'numba', None, nb
+        if want:
+            raise ConfigError(f'{ENV}=numba, but numba is not installed (pip install .[fast]) or NUMBA_DISABLE_JIT is set')
+    return 'python', None, None
+
+
+BACKEND, _LIB, _NUMBA = _select()
+#: Whether numba compiles the kernels (the ``numba`` backend).
+HAVE_NUMBA = BACKEND == 'numba'
+_WRAPPED = None
 
 
 def jit(func: F) -> F:
-    """Compile ``func`` with numba (nopython, cached) when available."""
-    if _numba is None:
+    """Compile ``func`` with numba (nopython, cached) under the numba backend; else return it."""
+    if _NUMBA is None:
         return func
-    return _numba.njit(cache=True, nogil=True)(func)  # type: ignore[no-any-return]
+    return _NUMBA.njit(cache=True, nogil=True)(func)  # type: ignore[no-any-return]
 
 
 def jit_parallel(func: F) -> F:
     """Like :func:`jit`, with ``prange`` loops spread over the cores."""
-    if _numba is None:
+    if _NUMBA is None:
         return func
-    return _numba.njit(cache=True, nogil=True, parallel=True)(func)  # type: ignore[no-any-return]
+    return _NUMBA.njit(cache=True, nogil=True, parallel=True)(func)  # type: ignore[no-any-return]
 
 
-if _numba is not None:
-    prange = _numba.prange
+def kernel(func: F, *, parallel: bool = False) -> F:
+    """An entry point of the hot loops: its C version under the native backend, else :func:`jit`.
+
+    The C function replacing ``func`` has its exact signature; the Python original
+    stays reachable as ``__wrapped__`` (the reference the tests compare with).
+    """
+    global _WRAPPED
+    if _LIB is None:
+        return jit_parallel(func) if parallel else jit(func)
+    from delay_control.core import _native  # noqa: PLC0415
+
+    if _WRAPPED is None:
+        _WRAPPED = _native.wrappers(_LIB)
+    _native.check_layout(_LIB, func.__globals__, func.__module__)
+    wrapped = _WRAPPED[func.__name__]
+    wrapped.__wrapped__ = func  # type: ignore[attr-defined]
+    wrapped.__doc__ = func.__doc__
+    wrapped.__qualname__ = func.__qualname__
+    wrapped.__module__ = func.__module__
+    return wrapped  # type: ignore[no-any-return]
+
+
+if _NUMBA is not None:
+    prange = _NUMBA.prange
 else:  # pragma: no cover
     prange = range

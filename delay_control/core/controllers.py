@@ -55,7 +55,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from delay_control.core._jit import jit
+from delay_control.core._jit import kernel
 from delay_control.core.arm import ArmParams, inverse_inertia, inverse_inertia_py
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError, InputError
@@ -213,7 +213,7 @@ class ControllerSpec:
         }
 
 
-@jit
+@kernel
 def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
     """One step of one controller: returns the command sent ``(u1, u2)``.
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from delay_control.core._jit import jit
+from delay_control.core._jit import jit, kernel
 from delay_control.core.arm import ArmParams, Disturbance, accel
 
 if TYPE_CHECKING:
@@ -32,7 +32,7 @@ def _deriv(p, dist, t, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
     return accel(p, q2, dq1, dq2, u1, u2)
 
 
-@jit
+@kernel
 def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-untyped-def]
     """Integrate ``x`` in place over ``[t, t + duration]`` with torque ``(u1, u2)`` held."""
     if duration <= 0.0:
@@ -55,7 +55,7 @@ def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-unty
     x[0], x[1], x[2], x[3] = q1, q2, v1, v2
 
 
-@jit
+@kernel
 def advance(p, dist, x, t, h, frac, u_early1, u_early2, u_late1, u_late2, substeps):  # type: ignore[no-untyped-def]
     """Integrate one control period ``[t, t + h]``.
 

@@ -12,11 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from delay_control.core._jit import jit, jit_parallel, prange
+from delay_control.core._jit import jit, kernel, prange
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
@@ -185,7 +186,7 @@ def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substep
         advance(p, dist, x, t, h, f, c1, c2, a1, a2, substeps)
 
 
-@jit_parallel
+@partial(kernel, parallel=True)
 def _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics):  # type: ignore[no-untyped-def]
     # Runs are independent: one per thread at a time, each to its end.
     for b in prange(x.shape[0]):

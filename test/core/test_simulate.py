@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from dataclasses import replace
 
 import numpy as np
@@ -111,22 +108,6 @@ def test_bad_experiments_are_refused() -> None:
         Experiment(spec, initial_state=(0.0, np.nan, 0.0, 0.0))
     with pytest.raises(ConfigError, match='substeps'):
         Experiment(spec, substeps=0)
-
-
-def test_same_numbers_without_numba() -> None:
-    """The compiled kernels and plain Python are one source: same numbers."""
-    exp = Experiment(ControllerSpec('pd_ctr', PD, assumed_delay=0.01), delay=0.0105, duration=0.3)
-    code = (
-        'import json; from delay_control.core.controllers import ControllerSpec; '
-        'from delay_control.core.simulate import Experiment, simulate; '
-        f'e = Experiment(ControllerSpec("pd_ctr", {PD!r}, assumed_delay=0.01), delay=0.0105, duration=0.3); '
-        'r = simulate(e, record=True)[0]; print(json.dumps(r.trace["q"].tolist()))'
-    )
-    env = {**os.environ, 'NUMBA_DISABLE_JIT': '1'}
-    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True, timeout=300, check=True)
-    plain = np.array(json.loads(out.stdout))
-    compiled = simulate(exp, record=True)[0].trace['q']  # type: ignore[index]
-    np.testing.assert_allclose(plain, compiled, rtol=0, atol=1e-13)
 
 
 def test_run_result_row_is_the_documented_json() -> None:

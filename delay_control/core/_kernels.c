@@ -1,0 +1,342 @@
+/*
+ * The core's hot loops, compiled: a line-for-line transcription of the Python kernels
+ *
+ *   arm.accel, integrate._deriv / rk4_hold / advance, delay_line.ring_push / ring_get,
+ *   controllers.law_step, simulate._run_one, analysis.replay._replay_loop
+ *
+ * with the same operations in the same order, so that the three ways of running them
+ * (this file, numba, plain Python) give the same numbers to rounding; the tests check
+ * it.  The Python functions stay the reference and the documentation: read them first.
+ *
+ * No Python API is used: the library is loaded with ctypes (delay_control.core._native),
+ * so it builds without Python headers, and ctypes releases the GIL around every call,
+ * which lets Python threads run independent simulations on all cores.
+ *
+ * Build flags keep IEEE semantics: no fast-math, no contraction of a*b+c into FMA.
+ */
+
+#include <math.h>
+#include <stdint.h>
+
+/* Packed gain row (controllers.G_*). */
+enum { G_KIND, G_K1, G_K2, G_A1, G_A2, G_C1, G_C2, G_B11, G_B12, G_B21, G_B22,
+       G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY, G_MP1, G_MP2, G_MP3, NG };
+/* Controller state row (controllers.S_*). */
+enum { S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED,
+       S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2, NS };
+/* Metrics row (simulate.M_*). */
+enum { M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N, NM };
+
+#define DC_ABI 1
+
+typedef struct {
+    double a, b;
+} dc_pair;
+
+/* The layout above, for the loader to compare with the Python constants. */
+int64_t dc_layout(int64_t *out, int64_t n)
+{
+    const int64_t v[] = {DC_ABI, NG, NS, NM, G_KIND, G_K1, G_K2, G_A1, G_A2, G_C1, G_C2,
+                         G_B11, G_B12, G_B21, G_B22, G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY,
+                         G_MP1, G_MP2, G_MP3, S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV,
+                         S_STARTED, S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2,
+                         M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N};
+    const int64_t len = (int64_t)(sizeof v / sizeof v[0]);
+    for (int64_t i = 0; i < n && i < len; ++i)
+        out[i] = v[i];
+    return len;
+}
+
+/* Python's max(a, b) and min(a, b): the first argument unless the second compares
+ * greater (smaller); a NaN second argument is ignored, as there. */
+static inline double py_max(double a, double b) { return b > a ? b : a; }
+static inline double py_min(double a, double b) { return b < a ? b : a; }
+static inline double clamp(double x, double lim) { return py_min(py_max(x, -lim), lim); }
+
+/* --- arm.accel ------------------------------------------------------------------ */
+
+static inline dc_pair accel(const double *p, double q2, double dq1, double dq2, double u1, double u2)
+{
+    const double c2 = cos(q2);
+    const double s2 = p[2] * sin(q2);
+    const double m11 = p[0] + 2.0 * p[2] * c2;
+    const double m12 = p[1] + p[2] * c2;
+    const double m22 = p[1];
+    const double h1 = -s2 * dq2 * dq1 - s2 * (dq1 + dq2) * dq2;
+    const double h2 = s2 * dq1 * dq1;
+    const double r1 = u1 - h1 - p[3] * dq1 - p[5] * tanh(dq1);
+    const double r2 = u2 - h2 - p[4] * dq2 - p[6] * tanh(dq2);
+    const double det = m11 * m22 - m12 * m12;
+    dc_pair out = {(m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det};
+    return out;
+}
+
+/* --- integrate ------------------------------------------------------------------ */
+
+#define TWO_PI (2.0 * 3.141592653589793)
+
+static inline dc_pair deriv(const double *p, const double *dist, double t, double q2, double dq1,
+                            double dq2, double u1, double u2)
+{
+    if (dist[0] != 0.0)
+        u1 -= dist[0] * sin(TWO_PI * dist[2] * t + dist[4]);
+    if (dist[1] != 0.0)
+        u2 -= dist[1] * sin(TWO_PI * dist[3] * t + dist[5]);
+    return accel(p, q2, dq1, dq2, u1, u2);
+}
+
+void dc_rk4_hold(const double *p, const double *dist, double *x, double t, double duration,
+                 double u1, double u2, int64_t substeps)
+{
+    if (duration <= 0.0)
+        return;
+    const double h = duration / (double)substeps;
+    double q1 = x[0], q2 = x[1], v1 = x[2], v2 = x[3];
+    for (int64_t i = 0; i < substeps; ++i) {
+        const double ts = t + (double)i * h;
+        const dc_pair a = deriv(p, dist, ts, q2, v1, v2, u1, u2);
+        const double k2q1 = v1 + 0.5 * h * a.a, k2q2 = v2 + 0.5 * h * a.b;
+        const dc_pair b = deriv(p, dist, ts + 0.5 * h, q2 + 0.5 * h * v2, k2q1, k2q2, u1, u2);
+        const double k3q1 = v1 + 0.5 * h * b.a, k3q2 = v2 + 0.5 * h * b.b;
+        const dc_pair c = deriv(p, dist, ts + 0.5 * h, q2 + 0.5 * h * k2q2, k3q1, k3q2, u1, u2);
+        const double k4q1 = v1 + h * c.a, k4q2 = v2 + h * c.b;
+        const dc_pair e = deriv(p, dist, ts + h, q2 + h * k3q2, k4q1, k4q2, u1, u2);
+        q1 += h / 6.0 * (v1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1);
+        q2 += h / 6.0 * (v2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2);
+        v1 += h / 6.0 * (a.a + 2.0 * b.a + 2.0 * c.a + e.a);
+        v2 += h / 6.0 * (a.b + 2.0 * b.b + 2.0 * c.b + e.b);
+    }
+    x[0] = q1;
+    x[1] = q2;
+    x[2] = v1;
+    x[3] = v2;
+}
+
+void dc_advance(const double *p, const double *dist, double *x, double t, double h, double frac,
+                double ue1, double ue2, double ul1, double ul2, int64_t substeps)
+{
+    if (frac > 0.0) {
+        /* nearbyint rounds half to even, as Python's round() */
+        int64_t n_early = (int64_t)nearbyint((double)substeps * frac);
+        if (n_early < 1)
+            n_early = 1;
+        int64_t n_late = substeps - n_early;
+        if (n_late < 1)
+            n_late = 1;
+        dc_rk4_hold(p, dist, x, t, frac * h, ue1, ue2, n_early);
+        dc_rk4_hold(p, dist, x, t + frac * h, (1.0 - frac) * h, ul1, ul2, n_late);
+    } else {
+        dc_rk4_hold(p, dist, x, t, h, ul1, ul2, substeps);
+    }
+}
+
+/* --- delay_line ring: hist is (H, 2), *count the number of pushes ---------------- */
+
+static inline void ring_push(double *hist, int64_t H, double *count, double u1, double u2)
+{
+    const int64_t n = (int64_t)count[0];
+    const int64_t i = n % H;
+    hist[2 * i] = u1;
+    hist[2 * i + 1] = u2;
+    count[0] = (double)(n + 1);
+}
+
+static inline dc_pair ring_get(const double *hist, int64_t H, const double *count, int64_t j)
+{
+    const int64_t n = (int64_t)count[0];
+    dc_pair out = {0.0, 0.0};
+    if (j >= n || j >= H)
+        return out;
+    const int64_t i = (n - 1 - j) % H;
+    out.a = hist[2 * i];
+    out.b = hist[2 * i + 1];
+    return out;
+}
+
+/* --- controllers.law_step ------------------------------------------------------- */
+
+dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double h, double t,
+                    double q1, double q2, double dq1, double dq2, double qd1, double qd2,
+                    double dqd1, double dqd2)
+{
+    dc_pair u = {0.0, 0.0};
+    if (s[S_ABORTED] > 0.0)
+        return u;
+    const int kind = (int)g[G_KIND];
+    const double e1 = qd1 - q1;
+    const double e2 = qd2 - q2;
+    const double de1 = dqd1 - dq1;
+    const double de2 = dqd2 - dq2;
+    const int64_t dhat = (int64_t)g[G_DHAT];
+    const double fhat = g[G_FHAT];
+    double *count = s + S_COUNT;
+    double r1 = 0.0, r2 = 0.0;
+    if (kind <= 1) { /* pid, pid_ctr */
+        r1 = de1 + g[G_A1] * e1;
+        r2 = de2 + g[G_A2] * e2;
+        if (s[S_STARTED] == 0.0) {
+            s[S_E01] = r1;
+            s[S_E02] = r2;
+        } else {
+            const double dt = t - s[S_TPREV];
+            s[S_I1] += dt * s[S_G1];
+            s[S_I2] += dt * s[S_G2];
+        }
+        u.a = g[G_K1] * (r1 + s[S_I1]) - g[G_K1] * s[S_E01];
+        u.b = g[G_K2] * (r2 + s[S_I2]) - g[G_K2] * s[S_E02];
+    } else { /* pd, pd_ctr */
+        double w1 = 0.0, w2 = 0.0;
+        if (kind == 3) {
+            const dc_pair a = ring_get(hist, H, count, dhat);
+            w1 = h * (s[S_W1] + fhat * a.a);
+            w2 = h * (s[S_W2] + fhat * a.b);
+        }
+        u.a = g[G_K1] * (de1 + g[G_A1] * e1 - (g[G_B11] * w1 + g[G_B12] * w2));
+        u.b = g[G_K2] * (de2 + g[G_A2] * e2 - (g[G_B21] * w1 + g[G_B22] * w2));
+    }
+    const double lim1 = g[G_LIM1];
+    const double lim2 = g[G_LIM2];
+    const int finite = isfinite(u.a) && isfinite(u.b);
+    if (fabs(u.a) >= lim1 || fabs(u.b) >= lim2 || !finite) {
+        s[S_HITS] += 1.0;
+        if (g[G_POLICY] > 0.0 || !finite) {
+            s[S_ABORTED] = 1.0;
+            s[S_ABORT_T] = t;
+            s[S_STARTED] = 1.0;
+            s[S_TPREV] = t;
+            u.a = 0.0;
+            u.b = 0.0;
+            return u;
+        }
+        u.a = py_min(py_max(u.a, -lim1), lim1);
+        u.b = py_min(py_max(u.b, -lim2), lim2);
+    }
+    ring_push(hist, H, count, u.a, u.b);
+    if (kind == 3 && dhat > 0) {
+        const dc_pair a = ring_get(hist, H, count, dhat);
+        s[S_W1] += u.a - a.a;
+        s[S_W2] += u.b - a.b;
+    }
+    if (kind <= 1) {
+        s[S_G1] = g[G_C1] * r1;
+        s[S_G2] = g[G_C2] * r2;
+        if (kind == 1) {
+            const dc_pair a = ring_get(hist, H, count, dhat);
+            const dc_pair c = ring_get(hist, H, count, dhat + 1);
+            const double x1 = (1.0 - fhat) * a.a + fhat * c.a - u.a;
+            const double x2 = (1.0 - fhat) * a.b + fhat * c.b - u.b;
+            /* arm.inverse_inertia_py */
+            const double c2 = cos(q2);
+            const double m11 = g[G_MP1] + 2.0 * g[G_MP3] * c2;
+            const double m12 = g[G_MP2] + g[G_MP3] * c2;
+            const double det = m11 * g[G_MP2] - m12 * m12;
+            const double i11 = g[G_MP2] / det, i12 = -m12 / det, i22 = m11 / det;
+            s[S_G1] += i11 * x1 + i12 * x2;
+            s[S_G2] += i12 * x1 + i22 * x2;
+        }
+    }
+    s[S_STARTED] = 1.0;
+    s[S_TPREV] = t;
+    return u;
+}
+
+/* --- simulate._run_one: run b of a batch, to its end or its abort ---------------- */
+
+void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, const double *dist,
+                const double *plim, double *x, const double *gains, double *cstate, double *chist,
+                int64_t Hc, double *dstate, double *dhist, int64_t Hd, const int64_t *dd,
+                const double *df, double h, int64_t substeps, int64_t rec_every, double *rec,
+                int64_t nrec, double *metrics)
+{
+    p += 7 * b;
+    dist += 6 * b;
+    plim += 2 * b;
+    x += 4 * b;
+    const double *g = gains + NG * b;
+    double *s = cstate + NS * b;
+    chist += 2 * Hc * b;
+    dstate += b;
+    dhist += 2 * Hd * b;
+    const int64_t d = dd[b];
+    const double f = df[b];
+    rec += 8 * nrec * b;
+    double *m = metrics + NM * b;
+    for (int64_t k = 0; k < nsteps; ++k) {
+        const double t = (double)k * h;
+        const double *r = ref + 4 * k;
+        const double qd1 = r[0], qd2 = r[1];
+        const double e1 = qd1 - x[0];
+        const double e2 = qd2 - x[1];
+        const dc_pair u = dc_law_step(g, s, chist, Hc, h, t, x[0], x[1], x[2], x[3], qd1, qd2, r[2], r[3]);
+        m[M_SQ1] += e1 * e1;
+        m[M_SQ2] += e2 * e2;
+        m[M_MAX1] = py_max(m[M_MAX1], fabs(e1));
+        m[M_MAX2] = py_max(m[M_MAX2], fabs(e2));
+        m[M_N] += 1.0;
+        if (s[S_ABORTED] > 0.0)
+            return;
+        m[M_PK1] = py_max(m[M_PK1], fabs(u.a));
+        m[M_PK2] = py_max(m[M_PK2], fabs(u.b));
+        ring_push(dhist, Hd, dstate, u.a, u.b);
+        dc_pair a = ring_get(dhist, Hd, dstate, d);
+        dc_pair c = ring_get(dhist, Hd, dstate, d + 1);
+        a.a = clamp(a.a, plim[0]);
+        a.b = clamp(a.b, plim[1]);
+        c.a = clamp(c.a, plim[0]);
+        c.b = clamp(c.b, plim[1]);
+        if (rec_every > 0 && k % rec_every == 0) {
+            double *o = rec + 8 * (k / rec_every);
+            o[0] = x[0], o[1] = x[1], o[2] = x[2], o[3] = x[3];
+            o[4] = u.a, o[5] = u.b, o[6] = a.a, o[7] = a.b;
+        }
+        dc_advance(p, dist, x, t, h, f, c.a, c.b, a.a, a.b, substeps);
+    }
+}
+
+/* --- analysis.replay._replay_loop ------------------------------------------------ */
+
+int64_t dc_replay_loop(const double *g, double *s, double *hist, int64_t H, double h, int64_t tb,
+                       int64_t n, const int64_t *stamps, const double *q, const double *dq,
+                       const double *qr, const double *dqr, const uint8_t *have,
+                       const uint8_t *rec_zero, double *out, int8_t *status)
+{
+    int64_t resets = 0;
+    int restart = 0;
+    const int64_t never = -((int64_t)1 << 62);
+    int64_t last = never;
+    for (int64_t i = 0; i < n; ++i) {
+        if (!have[i]) {
+            out[2 * i] = 0.0;
+            out[2 * i + 1] = 0.0;
+            status[i] = 0;
+            restart = 1;
+            continue;
+        }
+        if (stamps[i] < last)
+            restart = 1;
+        if (restart) {
+            for (int64_t j = 0; j < NS; ++j)
+                s[j] = 0.0;
+            for (int64_t j = 0; j < 2 * H; ++j)
+                hist[j] = 0.0;
+            if (last > never)
+                resets += 1;
+            restart = 0;
+        }
+        const double t = (double)(stamps[i] - tb) * 1e-9;
+        const dc_pair u = dc_law_step(g, s, hist, H, h, t, q[2 * i], q[2 * i + 1], dq[2 * i], dq[2 * i + 1],
+                                      qr[2 * i], qr[2 * i + 1], dqr[2 * i], dqr[2 * i + 1]);
+        if (rec_zero[i] && (u.a != 0.0 || u.b != 0.0)) {
+            out[2 * i] = 0.0;
+            out[2 * i + 1] = 0.0;
+            status[i] = 2;
+            restart = 1;
+        } else {
+            out[2 * i] = u.a;
+            out[2 * i + 1] = u.b;
+            status[i] = 1;
+        }
+        last = stamps[i];
+    }
+    return resets;
+}

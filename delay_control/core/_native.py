@@ -1,0 +1,185 @@
+"""The compiled kernels (``_kernels.c``), loaded with ctypes, behind the Python signatures.
+
+``setup.py`` builds ``_kernels.c`` into a shared library beside this file when a C
+compiler is at hand (it is an optional extension: without one the install still
+succeeds and the core runs its kernels with numba or as plain Python).  The library
+has no Python API; this module declares its functions and wraps each in a function
+with exactly the signature of the Python kernel it replaces, so callers never know
+which one runs.
+
+The wrappers check what ctypes cannot: every array must be C-contiguous float64 (or
+int64 / uint8 / int8 where the kernel says so) and of the shape the kernel indexes,
+else :class:`~delay_control.core.errors.InputError` -- a wrong array must never
+become a wild pointer.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.machinery
+import os
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from delay_control.core.errors import InputError
+
+ABI = 1
+#: Names of the layout constants, in the order ``dc_layout`` returns them.
+LAYOUT = (
+    'ABI', 'NG', 'NS', 'NM', 'G_KIND', 'G_K1', 'G_K2', 'G_A1', 'G_A2', 'G_C1', 'G_C2',
+    'G_B11', 'G_B12', 'G_B21', 'G_B22', 'G_DHAT', 'G_FHAT', 'G_LIM1', 'G_LIM2', 'G_POLICY',
+    'G_MP1', 'G_MP2', 'G_MP3', 'S_I1', 'S_I2', 'S_E01', 'S_E02', 'S_G1', 'S_G2', 'S_TPREV',
+    'S_STARTED', 'S_ABORTED', 'S_ABORT_T', 'S_HITS', 'S_COUNT', 'S_W1', 'S_W2',
+    'M_SQ1', 'M_SQ2', 'M_MAX1', 'M_MAX2', 'M_PK1', 'M_PK2', 'M_N',
+)  # fmt: skip
+
+_D = ctypes.c_double
+_I = ctypes.c_int64
+_P = ctypes.c_void_p
+
+
+class Pair(ctypes.Structure):
+    """The ``(a, b)`` pair the C functions return by value."""
+
+    _fields_ = [('a', _D), ('b', _D)]
+
+
+def library_path() -> Path | None:
+    """Return the built library beside this module, or ``None``."""
+    here = Path(__file__).with_name('_kernels')
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = here.with_name('_kernels' + suffix)
+        if path.is_file():
+            return path
+    return None
+
+
+def load(path: Path | None = None) -> ctypes.CDLL | None:
+    """Load the library and declare its functions; ``None`` when it is not built.
+
+    Raises:
+        OSError: The file exists but does not load, or its layout differs from this module's.
+
+    """
+    path = path or library_path()
+    if path is None:
+        return None
+    lib = ctypes.CDLL(os.fspath(path))
+    lib.dc_layout.argtypes = [_P, _I]
+    lib.dc_layout.restype = _I
+    lib.dc_rk4_hold.argtypes = [_P, _P, _P, _D, _D, _D, _D, _I]
+    lib.dc_rk4_hold.restype = None
+    lib.dc_advance.argtypes = [_P, _P, _P, _D, _D, _D, _D, _D, _D, _D, _I]
+    lib.dc_advance.restype = None
+    lib.dc_law_step.argtypes = [_P, _P, _P, _I, _D, _D, _D, _D, _D, _D, _D, _D, _D, _D]
+    lib.dc_law_step.restype = Pair
+    lib.dc_run_one.argtypes = [_I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _P, _I, _P, _P, _D, _I, _I, _P, _I, _P]
+    lib.dc_run_one.restype = None
+    lib.dc_replay_loop.argtypes = [_P, _P, _P, _I, _D, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.dc_replay_loop.restype = _I
+    got = layout(lib)
+    if got.get('ABI') != ABI:
+        raise OSError(f'{path}: kernel ABI {got.get("ABI")}, this module expects {ABI}; rebuild the package')
+    return lib
+
+
+def layout(lib: ctypes.CDLL) -> dict[str, int]:
+    """Return the library's layout constants by name (see :data:`LAYOUT`)."""
+    buf = np.zeros(len(LAYOUT), dtype=np.int64)
+    n = lib.dc_layout(buf.ctypes.data, buf.size)
+    return dict(zip(LAYOUT[: min(n, len(LAYOUT))], (int(v) for v in buf)))
+
+
+def check_layout(lib: ctypes.CDLL, names: Mapping[str, Any], where: str) -> None:
+    """Raise OSError when a layout constant in ``names`` differs from the library's."""
+    got = layout(lib)
+    bad = [k for k in LAYOUT if k in names and isinstance(names[k], int) and names[k] != got.get(k)]
+    if bad:
+        raise OSError(f'compiled kernels disagree with {where} on {", ".join(bad)}; rebuild the package')
+
+
+def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int | None, ...] | None = None) -> int:
+    if not isinstance(arr, np.ndarray) or arr.dtype != dtype or not arr.flags.c_contiguous:
+        got = f'{arr.dtype}, contiguous={arr.flags.c_contiguous}' if isinstance(arr, np.ndarray) else type(arr).__name__
+        raise InputError(f'{name} must be a C-contiguous {np.dtype(dtype).name} array, got {got}')
+    if not arr.flags.writeable and name in _WRITTEN:
+        raise InputError(f'{name} must be writeable')
+    if shape is not None and (arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape))):
+        raise InputError(f'{name} must have shape {shape} (None: any), got {arr.shape}')
+    return int(arr.ctypes.data)
+
+
+_WRITTEN = {'x', 's', 'hist', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out', 'status'}
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix='dc-kernel')
+    return _POOL
+
+
+def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
+    """Return the wrapped kernels by the name of the Python function each replaces."""
+    lay = layout(lib)
+    ng, ns, nm = lay['NG'], lay['NS'], lay['NM']
+    c_rk4, c_adv, c_law, c_run, c_replay = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step, lib.dc_run_one, lib.dc_replay_loop
+
+    def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-untyped-def]
+        c_rk4(_ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,)),
+              t, duration, u1, u2, _count(substeps))  # fmt: skip
+
+    def advance(p, dist, x, t, h, frac, u_early1, u_early2, u_late1, u_late2, substeps):  # type: ignore[no-untyped-def]
+        c_adv(_ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,)),
+              t, h, frac, u_early1, u_early2, u_late1, u_late2, _count(substeps))  # fmt: skip
+
+    def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
+        r = c_law(_ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
+                  hist.shape[0], h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)  # fmt: skip
+        return r.a, r.b
+
+    def loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics):  # type: ignore[no-untyped-def]
+        nb = x.shape[0]
+        nrec = rec.shape[1]
+        if rec_every > 0 and (ref.shape[0] - 1) // rec_every >= nrec:
+            raise InputError(f'record buffer of {nrec} rows is too short for {ref.shape[0]} steps')
+        args = (
+            ref.shape[0], _ptr(ref, 'ref', shape=(None, 4)), _ptr(p, 'p', shape=(nb, 7)),
+            _ptr(dist, 'dist', shape=(nb, 6)), _ptr(plim, 'plim', shape=(nb, 2)), _ptr(x, 'x', shape=(nb, 4)),
+            _ptr(gains, 'gains', shape=(nb, ng)), _ptr(cstate, 'cstate', shape=(nb, ns)),
+            _ptr(chist, 'chist', shape=(nb, None, 2)), chist.shape[1], _ptr(dstate, 'dstate', shape=(nb, 1)),
+            _ptr(dhist, 'dhist', shape=(nb, None, 2)), dhist.shape[1], _ptr(dd, 'dd', np.int64, (nb,)),
+            _ptr(df, 'df', shape=(nb,)), h, _count(substeps), int(rec_every), _ptr(rec, 'rec', shape=(nb, None, 8)),
+            nrec, _ptr(metrics, 'metrics', shape=(nb, nm)),
+        )  # fmt: skip
+        # Runs are independent: one task each, spread over the cores (ctypes drops the GIL).
+        if nb == 1 or (os.cpu_count() or 1) == 1:
+            for b in range(nb):
+                c_run(b, *args)
+        else:
+            list(_pool().map(lambda b: c_run(b, *args), range(nb)))
+
+    def replay_loop(g, s, hist, h, tb, stamps, q, dq, qr, dqr, have, rec_zero, out, status):  # type: ignore[no-untyped-def]
+        n = stamps.shape[0]
+        return int(c_replay(
+            _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)), hist.shape[0],
+            h, int(tb), n, _ptr(stamps, 'stamps', np.int64, (n,)), _ptr(q, 'q', shape=(n, 2)),
+            _ptr(dq, 'dq', shape=(n, 2)), _ptr(qr, 'qr', shape=(n, 2)), _ptr(dqr, 'dqr', shape=(n, 2)),
+            _ptr(have, 'have', np.bool_, (n,)), _ptr(rec_zero, 'rec_zero', np.bool_, (n,)),
+            _ptr(out, 'out', shape=(n, 2)), _ptr(status, 'status', np.int8, (n,)),
+        ))  # fmt: skip
+
+    return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, '_replay_loop': replay_loop}
+
+
+def _count(n: Any) -> int:
+    # a substep count below 1 would divide by zero in C where Python raises
+    n = int(n)
+    if n < 1:
+        raise InputError(f'substeps must be at least 1, got {n}')
+    return n

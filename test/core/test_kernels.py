@@ -1,0 +1,222 @@
+"""The three implementations of the hot loops (C, numba, Python) give the same numbers.
+
+The Python functions are the reference; the C transcription (``_kernels.c``) and the
+numba compilation must agree with them on random inputs and on whole closed loops,
+and the C wrappers must refuse arrays they would misread.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from delay_control.analysis import replay
+from delay_control.core import _jit, _native
+from delay_control.core.arm import ArmParams, Disturbance
+from delay_control.core.controllers import KINDS, NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
+from delay_control.core.errors import InputError
+from delay_control.core.integrate import advance, rk4_hold
+
+native = pytest.mark.skipif(_jit.BACKEND != 'native', reason='the C kernels are not built here')
+GAINS = {
+    'pid': {'ka': (60.0, 6.0), 'alpha1': (10.0, 10.0), 'alpha2': (2.0, 2.0)},
+    'pd': {'kb': (60.0, 6.0), 'alpha': (10.0, 10.0)},
+}
+
+
+def _backend_env(name: str) -> dict[str, str]:
+    return {**os.environ, _jit.ENV: name}
+
+
+def _available() -> list[str]:
+    out = ['python']
+    if _native.library_path() is not None:
+        out.append('native')
+    try:
+        import numba  # noqa: F401, PLC0415
+    except ImportError:
+        pass
+    else:
+        out.append('numba')
+    return out
+
+
+SIM = (
+    'import json, sys; from delay_control.core import _jit; '
+    'from delay_control.core.arm import Disturbance; '
+    'from delay_control.core.controllers import ControllerSpec; '
+    'from delay_control.core.simulate import Experiment, simulate; '
+    'exps = [Experiment(ControllerSpec(k, g, assumed_delay=0.0105, torque_policy=p), delay=0.0115, duration=0.4, '
+    '        substeps=3, disturbance=Disturbance(amplitude=(3.0, 0.4), frequency=(2.0, 5.0))) '
+    '        for k, g, p in json.loads(sys.argv[1])]; '
+    'res = simulate(exps, record=True); '
+    'print(json.dumps({"backend": _jit.BACKEND, "numba": "numba" in sys.modules, '
+    '  "q": [r.trace["q"].tolist() for r in res], "u": [r.trace["u"].tolist() for r in res], '
+    '  "rms": [r.rms_deg for r in res], "aborted": [r.aborted_at for r in res]}))'
+)
+
+
+def test_every_backend_runs_the_same_closed_loops() -> None:
+    """Four controllers (one driven into its limit), fractional delays, disturbance: all backends agree."""
+    cases = [[k, GAINS[k[:3].rstrip('_')], 'abort'] for k in KINDS]
+    cases.append(['pd_ctr', {'kb': (4000.0, 400.0), 'alpha': (10.0, 10.0)}, 'abort'])  # aborts
+    cases.append(['pid', {'ka': (400.0, 40.0), 'alpha1': (10.0, 10.0), 'alpha2': (2.0, 2.0)}, 'clamp'])
+    runs = {}
+    for name in _available():
+        out = subprocess.run([sys.executable, '-c', SIM, json.dumps(cases)], env=_backend_env(name),
+                             capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+        runs[name] = json.loads(out.stdout)
+        assert runs[name]['backend'] == name
+    ref = runs['python']
+    assert ref['aborted'][4] is not None and all(a is None for a in ref['aborted'][:4])
+    for name, got in runs.items():
+        for key in ('q', 'u', 'rms'):
+            for a, b in zip(got[key], ref[key]):
+                np.testing.assert_allclose(np.array(a, dtype=float), np.array(b, dtype=float), rtol=1e-10, atol=1e-12,
+                                           err_msg=f'{name} vs python: {key}')  # fmt: skip
+        assert got['aborted'] == pytest.approx(ref['aborted'], abs=1e-12)
+    if 'native' in runs and 'numba' in runs:
+        # the C transcription and numba do the same IEEE operations in the same order
+        assert runs['native']['q'] == runs['numba']['q']
+
+
+def test_native_start_does_not_import_numba() -> None:
+    """The point of the C kernels: a fresh process starts without numba's half second."""
+    if 'native' not in _available():
+        pytest.skip('the C kernels are not built here')
+    out = subprocess.run([sys.executable, '-c', SIM, json.dumps([['pd', GAINS['pd'], 'abort']])],
+                         env={k: v for k, v in os.environ.items() if k != _jit.ENV},
+                         capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+    got = json.loads(out.stdout)
+    assert got['backend'] == 'native' and not got['numba']
+
+
+@pytest.mark.parametrize(
+    ('env', 'want'),
+    [
+        ({_jit.ENV: 'fortran'}, "DELAY_CONTROL_KERNELS='fortran': choose one of native, numba, python"),
+        ({_jit.ENV: ' NUMBA ', 'NUMBA_DISABLE_JIT': '1'}, 'NUMBA_DISABLE_JIT is set'),
+    ],
+    ids=['unknown', 'numba-disabled'],
+)
+def test_a_bad_or_unavailable_backend_is_refused_by_name(env: dict[str, str], want: str) -> None:
+    out = subprocess.run([sys.executable, '-c', 'import delay_control.core.simulate'], env={**os.environ, **env},
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode != 0 and want in out.stderr
+
+
+@native
+@pytest.mark.parametrize('kind', KINDS)
+@pytest.mark.parametrize('policy', ['abort', 'clamp'])
+def test_law_step_in_c_equals_the_python_law(kind: str, policy: str) -> None:
+    """Random measurements and irregular times, long enough to fill and wrap the window.
+
+    ``clamp`` keeps hitting a low limit; ``abort`` runs under a high one until a large
+    error at step 300 ends it.
+    """
+    rng = np.random.default_rng(7)
+    h = 0.001
+    gains = GAINS[kind[:3].rstrip('_')]
+    limit = (60.0, 8.0) if policy == 'clamp' else (2000.0, 200.0)
+    spec = ControllerSpec(kind, gains, assumed_delay=0.0043, torque_policy=policy, torque_limit=limit,
+                          b_scale_percent=-30.0)  # fmt: skip
+    g, s_c, hist_c = spec.pack(h), np.zeros(NS), np.zeros((spec.window_samples(h) + 2, 2))
+    s_py, hist_py = s_c.copy(), hist_c.copy()
+    t = t_big = 0.0
+    moved = 0
+    for k in range(400):
+        t += h * rng.uniform(0.5, 1.5)
+        meas = rng.normal(0.0, 0.3, 8) * (100.0 if k == 300 else 1.0)
+        if k == 300:
+            t_big = t
+        a = law_step(g, s_c, hist_c, h, t, *meas)
+        b = law_step.__wrapped__(g, s_py, hist_py, h, t, *meas)
+        moved += k > 0 and a != (0.0, 0.0)  # the PID laws start from zero by construction
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s_c, s_py, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(hist_c, hist_py)
+    hits, aborted = s_c[S_HITS], s_c[S_ABORTED] > 0
+    if policy == 'clamp':
+        assert hits > 20 and not aborted and moved == 399
+    else:
+        assert aborted and moved == 299 and s_c[S_ABORT_T] == t_big
+
+
+@native
+def test_integrators_in_c_equal_python() -> None:
+    rng = np.random.default_rng(3)
+    p = ArmParams().as_array()
+    dist = Disturbance(amplitude=(4.0, 1.0), frequency=(3.0, 7.0), phase=(0.2, -1.0)).as_array()
+    for _ in range(50):
+        x0 = rng.normal(0.0, 1.0, 4)
+        u = rng.normal(0.0, 20.0, 4)
+        t, frac, n = rng.uniform(0, 10), rng.choice([0.0, 0.3, 0.5, 0.97]), int(rng.integers(1, 6))
+        a, b = x0.copy(), x0.copy()
+        rk4_hold(p, dist, a, t, 0.002, u[0], u[1], n)
+        rk4_hold.__wrapped__(p, dist, b, t, 0.002, u[0], u[1], n)
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+        a, b = x0.copy(), x0.copy()
+        advance(p, dist, a, t, 0.001, frac, *u, n)
+        advance.__wrapped__(p, dist, b, t, 0.001, frac, *u, n)
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+
+
+@native
+def test_replay_loop_in_c_equals_python() -> None:
+    """Gaps, a stamp going back and recorded zeros: the restarts and statuses agree too."""
+    rng = np.random.default_rng(11)
+    n, h = 600, 0.001
+    spec = ControllerSpec('pd_ctr', GAINS['pd'], assumed_delay=0.01)
+    g = spec.pack(h)
+    stamps = (np.arange(n, dtype=np.int64) * 1_000_000) + 5_000_000_000
+    stamps[300:] -= 50_000_000  # a restart
+    q, dq, qr, dqr = (np.ascontiguousarray(rng.normal(0, 0.2, (n, 2))) for _ in range(4))
+    have = rng.random(n) > 0.02
+    rec_zero = rng.random(n) > 0.97
+    outs = []
+    for fn in (replay._replay_loop, replay._replay_loop.__wrapped__):
+        s, hist = np.zeros(NS), np.zeros((spec.window_samples(h), 2))
+        out, status = np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
+        resets = fn(g, s, hist, h, int(stamps[0]), stamps, q, dq, qr, dqr, have, rec_zero, out, status)
+        outs.append((resets, out, status))
+    (ra, oa, sa), (rb, ob, sb) = outs
+    assert ra == rb and ra > 0
+    np.testing.assert_array_equal(sa, sb)
+    np.testing.assert_allclose(oa, ob, rtol=1e-12, atol=1e-12)
+    assert set(np.unique(sa)) == {0, 1, 2}
+
+
+@native
+def test_c_wrappers_refuse_arrays_they_would_misread() -> None:
+    p, dist = ArmParams().as_array(), Disturbance().as_array()
+    with pytest.raises(InputError, match='x must be a C-contiguous float64'):
+        rk4_hold(p, dist, np.zeros(4, dtype=np.float32), 0.0, 0.001, 0.0, 0.0, 1)
+    with pytest.raises(InputError, match='x must be a C-contiguous'):
+        rk4_hold(p, dist, np.zeros(8)[::2], 0.0, 0.001, 0.0, 0.0, 1)
+    with pytest.raises(InputError, match='p must have shape'):
+        rk4_hold(p[:5].copy(), dist, np.zeros(4), 0.0, 0.001, 0.0, 0.0, 1)
+    with pytest.raises(InputError, match='substeps'):
+        rk4_hold(p, dist, np.zeros(4), 0.0, 0.001, 0.0, 0.0, 0)
+    g = ControllerSpec('pd', GAINS['pd']).pack(0.001)
+    with pytest.raises(InputError, match='s must have shape'):
+        law_step(g, np.zeros(3), np.zeros((4, 2)), 0.001, 0.0, *([0.0] * 8))
+    with pytest.raises(InputError, match='hist must have shape'):
+        law_step(g, np.zeros(NS), np.zeros(8), 0.001, 0.0, *([0.0] * 8))
+
+
+@native
+def test_layout_mismatch_is_caught() -> None:
+    lib = _native.load()
+    assert lib is not None
+    lay = _native.layout(lib)
+    from delay_control.core import controllers, simulate  # noqa: PLC0415
+
+    python = {**vars(controllers), **vars(simulate), 'ABI': _native.ABI}
+    assert {name: python.get(name) for name in lay} == lay
+    with pytest.raises(OSError, match='S_COUNT'):
+        _native.check_layout(lib, {'S_COUNT': lay['S_COUNT'] + 1}, 'a test')
