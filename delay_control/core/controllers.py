@@ -343,6 +343,51 @@ class Controller:
         self.state[:] = 0.0
         self.history[:] = 0.0
 
+    def restart(self) -> None:
+        """Start the laws from rest again, keeping the command history (and any abort).
+
+        The PID integral empties and ``e2a(0)`` is taken anew at the next step, so the
+        PID laws resume from a zero command: continuous with the zero a fault sent.
+        The command history - what the plant has still to receive - is kept, so the
+        predictor stays right through the restart (an empty window would mispredict
+        for ``tau_hat`` after it).  PD and PD+CTR have no other state.
+        """
+        for i in (S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED):
+            self.state[:, i] = 0.0
+
+    def hold(self, periods: int = 1, command: ArrayLike | None = None) -> None:
+        """Record periods in which no new command was computed.
+
+        The plant keeps receiving something in those periods: the command last sent
+        (``command=None``, a late control step whose predecessor stayed in effect) or
+        ``command`` (for example the zero sent while an input was stale).  It enters
+        the command history once per period, as if sent again, so that the predictor
+        window stays the integral of what the plant actually receives.  The PID
+        integral is not advanced here: the next :meth:`step` integrates over the whole
+        elapsed time.  An aborted controller keeps commanding zero and is left as is.
+
+        Raises:
+            InputError: ``periods`` is negative or ``command`` is not finite or of the wrong shape.
+
+        """
+        if not (isinstance(periods, (int, np.integer)) and periods >= 0):
+            raise InputError(f'periods must be a non-negative whole number, got {periods!r}')
+        given = None if command is None else _batch_pairs('command', command, self.batch)
+        for b in range(self.batch):
+            s, hist, g = self.state[b], self.history[b], self.gains[b]
+            if s[S_ABORTED] > 0.0:
+                continue
+            count = s[S_COUNT:]
+            u1, u2 = ring_get(hist, count, 0) if given is None else given[b]
+            dhat = int(g[G_DHAT])
+            for _ in range(int(periods)):
+                ring_push(hist, count, u1, u2)
+                if int(g[G_KIND]) == 3 and dhat > 0:
+                    # the same running-sum update as law_step's: u enters, u_{k-d} leaves
+                    a, c = ring_get(hist, count, dhat)
+                    s[S_W1] += u1 - a
+                    s[S_W2] += u2 - c
+
     def step(self, t: float, q: ArrayLike, dq: ArrayLike, q_ref: ArrayLike, dq_ref: ArrayLike) -> NDArray[np.float64]:
         """Compute and return the commands to send, shape ``(batch, 2)``.
 

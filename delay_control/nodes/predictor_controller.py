@@ -17,10 +17,15 @@ seconds would lose sub-microsecond resolution in a float).  An abort time in the
 on that scale.
 
 trigger=timer
-    Steps at ``rate_hz`` (a paced timer, exact long-run rate) on the newest state and
-    reference.  No state yet, a state older than ``state_timeout``, no reference or one
-    older than ``reference_timeout``, or a missing joint: zero command, warned (throttled),
-    diagnostics WARN.  Subscriptions are best effort (they match any publisher).
+    Steps at ``rate_hz`` (a paced timer) on the newest state and reference, one command
+    per tick.  A tick that comes late does not send a burst: commands computed together
+    on one state would reach the plant together, and it would apply only the newest.
+    The periods it missed are periods in which the previous command stayed in effect,
+    and they enter the predictor window as such (``Controller.hold``), so the window
+    stays the integral of what the plant receives.  No state yet, a state older than
+    ``state_timeout``, no reference or one older than ``reference_timeout``, or a
+    missing joint: zero command, warned (throttled), diagnostics WARN; that zero enters
+    the window too.  Subscriptions are best effort (they match any publisher).
 trigger=joint_states (lockstep)
     Steps once per joint_states message, with the reference whose stamp equals the
     state's (a few are buffered; if it has not come yet, the step waits for it).  If a
@@ -38,7 +43,9 @@ A change of any parameter the core controller is built from (``controller``, gai
 ``assumed_delay``, ``loop_delay``, ``b_matrix``, ``b_scale_percent``, ``model.*``,
 ``torque_limit``, ``torque_policy``) rebuilds it: its state resets (integral and
 predictor window empty, abort cleared).  So does a state stamp going backwards (a
-restarted plant), and resuming after a fault that commanded zero.
+restarted plant).  Resuming after a fault that commanded zero restarts the laws from
+rest (``Controller.restart``: PID from a zero command) but keeps the window: the
+commands still on their way to the plant - the zeros included - are what it predicts.
 """
 
 from __future__ import annotations
@@ -115,7 +122,8 @@ class PredictorController(Node):
         self.rate_hz = float(v['rate_hz'])
         self.lockstep = v['trigger'] == 'joint_states'
         self.counters = {'steps': 0, 'zero_commands': 0, 'bad_states': 0, 'bad_references': 0, 'stale_states': 0,
-                         'stale_references': 0, 'missing_references': 0, 'rebuilds': 0}
+                         'stale_references': 0, 'missing_references': 0, 'rebuilds': 0,
+                         'held_periods': 0}
         self._index_cache: dict[tuple[str, ...], list[int] | str] = {}
         self._build()
         Controller(self.spec, 1.0 / self.rate_hz).step(0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # warm-up
@@ -243,7 +251,7 @@ class PredictorController(Node):
             self._build()
         if self._faulted:
             self._faulted = False
-            self._build()  # resuming after commanding zero: start from rest
+            self.controller.restart()  # resuming after commanding zero: from rest, window kept
         self._last_t = state.stamp
         if self._t_base is None:
             self._t_base = state.stamp
@@ -263,6 +271,7 @@ class PredictorController(Node):
             self.counters['zero_commands'] += 1
             self._faulted = True
             u = (0.0, 0.0)
+            self.controller.hold(1, command=u)  # the plant gets this zero: the window must know
         self._out.data = [u[0], u[1]]
         self._pub.publish(self._out)
 
@@ -294,8 +303,12 @@ class PredictorController(Node):
         now = self.get_clock().now().nanoseconds
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
-        for _ in due:
-            self._publish(self._timer_step(now))
+        if not due:
+            return
+        if len(due) > 1:
+            self.controller.hold(len(due) - 1)  # late: the last command stayed in effect
+            self.counters['held_periods'] += len(due) - 1
+        self._publish(self._timer_step(now))
         self.stats.steps(len(due))
 
     def _timer_step(self, now: int) -> tuple[float, float] | None:

@@ -125,6 +125,55 @@ def test_window_is_the_torque_still_in_flight(tau: float) -> None:
     np.testing.assert_allclose(_window(us, k, tau), delivered, rtol=1e-12)
 
 
+@pytest.mark.parametrize('tau', [0.004, 0.0117])
+def test_held_periods_count_in_the_window_as_what_the_plant_received(tau: float) -> None:
+    """Late steps and stale inputs: eq. (37)/(42) over the signal the plant actually got.
+
+    At random samples the controller does not step: the previous command stays in
+    effect (``hold()``), or zero is sent (``hold(command=0)``).  Each step must still be
+    eq. (42) with the window the ZOH integral of the commands received per period.
+    """
+    spec = ControllerSpec('pd_ctr', PD, assumed_delay=tau, torque_limit=BIG, torque_policy='clamp')
+    c = Controller(spec, H)
+    q, dq, qr, dqr = _inputs(400, seed=3)
+    rng = np.random.default_rng(9)
+    b = default_b_matrix()
+    kb, alpha = np.array(PD['kb']), np.array(PD['alpha'])
+    received: list[np.ndarray] = []
+    steps = 0
+    k = 0
+    while k < 400:
+        what = rng.choice(['step', 'step', 'hold', 'zero'])
+        if what == 'step' or not received:
+            got = c.step(k * H, q[k], dq[k], qr[k], dqr[k])[0]
+            e1, de1 = qr[k] - q[k], dqr[k] - dq[k]
+            want = kb * (de1 + alpha * e1 - b @ _window(received, k, tau))
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+            received.append(got)
+            steps += 1
+            k += 1
+        else:
+            n = int(rng.integers(1, 6))
+            c.hold(n, command=np.zeros(2) if what == 'zero' else None)
+            received += [np.zeros(2) if what == 'zero' else received[-1]] * n
+            k += n
+    assert steps > 50 and len(received) >= 400
+
+
+def test_hold_refuses_bad_input_and_leaves_an_aborted_controller_alone() -> None:
+    c = Controller(ControllerSpec('pd_ctr', PD, assumed_delay=0.005), H)
+    with pytest.raises(InputError, match='periods'):
+        c.hold(-1)
+    with pytest.raises(InputError, match='command'):
+        c.hold(1, command=[np.nan, 0.0])
+    c.step(0.0, [0, 0], [0, 0], [0.0, 10.0], [0, 0])  # 4 * 10 * 11 N m > 20: aborts
+    assert c.aborted[0]
+    before = c.history.copy(), c.state.copy()
+    c.hold(3)
+    np.testing.assert_array_equal(c.history, before[0])
+    np.testing.assert_array_equal(c.state, before[1])
+
+
 def test_torque_limit_abort_and_clamp() -> None:
     spec = ControllerSpec('pd', {'kb': (1000.0, 1000.0), 'alpha': (1.0, 1.0)}, torque_limit=(240.0, 20.0))
     c = Controller(spec, H)
@@ -183,3 +232,25 @@ def test_bad_inputs_and_settings_raise_clear_errors() -> None:
         c.step(math.inf, [0.0, 0.0], [0, 0], [0, 0], [0, 0])
     # a refused step leaves the state alone
     assert not c.state.any()
+
+
+def test_restart_resumes_from_zero_and_keeps_the_window() -> None:
+    """After a fault that sent zero: PID restarts bumplessly, the predictor keeps what is in flight."""
+    q, dq, qr, dqr = _inputs(60, seed=4)
+    for kind, gains in (('pid_ctr', PID), ('pd_ctr', PD)):
+        spec = ControllerSpec(kind, gains, assumed_delay=0.01, torque_limit=BIG, torque_policy='clamp')
+        a, b = Controller(spec, H), Controller(spec, H)
+        for k in range(40):
+            a.step(k * H, q[k], dq[k], qr[k], dqr[k])
+            b.step(k * H, q[k], dq[k], qr[k], dqr[k])
+        a.hold(3, command=np.zeros(2))
+        b.hold(3, command=np.zeros(2))
+        a.restart()
+        np.testing.assert_array_equal(a.history, b.history)
+        ua = a.step(43 * H, q[43], dq[43], qr[43], dqr[43])
+        ub = b.step(43 * H, q[43], dq[43], qr[43], dqr[43])
+        if kind == 'pid_ctr':
+            np.testing.assert_array_equal(ua, 0.0)  # u = ka (e2a + I) - ka e2a(0), with I = 0
+            assert np.all(ub != 0.0)
+        else:
+            np.testing.assert_array_equal(ua, ub)  # PD+CTR has no state but the window
