@@ -1,7 +1,8 @@
 # The main job: the paper's trajectory for 20 s, PD+CTR at 50 ms delay, wall clock.
-# Gains from `delay-control tune --table 1 --write` (the procedure: README, "Tuning";
-# delay_control/core/tune.py). Loads unchanged with `--ros-args --params-file`.
-# Same gains as table1_050ms.yaml.
+# Gains from `delay-control tune --default --write` (the procedure: README, "Tuning";
+# delay_control/core/tune.py): Table 1's procedure at 50 ms, plus margins for a loop
+# through ROS (the actual delay 30% shorter or longer, for 40 s). Loads
+# unchanged with `--ros-args --params-file`.
 /**:
   ros__parameters:
     joint_names: [joint1, joint2]
@@ -32,12 +33,12 @@ predictor_controller:
       alpha1: [18.626, 10.377]
       alpha2: [4.0, 4.0]
     pid_ctr:
-      ka: [528.195, 27.1442]
-      alpha1: [18.626, 33.429]
+      ka: [139.495, 7.1687]
+      alpha1: [10.377, 33.429]
       alpha2: [4.0, 4.0]
     pd:
       kb: [18.932, 0.9729]
       alpha: [33.429, 33.429]
     pd_ctr:
-      kb: [528.195, 13.9495]
-      alpha: [18.626, 60.0]
+      kb: [139.495, 7.1687]
+      alpha: [18.626, 33.429]

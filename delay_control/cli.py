@@ -94,14 +94,19 @@ def cmd_tune(args: argparse.Namespace) -> int:
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
-    out = sweep.tune_table(
-        args.table,
-        controllers=args.controllers,
-        delays_ms=args.delays,
-        rounds=args.rounds,
-        write=args.write,
-        progress=progress,
-    )
+    if args.default:
+        if args.delays:
+            raise DelayControlError('tune --default is at 50 ms; --delays is for --table 1')
+        out = sweep.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write, progress=progress)
+    else:
+        out = sweep.tune_table(
+            args.table,
+            controllers=args.controllers,
+            delays_ms=args.delays,
+            rounds=args.rounds,
+            write=args.write,
+            progress=progress,
+        )
     text = json.dumps({'rows': out}, indent=2)
     if args.json:
         Path(args.json).write_text(text, encoding='utf-8')
@@ -135,12 +140,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_sweep_arguments(p)
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser('tune', help="find gains for a table's cells, with margins (batched)")
-    p.add_argument('--table', type=int, choices=(1, 2, 3), required=True)
+    p = sub.add_parser('tune', help="find gains for a table's cells, or the default config, with margins (batched)")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument('--table', type=int, choices=(1, 2, 3))
+    which.add_argument('--default', action='store_true',
+                       help='config/default.yaml: 50 ms, with margins for a loop through ROS (delay +-30%% for 40 s)')
     p.add_argument('--controllers', nargs='+', choices=KINDS, help='only these (default: the table\'s)')
     p.add_argument('--delays', nargs='+', type=float, metavar='MS', help='Table 1: only these delays, ms')
     p.add_argument('--rounds', type=int, default=2, help='coordinate-descent rounds (default 2)')
-    p.add_argument('--write', action='store_true', help='update the gains in config/')
+    p.add_argument('--write', action='store_true', help='update the gains in config/ (--default: default.yaml)')
     p.add_argument('--json', metavar='FILE', help='write the results here too')
     p.set_defaults(func=cmd_tune)
 

@@ -15,7 +15,7 @@ from delay_control import configs, params
 from delay_control.core.controllers import KINDS
 from delay_control.core.experiments import Cell, robust_conditions, table_cells
 from delay_control.core.simulate import Experiment, RunResult, simulate
-from delay_control.core.tune import TuneResult, tune, tuned_row
+from delay_control.core.tune import TuneResult, loop_conditions, tune, tuned_row
 
 TITLES = {
     1: 'Table 1: RMS and max |error| per link (deg) by input delay; ours (paper)',
@@ -166,16 +166,6 @@ def tune_table(
                     cfg['predictor_controller'].update(_gains_params(kind, res))
             if write:
                 _merge_write(path, cfg, TUNE_HEADER.format(title=f'Table 1 at {ms:g} ms input delay.', table=1, extra=''))
-                if ms == 50:
-                    _merge_write(
-                        configs.default_config(),
-                        {**cfg, 'experiment': {**cfg['experiment'], 'label': 'default: PD+CTR at 50 ms'}},
-                        TUNE_HEADER.format(
-                            title='The main job: the paper\'s trajectory for 20 s, PD+CTR at 50 ms delay, wall clock.',
-                            table=1,
-                            extra='Same gains as table1_050ms.yaml.',
-                        ),
-                    )
     else:
         path = configs.table_config(table)
         delay = 0.1
@@ -197,6 +187,46 @@ def tune_table(
                     extra=f'Every cell of the table is a margin check, so the gains are robust to {what}.',
                 ),
             )
+    return out
+
+
+DEFAULT_HEADER = """The main job: the paper's trajectory for 20 s, PD+CTR at 50 ms delay, wall clock.
+Gains from `delay-control tune --default --write` (the procedure: README, "Tuning";
+delay_control/core/tune.py): Table 1's procedure at 50 ms, plus margins for a loop
+through ROS (the actual delay {spread:.0%} shorter or longer, for {duration:g} s). Loads
+unchanged with `--ros-args --params-file`."""
+
+
+def tune_default(
+    *,
+    controllers: Sequence[str] | None = None,
+    rounds: int = 2,
+    write: bool = False,
+    progress: Callable[[str], None] | None = None,
+    spread: float = 0.3,
+    duration: float = 40.0,
+) -> list[dict[str, Any]]:
+    """Tune the gains of the default configuration (50 ms, for loops through ROS); with ``write``, update it.
+
+    Table 1's gains at 50 ms sit where the offline loop does best; a loop through ROS
+    sees a delay that varies around the relay's, so these gains must also survive
+    :func:`~delay_control.core.tune.loop_conditions`.
+    """
+    delay = 0.05
+    path = configs.default_config()
+    cfg = _template(delay, 'pd_ctr')
+    cfg['experiment']['label'] = 'default: PD+CTR at 50 ms'
+    checked = list(loop_conditions(spread, duration).values())
+    out: list[dict[str, Any]] = []
+    loaded = configs.override(configs.load(path), 'delay_relay', delay=delay)
+    for kind in controllers or KINDS:
+        exp = params.experiment(configs.override(loaded, 'predictor_controller', controller=kind, assumed_delay=delay))
+        res = tune(exp, checked=checked, rounds=rounds, progress=progress)
+        out.append({'table': 'default', 'controller': kind, 'delay_ms': 50, **tuned_row(res)})
+        if res.admissible:
+            cfg['predictor_controller'].update(_gains_params(kind, res))
+    if write:
+        _merge_write(path, cfg, DEFAULT_HEADER.format(spread=spread, duration=duration))
     return out
 
 

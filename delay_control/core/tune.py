@@ -17,7 +17,8 @@ this procedure also demands margin.  For one controller at one delay:
    * the actual delay 10 % longer, and one sample longer, than assumed;
    * twice the gain ``k`` (a 6 dB gain margin);
    * any extra conditions (Tables 2 and 3: every ``B`` scaling or assumed-delay
-     error of the table), so those gains survive what the table varies.
+     error of the table, so those gains survive what the table varies; the default
+     configuration, for loops through ROS: :func:`loop_conditions`).
 
    A grid point is *admissible* when no run of it touches a torque limit
    (runs use the ``abort`` policy, so an inadmissible one stops early).  Among
@@ -73,6 +74,21 @@ def margin_conditions(period: float) -> dict[str, Condition]:
         'delay +10%': lambda e: replace(e, delay=e.delay * 1.1),
         'delay +1 sample': lambda e: replace(e, delay=e.delay + period),
         'gain x2': _double_gain,
+    }
+
+
+def loop_conditions(spread: float = 0.3, duration: float = 40.0) -> dict[str, Condition]:
+    """Margins for a loop closed through ROS on the wall clock (the default configuration).
+
+    There the delay the plant sees is the relay's plus transport and scheduling, and it
+    varies from sample to sample: measured on a 2-core machine, 1-4 ms more than the
+    relay's on average, at times tens of ms.  So the actual delay may be ``spread``
+    shorter or longer than assumed, and these runs last ``duration``: a loop that is
+    only slightly unstable grows slowly, and 20 s would not show it.
+    """
+    return {
+        f'delay -{spread:.0%} for {duration:g} s': lambda e: replace(e, delay=e.delay * (1.0 - spread), duration=duration),
+        f'delay +{spread:.0%} for {duration:g} s': lambda e: replace(e, delay=e.delay * (1.0 + spread), duration=duration),
     }
 
 

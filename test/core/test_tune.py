@@ -1,0 +1,72 @@
+"""Tuning: the procedure's margins, and the shipped gains against them."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from delay_control import configs, params
+from delay_control.cli import main
+from delay_control.core.controllers import KINDS
+from delay_control.core.simulate import simulate
+from delay_control.core.tune import Grid, loop_conditions, margin_conditions, tune
+
+
+def test_loop_conditions_change_the_actual_delay_only_and_run_longer() -> None:
+    base = configs.table_base(1)('pd_ctr', 0.05)
+    short, long_ = (c(base) for c in loop_conditions(0.3, 40.0).values())
+    assert short.delay == pytest.approx(0.035) and long_.delay == pytest.approx(0.065)
+    assert short.duration == long_.duration == 40.0
+    assert short.controller == long_.controller == base.controller  # tau_hat stays 50 ms
+
+
+def test_the_default_config_passes_its_own_margins() -> None:
+    """What `tune --default` demanded of the shipped gains still holds (a hand edit would show)."""
+    cfg = configs.load(configs.default_config())
+    exps = []
+    for kind in KINDS:
+        base = params.experiment(configs.override(cfg, 'predictor_controller', controller=kind)).with_controller(
+            torque_policy='abort')
+        checks = [*margin_conditions(base.period).values(), *loop_conditions().values()]
+        exps += [base] + [c(base) for c in checks]
+    res = simulate(exps)
+    bad = [(r.experiment.controller.kind, r.experiment.delay, r.aborted_at) for r in res if not r.ok]
+    assert not bad
+
+
+def test_table1_gains_pass_their_margins() -> None:
+    base = configs.table_base(1)
+    exps = []
+    for ms in configs.table1_delays_ms():
+        for kind in KINDS:
+            e = base(kind, ms / 1000.0).with_controller(torque_policy='abort')
+            exps += [e] + [c(e) for c in margin_conditions(e.period).values()]
+    bad = [(r.experiment.controller.kind, r.experiment.delay) for r in simulate(exps) if not r.ok]
+    assert not bad
+
+
+def test_gains_beyond_the_margin_are_caught_by_the_loop_conditions() -> None:
+    """Table 1's 50 ms PD+CTR gains do best offline but fail +30 % delay for 40 s: why the default differs."""
+    e = configs.table_base(1)('pd_ctr', 0.05).with_controller(torque_policy='abort')
+    runs = simulate([c(e) for c in loop_conditions().values()])
+    assert not all(r.ok for r in runs)
+
+
+def test_tune_on_a_small_grid_is_deterministic_admissible_and_beats_the_lowest_gains() -> None:
+    base = replace(configs.table_base(1)('pd_ctr', 0.01), duration=2.0)
+    grid = Grid(k=((20.0, 80.0, 320.0, 5000.0), (2.0, 8.0, 32.0, 500.0)), alpha=(5.0, 20.0), ratios=(0.1,))
+    a = tune(base, grid=grid, rounds=1)
+    b = tune(base, grid=grid, rounds=1)
+    assert a.admissible and a.gains == b.gains and a.score == b.score
+    lowest = simulate(base.with_controller(gains={'kb': (20.0, 2.0), 'alpha': (5.0, 5.0)}))[0]
+    assert a.nominal is not None and a.nominal.ok
+    assert a.score < sum(lowest.rms_deg)
+    assert 5000.0 not in a.gains['kb'] and 500.0 not in a.gains['kb']  # those hit the limits
+
+
+def test_tune_default_refuses_table_only_flags(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['tune', '--default', '--delays', '50']) != 0
+    assert '--delays is for --table 1' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(['tune', '--default', '--table', '1'])
