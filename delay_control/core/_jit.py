@@ -57,9 +57,7 @@ def _select() -> tuple[str, Any, Any]:
 
 
 BACKEND, _LIB, _NUMBA = _select()
-#: Whether numba compiles the kernels (the ``numba`` backend).
-HAVE_NUMBA = BACKEND == 'numba'
-_WRAPPED = None
+_WRAPPED: dict[str, Callable[..., Any]] | None = None
 
 
 def jit(func: F) -> F:
