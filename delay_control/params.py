@@ -124,6 +124,22 @@ DIAG = Param('diagnostics_period', 1.0, 'period of /diagnostics messages, s', lo
 PAUSED = Param('start_paused', False, 'publish nothing (no timer output, no diagnostics) until a ~/start request',
                read_only=True)
 
+#: Real-time execution (delay_control.realtime): read once, when the node starts.
+REALTIME = (
+    Param('realtime.policy', 'other', 'scheduling policy: other (default scheduler), fifo or rr (SCHED_FIFO/RR; '
+          'refused without the rtprio limit: the node warns once and runs on)', choices=('other', 'fifo', 'rr'),
+          read_only=True),
+    Param('realtime.priority', 50, 'real-time priority for fifo/rr (ros2_control uses 50)', lo=1, hi=99,
+          read_only=True),
+    Param('realtime.cpus', '', 'CPUs to run on, as taskset -c takes them (e.g. "1" or "0-1"); empty: all',
+          read_only=True),
+    Param('realtime.lock_memory', False, 'mlockall: lock current and future pages (no page faults in the loop)',
+          read_only=True),
+    Param('realtime.gc', 'default', "Python's garbage collector: default, freeze (start-up's objects frozen) or "
+          'manual (frozen, and young objects collected where a tick has time to spare)',
+          choices=('default', 'freeze', 'manual'), read_only=True),
+)
+
 #: Default gains (per link; link 2 needs about ten times less than link 1).
 #: Tuned by ``delay-control tune`` for the paper's trajectory at 50 ms delay; see config/.
 DEFAULT_GAINS: dict[str, dict[str, list[float]]] = {
@@ -163,6 +179,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('lockstep_timeout', 5.0, 'lockstep: warn when no command came back for this long (wall time), s', lo=0.01, hi=3600.0),
         Param('max_steps', 0, 'lockstep: stop stepping after this many samples (0: no limit)', lo=0, hi=2**62, read_only=True),
         PAUSED,
+        *REALTIME,
     ),
     'delay_relay': (
         DIAG,
@@ -177,6 +194,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('lockstep', False, 'sample-shift mode for lockstep runs: one output per input (see README)', read_only=True),
         Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0, read_only=True),
         PAUSED,
+        *REALTIME,
     ),
     'predictor_controller': (
         JOINTS,
@@ -201,6 +219,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('reference_timeout', 0.05, 'a reference older than this: command zero, s', lo=1e-4, hi=60.0),
         Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)', choices=('timer', 'joint_states'), read_only=True),
         PAUSED,
+        *REALTIME,
     ),
     'trajectory_generator': (
         JOINTS,
@@ -214,6 +233,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('phase', [0.0, 0.0], 'phase per joint, rad', lo=-100.0, hi=100.0),
         Param('clock_mode', 'wall', 'wall: timer; lockstep: one reference per /clock tick', choices=('wall', 'lockstep'), read_only=True),
         PAUSED,
+        *REALTIME,
     ),
     # Not a node: settings of a whole run (the orchestrator and the offline tools).
     'experiment': (

@@ -15,3 +15,6 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 DOMAIN_ID = claim_domain()
 apply_to_this_process(DOMAIN_ID)
 os.environ.setdefault('MPLBACKEND', 'Agg')
+# No real-time scheduling unless a test asks for it: a SCHED_FIFO loop competes with the rest of
+# the suite for 2 cores (the realtime tests pass --realtime on).
+os.environ['DELAY_CONTROL_REALTIME'] = 'off'

@@ -47,6 +47,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import Trigger
 
 from delay_control import params as schema
+from delay_control import realtime
 from delay_control.core.errors import ConfigError
 
 QOS_SUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
@@ -76,6 +77,18 @@ def stamp_ns(stamp: Any) -> int:
 def set_stamp(stamp: Any, ns: int) -> None:
     """Write integer nanoseconds into a ``builtin_interfaces/Time`` (non-negative)."""
     stamp.sec, stamp.nanosec = divmod(int(ns), _NS)
+
+
+def now_ns(node: Node) -> Callable[[], int]:
+    """The node clock's ``now()`` in ns, cheaply: ``time.time_ns`` itself on system time.
+
+    rclpy's ``Clock.now()`` builds a Time object (about 10 us); a node on ROS time without
+    an active sim time reads the system clock, as ``time.time_ns`` does.
+    """
+    clock = node.get_clock()
+    if clock.clock_type == ClockType.ROS_TIME and not clock.ros_time_is_active:
+        return time.time_ns
+    return lambda: clock.now().nanoseconds
 
 
 def steady_clock() -> Clock:
@@ -186,6 +199,10 @@ class SchemaParams:
                 raise ConfigError(f'{node.get_name()}: parameter {p.name}: {err}') from err
             self.values[p.name] = _plain(got.value)
         errors = schema.check(kind, self.values)
+        if 'realtime.policy' in self.values:
+            reason = realtime.check(realtime_settings(self.values))
+            if reason:
+                errors.append(f'{kind}: {reason}')
         if not errors and validate is not None:
             reason = validate(dict(self.values))
             if reason:
@@ -390,6 +407,9 @@ class Diagnostics:
         if self._gate is not None and not self._gate.running:
             return
         level, message, values = self._build()
+        if APPLIED:
+            values = {**values, 'sched_policy': APPLIED['policy'], 'sched_priority': APPLIED['priority'],
+                      'memory_locked': APPLIED['memory_locked'], 'gc': APPLIED['gc']}
         st = DiagnosticStatus(
             level=bytes([level]) if isinstance(level, int) else level,
             name=self._node.get_fully_qualified_name(),
@@ -503,6 +523,51 @@ class RunGate:
         return response
 
 
+# --- real time ---------------------------------------------------------------------------
+
+#: What this process got (set by :func:`go_realtime`; shown in every node's diagnostics).
+APPLIED: dict[str, object] = {}
+
+
+def realtime_settings(values: Mapping[str, Any]) -> realtime.Settings:
+    """A node's ``realtime.*`` parameter values as :class:`delay_control.realtime.Settings`."""
+    return realtime.Settings(policy=values['realtime.policy'], priority=int(values['realtime.priority']),
+                             cpus=values['realtime.cpus'], lock_memory=bool(values['realtime.lock_memory']),
+                             gc=values['realtime.gc'])
+
+
+def go_realtime(settings: realtime.Settings, logger: Any) -> dict[str, object]:
+    """Apply ``settings`` to this process (every thread it has now), logging once what holds.
+
+    A refusal is one warning naming what to configure; the node runs on without it.
+    """
+    applied, problems = realtime.apply(settings)
+    for problem in problems:
+        logger.warning(problem)
+    if settings.realtime or settings.lock_memory or settings.cpus or settings.gc != 'default':
+        logger.info(f'real time: {realtime.describe(applied)}')
+    APPLIED.clear()
+    APPLIED.update(applied)
+    return applied
+
+
+def strongest(all_settings: list[realtime.Settings]) -> realtime.Settings:
+    """One process for several nodes: the highest priority any of them asks for, and every lock."""
+    rt = [s for s in all_settings if s.realtime]
+    best = max(rt, key=lambda s: s.priority) if rt else (all_settings[0] if all_settings else realtime.Settings())
+    return realtime.Settings(policy=best.policy, priority=best.priority,
+                             cpus=next((s.cpus for s in all_settings if s.cpus), ''),
+                             lock_memory=any(s.lock_memory for s in all_settings),
+                             gc=best.gc)
+
+
+def node_settings(nodes: list[Node]) -> realtime.Settings:
+    """What the nodes of this process ask for (nodes without a schema ask for nothing)."""
+    found = [realtime_settings(n.params.values) for n in nodes
+             if isinstance(getattr(n, 'params', None), SchemaParams) and 'realtime.policy' in n.params.values]
+    return strongest(found)
+
+
 # --- executors and main ----------------------------------------------------------------
 
 
@@ -564,6 +629,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
+    realtime.die_with_parent()
     node = None
     executor = None
     code = 0
@@ -571,6 +637,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
         node = node_factory()
         executor = make_executor()
         executor.add_node(node)
+        go_realtime(node_settings([node]), node.get_logger())
         spin(executor, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

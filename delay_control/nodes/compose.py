@@ -35,8 +35,16 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from delay_control import realtime
 from delay_control.core.errors import ConfigError
-from delay_control.nodes._common import make_executor, shutdown_executor, spin, stop_on_signals
+from delay_control.nodes._common import (
+    go_realtime,
+    make_executor,
+    node_settings,
+    shutdown_executor,
+    spin,
+    stop_on_signals,
+)
 
 __all__ = ['add_nodes', 'loop_specs', 'main', 'make_executor', 'shutdown', 'spin_until']
 
@@ -132,11 +140,13 @@ def main(args: list[str] | None = None) -> int:
     without, rest = _without(list(sys.argv if args is None else args))
     rclpy.init(args=rest, signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
+    realtime.die_with_parent()
     executor = make_executor()
     nodes: list[Node] = []
     code = 0
     try:
         nodes = add_nodes(executor, loop_specs(without=without))
+        go_realtime(node_settings(nodes), rclpy.logging.get_logger('delay_control'))
         spin(executor, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -60,6 +60,7 @@ from delay_control.nodes._common import (
     RunGate,
     SchemaParams,
     message_class,
+    now_ns,
     percentiles_ms,
     run,
 )
@@ -112,6 +113,7 @@ class DelayRelay(Node):
         self._queue: deque[tuple[int, int, int, bytes]] = deque()  # (release, arrival, delay_i, data)
         self.capacity = self._capacity()
         self.stats = LoopStats()
+        self._now = now_ns(self)
         qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
         self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: dict(self.counters), lock=self._lock)
         self._pub = self.gate.publisher(
@@ -183,7 +185,7 @@ class DelayRelay(Node):
         if dropped:
             self.counters['dropped'] += 1
             return
-        now = self.get_clock().now().nanoseconds
+        now = self._now()
         delay_ns = round(delay_i * 1e9)
         with self._lock:
             if len(self._queue) >= self.capacity:
@@ -204,19 +206,17 @@ class DelayRelay(Node):
     def _release_due(self, now: int) -> None:
         """Publish every message due by ``now``, in order (the caller holds the lock)."""
         q = self._queue
-        clock = self.get_clock()
         while q and q[0][0] <= now and not self.gate.stopped:
             _, arrival, delay_ns, data = q.popleft()
             self._pub.publish(data)
             self.counters['relayed'] += 1
             self.stats.steps()
-            held = clock.now().nanoseconds - arrival
+            held = self._now() - arrival
             self._held.append(held)
             self._errors.append(held - delay_ns)
 
     def _release_loop(self) -> None:
         """Sleep to each absolute release time; arrivals also release what is due."""
-        clock = self.get_clock()
         while True:
             with self._lock:
                 if self._stop:
@@ -224,7 +224,7 @@ class DelayRelay(Node):
                 if not self._queue:
                     self._lock.wait(0.1)
                     continue
-                now = clock.now().nanoseconds
+                now = self._now()
                 release = self._queue[0][0]
                 if release > now:
                     self._lock.wait(min((release - now) * 1e-9, 0.01))

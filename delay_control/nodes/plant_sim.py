@@ -76,11 +76,13 @@ from delay_control.nodes._common import (
     Pacer,
     RunGate,
     SchemaParams,
+    now_ns,
     percentiles_ms,
     run,
     set_stamp,
     steady_clock,
 )
+from delay_control.wire import JointStateEncoder, WireError, decode_float64_array
 
 #: Lockstep: wall time the graph must stay connected before stepping starts, s.
 SETTLE = 0.5
@@ -125,7 +127,8 @@ class PlantSim(Node):
         self._latency: list[int] = []
         self._new_problems = 0
         self.stats = LoopStats()
-        self._msg = JointState(name=self.joint_names)
+        self._encoder = JointStateEncoder(self.joint_names)  # serialized: no message objects per tick
+        self._now = now_ns(self)
         self.max_steps = int(v['max_steps'])
         self.finished = False
         self.gate = RunGate(self, bool(v['start_paused']), counters=self._final_counters)
@@ -134,7 +137,7 @@ class PlantSim(Node):
         self._state_pub = self.gate.publisher(
             self.create_publisher(JointState, 'joint_states', QOS_LOCKSTEP if self.lockstep else QOS_PUB))
         self._cmd_sub = self.create_subscription(
-            Float64MultiArray, 'effort_controller/commands', self._on_command, sub_qos)
+            Float64MultiArray, 'effort_controller/commands', self._on_command, sub_qos, raw=True)
         if self.lockstep:
             self.running = False
             self._ready_since: float | None = None
@@ -169,9 +172,13 @@ class PlantSim(Node):
 
     # --- commands --------------------------------------------------------------------
 
-    def _parse(self, msg: Float64MultiArray) -> tuple[float, float] | None:
+    def _parse(self, data: tuple[float, ...] | None) -> tuple[float, float] | None:
         """Return the command, or ``None`` (counted and warned) if it is unusable."""
-        data = msg.data
+        if data is None:
+            self.counters['bad_commands'] += 1
+            self._new_problems += 1
+            self.get_logger().warning('command dropped: undecodable message', throttle_duration_sec=THROTTLE)
+            return None
         n = len(self.joint_names)
         if len(data) != n:
             self.counters['bad_commands'] += 1
@@ -205,22 +212,26 @@ class PlantSim(Node):
         self.counters['clamped_steps'] += 1
         return min(max(u1, -l1), l1), min(max(u2, -l2), l2)
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, raw: bytes) -> None:
+        try:
+            data: tuple[float, ...] | None = decode_float64_array(raw)
+        except WireError:
+            data = None
         if self.lockstep:
-            self._lockstep_step(msg)
+            self._lockstep_step(data)
             return
-        u = self._parse(msg)
+        u = self._parse(data)
         if u is None:
             return
         self.counters['commands'] += 1
-        self._cmds.append((self.get_clock().now().nanoseconds, u))
+        self._cmds.append((self._now(), u))
 
     # --- wall mode ---------------------------------------------------------------------
 
     def _on_timer(self) -> None:
         if not self.gate.running:
             return
-        now = self.get_clock().now().nanoseconds
+        now = self._now()
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
         for j in due:
@@ -263,13 +274,8 @@ class PlantSim(Node):
         self._applied = self._held
 
     def _publish(self, stamp: int) -> None:
-        m = self._msg
-        set_stamp(m.header.stamp, stamp)
-        x = self.x
-        m.position = [float(x[0]), float(x[1])]
-        m.velocity = [float(x[2]), float(x[3])]
-        m.effort = [float(self._applied[0]), float(self._applied[1])]
-        self._state_pub.publish(m)
+        q1, q2, dq1, dq2 = self.x.tolist()
+        self._state_pub.publish(self._encoder.encode(stamp, (q1, q2), (dq1, dq2), self._applied))
 
     # --- lockstep ----------------------------------------------------------------------
 
@@ -307,7 +313,7 @@ class PlantSim(Node):
         self._publish(stamp)
         self._published_mono = time.monotonic()
 
-    def _lockstep_step(self, msg: Float64MultiArray) -> None:
+    def _lockstep_step(self, data: tuple[float, ...] | None) -> None:
         if not self.running:
             self.counters['ignored_before_start'] += 1
             return
@@ -316,11 +322,11 @@ class PlantSim(Node):
             return
         self.stats.tick()
         self._waits.append(int((time.monotonic() - self._published_mono) * 1e9))
-        if len(msg.data) == 0:
+        if data is not None and len(data) == 0:
             self.counters['placeholder_commands'] += 1
             u = (0.0, 0.0)
         else:
-            got = self._parse(msg)
+            got = self._parse(data)
             if got is None:
                 u = (0.0, 0.0)
             else:

@@ -75,9 +75,10 @@ from delay_control.nodes._common import (
     Pacer,
     RunGate,
     SchemaParams,
+    now_ns,
     run,
-    stamp_ns,
 )
+from delay_control.wire import Float64ArrayEncoder, WireError, decode_joint_state, decode_trajectory
 
 _SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
                 'model.p3', 'torque_limit', 'torque_policy'} | {f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
@@ -123,7 +124,10 @@ class PredictorController(Node):
         self.lockstep = v['trigger'] == 'joint_states'
         self.counters = {'steps': 0, 'zero_commands': 0, 'bad_states': 0, 'bad_references': 0, 'stale_states': 0,
                          'stale_references': 0, 'missing_references': 0, 'rebuilds': 0,
-                         'held_periods': 0}
+                         'held_periods': 0, 'estimated_velocities': 0}
+        #: ``measured`` (joint_states velocity) or ``backward_difference`` (a positions-only drive).
+        self.velocity_source = 'measured'
+        self._prev_q: tuple[int, tuple[float, ...]] | None = None  # (stamp, positions) for the estimate
         self._index_cache: dict[tuple[str, ...], list[int] | str] = {}
         self._build()
         Controller(self.spec, 1.0 / self.rate_hz).step(0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # warm-up
@@ -138,7 +142,7 @@ class PredictorController(Node):
         self._problem: str | None = None
         self._new_problems = 0
         self.stats = LoopStats()
-        self._out = Float64MultiArray()
+        self._encoder = Float64ArrayEncoder(len(self.joint_names))  # serialized: no message objects per tick
         self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {
             **self.counters, 'aborted': bool(self.controller.aborted[0]),
             'limit_hits': int(self.controller.limit_hits[0])})
@@ -146,14 +150,15 @@ class PredictorController(Node):
         qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
         pub_qos = QOS_LOCKSTEP if self.lockstep else QOS_PUB
         self._pub = self.gate.publisher(self.create_publisher(Float64MultiArray, 'effort_command', pub_qos))
-        self._state_sub = self.create_subscription(JointState, 'joint_states', self._on_state, qos)
-        self._ref_sub = self.create_subscription(JointTrajectory, 'reference', self._on_reference, qos)
+        self._state_sub = self.create_subscription(JointState, 'joint_states', self._on_state, qos, raw=True)
+        self._ref_sub = self.create_subscription(JointTrajectory, 'reference', self._on_reference, qos, raw=True)
         if self.lockstep:
             self._pending: deque[_Sample | None] = deque()
             self._refs: OrderedDict[int, _Sample] = OrderedDict()
             self._newest_ref = -(2**62)
         else:
             self.pacer = Pacer(self.rate_hz)
+            self._now = now_ns(self)
             self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
         self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
 
@@ -209,10 +214,34 @@ class PredictorController(Node):
         else:
             self.get_logger().error(f'{bad.text}: commanding zero', throttle_duration_sec=THROTTLE)
 
-    def _on_state(self, msg: JointState) -> None:
+    def _velocities(self, msg: Any) -> tuple[float, ...] | None:
+        """The message's velocities; for a drive that sends positions only, a backward difference."""
+        if msg.velocity or not msg.position:
+            return msg.velocity
+        prev, self._prev_q = self._prev_q, (msg.stamp_ns, msg.position)
+        if self.velocity_source != 'backward_difference':
+            self.velocity_source = 'backward_difference'
+            self.get_logger().warning('joint_states has no velocities: estimating them by backward difference '
+                                      'of positions over the stamps')
+        if prev is None or len(prev[1]) != len(msg.position) or msg.stamp_ns <= prev[0]:
+            return None  # no estimate yet
+        dt = (msg.stamp_ns - prev[0]) * 1e-9
+        self.counters['estimated_velocities'] += 1
+        return tuple((a - b) / dt for a, b in zip(msg.position, prev[1]))
+
+    def _on_state(self, data: bytes) -> None:
         if self.gate.stopped:
             return
-        got = self._parse('joint_states', msg.name, msg.position, msg.velocity, stamp_ns(msg.header.stamp))
+        try:
+            msg = decode_joint_state(data)
+        except WireError as err:
+            got: _Sample | _Bad = _Bad(f'joint_states: undecodable ({err})')
+        else:
+            vel = self._velocities(msg)
+            if vel is None:
+                got = _Bad('joint_states: no velocity estimate yet (positions only)', drop=True)
+            else:
+                got = self._parse('joint_states', msg.name, msg.position, vel, msg.stamp_ns)
         if isinstance(got, _Bad):
             self._bad('bad_states', got)
         if self.lockstep:
@@ -223,12 +252,16 @@ class PredictorController(Node):
         elif not got.drop:
             self._state_error = got.text  # a missing joint: zero command while it lasts
 
-    def _on_reference(self, msg: JointTrajectory) -> None:
-        if len(msg.points) != 1:
-            got: _Sample | _Bad = _Bad(f'reference: {len(msg.points)} points, expected 1')
+    def _on_reference(self, data: bytes) -> None:
+        try:
+            msg = decode_trajectory(data)
+        except WireError as err:
+            got: _Sample | _Bad = _Bad(f'reference: undecodable ({err})')
         else:
-            pt = msg.points[0]
-            got = self._parse('reference', msg.joint_names, pt.positions, pt.velocities, stamp_ns(msg.header.stamp))
+            if msg.points != 1:
+                got = _Bad(f'reference: {msg.points} points, expected 1')
+            else:
+                got = self._parse('reference', msg.joint_names, msg.positions, msg.velocities, msg.stamp_ns)
         if isinstance(got, _Bad):
             self._bad('bad_references', got)
             if not self.lockstep and not got.drop:
@@ -272,8 +305,7 @@ class PredictorController(Node):
             self._faulted = True
             u = (0.0, 0.0)
             self.controller.hold(1, command=u)  # the plant gets this zero: the window must know
-        self._out.data = [u[0], u[1]]
-        self._pub.publish(self._out)
+        self._pub.publish(self._encoder.encode(u))
 
     def _drain(self) -> None:
         """Lockstep: step every pending state whose reference is here (in order)."""
@@ -300,7 +332,7 @@ class PredictorController(Node):
     def _on_timer(self) -> None:
         if not self.gate.running:
             return
-        now = self.get_clock().now().nanoseconds
+        now = self._now()
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
         if not due:
@@ -345,6 +377,7 @@ class PredictorController(Node):
         values['missed_deadlines'] = 0 if self.lockstep else self.pacer.missed
         values.update(self.counters)
         values['limit_hits'] = int(self.controller.limit_hits[0])
+        values['velocity_source'] = self.velocity_source
         level, message = OK, 'controlling'
         if self._new_problems or (not self.lockstep and (self._state is None or self._ref is None)):
             level, message = WARN, self._problem or 'waiting for inputs'
@@ -353,6 +386,18 @@ class PredictorController(Node):
             level = ERROR
             message = f'aborted at t = {float(self.controller.abort_time[0]):.4f} s: torque limit reached'
         return level, message, values
+
+
+    def destroy_node(self) -> None:
+        """Leave the drive at zero torque when stopped by a signal (no ``~/stop``: e.g. the orchestrator died)."""
+        gate = getattr(self, 'gate', None)
+        if gate is not None and gate.running and self._pub.count:
+            try:
+                self._pub.publish(self._encoder.encode((0.0, 0.0)))
+                self.get_logger().info('stopping: commanded zero torque')
+            except Exception:  # noqa: BLE001 - the context is already gone: nothing can be sent
+                pass
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

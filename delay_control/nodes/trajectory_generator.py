@@ -25,9 +25,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
 from delay_control.core.errors import ConfigError
@@ -41,12 +42,15 @@ from delay_control.nodes._common import (
     Pacer,
     RunGate,
     SchemaParams,
+    now_ns,
     run,
-    set_stamp,
     stamp_ns,
 )
+from delay_control.wire import TrajectoryEncoder
 
 _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
+#: Wall mode evaluates the trajectory this many samples at a time (one vectorised call).
+CHUNK = 1000
 
 
 def _validate(values: dict[str, Any]) -> str | None:
@@ -70,8 +74,9 @@ class TrajectoryGenerator(Node):
         self.profile = schema.trajectory(v)
         self.t0_ns: int | None = None
         self.published = 0
-        # zeros, not empty: Fast CDR pads an empty float64 sequence, which rosbags cannot read
-        self._no_effort = [0.0] * len(self.joint_names)
+        self._encoder = TrajectoryEncoder(self.joint_names)  # serialized: no message objects per tick
+        self._chunk_start = -1
+        self._chunk: list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = []
         self.stats = LoopStats()
         self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {'published': self.published})
         self._pub = self.gate.publisher(
@@ -80,35 +85,44 @@ class TrajectoryGenerator(Node):
             self._clock_sub = self.create_subscription(Clock, '/clock', self._on_clock, QOS_LOCKSTEP)
         else:
             self.pacer = Pacer(self.rate_hz)
+            self._now = now_ns(self)
             self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
         self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
 
     def _on_params(self, changed: set[str]) -> None:
         if changed & _PROFILE:
             self.profile = schema.trajectory(self.params.values)
+            self._chunk_start = -1
         if 'diagnostics_period' in changed:
             self.diag.set_period(self.params['diagnostics_period'])
 
     def _send(self, stamp: int, t: float) -> None:
         ref = self.profile.evaluate(t)
-        msg = JointTrajectory(joint_names=self.joint_names)
-        set_stamp(msg.header.stamp, stamp)
-        msg.points = [JointTrajectoryPoint(
-            positions=ref.q.tolist(), velocities=ref.dq.tolist(), accelerations=ref.ddq.tolist(),
-            effort=self._no_effort)]
-        self._pub.publish(msg)
+        self._pub.publish(self._encoder.encode(stamp, ref.q.tolist(), ref.dq.tolist(), ref.ddq.tolist()))
         self.published += 1
+
+    def _sample(self, k: int) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """The reference at sample ``k`` (t = k / rate), from a chunk evaluated in one call."""
+        i = k - self._chunk_start
+        if self._chunk_start < 0 or not 0 <= i < len(self._chunk):
+            self._chunk_start, i = k, 0
+            ref = self.profile.evaluate(np.arange(k, k + CHUNK) / self.rate_hz)
+            self._chunk = list(zip(map(tuple, ref.q.tolist()), map(tuple, ref.dq.tolist()),
+                                   map(tuple, ref.ddq.tolist())))
+        return self._chunk[i]
 
     def _on_timer(self) -> None:
         if not self.gate.running:
             return
-        now = self.get_clock().now().nanoseconds
+        now = self._now()
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
         if self.t0_ns is None:
             self.t0_ns = self.pacer.t0_ns
         for k in due:
-            self._send(self.pacer.time_ns(k), k / self.rate_hz)
+            q, dq, ddq = self._sample(k)
+            self._pub.publish(self._encoder.encode(self.pacer.time_ns(k), q, dq, ddq))
+            self.published += 1
         self.stats.steps(len(due))
 
     def _on_clock(self, msg: Clock) -> None:

@@ -30,6 +30,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help='sim: plant_sim; external: a drive that publishes joint_states and takes '
                         'effort_controller/commands (ros2_control)')
     p.add_argument('--single-process', action='store_true', help='all nodes in one process on one executor')
+    p.add_argument('--realtime', choices=('on', 'off', 'config'), default=None,
+                   help='on (default, or $DELAY_CONTROL_REALTIME): SCHED_FIFO by role (loop 50, generator 45, '
+                        'recorder 40) and memory locked where permitted (else one warning); off: the default '
+                        "scheduler; config: as the config's realtime.* parameters say")
     p.add_argument('--out', type=Path, help='output directory (default: runs/<time>_<controller>_<delay>_<clock>)')
     p.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
                    help='longest wait for the nodes to come up and connect (default 60)')
@@ -44,7 +48,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     plan = make_plan(config=args.config, controller=args.controller, delay=args.delay,
                      assumed_delay=args.assumed_delay, duration=args.duration, clock=args.clock,
-                     plant=args.plant, single_process=args.single_process, out=args.out)
+                     plant=args.plant, single_process=args.single_process, realtime=args.realtime,
+                     out=args.out)
     outcome = Orchestrator(plan, startup_timeout=args.startup_timeout).run()
     s = summ.build(plan, outcome)
     print(summ.format_text(s))

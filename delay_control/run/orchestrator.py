@@ -36,11 +36,12 @@ from pathlib import Path
 from typing import Any
 
 import delay_control
+from delay_control import realtime
 from delay_control.nodes._common import QOS_LOCKSTEP, QOS_PUB
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ
 from delay_control.run import procs
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
-from delay_control.run.plan import RunPlan, write_params
+from delay_control.run.plan import RunPlan, recorder_realtime, write_params
 from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
 
 #: Relay remaps that close the loop (as nodes/compose.py).
@@ -69,6 +70,7 @@ class Outcome:
         diagnostics: The newest diagnostics values per node.
         cpu_s: CPU seconds per process, read just before stopping.
         stopped_by: How each process ended (SIGINT, ...).
+        realtime: Per process, what it asked for and what it got (``asked``, ``applied``).
 
     """
 
@@ -84,6 +86,7 @@ class Outcome:
     cpu_s: dict[str, float] = field(default_factory=dict)
     stopped_by: dict[str, str] = field(default_factory=dict)
     recorder_ok: bool = True
+    realtime: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def exit_code(self) -> int:
@@ -192,12 +195,14 @@ class Orchestrator:
             raise RunSetupError(f'{plan.bag} exists already: give another --out (a bag is never written over)')
         (plan.out / 'logs').mkdir(parents=True, exist_ok=True)
         write_params(plan)
-        spec = {'bag': str(plan.bag), 'compression': 'zstd', 'config': plan.stored_config(), 'topics': self._topics()}
+        spec = {'bag': str(plan.bag), 'compression': 'zstd', 'config': plan.stored_config(), 'topics': self._topics(),
+                'realtime': recorder_realtime(plan)}
         (plan.out / 'recorder.json').write_text(json.dumps(spec, indent=1, default=str), encoding='utf-8')
         dom = domain()
         self.outcome.domain_id = dom
         apply_to_this_process(dom)  # this process's own node (rclpy reads it at init)
         env = ros_environ(dom)
+        env[realtime.PARENT_ENV] = str(os.getpid())  # every child ends with this process (PR_SET_PDEATHSIG)
         # the children import the very delay_control this process runs (a checkout or the install)
         root = str(Path(delay_control.__file__).resolve().parent.parent)
         env['PYTHONPATH'] = os.pathsep.join([root, *filter(None, [env.get('PYTHONPATH')])])
@@ -232,6 +237,22 @@ class Orchestrator:
         # so that whoever runs us (a test, a user) can find and stop every process of the run
         pids = {c.name: c.pid for c in self.children}
         (self.plan.out / 'pids.json').write_text(json.dumps(pids), encoding='utf-8')
+
+    def realtime_asked(self) -> dict[str, dict[str, Any]]:
+        """What each process was told to ask for (node parameters; the recorder's spec)."""
+        out = {n: {k.split('.', 1)[1]: v for k, v in self.plan.config[n].items() if k.startswith('realtime.')}
+               for n in self.plan.nodes}
+        out[RECORDER] = recorder_realtime(self.plan)
+        return out
+
+    def realtime_text(self) -> str:
+        """One line: what each process asked for (the orchestrator itself stays on the default scheduler)."""
+        parts = []
+        for n, v in self.realtime_asked().items():
+            pol = v.get('policy', 'other')
+            parts.append(f'{n} ' + (f'SCHED_{pol.upper()} {v.get("priority", 50)}' if pol != 'other' else 'default'))
+        locked = any(v.get('lock_memory') for v in self.realtime_asked().values())
+        return ', '.join(parts) + (', memory locked' if locked else '') + '; orchestrator not real-time'
 
     # --- watching ---------------------------------------------------------------------
 
@@ -368,6 +389,23 @@ class Orchestrator:
                 published[topic] = published.get(topic, 0) + int(count)
         out.published = published
         out.diagnostics = {n: dict(s.values, level=str(s.level), message=s.message) for n, s in self.sup.status.items()}
+        self._realtime_outcome()
+
+    def _realtime_outcome(self) -> None:
+        """What each process got: the nodes say it in their diagnostics, the recorder in its status."""
+        out = self.outcome
+        asked = self.realtime_asked()
+        for n, want in asked.items():
+            got: dict[str, Any] | None = None
+            d = out.diagnostics.get(n)
+            if d is not None and 'sched_policy' in d:
+                got = {'policy': d['sched_policy'], 'priority': int(float(d['sched_priority'])),
+                       'memory_locked': d['memory_locked'] == 'True', 'gc': d['gc']}
+            out.realtime[n] = {'asked': want, 'applied': got}
+        if RECORDER in out.realtime and self.recorder is not None and self.recorder.alive():
+            reply = self.sup.call(f'/{RECORDER}/status', 1.0, self.recorder.alive)
+            if reply is not None:
+                out.realtime[RECORDER]['applied'] = reply.get('realtime')
 
     def _drain(self, failed: bool) -> None:
         """Wait until the recorder holds every message the nodes said they published."""
@@ -431,6 +469,7 @@ class Orchestrator:
                 finally:
                     self._write_pids()
                 self._wait_connected()
+                self.log(f'run: real time: {self.realtime_text()}')
                 self.log(f'run: connected after {out.connect_s:.2f} s; starting '
                          f'{f"{plan.steps} lockstep steps" if plan.lockstep else f"{plan.duration:g} s on the wall clock"}')
                 self._start_nodes()

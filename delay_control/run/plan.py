@@ -20,6 +20,7 @@ Rules (see :mod:`delay_control.run`):
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -35,6 +36,14 @@ from delay_control.core.errors import ConfigError
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
 CLOCKS = ('wall', 'lockstep')
 PLANTS = ('sim', 'external')
+#: ``--realtime``: by role (on), none (off), or as the configuration says (config).
+REALTIME_MODES = ('on', 'off', 'config')
+#: SCHED_FIFO priority by role (on): the loop highest (ros2_control's 50), the generator below
+#: it, the recorder below the loop; the orchestrator itself is never real-time.
+ROLE_PRIORITY = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45}
+RECORDER_PRIORITY = 40
+#: The default of ``--realtime`` (the test suite sets ``off``: real time only where a test asks).
+REALTIME_ENV = 'DELAY_CONTROL_REALTIME'
 
 
 @dataclass(frozen=True)
@@ -117,6 +126,7 @@ def make_plan(
     clock: str | None = None,
     plant: str = 'sim',
     single_process: bool = False,
+    realtime: str | None = None,
     out: Path | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> RunPlan:
@@ -131,8 +141,12 @@ def make_plan(
     """
     path = Path(config) if config is not None else configs.default_config()
     cfg = configs.load(path)
+    realtime = realtime or os.environ.get(REALTIME_ENV) or 'on'
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
-             'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process}
+             'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process,
+             'realtime': realtime}
+    if realtime not in REALTIME_MODES:
+        raise ConfigError(f'--realtime must be one of {", ".join(REALTIME_MODES)}, got {realtime!r}')
     if plant not in PLANTS:
         raise ConfigError(f'--plant must be one of {", ".join(PLANTS)}, got {plant!r}')
     cfg = configs.with_flags(cfg, controller=controller, delay=delay, assumed_delay=assumed_delay,
@@ -145,6 +159,7 @@ def make_plan(
         raise ConfigError('--plant external runs on the wall clock: a real drive cannot step in lockstep '
                           '(experiment.clock / --clock)')
     cfg = _mode(cfg, mode)
+    cfg = _realtime(cfg, realtime)
     _check(cfg, mode)
     if out is None:
         c = cfg['predictor_controller']
@@ -167,6 +182,32 @@ def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]
         cfg[node]['use_sim_time'] = lock
     cfg['plant_sim']['use_sim_time'] = False
     return cfg
+
+
+def _realtime(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:
+    """Set every node's ``realtime.*`` by role (``on``) or to none (``off``)."""
+    if mode == 'config':
+        return cfg
+    for node, prio in ROLE_PRIORITY.items():
+        values = ({'realtime.policy': 'fifo', 'realtime.priority': prio, 'realtime.lock_memory': True,
+                   'realtime.gc': 'freeze'} if mode == 'on' else
+                  {'realtime.policy': 'other', 'realtime.lock_memory': False, 'realtime.gc': 'default'})
+        cfg = _set(cfg, node, **values)
+    return cfg
+
+
+def recorder_realtime(plan: RunPlan) -> dict[str, Any]:
+    """The recorder's settings (:class:`delay_control.realtime.Settings` fields): below the loop."""
+    mode = plan.flags.get('realtime', 'on')
+    if mode == 'off':
+        return {'policy': 'other'}
+    if mode == 'config':  # as strong as the weakest node asks, one below it
+        rt = [v for n, v in plan.config.items() if n in ROLE_PRIORITY and v.get('realtime.policy') != 'other']
+        if not rt:
+            return {'policy': 'other'}
+        return {'policy': 'fifo', 'priority': max(1, min(int(v['realtime.priority']) for v in rt) - 5),
+                'lock_memory': any(v.get('realtime.lock_memory') for v in rt), 'gc': 'freeze'}
+    return {'policy': 'fifo', 'priority': RECORDER_PRIORITY, 'lock_memory': True, 'gc': 'freeze'}
 
 
 def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:

@@ -38,7 +38,8 @@ from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from delay_control.bag import BagWriter, Qos
-from delay_control.nodes._common import make_executor, message_class, spin, stop_on_signals
+from delay_control import realtime
+from delay_control.nodes._common import APPLIED, go_realtime, make_executor, message_class, spin, stop_on_signals
 
 #: Subscription queue per topic: 10 s at 1 kHz of slack before anything is lost.
 DEPTH = 10000
@@ -83,7 +84,8 @@ class Recorder(Node):
         """Recorded messages and matched publishers per topic."""
         counts = self.bag.counts
         return {'counts': {t: counts.get(t, 0) for t in self._subs},
-                'matched': {t: s.get_publisher_count() for t, s in self._subs.items()}}
+                'matched': {t: s.get_publisher_count() for t, s in self._subs.items()},
+                'realtime': dict(APPLIED) or None}
 
     def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002
         response.success, response.message = True, json.dumps(self.status())
@@ -101,11 +103,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     spec = json.loads(opts.spec.read_text(encoding='utf-8'))
     rclpy.init(args=['recorder', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
+    realtime.die_with_parent()  # an orchestrator's death closes the bag (SIGTERM) instead of orphaning us
     node: Recorder | None = None
     executor = make_executor()
     try:
         node = Recorder(spec)
         executor.add_node(node)
+        settings = realtime.Settings(**spec.get('realtime', {}))
+        reason = realtime.check(settings)
+        if reason:
+            raise SystemExit(f'recorder: {reason}')
+        go_realtime(settings, node.get_logger())
         node.get_logger().info(f'recording {len(spec["topics"])} topics into {spec["bag"]}')
         spin(executor, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):

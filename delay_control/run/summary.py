@@ -219,7 +219,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         'assumed_delay_ms': ctrl['assumed_delay'] * 1e3, 'tau_hat_ms': tau_hat * 1e3,
         'duration_s': plan.duration, 'rate_hz': plan.rate_hz, 'steps': plan.steps if plan.lockstep else None,
         'connect_s': outcome.connect_s, 'run_s': outcome.run_s,
-        'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by,
+        'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by, 'realtime': outcome.realtime,
         'params_file': str(plan.params_file), 'bag': str(plan.bag),
     }
     msgs = messages(outcome)
@@ -267,6 +267,17 @@ def _f(v: Any, digits: int = 4) -> str:
     return f'{v:.{digits}f}' if isinstance(v, float) else str(v)
 
 
+def _rt(v: dict[str, Any]) -> str:
+    got = v.get('applied')
+    if not got:
+        return 'not reported'
+    text = f'SCHED_{got["policy"].upper()} {got["priority"]}' if got['policy'] != 'other' else 'default scheduler'
+    want = v.get('asked', {})
+    if want.get('policy', 'other') != 'other' and got['policy'] == 'other':
+        text += ' (REFUSED: see the node log)'
+    return text + (', locked' if got.get('memory_locked') else '')
+
+
 def format_text(s: dict[str, Any]) -> str:
     """The summary as a few readable lines."""
     head = (f'run {s["status"].upper()}: {s["controller"]}, delay {s["delay_ms"]:g} ms, predictor assumes '
@@ -301,6 +312,9 @@ def format_text(s: dict[str, Any]) -> str:
                         f', applied effort {"matches" if shift["effort_matches"] else "DIFFERS"}'))
     if parts:
         lines.append('  delay applied   ' + '; '.join(parts))
+    rt = s.get('realtime') or {}
+    if rt:
+        lines.append('  real time       ' + '; '.join(f'{n} {_rt(v)}' for n, v in rt.items()))
     tm = s.get('timing', {})
     tparts = [f'{n} {_f(d["loop_rate_hz"], 1)} Hz, p99 {_f(d["period_p99_ms"], 3)} ms, '
               f'missed {_f(d["missed_deadlines"], 0)}' for n, d in tm.items() if n != 'stamps_ms']

@@ -1,0 +1,196 @@
+"""Real-time execution of a process: scheduling, CPU affinity, locked memory, the garbage collector.
+
+As ros2_control's controller_manager and realtime_tools (``configure_sched_fifo``,
+``lock_memory``) do it: ask for SCHED_FIFO and locked memory, and when the system refuses,
+say so once - naming the ``limits.conf`` entries to add - and run on.  No rclpy here: a
+node applies its settings once it is built (:func:`apply` covers every thread the process
+has by then; threads made later inherit from their creator).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import signal
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+
+POLICIES = ('other', 'fifo', 'rr')
+GC_MODES = ('default', 'freeze', 'manual')
+_POLICY = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+_PR_SET_PDEATHSIG = 1
+#: What to configure when the kernel refuses (ros2_control's real-time documentation).
+HOW_TO_PERMIT = ('add "<user> - rtprio 99" and "<user> - memlock unlimited" to /etc/security/limits.conf '
+                 '(or a file in /etc/security/limits.d/, e.g. for a "realtime" group), then log in again')
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What a process asks for.
+
+    Attributes:
+        policy: ``other`` (the default scheduler), ``fifo`` or ``rr``.
+        priority: Real-time priority, 1-99 (``fifo``/``rr`` only).
+        cpus: CPUs to run on, as ``taskset -c`` takes them (``0``, ``0-1``, ``0,2``); empty: all.
+        lock_memory: ``mlockall`` (current and future pages): no page faults in the loop.
+        gc: ``default`` (Python's automatic collector), ``freeze`` (collect and freeze what
+            start-up made, so that later collections scan only new objects) or ``manual``
+            (freeze, then no automatic collection: the node collects young objects where a
+            collection cannot delay a tick, see :func:`collect_young`).
+
+    """
+
+    policy: str = 'other'
+    priority: int = 50
+    cpus: str = ''
+    lock_memory: bool = False
+    gc: str = 'default'
+
+    @property
+    def realtime(self) -> bool:
+        """Whether a real-time policy is asked for."""
+        return self.policy in ('fifo', 'rr')
+
+
+def parse_cpus(text: str) -> set[int]:
+    """Parse ``taskset -c`` syntax (``0-1,3``) into CPU numbers.
+
+    Raises:
+        ValueError: Malformed, or a CPU this machine does not have.
+
+    """
+    out: set[int] = set()
+    for part in filter(None, (p.strip() for p in text.split(','))):
+        lo, _, hi = part.partition('-')
+        try:
+            a, b = int(lo), int(hi or lo)
+        except ValueError:
+            raise ValueError(f'CPU list {text!r}: {part!r} is not a number or a range') from None
+        if a < 0 or b < a:
+            raise ValueError(f'CPU list {text!r}: bad range {part!r}')
+        out.update(range(a, b + 1))
+    have = os.sched_getaffinity(0) | set(range(os.cpu_count() or 1))
+    missing = sorted(out - have)
+    if missing:
+        raise ValueError(f'CPU list {text!r}: this machine has no CPU {missing[0]} (it has {sorted(have)})')
+    return out
+
+
+def check(settings: Settings) -> str | None:
+    """Return why ``settings`` is refused, or ``None``."""
+    if settings.policy not in POLICIES:
+        return f'realtime.policy must be one of {", ".join(POLICIES)}, got {settings.policy!r}'
+    if settings.gc not in GC_MODES:
+        return f'realtime.gc must be one of {", ".join(GC_MODES)}, got {settings.gc!r}'
+    if settings.realtime and not 1 <= settings.priority <= 99:
+        return f'realtime.priority must be in [1, 99], got {settings.priority}'
+    try:
+        parse_cpus(settings.cpus)
+    except ValueError as err:
+        return f'realtime.cpus: {err}'
+    return None
+
+
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
+
+
+def _threads() -> Iterable[int]:
+    try:
+        return [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:  # not Linux: this thread only
+        return [0]
+
+
+def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
+    """Apply ``settings`` to every thread of this process.
+
+    Returns ``(applied, problems)``: what holds now (policy, priority, cpus, memory locked,
+    gc), and one line per request the system refused, each saying what to configure.
+    Never raises for a refusal: the process runs on without it.
+    """
+    problems: list[str] = []
+    applied: dict[str, object] = {'policy': 'other', 'priority': 0, 'cpus': '', 'memory_locked': False,
+                                  'gc': settings.gc}
+    if settings.cpus:
+        cpus = parse_cpus(settings.cpus)
+        try:
+            for tid in _threads():
+                os.sched_setaffinity(tid, cpus)
+            applied['cpus'] = ','.join(map(str, sorted(cpus)))
+        except OSError as err:
+            problems.append(f'CPU affinity {settings.cpus!r} refused: {err.strerror}')
+    if settings.realtime:
+        param = os.sched_param(settings.priority)
+        try:
+            for tid in _threads():
+                try:
+                    os.sched_setscheduler(tid, _POLICY[settings.policy], param)
+                except ProcessLookupError:  # a thread that just ended
+                    pass
+            applied['policy'], applied['priority'] = settings.policy, settings.priority
+        except PermissionError:
+            problems.append(f'SCHED_{settings.policy.upper()} priority {settings.priority} not permitted '
+                            f'(running with the default scheduler): {HOW_TO_PERMIT}')
+    if settings.lock_memory:
+        libc = _libc()
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            applied['memory_locked'] = True
+        else:
+            err = ctypes.get_errno()
+            problems.append(f'memory locking (mlockall) refused: {os.strerror(err)}: {HOW_TO_PERMIT}')
+    if settings.gc in ('freeze', 'manual'):
+        gc.collect()
+        gc.freeze()  # start-up's objects are never scanned again
+        if settings.gc == 'manual':
+            gc.disable()
+    return applied, problems
+
+
+def collect_young() -> int:
+    """Collect the youngest generation (for ``gc: manual``, where a tick has time to spare).
+
+    A generation-0 pass over the few objects made since the last one takes tens of
+    microseconds; the automatic collector instead runs a full pass at unpredictable ticks.
+    """
+    return gc.collect(0)
+
+
+def describe(applied: dict[str, object]) -> str:
+    """One line for a log: ``SCHED_FIFO 50, cpus 1, memory locked, gc freeze``."""
+    sched = (f'SCHED_{str(applied["policy"]).upper()} {applied["priority"]}' if applied['policy'] != 'other'
+             else 'default scheduler')
+    parts = [sched, f'cpus {applied["cpus"]}' if applied['cpus'] else 'all cpus',
+             'memory locked' if applied['memory_locked'] else 'memory not locked', f'gc {applied["gc"]}']
+    return ', '.join(parts)
+
+
+def as_dict(settings: Settings) -> dict[str, object]:
+    """The settings as plain values (for a summary)."""
+    return asdict(settings)
+
+
+#: Set by an orchestrator in its children's environment: the pid whose death ends them.
+PARENT_ENV = 'DELAY_CONTROL_PARENT_PID'
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> bool:
+    """End this process with ``sig`` when the orchestrator that started it dies.
+
+    ``PR_SET_PDEATHSIG``, set by the child itself (a ``preexec_fn`` is not safe in a parent
+    that runs DDS threads): an orchestrator killed by SIGKILL or the OOM killer takes its
+    nodes with it instead of leaving them commanding a drive.  The parent may have died
+    before this runs, so the child then checks that its parent is still the one named in
+    :data:`PARENT_ENV`.  Returns whether a parent is watched.
+    """
+    given = os.environ.get(PARENT_ENV, '')
+    if not given.isdigit():
+        return False
+    if _libc().prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+        return False
+    if os.getppid() != int(given):
+        os.kill(os.getpid(), sig)
+    return True
