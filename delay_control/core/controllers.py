@@ -388,6 +388,30 @@ class Controller:
                     s[S_W1] += u1 - a
                     s[S_W2] += u2 - c
 
+    def step_one(self, t: float, q1: float, q2: float, dq1: float, dq2: float, qd1: float, qd2: float,
+                 dqd1: float, dqd2: float) -> tuple[float, float]:
+        """:meth:`step` for a batch of one, on plain floats: what a node calls once per period.
+
+        The same law on the same state, without the batch broadcasting (which costs tens of
+        microseconds a call, a tenth of a 1 kHz node's budget).
+
+        Raises:
+            InputError: Not a batch of one, or an input is not finite; the state is unchanged.
+
+        """
+        if self.batch != 1:
+            raise InputError(f'step_one steps a batch of one, this one has {self.batch}')
+        if not all(map(math.isfinite, (t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2))):
+            raise InputError(f'an input is not finite: t={t}, q=({q1}, {q2}), dq=({dq1}, {dq2}), '
+                             f'q_ref=({qd1}, {qd2}), dq_ref=({dqd1}, {dqd2})')
+        u1, u2 = law_step(self.gains[0], self.state[0], self.history[0], self.period, float(t),
+                          q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)
+        return float(u1), float(u2)
+
+    def aborted_one(self) -> bool:
+        """Whether the first (or only) run was aborted by a torque limit."""
+        return bool(self.state[0, S_ABORTED] > 0.0)
+
     def step(self, t: float, q: ArrayLike, dq: ArrayLike, q_ref: ArrayLike, dq_ref: ArrayLike) -> NDArray[np.float64]:
         """Compute and return the commands to send, shape ``(batch, 2)``.
 

@@ -54,6 +54,7 @@ import math
 from collections import OrderedDict, deque
 from typing import Any
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -76,6 +77,7 @@ from delay_control.nodes._common import (
     RunGate,
     SchemaParams,
     now_ns,
+    percentiles_ms,
     run,
 )
 from delay_control.wire import Float64ArrayEncoder, WireError, decode_joint_state, decode_trajectory
@@ -136,6 +138,7 @@ class PredictorController(Node):
         self._ref: _Sample | None = None
         self._ref_error: str | None = None
         self._last_t: int | None = None
+        self._ages: list[int] = []  # wall: age of the state each step used, ns
         self._t_base: int | None = None  # stamp of the first state stepped: the core's t = 0
         self._faulted = False
         self._abort_logged = False
@@ -289,15 +292,15 @@ class PredictorController(Node):
         if self._t_base is None:
             self._t_base = state.stamp
         # the stamp, less a constant (the core only takes differences): exact to the ns
-        u = self.controller.step((state.stamp - self._t_base) * 1e-9, state.q, state.dq, ref.q, ref.dq)[0]
-        if self.controller.aborted[0] and not self._abort_logged:
+        u = self.controller.step_one((state.stamp - self._t_base) * 1e-9, *state.q, *state.dq, *ref.q, *ref.dq)
+        if not self._abort_logged and self.controller.aborted_one():
             self._abort_logged = True
             self.get_logger().error(
                 f'torque limit reached at t = {float(self.controller.abort_time[0]):.4f} s: '
                 f'aborted (torque_policy=abort), commanding zero')
             self.diag.publish()  # tell a watching orchestrator now, not at the next period
         self.counters['steps'] += 1
-        return float(u[0]), float(u[1])
+        return u
 
     def _publish(self, u: tuple[float, float] | None) -> None:
         if u is None:
@@ -352,6 +355,7 @@ class PredictorController(Node):
             self._problem = f'waiting for {"joint_states" if state is None else "reference"}'
             self.get_logger().warning(f'{self._problem}: commanding zero', throttle_duration_sec=THROTTLE)
             return None
+        self._ages.append(now - state.stamp)
         if now - state.stamp > v['state_timeout'] * 1e9:
             self._stale('stale_states', f'joint_states {(now - state.stamp) * 1e-9:.3f} s old '
                         f'(state_timeout {v["state_timeout"]} s)')
@@ -378,6 +382,9 @@ class PredictorController(Node):
         values.update(self.counters)
         values['limit_hits'] = int(self.controller.limit_hits[0])
         values['velocity_source'] = self.velocity_source
+        if not self.lockstep:
+            ages, self._ages = self._ages, []
+            values.update({f'state_age_{k}': v for k, v in percentiles_ms(ages).items()})
         level, message = OK, 'controlling'
         if self._new_problems or (not self.lockstep and (self._state is None or self._ref is None)):
             level, message = WARN, self._problem or 'waiting for inputs'
@@ -394,6 +401,7 @@ class PredictorController(Node):
         if gate is not None and gate.running and self._pub.count:
             try:
                 self._pub.publish(self._encoder.encode((0.0, 0.0)))
+                self._pub.wait_for_all_acked(Duration(seconds=0.2))  # it must leave before the node goes
                 self.get_logger().info('stopping: commanded zero torque')
             except Exception:  # noqa: BLE001 - the context is already gone: nothing can be sent
                 pass

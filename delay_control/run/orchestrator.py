@@ -69,6 +69,7 @@ class Outcome:
         node_reports: Every node's stop reply (counters).
         diagnostics: The newest diagnostics values per node.
         cpu_s: CPU seconds per process, read just before stopping.
+        cpu_run_s: CPU seconds per process from the start of the experiment to its stop.
         stopped_by: How each process ended (SIGINT, ...).
         realtime: Per process, what it asked for and what it got (``asked``, ``applied``).
 
@@ -84,6 +85,7 @@ class Outcome:
     node_reports: dict[str, dict[str, Any]] = field(default_factory=dict)
     diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
     cpu_s: dict[str, float] = field(default_factory=dict)
+    cpu_run_s: dict[str, float] = field(default_factory=dict)
     stopped_by: dict[str, str] = field(default_factory=dict)
     recorder_ok: bool = True
     realtime: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -159,6 +161,7 @@ class Orchestrator:
         self._owner: dict[str, procs.Child] = {}  # node name -> its process
         self._signals = _Signals()
         self.sup: Any = None
+        self._cpu_at_start: dict[str, float | None] = {}
 
     # --- set-up -----------------------------------------------------------------------
 
@@ -371,10 +374,13 @@ class Orchestrator:
 
     def _stop_nodes(self, failed: bool) -> None:
         out = self.outcome
+        start = getattr(self, '_cpu_at_start', {})
         for child in self.children:
             cpu = cpu_seconds(child.pid) if child.alive() else None
             if cpu is not None:
                 out.cpu_s[child.name] = cpu
+                if start.get(child.name) is not None:
+                    out.cpu_run_s[child.name] = cpu - start[child.name]
         published: dict[str, int] = {}
         order = list(reversed(self.plan.nodes)) if not self.plan.lockstep else list(self.plan.nodes)
         for n in order:
@@ -474,6 +480,8 @@ class Orchestrator:
                          f'{f"{plan.steps} lockstep steps" if plan.lockstep else f"{plan.duration:g} s on the wall clock"}')
                 self._start_nodes()
                 t_start = time.monotonic()
+                cpu0 = {c.name: cpu_seconds(c.pid) for c in self.children}
+                self._cpu_at_start = cpu0
                 self._wait_done(t_start)
                 out.run_s = time.monotonic() - t_start
                 out.status = 'completed'

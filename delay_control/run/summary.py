@@ -220,6 +220,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         'duration_s': plan.duration, 'rate_hz': plan.rate_hz, 'steps': plan.steps if plan.lockstep else None,
         'connect_s': outcome.connect_s, 'run_s': outcome.run_s,
         'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by, 'realtime': outcome.realtime,
+        'cpu_us_per_tick': {n: c / max(outcome.run_s * plan.rate_hz, 1.0) * 1e6 for n, c in outcome.cpu_run_s.items()},
         'params_file': str(plan.params_file), 'bag': str(plan.bag),
     }
     msgs = messages(outcome)
@@ -312,6 +313,10 @@ def format_text(s: dict[str, Any]) -> str:
                         f', applied effort {"matches" if shift["effort_matches"] else "DIFFERS"}'))
     if parts:
         lines.append('  delay applied   ' + '; '.join(parts))
+    cpu = s.get('cpu_us_per_tick') or {}
+    if cpu:
+        lines.append('  CPU per tick    ' + ', '.join(f'{n} {v:.0f} us' for n, v in cpu.items())
+                     + f' (all: {sum(cpu.values()) * s["rate_hz"] * 1e-6:.2f} cores)')
     rt = s.get('realtime') or {}
     if rt:
         lines.append('  real time       ' + '; '.join(f'{n} {_rt(v)}' for n, v in rt.items()))

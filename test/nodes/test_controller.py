@@ -161,3 +161,28 @@ def test_parameter_changes_refused_and_accepted(ros) -> None:
     assert ctl.spec.gains['kb'] == (30.0, 3.0) and ctl.counters['rebuilds'] == 1
     assert ctl.set_parameters([Parameter('controller', value='pid_ctr')])[0].successful
     assert ctl.spec.kind == 'pid_ctr' and ctl.counters['rebuilds'] == 2
+
+
+def test_positions_only_drive_gets_backward_difference_velocities(ros) -> None:
+    """A drive without a velocity state interface: dq is (q_k - q_{k-1}) / (t_k - t_{k-1}), said once, in diagnostics."""
+    values = {'trigger': 'joint_states', 'controller': 'pd', 'diagnostics_period': 0.05}
+    cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    core = Controller(schema.controller_spec(values), 1e-3)
+    rng = np.random.default_rng(5)
+    q = np.cumsum(rng.normal(size=(20, 2)) * 1e-3, axis=0)
+    stamps = [7_000_000_000 + k * 1_000_000 + (k % 3) * 1000 for k in range(20)]  # uneven steps
+    want = [[0.0, 0.0]]  # the first state has no estimate yet: dropped, one zero command
+    for k in range(1, 20):
+        dq = (q[k] - q[k - 1]) / ((stamps[k] - stamps[k - 1]) * 1e-9)
+        want.append(core.step((stamps[k] - stamps[1]) * 1e-9, q[k], dq, [0.1, 0.1], [0.0, 0.0])[0].tolist())
+    for k in range(20):
+        ref_pub.publish(_ref(stamps[k], [0.1, 0.1], [0.0, 0.0]))
+        state_pub.publish(_state(stamps[k], q[k], []))  # positions only: an empty velocity array
+        assert ros.spin_until(lambda k=k: len(cmds) == k + 1, 5.0)
+    np.testing.assert_allclose(cmds, want, rtol=1e-12, atol=1e-12)
+    assert any(c != [0.0, 0.0] for c in cmds[1:])  # it controls, not zero commands forever
+    assert ctl.velocity_source == 'backward_difference' and ctl.counters['estimated_velocities'] == 19
+    assert ros.spin_until(lambda: ctl.diag.last is not None and any(
+        kv.key == 'velocity_source' and kv.value == 'backward_difference' for kv in ctl.diag.last.values), 2.0)

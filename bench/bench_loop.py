@@ -1,0 +1,240 @@
+"""Benchmark of the wall-clock loop through separate processes, with and without real-time scheduling.
+
+In one run of this script, on this machine:
+
+1. rclpy's floor: the loop's topology with minimal nodes (bench/floor_nodes.py), plain
+   message objects and serialized bytes, CPU microseconds per tick per role;
+2. ``--runs`` wall-clock runs of ``--duration`` s, a process per node, default config,
+   with ``--realtime on`` and as many with ``--realtime off``: completed runs, missed
+   deadlines per node, period p99 and max, the relay's applied-delay error p99 and max,
+   state age at the controller p99, RMS error against a lockstep run of the same config,
+   CPU microseconds per tick per node beside its floor;
+3. ``--external-runs`` runs of 20 s against the external test drive (delay_control.testing.drive),
+   when that module is there;
+4. lockstep steps per second with the recorder, one process and a process per node.
+
+    .venv/bin/python bench/bench_loop.py [--runs 5] [--duration 60] [--external-runs 3] [--out DIR]
+
+Every process gets a private ROS domain and localhost discovery (delay_control.ros_env).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from delay_control.bag import open_bag  # noqa: E402
+from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402
+from delay_control.run.orchestrator import cpu_seconds  # noqa: E402
+from delay_control.run.plan import RECORDER_PRIORITY, ROLE_PRIORITY  # noqa: E402
+from delay_control.run.summary import diagnostics_by_node  # noqa: E402
+
+NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
+FLOOR_ROLE = {'plant_sim': 'plant', 'delay_relay': 'relay', 'predictor_controller': 'controller',
+              'trajectory_generator': 'generator', 'recorder': 'recorder'}
+PRIO = {**ROLE_PRIORITY, 'recorder': RECORDER_PRIORITY}
+
+
+def _env() -> dict[str, str]:
+    env = ros_environ(claim_domain())
+    env['PYTHONPATH'] = os.pathsep.join([str(ROOT), *filter(None, [env.get('PYTHONPATH')])])
+    return env
+
+
+def floor(api: str, seconds: float, rt: bool) -> dict[str, float]:
+    """CPU us per tick of each floor role, the five running together as the loop does."""
+    env = _env()
+    procs = {}
+    for node, role in FLOOR_ROLE.items():
+        argv = [sys.executable, str(ROOT / 'bench' / 'floor_nodes.py'), role, '--api', api,
+                '--realtime', str(PRIO[node] if rt else 0)]
+        procs[node] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                       start_new_session=True)
+    try:
+        time.sleep(4.0)  # discovery and matching
+        c0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        c1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        dt = time.monotonic() - t0
+    finally:
+        for p in procs.values():
+            p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in procs if c0[n] is not None and c1[n] is not None}
+
+
+def run(out: Path, *args: str, timeout: float = 600.0) -> dict[str, Any]:
+    """One ``delay-control run``; its summary plus the numbers read from its bag."""
+    argv = [sys.executable, '-m', 'delay_control.cli', 'run', '--out', str(out), '--no-figures', *args]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop('DELAY_CONTROL_REALTIME', None)
+    t0 = time.monotonic()
+    p = subprocess.run(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=timeout, check=False)
+    wall = time.monotonic() - t0
+    try:
+        s = json.loads((out / 'summary.json').read_text())
+    except OSError:
+        return {'status': 'no summary', 'text': p.stdout.decode(errors='replace')[-2000:], 'wall_s': wall}
+    s['wall_s'] = wall
+    try:
+        diag = diagnostics_by_node(open_bag(out / 'bag'))
+    except Exception as err:  # noqa: BLE001 - a failed run may have no readable bag
+        s['bag_read_error'] = str(err)
+        return s
+    s['relay_error'] = _worst(diag.get('delay_relay', []), 'delay_error')
+    s['state_age'] = _worst(diag.get('predictor_controller', []), 'state_age')
+    return s
+
+
+def _worst(rows: list[dict[str, str]], prefix: str) -> dict[str, float]:
+    def num(r: dict[str, str], k: str) -> float:
+        try:
+            return float(r.get(k, 'nan'))
+        except ValueError:
+            return math.nan
+    core = rows[1:-1] if len(rows) > 2 else rows  # the first and last windows hold the start and stop
+    p99 = [v for r in core if math.isfinite(v := num(r, f'{prefix}_p99_ms'))]
+    mx = [v for r in core if math.isfinite(v := num(r, f'{prefix}_max_ms'))]
+    return {'p99_ms': max(p99) if p99 else math.nan, 'p99_median_ms': float(np.median(p99)) if p99 else math.nan,
+            'max_ms': max(mx) if mx else math.nan}
+
+
+def _pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(xs, q)) if xs else math.nan
+
+
+def report_wall(label: str, runs: list[dict[str, Any]], lockstep_rms: list[float], floors: dict[str, dict]) -> None:
+    done = [r for r in runs if r.get('status') == 'completed']
+    print(f'\n### wall clock, a process per node, {label}: {len(done)} of {len(runs)} runs completed')
+    for r in runs:
+        if r.get('status') != 'completed':
+            print(f'  run {r.get("status")}: {r.get("failed_node")}: {r.get("reason") or r.get("text", "")[:300]}')
+    if not done:
+        return
+    ticks = [r['duration_s'] * r['rate_hz'] for r in done]
+    print('| node | missed deadlines (worst run) | period p99 (worst window) | period max | CPU us/tick (median) '
+          '| floor plain | floor raw |')
+    print('|---|---|---|---|---|---|---|')
+    for n in (*NODES, 'recorder'):
+        cpu = float(np.median([r['cpu_us_per_tick'].get(n, math.nan) for r in done]))
+        fp, fr = floors.get('plain', {}).get(n, math.nan), floors.get('raw', {}).get(n, math.nan)
+        if n == 'recorder':
+            print(f'| {n} | - | - | - | {cpu:.0f} | {fp:.0f} | {fr:.0f} |')
+            continue
+        missed = max(r['timing'][n]['missed_deadlines'] / t * 100 for r, t in zip(done, ticks))
+        p99 = max(r['timing'][n]['period_p99_ms'] for r in done)
+        mx = max(r['timing'][n]['period_max_ms'] for r in done)
+        print(f'| {n} | {missed:.3f} % | {p99:.3f} ms | {mx:.2f} ms | {cpu:.0f} | {fp:.0f} | {fr:.0f} |')
+    total = [sum(r['cpu_us_per_tick'].values()) for r in done]
+    print(f'whole stack: {np.median(total):.0f} us per tick = {np.median(total) / 1000:.2f} cores '
+          f'(floor plain {sum(floors.get("plain", {}).values()) / 1000:.2f}, '
+          f'raw {sum(floors.get("raw", {}).values()) / 1000:.2f} cores)')
+    re_p99 = max(r['relay_error']['p99_ms'] for r in done)
+    re_max = max(r['relay_error']['max_ms'] for r in done)
+    age = max(r['state_age']['p99_ms'] for r in done)
+    print(f'relay applied-delay error: p99 {re_p99:.3f} ms (worst window of all runs; median window '
+          f'{np.median([r["relay_error"]["p99_median_ms"] for r in done]):.3f} ms), max {re_max:.3f} ms')
+    print(f'state age at the controller: p99 {age:.3f} ms (worst window)')
+    rms = np.array([r['error_deg']['rms'] for r in done])
+    rel = np.abs(rms / np.asarray(lockstep_rms) - 1.0) * 100
+    print(f'RMS error link1/link2 deg: ' + '; '.join(f'{a:.4f}/{b:.4f}' for a, b in rms)
+          + f' (lockstep {lockstep_rms[0]:.4f}/{lockstep_rms[1]:.4f}); worst deviation {rel.max():.1f} %')
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--runs', type=int, default=5)
+    p.add_argument('--duration', type=float, default=60.0)
+    p.add_argument('--floor-duration', type=float, default=20.0)
+    p.add_argument('--external-runs', type=int, default=3)
+    p.add_argument('--lockstep-duration', type=float, default=10.0)
+    p.add_argument('--only', choices=('floor', 'wall', 'external', 'lockstep'), action='append')
+    p.add_argument('--out', type=Path)
+    args = p.parse_args()
+    only = set(args.only or ('floor', 'wall', 'external', 'lockstep'))
+    out = args.out or Path(tempfile.mkdtemp(prefix='bench_loop_'))
+    print(f'# bench_loop: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, output in {out}')
+    floors: dict[str, dict[str, float]] = {}
+    if 'floor' in only:
+        for api in ('plain', 'raw'):
+            floors[api] = floor(api, args.floor_duration, rt=True)
+        print('\n### rclpy floor (minimal nodes, same topology, EventsExecutor, SCHED_FIFO by role), us per tick')
+        for api, f in floors.items():
+            print(f'  {api}: ' + ', '.join(f'{n} {v:.0f}' for n, v in f.items()) + f'; all {sum(f.values()) / 1000:.2f} cores')
+    if 'wall' in only:
+        lock = run(out / 'lockstep_ref', '--clock', 'lockstep', '--single-process', '--duration', f'{args.duration:g}',
+                   '--realtime', 'off')
+        lockstep_rms = lock['error_deg']['rms']
+        print(f'\nlockstep reference ({args.duration:g} s, one process): RMS {lockstep_rms[0]:.4f} / {lockstep_rms[1]:.4f} deg')
+        for rt in ('on', 'off'):
+            runs = [run(out / f'wall_rt{rt}_{i}', '--clock', 'wall', '--duration', f'{args.duration:g}', '--realtime', rt)
+                    for i in range(args.runs)]
+            report_wall(f'--realtime {rt}', runs, lockstep_rms, floors)
+    if 'external' in only and args.external_runs:
+        if importlib.util.find_spec('delay_control.testing.drive') is None:
+            print('\n### external drive: skipped (delay_control.testing.drive is not in this checkout)')
+        else:
+            external(out, args.external_runs)
+    if 'lockstep' in only:
+        print(f'\n### lockstep steps per second ({args.lockstep_duration:g} s runs, recorder on)')
+        for shape, extra in (('one process', ['--single-process']), ('a process per node', [])):
+            s = run(out / f'lockstep_{"one" if extra else "multi"}', '--clock', 'lockstep', '--duration',
+                    f'{args.lockstep_duration:g}', '--realtime', 'off', *extra)
+            steps = s.get('steps') or 0
+            rate = steps / s['run_s'] if s.get('run_s') else math.nan
+            cpu = s.get('cpu_us_per_tick', {})
+            print(f'  {shape}: {rate:.0f} steps/s ({steps} steps in {s.get("run_s", math.nan):.2f} s); '
+                  f'CPU us per step: ' + ', '.join(f'{n} {v * rate / 1000:.0f}' for n, v in cpu.items()))
+    return 0
+
+
+def external(out: Path, runs: int) -> None:
+    """Runs against the external test drive, a process of its own on the wall clock."""
+    done = 0
+    print(f'\n### external drive (delay_control.testing.drive), {runs} runs of 20 s, a process per node')
+    for i in range(runs):
+        env = _env()
+        drive = subprocess.Popen([sys.executable, '-m', 'delay_control.testing.drive'], env=env,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+            s = run(out / f'external_{i}', '--plant', 'external', '--clock', 'wall', '--duration', '20')
+        finally:
+            os.environ.pop('ROS_DOMAIN_ID', None)
+            drive.send_signal(signal.SIGINT)
+            try:
+                drive.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                os.killpg(drive.pid, signal.SIGKILL)
+                drive.wait()
+        ok = s.get('status') == 'completed'
+        done += ok
+        rms = s.get('error_deg', {}).get('rms', [math.nan, math.nan])
+        print(f'  run {i}: {s.get("status")}{"" if ok else ": " + str(s.get("reason"))}; RMS {rms[0]:.4f}/{rms[1]:.4f} '
+              f'deg; relay error p99 {s.get("relay_error", {}).get("p99_ms", math.nan):.3f} ms')
+    print(f'  {done} of {runs} completed')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

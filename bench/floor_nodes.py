@@ -1,0 +1,112 @@
+"""rclpy's floor: minimal nodes wired as the loop is, doing nothing but the ROS work.
+
+Each role has the real node's subscriptions, publications, timer rate, QoS and executor
+(``EventsExecutor``), and the same real-time settings, but no law, no physics, no
+bookkeeping: what it costs per tick is what rclpy and DDS cost.  ``--api plain`` builds
+message objects (as a minimal example node would); ``--api raw`` publishes and takes
+serialized bytes (as the project's nodes do).
+
+    python bench/floor_nodes.py ROLE [--api plain|raw] [--realtime PRIO]
+
+ROLE: plant, relay, controller, generator, recorder.  Runs until SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import rclpy  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from delay_control import realtime  # noqa: E402
+from delay_control.nodes._common import QOS_PUB, QOS_SUB, go_realtime, make_executor, spin, stop_on_signals  # noqa: E402
+from delay_control.run.recorder import DEPTH  # noqa: E402
+
+NAMES = ['joint1', 'joint2']
+TOPICS = {'/joint_states': JointState, '/reference': JointTrajectory, '/effort_command': Float64MultiArray,
+          '/effort_controller/commands': Float64MultiArray}
+
+
+def _joint_state() -> JointState:
+    return JointState(name=NAMES, position=[0.1, 0.2], velocity=[0.3, 0.4], effort=[0.5, 0.6])
+
+
+def _reference() -> JointTrajectory:
+    return JointTrajectory(joint_names=NAMES, points=[JointTrajectoryPoint(
+        positions=[0.1, 0.2], velocities=[0.3, 0.4], accelerations=[0.5, 0.6], effort=[0.0, 0.0])])
+
+
+class Floor(Node):
+    """One role of the loop, minimal."""
+
+    def __init__(self, role: str, raw: bool) -> None:
+        super().__init__(f'floor_{role}')
+        self.raw = raw
+        pub = {'plant': ('/joint_states', _joint_state), 'generator': ('/reference', _reference),
+               'controller': ('/effort_command', lambda: Float64MultiArray(data=[1.0, 2.0]))}
+        subs = {'plant': ['/effort_controller/commands'], 'controller': ['/joint_states', '/reference'],
+                'relay': ['/effort_command']}
+        if role in pub:
+            topic, make = pub[role]
+            self._pub = self.create_publisher(TOPICS[topic], topic, QOS_PUB)
+            self._make = make
+            self._bytes = serialize_message(make())
+            self.create_timer(0.001, self._tick)
+        for topic in subs.get(role, []):
+            self.create_subscription(TOPICS[topic], topic, self._take, QOS_SUB, raw=raw)
+        if role == 'relay':
+            self._pub = self.create_publisher(Float64MultiArray, '/effort_controller/commands', QOS_PUB)
+            self.create_subscription(Float64MultiArray, '/effort_command', self._forward, QOS_SUB, raw=True)
+        if role == 'recorder':
+            qos = QoSProfile(depth=DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+            for topic, cls in TOPICS.items():
+                self.create_subscription(cls, topic, self._take, qos, raw=True)
+
+    def _tick(self) -> None:
+        self._pub.publish(self._bytes if self.raw else self._make())
+
+    def _take(self, msg: object) -> None:
+        pass
+
+    def _forward(self, data: bytes) -> None:
+        self._pub.publish(data)
+
+
+def main() -> int:
+    """Run one role until a signal."""
+    p = argparse.ArgumentParser()
+    p.add_argument('role', choices=('plant', 'relay', 'controller', 'generator', 'recorder'))
+    p.add_argument('--api', choices=('plain', 'raw'), default='plain')
+    p.add_argument('--realtime', type=int, default=0, metavar='PRIO', help='SCHED_FIFO priority (0: none)')
+    args = p.parse_args()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = stop_on_signals()
+    realtime.die_with_parent()
+    node = Floor(args.role, args.api == 'raw')
+    executor = make_executor()
+    executor.add_node(node)
+    settings = (realtime.Settings(policy='fifo', priority=args.realtime, lock_memory=True, gc='freeze')
+                if args.realtime else realtime.Settings())
+    go_realtime(settings, node.get_logger())
+    try:
+        spin(executor, stop=stop)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,136 @@
+"""Real time and faults of the wall-clock loop, a process per node: priorities by role, a dead orchestrator, a stall."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64MultiArray
+
+from delay_control.bag import open_bag, recover_bag
+from delay_control.run.summary import diagnostics_by_node
+
+from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason='SCHED_FIFO needs root or an rtprio limit')
+def test_realtime_on_gives_fifo_by_role_and_records_it(orchestrate, clamp_config) -> None:
+    """3 s of SCHED_FIFO (bounded: the run ends itself), a process per node."""
+    o = orchestrate('rt', '--config', str(clamp_config), '--duration', '3', '--realtime', 'on')
+    assert o.wait(timeout=120) == 0, o.text()
+    text = o.text()
+    assert 'run: real time: plant_sim SCHED_FIFO 50' in text and 'orchestrator not real-time' in text
+    s = o.summary()
+    got = {n: v['applied'] for n, v in s['realtime'].items()}
+    want = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45,
+            'delay_control_recorder': 40}
+    assert {n: (g['policy'], g['priority'], g['memory_locked']) for n, g in got.items()} == {
+        n: ('fifo', p, True) for n, p in want.items()}, got
+    # the orchestrator itself stays on the default scheduler
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    # the bag holds what was asked (the stored config) and what each node got (its diagnostics)
+    bag = open_bag(o.out / 'bag')
+    diag = diagnostics_by_node(bag)
+    assert {diag[n][-1]['sched_policy'] for n in want if n in diag} == {'fifo'}
+    assert diag['trajectory_generator'][-1]['sched_priority'] == '45'
+    assert bag.config['predictor_controller']['realtime.policy'] == 'fifo'
+    assert 'real time       plant_sim SCHED_FIFO 50, locked' in text
+
+
+def test_realtime_off_keeps_the_default_scheduler(orchestrate, clamp_config) -> None:
+    o = orchestrate('nort', '--config', str(clamp_config), '--duration', '1', '--realtime', 'off', '--single-process')
+    assert o.wait(timeout=120) == 0, o.text()
+    got = o.summary()['realtime']
+    assert {v['applied']['policy'] for v in got.values()} == {'other'}, got
+
+
+class _Probe:
+    """An rclpy subscriber to /effort_command in the test run's domain."""
+
+    def __init__(self) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node('probe_effort', context=self.context)
+        self.got: list[tuple[float, ...]] = []
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(Float64MultiArray, '/effort_command', lambda m: self.got.append(tuple(m.data)),
+                                      qos)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def test_a_killed_orchestrator_takes_every_process_with_it_commanding_zero(orchestrate, clamp_config) -> None:
+    probe = _Probe()
+    try:
+        o = orchestrate('orphan', '--config', str(clamp_config), '--duration', '60')
+        o.wait_for('starting')
+        probe.spin(2.0)
+        assert len(probe.got) > 200 and np.abs(np.array(probe.got[-100:])).max() > 0  # commanding
+        pids = o.pids()
+        os.kill(o.proc.pid, signal.SIGKILL)  # as the OOM killer would: no handler runs
+        t0 = time.monotonic()
+        while any(_alive(p) for p in pids.values()) and time.monotonic() - t0 < 5.0:
+            probe.spin(0.02)
+        gone = time.monotonic() - t0
+        assert not [n for n, p in pids.items() if _alive(p)], f'still running after {gone:.1f} s'
+        assert gone < 1.0, f'the children took {gone:.2f} s to stop'
+        probe.spin(0.3)
+        assert probe.got[-1] == (0.0, 0.0), probe.got[-5:]  # the controller's last word is zero torque
+    finally:
+        probe.close()
+    rec = recover_bag(o.out / 'bag')
+    bag = open_bag(o.out / 'bag')
+    assert rec is not None and not bag.truncated
+    assert bag.joint_states('/joint_states').stamp.size > 1000
+
+
+def test_a_200_ms_stall_of_the_plant_shows_in_diagnostics_and_the_loop_goes_on(orchestrate, clamp_config) -> None:
+    o = orchestrate('stall', '--config', str(clamp_config), '--duration', '6')
+    o.wait_for('starting')
+    time.sleep(2.0)
+    plant = o.pids()['plant_sim']
+    os.kill(plant, signal.SIGSTOP)
+    time.sleep(0.2)
+    os.kill(plant, signal.SIGCONT)
+    code = o.wait(timeout=120)
+    text = o.text()
+    s = o.summary()
+    # the loop either recovered (completed) or ended safely at the torque limit, never in a crash
+    assert code == 0 or 'torque limit' in (s.get('reason') or ''), text
+    assert s['lossless'] is True, s['messages']
+    diag = diagnostics_by_node(open_bag(o.out / 'bag'))
+    plant_rows, ctrl_rows = diag['plant_sim'], diag['predictor_controller']
+    assert max(float(r['period_max_ms']) for r in plant_rows) > 150  # the stall, seen by the plant
+    assert max(float(r['missed_deadlines']) for r in plant_rows) >= 150
+    assert any(int(r['stale_states']) > 0 for r in ctrl_rows)  # the controller saw its input go stale
+    assert any(r['level'] != '0' for r in ctrl_rows)  # and said so
+    if code == 0:  # recovered: the last window is normal again
+        assert float(plant_rows[-1]['period_p99_ms']) < 20

@@ -1,0 +1,86 @@
+"""Real-time settings: what is granted holds, what is refused is said once and the process runs on (no ROS)."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from delay_control import realtime
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_CHILD = r'''
+import gc, json, os, sys, threading, time
+sys.path.insert(0, sys.argv[1])
+from delay_control import realtime
+ev = threading.Event()
+t = threading.Thread(target=ev.wait, daemon=True)
+t.start()  # a thread that exists before: it must get the policy too
+s = realtime.Settings(**json.loads(sys.argv[2]))
+applied, problems = realtime.apply(s)
+tids = [int(x) for x in os.listdir('/proc/self/task')]
+print(json.dumps({'applied': applied, 'problems': problems, 'gc_enabled': gc.isenabled(), 'frozen': gc.get_freeze_count(),
+                  'policies': sorted({os.sched_getscheduler(tid) for tid in tids}),
+                  'prio': sorted({os.sched_getparam(tid).sched_priority for tid in tids}),
+                  'affinity': sorted(os.sched_getaffinity(0)),
+                  'locked_kb': int([l for l in open('/proc/self/status') if l.startswith('VmLck')][0].split()[1])}))
+ev.set()
+'''
+
+
+#: Runs a command without the capabilities that let root ignore the rtprio and memlock limits.
+UNPRIVILEGED = ['setpriv', '--bounding-set', '-sys_nice,-ipc_lock', '--inh-caps', '-sys_nice,-ipc_lock']
+
+
+def _child(settings: dict, prefix: list[str] | None = None) -> dict:
+    out = subprocess.run([*(prefix or []), sys.executable, '-c', _CHILD, str(ROOT), json.dumps(settings)],
+                         capture_output=True, text=True, timeout=30, check=False)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def test_bad_settings_are_refused_naming_the_parameter() -> None:
+    assert 'realtime.policy' in realtime.check(realtime.Settings(policy='deadline'))
+    assert 'realtime.priority' in realtime.check(realtime.Settings(policy='fifo', priority=0))
+    assert 'realtime.gc' in realtime.check(realtime.Settings(gc='off'))
+    assert 'no CPU 4096' in realtime.check(realtime.Settings(cpus='4096'))
+    assert 'not a number' in realtime.check(realtime.Settings(cpus='0-x'))
+    assert realtime.check(realtime.Settings(policy='fifo', priority=99, cpus='0')) is None
+    assert realtime.parse_cpus('0,0-1') == {0, 1}
+
+
+def test_default_settings_change_nothing() -> None:
+    got = _child({})
+    assert got['problems'] == [] and got['policies'] == [os.SCHED_OTHER] and got['gc_enabled']
+    assert got['locked_kb'] == 0 and got['frozen'] == 0
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason='granting SCHED_FIFO and mlockall needs root (or an rtprio limit)')
+def test_granted_settings_hold_on_every_thread() -> None:
+    # a child that ends at once: real time only for the few milliseconds it runs
+    got = _child({'policy': 'fifo', 'priority': 7, 'cpus': '0', 'lock_memory': True, 'gc': 'manual'})
+    assert got['problems'] == []
+    assert got['policies'] == [os.SCHED_FIFO] and got['prio'] == [7]  # both threads
+    assert got['affinity'] == [0] and got['locked_kb'] > 1000
+    assert not got['gc_enabled'] and got['frozen'] > 1000
+    assert got['applied'] == {'policy': 'fifo', 'priority': 7, 'cpus': '0', 'memory_locked': True, 'gc': 'manual'}
+
+
+@pytest.mark.skipif(shutil.which('setpriv') is None, reason='setpriv (util-linux) is needed to drop capabilities')
+def test_refused_settings_warn_once_naming_limits_conf_and_run_on() -> None:
+    if os.geteuid() == 0 and (resource.getrlimit(resource.RLIMIT_RTPRIO)[0] or
+                              resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] == resource.RLIM_INFINITY):
+        pytest.skip('the rtprio/memlock limits here grant real time even without capabilities')
+    got = _child({'policy': 'fifo', 'priority': 50, 'lock_memory': True}, prefix=UNPRIVILEGED)
+    assert got['policies'] == [os.SCHED_OTHER] and got['applied']['policy'] == 'other'
+    assert len(got['problems']) == 2  # one line per refusal
+    assert all('limits.conf' in p and 'rtprio' in p for p in got['problems'])
+    assert 'SCHED_FIFO priority 50 not permitted' in got['problems'][0]
+    assert 'mlockall' in got['problems'][1]
