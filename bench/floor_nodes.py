@@ -14,7 +14,9 @@ ROLE: plant, relay, controller, generator, recorder.  Runs until SIGINT/SIGTERM.
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -33,6 +35,7 @@ from delay_control.nodes._common import QOS_PUB, QOS_SUB, go_realtime, make_exec
 from delay_control.run.recorder import DEPTH  # noqa: E402
 
 NAMES = ['joint1', 'joint2']
+_STAMP = struct.Struct('<iI')
 TOPICS = {'/joint_states': JointState, '/reference': JointTrajectory, '/effort_command': Float64MultiArray,
           '/effort_controller/commands': Float64MultiArray}
 
@@ -60,7 +63,8 @@ class Floor(Node):
             topic, make = pub[role]
             self._pub = self.create_publisher(TOPICS[topic], topic, QOS_PUB)
             self._make = make
-            self._bytes = serialize_message(make())
+            self._bytes = bytearray(serialize_message(make()))
+            self._stamped = hasattr(make(), 'header')
             self.create_timer(0.001, self._tick)
         for topic in subs.get(role, []):
             self.create_subscription(TOPICS[topic], topic, self._take, QOS_SUB, raw=raw)
@@ -74,7 +78,17 @@ class Floor(Node):
                 self.create_subscription(cls, topic, self._take, qos, raw=True)
 
     def _tick(self) -> None:
-        self._pub.publish(self._bytes if self.raw else self._make())
+        # stamped now, as the real nodes stamp theirs (a consumer checks their age)
+        sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+        if self.raw:
+            if self._stamped:
+                _STAMP.pack_into(self._bytes, 4, sec, nsec)
+            self._pub.publish(bytes(self._bytes))
+            return
+        msg = self._make()
+        if hasattr(msg, 'header'):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+        self._pub.publish(msg)
 
     def _take(self, msg: object) -> None:
         pass

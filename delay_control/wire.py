@@ -117,6 +117,56 @@ def decode_joint_state(buf: bytes) -> JointStateMsg:
     return JointStateMsg(stamp, names, pos, vel, eff)
 
 
+class JointStateDecoder:
+    """:func:`decode_joint_state` for a stream of alike messages: the layout is learnt once.
+
+    A publisher sends the same names and array lengths every time, so every number sits at
+    the same offset: the decoder checks that the bytes before the numbers (frame, names) and
+    the counts are those of the last layout, and then reads all numbers in one unpack.  A
+    message that differs is decoded in full and its layout learnt.
+    """
+
+    def __init__(self) -> None:
+        self._len = -1
+        self._prefix = b''
+        self._start = 0
+        self._struct: struct.Struct | None = None
+        self._counts: tuple[int, ...] = ()
+        self._names: tuple[str, ...] = ()
+
+    def decode(self, buf: bytes) -> JointStateMsg:
+        """Decode ``buf`` (raises :class:`WireError` as :func:`decode_joint_state`)."""
+        st = self._struct
+        if st is not None and len(buf) == self._len and buf[12:self._start] == self._prefix:
+            v = st.unpack_from(buf, self._start)
+            n1, n2, n3 = self._counts
+            if (v[0], v[n1 + 1], v[n1 + n2 + 2]) == self._counts:
+                sec, nsec = _STAMP.unpack_from(buf, 4)
+                return JointStateMsg(sec * _NS + nsec, self._names, v[1:n1 + 1], v[n1 + 2:n1 + n2 + 2],
+                                     v[n1 + n2 + 3:])
+        msg = decode_joint_state(buf)
+        self._learn(buf, msg)
+        return msg
+
+    def _learn(self, buf: bytes, msg: JointStateMsg) -> None:
+        _, off = _string(buf, 12)
+        _, off = _strings(buf, off)
+        off += -(off - 4) % 4  # the position count
+        start, fmt = off, '<'
+        for n in (len(msg.position), len(msg.velocity), len(msg.effort)):
+            off += -(off - 4) % 4
+            fmt += 'I'
+            off += 4
+            if n:
+                pad = -(off - 4) % 8
+                fmt += f'{pad}x{n}d' if pad else f'{n}d'
+                off += pad + 8 * n
+        self._len, self._prefix, self._start = len(buf), bytes(buf[12:start]), start
+        self._struct = struct.Struct(fmt)
+        self._counts = (len(msg.position), len(msg.velocity), len(msg.effort))
+        self._names = msg.name
+
+
 def decode_trajectory(buf: bytes) -> TrajectoryMsg:
     """Decode a serialized ``trajectory_msgs/JointTrajectory`` (its first point).
 

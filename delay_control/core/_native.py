@@ -143,6 +143,19 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
                   hist.shape[0], h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)  # fmt: skip
         return r.a, r.b
 
+    def bind_law_step(g, s, hist):  # type: ignore[no-untyped-def]
+        # law_step on fixed arrays, checked once: a node steps one controller 1000 times a second
+        pg, ps, ph, n = _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)), hist.shape[0]
+
+        def step(h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
+            r = c_law(pg, ps, ph, n, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)
+            return r.a, r.b
+
+        step.arrays = (g, s, hist)  # type: ignore[attr-defined] # the pointers stay valid while they live
+        return step
+
+    law_step.bind = bind_law_step  # type: ignore[attr-defined]
+
     def loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics):  # type: ignore[no-untyped-def]
         nb = x.shape[0]
         nrec = rec.shape[1]

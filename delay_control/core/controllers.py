@@ -317,6 +317,7 @@ class Controller:
         self.state = np.zeros((self.batch, NS))
         width = max(s.window_samples(self.period) for s in self.specs)
         self.history = np.zeros((self.batch, width, 2))
+        self._one: Any = None  # step_one's kernel, bound to the arrays above
 
     @property
     def batch(self) -> int:
@@ -404,8 +405,12 @@ class Controller:
         if not all(map(math.isfinite, (t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2))):
             raise InputError(f'an input is not finite: t={t}, q=({q1}, {q2}), dq=({dq1}, {dq2}), '
                              f'q_ref=({qd1}, {qd2}), dq_ref=({dqd1}, {dqd2})')
-        u1, u2 = law_step(self.gains[0], self.state[0], self.history[0], self.period, float(t),
-                          q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)
+        if self._one is None:
+            bind = getattr(law_step, 'bind', None)  # the compiled kernel, its arrays checked once
+            g, st, hist = self.gains[0], self.state[0], self.history[0]
+            self._one = bind(g, st, hist) if bind is not None else (
+                lambda *a: law_step(g, st, hist, *a))
+        u1, u2 = self._one(self.period, float(t), q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)
         return float(u1), float(u2)
 
     def aborted_one(self) -> bool:

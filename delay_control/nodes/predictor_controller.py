@@ -80,7 +80,7 @@ from delay_control.nodes._common import (
     percentiles_ms,
     run,
 )
-from delay_control.wire import Float64ArrayEncoder, WireError, decode_joint_state, decode_trajectory
+from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, WireError, decode_trajectory
 
 _SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
                 'model.p3', 'torque_limit', 'torque_policy'} | {f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
@@ -146,6 +146,7 @@ class PredictorController(Node):
         self._new_problems = 0
         self.stats = LoopStats()
         self._encoder = Float64ArrayEncoder(len(self.joint_names))  # serialized: no message objects per tick
+        self._states = JointStateDecoder()
         self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {
             **self.counters, 'aborted': bool(self.controller.aborted[0]),
             'limit_hits': int(self.controller.limit_hits[0])})
@@ -236,7 +237,7 @@ class PredictorController(Node):
         if self.gate.stopped:
             return
         try:
-            msg = decode_joint_state(data)
+            msg = self._states.decode(data)
         except WireError as err:
             got: _Sample | _Bad = _Bad(f'joint_states: undecodable ({err})')
         else:

@@ -88,3 +88,19 @@ def test_malformed_bytes_are_refused_not_misread() -> None:
         wire.decode_joint_state(bytes(huge))
     with pytest.raises(wire.WireError):
         wire.decode_float64_array(b'\x00\x01\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x05\x00\x00\x00')
+
+
+def test_the_stream_decoder_equals_the_full_decoder_whatever_the_stream_does() -> None:
+    """The learnt layout is used only while the bytes before the numbers and the counts are the same."""
+    rng = np.random.default_rng(1)
+    dec = wire.JointStateDecoder()
+    shapes = [(['joint1', 'joint2'], 2, 2), (['joint2', 'gripper', 'joint1'], 3, 0), (['joint1', 'joint2'], 2, 0),
+              (['joint1', 'jointX'], 2, 2), (['a', 'b'], 1, 2)]
+    for k in range(300):
+        names, nv, ne = shapes[int(rng.integers(len(shapes)))] if k % 7 == 0 or k < 2 else shapes[0]
+        pos = rng.normal(size=len(names)).tolist()
+        data = bytes(TS.serialize_cdr(_joint_state(int(rng.integers(2**40)), names, pos, rng.normal(size=nv).tolist(),
+                                                   rng.normal(size=ne).tolist()), JS))
+        assert dec.decode(data) == wire.decode_joint_state(data)
+    with pytest.raises(wire.WireError):
+        dec.decode(data[:-9])
