@@ -40,6 +40,7 @@ more than ``1 / rate_hz`` late.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 from collections import deque
 from typing import Any
@@ -66,6 +67,8 @@ from delay_control.nodes._common import (
 )
 
 _MARGIN = 100
+#: Python's GIL switch interval in a wall-clock relay, s.
+SWITCH_INTERVAL = 1e-4
 _MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace'}
 
 
@@ -124,6 +127,9 @@ class DelayRelay(Node):
         if self.lockstep:
             self._last_out = placeholder(self.msg_type)
         else:
+            # the release thread must get the GIL when its time comes, not after Python's
+            # default 5 ms switch interval while the executor thread runs callbacks
+            sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
             self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
             self._thread.start()
         self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
