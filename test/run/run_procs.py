@@ -25,6 +25,7 @@ import pytest
 import yaml
 
 from delay_control import configs
+from delay_control.ros_env import ros_environ
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -54,14 +55,15 @@ def kill_runs(under: Path) -> None:
 class Orchestration:
     """One ``python -m delay_control.cli run ...`` child of a test."""
 
-    def __init__(self, out: Path, args: list[str]) -> None:
+    def __init__(self, out: Path, args: list[str], prefix: list[str] | None = None,
+                 env: dict[str, str] | None = None) -> None:
         self.out = out
         self.log_path = out.parent / f'{out.name}.orchestrator.log'
-        env = dict(os.environ)
+        env = dict(os.environ if env is None else env)
         env['PYTHONUNBUFFERED'] = '1'
+        cmd = [*(prefix or []), sys.executable, '-m', 'delay_control.cli', 'run', *args, '--out', str(out)]
         with open(self.log_path, 'wb') as log:
-            self.proc = subprocess.Popen([sys.executable, '-m', 'delay_control.cli', 'run', *args, '--out', str(out)],
-                                         cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+            self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL, start_new_session=True)
 
     def text(self) -> str:
@@ -106,11 +108,14 @@ class Orchestration:
 
 @pytest.fixture
 def orchestrate(tmp_path: Path) -> Iterator[Callable[..., Orchestration]]:
-    """Start orchestrators: ``orchestrate(name, *args)``; all are stopped at the end."""
+    """Start orchestrators: ``orchestrate(name, *args[, prefix=, env=])``; all are stopped at the end.
+
+    ``prefix`` goes before the command (e.g. ``ip netns exec NS``); ``env`` replaces the environment.
+    """
     started: list[Orchestration] = []
 
-    def start(name: str, *args: str) -> Orchestration:
-        o = Orchestration(tmp_path / name, list(args))
+    def start(name: str, *args: str, prefix: list[str] | None = None, env: dict[str, str] | None = None) -> Orchestration:
+        o = Orchestration(tmp_path / name, list(args), prefix, env)
         started.append(o)
         return o
 
@@ -135,3 +140,44 @@ def write_config(path: Path, **node_values: dict) -> Path:
 def clamp_config(tmp_path: Path) -> Path:
     """The default configuration with torque_policy clamp: a busy machine's timing cannot abort the run."""
     return write_config(tmp_path / 'clamp.yaml', predictor_controller={'torque_policy': 'clamp'})
+
+
+class Drive:
+    """The ros2_control test drive (delay_control.testing.drive) as a child of a test; :meth:`stop` ends it by pid."""
+
+    def __init__(self, tmp: Path, *args: str, prefix: list[str] | None = None, env: dict[str, str] | None = None,
+                 name: str = 'drive') -> None:
+        self.report_path = tmp / f'{name}.json'
+        self.log_path = tmp / f'{name}.log'
+        env = dict(ros_environ(int(os.environ['ROS_DOMAIN_ID'])) if env is None else env)
+        cmd = [*(prefix or []), sys.executable, '-m', 'delay_control.testing.drive', '--report', str(self.report_path),
+               *args]
+        with open(self.log_path, 'wb') as log:
+            self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def text(self) -> str:
+        """What the drive printed so far."""
+        return self.log_path.read_text(encoding='utf-8', errors='replace')
+
+    def wait_up(self, timeout: float = 60.0) -> None:
+        """Wait until the drive says it is up."""
+        end = time.monotonic() + timeout
+        while 'drive up' not in self.text():
+            assert self.proc.poll() is None, f'drive ended ({self.proc.returncode}):\n{self.text()}'
+            assert time.monotonic() < end, f'drive not up after {timeout} s:\n{self.text()}'
+            time.sleep(0.05)
+
+    def stop(self) -> dict:
+        """SIGINT (SIGKILL after 10 s) by pid; the drive's report (empty if it wrote none)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        try:
+            return json.loads(self.report_path.read_text(encoding='utf-8'))
+        except (OSError, ValueError):
+            return {}
