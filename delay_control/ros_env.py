@@ -1,13 +1,21 @@
 """The environment every ROS process we start runs in (no rclpy import).
 
-Two rules hold for every process this project, its tests or CI start:
+Two rules hold for every process this project, its tests or CI start (``local`` discovery):
 
-* ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so Fast DDS never sends discovery
-  traffic off the machine;
+* ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and no ``ROS_STATIC_PEERS``, so Fast DDS
+  never sends discovery traffic off the machine;
 * a ``ROS_DOMAIN_ID`` of its own per run, so parallel runs do not see each other.
   :func:`claim_domain` hands out one that no other live process of ours holds,
   by taking an exclusive ``flock`` on a per-domain lock file; the lock goes with
   the process (no stale claims after a crash).
+
+A run against a drive on another computer needs the opposite (``user`` discovery,
+``delay-control run --plant external`` by default): the user's ``ROS_DOMAIN_ID``,
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` and ``ROS_STATIC_PEERS`` exactly as any ROS tool reads
+them (:func:`user_domain` checks them).  With Fast DDS (rmw_fastrtps, Jazzy) ``LOCALHOST``
+plus static peers sends discovery only to 127.0.0.1 and to the peers, never multicast;
+``SUBNET`` (the default when unset) multicasts on the local network and adds the peers;
+``OFF`` ignores the peers and would not even connect the run's own nodes, so it is refused.
 """
 
 from __future__ import annotations
@@ -22,6 +30,12 @@ from delay_control.core.errors import DelayControlError
 
 #: Usable ROS domain IDs on Linux (ports stay below 32768 for 0-101).
 DOMAIN_RANGE = range(1, 102)
+#: How a run finds its peers (see the module doc).
+DISCOVERY = ('local', 'user')
+#: What rcl accepts in ROS_AUTOMATIC_DISCOVERY_RANGE (OFF is refused for a run: see the module doc).
+RANGES = ('SUBNET', 'LOCALHOST', 'SYSTEM_DEFAULT')
+#: ROS domain IDs rcl accepts on Linux (0-101 and 215-232 keep the ports valid).
+USER_DOMAINS = (*range(0, 102), *range(215, 233))
 _held: dict[int, IO[bytes]] = {}
 
 
@@ -66,16 +80,53 @@ def release_domain(dom: int) -> None:
         f.close()
 
 
-def ros_environ(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
-    """Return an environment for a child ROS process on ``domain_id``, discovery on localhost."""
+def user_domain(base: dict[str, str] | None = None) -> tuple[int, str]:
+    """The user's domain and discovery settings, checked: ``(domain, a line that says what they are)``.
+
+    Raises:
+        DomainError: A value ROS would refuse or misread, or ``OFF``; the message names the variable.
+
+    """
+    env = os.environ if base is None else base
+    given = env.get('ROS_DOMAIN_ID', '').strip()
+    try:
+        dom = int(given) if given else 0
+    except ValueError:
+        dom = -1
+    if dom not in USER_DOMAINS:
+        raise DomainError(f'ROS_DOMAIN_ID must be an integer in 0-101 or 215-232, got {given!r}')
+    rng = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '')
+    if rng == 'OFF':
+        raise DomainError('ROS_AUTOMATIC_DISCOVERY_RANGE=OFF discovers nothing, not even the run\'s own nodes: '
+                          'use LOCALHOST with ROS_STATIC_PEERS=<the drive\'s address>, or SUBNET')
+    if rng not in ('', *RANGES):
+        raise DomainError(f'ROS_AUTOMATIC_DISCOVERY_RANGE must be one of {", ".join(RANGES)} (or unset), got {rng!r}')
+    peers = env.get('ROS_STATIC_PEERS', '')
+    text = (f'ROS_DOMAIN_ID={dom}{"" if given else " (unset: ROS default)"}, '
+            f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng or "SUBNET (unset: ROS default)"}, '
+            f'ROS_STATIC_PEERS={peers or "(none)"}')
+    return dom, text
+
+
+def ros_environ(domain_id: int, base: dict[str, str] | None = None, discovery: str = 'local') -> dict[str, str]:
+    """Return an environment for a child ROS process on ``domain_id``.
+
+    ``local``: discovery on localhost only, no static peers.  ``user``: the user's range and
+    peers as they are (``domain_id`` from :func:`user_domain`).
+    """
+    if discovery not in DISCOVERY:
+        raise ValueError(f'discovery must be one of {DISCOVERY}, got {discovery!r}')
     env = dict(os.environ if base is None else base)
     env['ROS_DOMAIN_ID'] = str(domain_id)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env.pop('ROS_STATIC_PEERS', None)
+    if discovery == 'local':
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        env.pop('ROS_STATIC_PEERS', None)
     env.setdefault('PYTHONUNBUFFERED', '1')
     return env
 
 
-def apply_to_this_process(domain_id: int) -> None:
-    """Set the rules in ``os.environ`` (before ``rclpy.init`` reads them)."""
-    os.environ.update(ros_environ(domain_id, {}))
+def apply_to_this_process(domain_id: int, discovery: str = 'local') -> None:
+    """Set the rules in ``os.environ`` (before ``rclpy.init`` reads them; children inherit them)."""
+    os.environ.update(ros_environ(domain_id, {}, discovery))
+    if discovery == 'local':
+        os.environ.pop('ROS_STATIC_PEERS', None)

@@ -29,6 +29,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--plant', choices=('sim', 'external'), default='sim',
                    help='sim: plant_sim; external: a drive that publishes joint_states and takes '
                         'effort_controller/commands (ros2_control)')
+    p.add_argument('--discovery', choices=('local', 'user'),
+                   help="local: this machine only, a ROS domain of the run's own; user: the environment's "
+                        'ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_STATIC_PEERS, as any ROS tool, for a '
+                        'drive on another computer (default: user with --plant external, else local)')
     p.add_argument('--single-process', action='store_true', help='all nodes in one process on one executor')
     p.add_argument('--out', type=Path, help='output directory (default: runs/<time>_<controller>_<delay>_<clock>)')
     p.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
@@ -44,7 +48,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     plan = make_plan(config=args.config, controller=args.controller, delay=args.delay,
                      assumed_delay=args.assumed_delay, duration=args.duration, clock=args.clock,
-                     plant=args.plant, single_process=args.single_process, out=args.out)
+                     plant=args.plant, single_process=args.single_process, out=args.out,
+                     discovery=args.discovery)
     outcome = Orchestrator(plan, startup_timeout=args.startup_timeout).run()
     s = summ.build(plan, outcome)
     print(summ.format_text(s))

@@ -37,7 +37,7 @@ from typing import Any
 
 import delay_control
 from delay_control.nodes._common import QOS_LOCKSTEP, QOS_PUB
-from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ
+from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
 from delay_control.run import procs
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.plan import RunPlan, write_params
@@ -194,10 +194,14 @@ class Orchestrator:
         write_params(plan)
         spec = {'bag': str(plan.bag), 'compression': 'zstd', 'config': plan.stored_config(), 'topics': self._topics()}
         (plan.out / 'recorder.json').write_text(json.dumps(spec, indent=1, default=str), encoding='utf-8')
-        dom = domain()
+        if plan.discovery == 'user':  # a drive on another computer: the user's discovery settings, as they are
+            dom, settings = user_domain()
+            self.log(f'run: ROS discovery as the environment sets it: {settings}')
+        else:
+            dom = domain()
         self.outcome.domain_id = dom
-        apply_to_this_process(dom)  # this process's own node (rclpy reads it at init)
-        env = ros_environ(dom)
+        apply_to_this_process(dom, plan.discovery)  # this process's own node (rclpy reads it at init)
+        env = ros_environ(dom, discovery=plan.discovery)
         # the children import the very delay_control this process runs (a checkout or the install)
         root = str(Path(delay_control.__file__).resolve().parent.parent)
         env['PYTHONPATH'] = os.pathsep.join([root, *filter(None, [env.get('PYTHONPATH')])])

@@ -14,7 +14,10 @@ Rules (see :mod:`delay_control.run`):
   ``clock_mode=lockstep`` with ``max_steps = duration * rate``, relay ``lockstep=true``,
   controller ``trigger=joint_states``, generator ``clock_mode=lockstep``, and
   ``use_sim_time=true`` for every node but the plant;
-* every node starts paused (``start_paused``): the orchestrator starts it.
+* every node starts paused (``start_paused``): the orchestrator starts it;
+* discovery (``--discovery``, :mod:`delay_control.ros_env`): ``user`` with ``--plant external``
+  (the user's ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE, ROS_STATIC_PEERS: a drive on another
+  computer), else ``local`` (localhost, a private domain).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any
 from delay_control import configs, params
 from delay_control.core.delay_line import split_delay
 from delay_control.core.errors import ConfigError
+from delay_control.ros_env import DISCOVERY
 
 #: The loop's nodes, in the order they are started in wall-clock mode (the generator
 #: last: its first sample is the trajectory's t = 0).
@@ -49,6 +53,7 @@ class RunPlan:
         out: Output directory.
         config_path: The parameter file the run started from.
         flags: The command-line choices, as given (stored in the bag).
+        discovery: ``local`` or ``user`` (see the module doc).
 
     """
 
@@ -59,6 +64,7 @@ class RunPlan:
     out: Path
     config_path: Path
     flags: dict[str, Any] = field(default_factory=dict)
+    discovery: str = 'local'
 
     @property
     def duration(self) -> float:
@@ -99,7 +105,7 @@ class RunPlan:
         """What goes into the bag: the parameters by node plus ``run`` (flags and mode)."""
         run = {'clock': self.clock, 'plant': self.plant, 'single_process': self.single_process,
                'config_file': str(self.config_path), 'params_file': str(self.params_file),
-               'steps': self.steps if self.lockstep else None, 'flags': self.flags}
+               'steps': self.steps if self.lockstep else None, 'flags': self.flags, 'discovery': self.discovery}
         return {**{n: dict(v) for n, v in self.config.items()}, 'run': run}
 
 
@@ -119,11 +125,13 @@ def make_plan(
     single_process: bool = False,
     out: Path | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    discovery: str | None = None,
 ) -> RunPlan:
     """Merge ``config`` (default: configs.default_config()) with the flags and check it all.
 
     Args:
         overrides: Further ``{node: {param: value}}`` (e.g. a sweep cell's ``b_scale_percent``).
+        discovery: ``local`` or ``user``; default ``user`` for ``plant='external'``, else ``local``.
 
     Raises:
         ConfigError: A value is refused (the message names it); nothing has been started.
@@ -132,9 +140,14 @@ def make_plan(
     path = Path(config) if config is not None else configs.default_config()
     cfg = configs.load(path)
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
-             'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process}
+             'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process,
+             'discovery': discovery}
     if plant not in PLANTS:
         raise ConfigError(f'--plant must be one of {", ".join(PLANTS)}, got {plant!r}')
+    if discovery is None:
+        discovery = 'user' if plant == 'external' else 'local'
+    if discovery not in DISCOVERY:
+        raise ConfigError(f'--discovery must be one of {", ".join(DISCOVERY)}, got {discovery!r}')
     cfg = configs.with_flags(cfg, controller=controller, delay=delay, assumed_delay=assumed_delay,
                              duration=duration, clock=clock)
     for node, values in (overrides or {}).items():
@@ -149,7 +162,7 @@ def make_plan(
     if out is None:
         c = cfg['predictor_controller']
         out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{cfg["delay_relay"]["delay"] * 1e3:g}ms_{mode}')
-    return RunPlan(cfg, mode, plant, single_process, Path(out), path, flags)
+    return RunPlan(cfg, mode, plant, single_process, Path(out), path, flags, discovery)
 
 
 def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:
