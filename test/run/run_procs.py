@@ -114,7 +114,8 @@ def orchestrate(tmp_path: Path) -> Iterator[Callable[..., Orchestration]]:
     """
     started: list[Orchestration] = []
 
-    def start(name: str, *args: str, prefix: list[str] | None = None, env: dict[str, str] | None = None) -> Orchestration:
+    def start(name: str, *args: str, prefix: list[str] | None = None,
+              env: dict[str, str] | None = None) -> Orchestration:
         o = Orchestration(tmp_path / name, list(args), prefix, env)
         started.append(o)
         return o

@@ -30,7 +30,8 @@ def test_an_external_run_keeps_the_users_domain_range_and_peers(tmp_path, monkey
     monkeypatch.setenv('ROS_STATIC_PEERS', PEER)
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
     env, lines = _child_env(tmp_path, 'ext', plant='external')
-    assert (env['ROS_DOMAIN_ID'], env['ROS_AUTOMATIC_DISCOVERY_RANGE'], env['ROS_STATIC_PEERS']) == (dom, 'SUBNET', PEER)
+    got = (env['ROS_DOMAIN_ID'], env['ROS_AUTOMATIC_DISCOVERY_RANGE'], env['ROS_STATIC_PEERS'])
+    assert got == (dom, 'SUBNET', PEER)
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'  # the orchestrator's own node too
     assert any(f'ROS_STATIC_PEERS={PEER}' in line and 'SUBNET' in line for line in lines), lines
 

@@ -86,7 +86,8 @@ def two_computers() -> Iterator[tuple[Side, Side]]:
             if r.returncode != 0:
                 pytest.skip(f'cannot create a network namespace here: ip netns add: {r.stderr.strip()}')
             made.append(side.ns)
-        r = _ip('link', 'add', drive.dev, 'netns', drive.ns, 'type', 'veth', 'peer', 'name', stack.dev, 'netns', stack.ns)
+        r = _ip('link', 'add', drive.dev, 'netns', drive.ns, 'type', 'veth',
+                'peer', 'name', stack.dev, 'netns', stack.ns)
         if r.returncode != 0:
             pytest.skip(f'cannot create a veth pair here: {r.stderr.strip()}')
         for side in (drive, stack):
