@@ -175,9 +175,13 @@ def as_dict(settings: Settings) -> dict[str, object]:
 
 #: Set by an orchestrator in its children's environment: the pid whose death ends them.
 PARENT_ENV = 'DELAY_CONTROL_PARENT_PID'
+#: What the kernel sends a child when its orchestrator dies (SIGHUP: its controlling process is gone).
+PARENT_DEATH_SIGNAL = signal.SIGHUP
+#: An orphaned process stops in order within this time, or exits regardless, s.
+ORPHAN_GRACE = 0.8
 
 
-def die_with_parent(sig: int = signal.SIGTERM) -> bool:
+def die_with_parent(sig: int = PARENT_DEATH_SIGNAL) -> bool:
     """End this process with ``sig`` when the orchestrator that started it dies.
 
     ``PR_SET_PDEATHSIG``, set by the child itself (a ``preexec_fn`` is not safe in a parent

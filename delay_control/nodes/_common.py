@@ -28,6 +28,7 @@ import array
 import importlib
 import json
 import math
+import os
 import signal
 import threading
 import time
@@ -583,6 +584,9 @@ def make_executor(context: Any = None) -> Any:
 def stop_on_signals() -> threading.Event:
     """Make SIGINT and SIGTERM set the returned event (a second one raises KeyboardInterrupt).
 
+    The parent-death signal (:func:`delay_control.realtime.die_with_parent`) sets it too, and
+    ends the process after a grace period if the orderly shutdown hangs.
+
     Used with ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``: rclpy's own
     handler shuts the context down at once, in the middle of callbacks that then fail;
     with the event the loop finishes its callback, and main() shuts down in order.
@@ -594,8 +598,18 @@ def stop_on_signals() -> threading.Event:
             raise KeyboardInterrupt
         stop.set()
 
+    def orphaned(signum: int, frame: Any) -> None:  # noqa: ARG001
+        # the orchestrator died: stop in order, but within realtime.ORPHAN_GRACE whatever hangs
+        # (the kernel sends this once per exiting thread of the parent: repeats change nothing)
+        if not stop.is_set():
+            stop.set()
+            timer = threading.Timer(realtime.ORPHAN_GRACE, os._exit, (1,))
+            timer.daemon = True
+            timer.start()
+
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+    signal.signal(realtime.PARENT_DEATH_SIGNAL, orphaned)
     return stop
 
 

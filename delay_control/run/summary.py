@@ -220,7 +220,9 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         'duration_s': plan.duration, 'rate_hz': plan.rate_hz, 'steps': plan.steps if plan.lockstep else None,
         'connect_s': outcome.connect_s, 'run_s': outcome.run_s,
         'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by, 'realtime': outcome.realtime,
-        'cpu_us_per_tick': {n: c / max(outcome.run_s * plan.rate_hz, 1.0) * 1e6 for n, c in outcome.cpu_run_s.items()},
+        # per period on the wall clock, per step in lockstep
+        'cpu_us_per_tick': {n: c / max(plan.steps if plan.lockstep else outcome.run_s * plan.rate_hz, 1.0) * 1e6
+                            for n, c in outcome.cpu_run_s.items()},
         'params_file': str(plan.params_file), 'bag': str(plan.bag),
     }
     msgs = messages(outcome)
@@ -314,7 +316,9 @@ def format_text(s: dict[str, Any]) -> str:
     if parts:
         lines.append('  delay applied   ' + '; '.join(parts))
     cpu = s.get('cpu_us_per_tick') or {}
-    if cpu:
+    if cpu and s['clock'] == 'lockstep':
+        lines.append('  CPU per step    ' + ', '.join(f'{n} {v:.0f} us' for n, v in cpu.items()))
+    elif cpu:
         lines.append('  CPU per tick    ' + ', '.join(f'{n} {v:.0f} us' for n, v in cpu.items())
                      + f' (all: {sum(cpu.values()) * s["rate_hz"] * 1e-6:.2f} cores)')
     rt = s.get('realtime') or {}
