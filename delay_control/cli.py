@@ -73,17 +73,28 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from delay_control.run.cli import cmd_sweep_through_ros
 
         return cmd_sweep_through_ros(args)
+    from delay_control import shape
+
     t0 = time.perf_counter()
     print(f'table {args.table}: simulating ...', file=sys.stderr, flush=True)
-    cells, results = sweep.run_table(args.table, torque_policy=args.torque_policy)
-    print(f'table {args.table}: {len(cells)} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)',
-          file=sys.stderr)  # fmt: skip
-    rows = sweep.rows(cells, results, args.table)
+    table = args.table
+    sets = [args.gains] if table == 1 else [args.gains, *(g for g in sweep.GAIN_SETS if g != args.gains)]
+    runs = [(g, *sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3)) for g in sets]
+    n = sum(len(c) for _, c, _ in runs)
+    print(f'table {table}: {n} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)', file=sys.stderr)
+    gains, cells, results = runs[0]
+    rows = sweep.rows(cells, results, table, gains)
     if args.json:
         Path(args.json).write_text(sweep.to_json(rows), encoding='utf-8')
     if args.csv:
         Path(args.csv).write_text(sweep.to_csv(rows), encoding='utf-8')
-    print(sweep.format_table(args.table, cells, results))
+    for i, (g, c, r) in enumerate(runs):
+        title = sweep.TITLES[table] + (f'\ngains fixed for the whole table: {sweep.GAIN_SETS[g]}' if table != 1 else '')
+        print(('\n' if i else '') + sweep.format_table(table, c, r, title=title))
+        print(shape.format_shape(sweep.rows(c, r, table, g), sweep.LABELS))
+    if args.figures:
+        for path in sweep.figures(args.figures, table, rows):
+            print(f'wrote {path}', file=sys.stderr)
     return 0
 
 
@@ -135,6 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--json', metavar='FILE', help='write the JSON rows here')
     p.add_argument('--csv', metavar='FILE', help='write a CSV here')
     p.add_argument('--torque-policy', choices=POLICIES, default='abort', help='abort (the paper, default) or clamp')
+    p.add_argument('--gains', choices=('table', 'nominal'), default='table',
+                   help="Tables 2, 3: the gains fixed for the table: its own file (default; the gains the paper's "
+                        "results imply) or Table 1's 100 ms gains; both are printed, this one goes to --json/--csv")
+    p.add_argument('--figures', metavar='DIR', type=Path,
+                   help="draw figures into DIR: Table 1's 100 ms runs as the paper's Figs. 2-3, and our RMS beside "
+                        "the paper's for this table")
     p.add_argument('--through-ros', action='store_true',
                    help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers')
     add_sweep_arguments(p)

@@ -93,11 +93,16 @@ def override(config: Mapping[str, Mapping[str, Any]], node: str, **values: Any) 
 
 
 def table_base(table: int) -> Callable[[str, float], Experiment]:
-    """Return ``base(controller, delay)`` reading the table's configuration files."""
+    """Return ``base(controller, delay)`` reading the table's configuration files.
+
+    Tables 2 and 3 hold the compensated controllers' gains; a traditional controller
+    there (Table 3's -100 % row) runs with its Table 1 gains at that delay, as the paper's.
+    """
     cache: dict[Path, dict[str, dict[str, Any]]] = {}
 
     def base(kind: str, delay: float) -> Experiment:
-        path = table_config(table, delay * 1000.0 if table == 1 else None)
+        own = table != 1 and kind.endswith('_ctr')
+        path = table_config(table) if own else table_config(1, delay * 1000.0)
         if path not in cache:
             cache[path] = load(path)
         cfg = override(cache[path], 'predictor_controller', controller=kind)

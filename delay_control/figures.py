@@ -122,3 +122,44 @@ def plot_runs(series: Sequence[Mapping[str, Any]], path: str | Path, *, title: s
         plot_traces(torques, f'{stem}_torque{ext}', ylabel='torque (N m)', links=links,
                     title=f'{title}: torque' if title else ''),
     ]
+
+
+def plot_table_rms(rows: Sequence[Mapping[str, Any]], path: str | Path, *, title: str = '',
+                   labels: Mapping[str, str] | None = None) -> Path:
+    """Our RMS beside the paper's, one subplot per column and link, cells in table order.
+
+    ``rows`` are the sweep's JSON rows (``key``, ``column``, ``variant``, ``rms_deg``,
+    ``paper_rms_deg``, ``ok``); a failed cell (a trial that touched a torque limit) is a red cross.
+    """
+    plt = _pyplot()
+    path = Path(path)
+    labels = labels or {}
+    main = [r for r in rows if not r.get('variant')]
+    columns = list(dict.fromkeys(r['column'] for r in main))
+    fig, axes = plt.subplots(len(columns), 2, figsize=(10, 1.2 + 2.4 * len(columns)), constrained_layout=True,
+                             squeeze=False)
+    for i, col in enumerate(columns):
+        cells = sorted((r for r in main if r['column'] == col), key=lambda r: float(r['key']))
+        keys = [float(r['key']) for r in cells]
+        x = np.arange(len(keys))
+        for link in (0, 1):
+            ax = axes[i, link]
+            ax.plot(x, [r['paper_rms_deg'][link] for r in cells], 'o-', color='0.35', lw=1.0, label='paper')
+            ours = np.array([r['rms_deg'][link] for r in cells])
+            ok = np.array([bool(r['ok']) for r in cells])
+            ax.plot(x, np.where(ok, ours, np.nan), 's-', color='tab:blue', lw=1.0, label='ours')
+            if not ok.all():
+                ax.plot(x[~ok], ours[~ok], 'x', color='tab:red', ms=9, mew=2, label='ours: failed (torque limit)')
+            ax.set_xticks(x, [f'{k:g}' for k in keys], fontsize='small')
+            ax.set_title(f'{labels.get(col, col)} link {link + 1}', fontsize='medium')
+            ax.set_ylabel('RMS error (deg)')
+            ax.grid(True, lw=0.3)
+            if int(cells[0]['table']) == 1:
+                ax.set_yscale('log')
+    axes[0, 0].legend(fontsize='small')
+    if title:
+        fig.suptitle(title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -9,10 +9,12 @@ import csv
 import io
 import json
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 from delay_control import configs, params
 from delay_control.core.controllers import KINDS
+from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, robust_conditions, table_cells
 from delay_control.core.simulate import Experiment, RunResult, simulate
 from delay_control.core.tune import TuneResult, loop_conditions, tune, tuned_row
@@ -25,19 +27,45 @@ TITLES = {
 LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
 
 
-def run_table(table: int, *, torque_policy: str = 'abort') -> tuple[list[Cell], list[RunResult]]:
-    """Simulate every cell of ``table`` with the gains in ``config/``, batched."""
-    cells = table_cells(table, configs.table_base(table))
+#: Which gains Tables 2 and 3 run with (``sweep --gains``).
+GAIN_SETS = {
+    'table': "the table's own file (config/table2.yaml, table3.yaml): the gains the paper's results imply",
+    'nominal': "Table 1's 100 ms gains: chosen at the nominal cell with Table 1's margins, nothing else",
+}
+
+
+def run_table(
+    table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False
+) -> tuple[list[Cell], list[RunResult]]:
+    """Simulate every cell of ``table`` with the gains in ``config/``, batched.
+
+    Args:
+        table: 1, 2 or 3.
+        torque_policy: ``abort`` (the paper: a trial that touches a limit ends) or ``clamp``.
+        gains: Tables 2 and 3: one of :data:`GAIN_SETS`; the gains are fixed for the whole table.
+        variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
+
+    """
+    if gains not in GAIN_SETS:
+        raise ConfigError(f'gains must be one of {", ".join(GAIN_SETS)}, got {gains!r}')
+    base = configs.table_base(1 if gains == 'nominal' else table)
+    cells = table_cells(table, base, variants=variants)
     exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
     return cells, simulate(exps)
 
 
-def rows(cells: Sequence[Cell], results: Sequence[RunResult], table: int | None = None) -> list[dict[str, Any]]:
+def rows(
+    cells: Sequence[Cell], results: Sequence[RunResult], table: int | None = None, gains: str = 'table'
+) -> list[dict[str, Any]]:
     """The documented JSON rows, with the paper's numbers beside ours."""
     out = []
     for cell, res in zip(cells, results):
         row = res.to_row()
         row['table'] = cell.table if table is None else table
+        row['key'] = cell.key
+        row['column'] = cell.controller
+        row['variant'] = cell.variant
+        row['gain_set'] = gains if row['table'] != 1 else 'table'
         row['paper_rms_deg'] = list(cell.paper_rms)
         row['paper_max_deg'] = list(cell.paper_max) if cell.paper_max else None
         out.append(row)
@@ -52,31 +80,61 @@ def _fmt(ours: Sequence[float], paper: Sequence[float] | None, res: RunResult) -
     ]
 
 
-def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult]) -> str:
+def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult], *, title: str = '') -> str:
     """Our numbers beside the paper's, laid out as the paper's table."""
-    by = {(c.controller, c.key): (c, r) for c, r in zip(cells, results)}
+    by = {(c.controller, c.key, c.variant): (c, r) for c, r in zip(cells, results)}
     kinds = [k for k in KINDS if any(c.controller == k for c in cells)]
-    keys = list(dict.fromkeys(c.key for c in cells))
+    keys = list(dict.fromkeys((c.key, c.variant) for c in cells))
     head_key = {1: 'delay ms', 2: 'B change %', 3: 'delay error %'}[table]
     header = [head_key] + [f'{LABELS[k]} {link}' for k in kinds for link in ('link1', 'link2')]
     blocks = [('RMS', 'rms_deg', 'paper_rms')]
     if table == 1:
         blocks.append(('max |e|', 'max_deg', 'paper_max'))
-    lines = [TITLES[table]]
+    lines = [title or TITLES[table]]
     for name, attr, pattr in blocks:
         body = []
-        for key in keys:
-            line = [f'{key:+g}' if table != 1 else f'{key:g}']
+        for key, variant in keys:
+            label = f'{key:+g}' if table != 1 else f'{key:g}'
+            if table == 3 and key == -100:
+                label += f' ({variant})' if variant else ' (PID, PD: Table 1 gains)'
+            line = [label]
             for k in kinds:
-                cell, res = by[(k, key)]
+                cell, res = by[(k, key, variant)]
                 line += _fmt(getattr(res, attr), getattr(cell, pattr), res)
             body.append(line)
         widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
         lines.append(f'{name}:')
         lines += ['  '.join(v.rjust(w) for v, w in zip(r, widths)) for r in [header, *body]]
-    if not all(r.ok for r in results):
+    failed = [(c, r) for c, r in zip(cells, results) if not r.ok]
+    if failed:
         lines.append('* touched a torque limit (clamped)   ! aborted at a torque limit: the trial would have ended')
+        lines.append('failed: ' + ', '.join(
+            f'{LABELS[c.controller]} {c.key:+g}{" (" + c.variant + ")" if c.variant else ""}'
+            + (f' at {r.aborted_at:.2f} s' if r.aborted else f' ({r.limit_hits} steps at a limit)')
+            for c, r in failed))
     return '\n'.join(lines)
+
+
+def figures(out_dir: Any, table: int, rows_: Sequence[dict[str, Any]]) -> list[Any]:
+    """Draw Table 1's 100 ms runs as the paper's Figs. 2-3, and ``rows_`` beside the paper's; return the files."""
+    from pathlib import Path
+
+    from delay_control import figures as fig
+
+    out = Path(out_dir)
+    base = configs.table_base(1)
+    exps = [replace(base(kind, 0.1), delay=0.1).with_controller(assumed_delay=0.1) for kind in KINDS]
+    series = [
+        {'label': LABELS[e.controller.kind], 't': r.trace['t'], 'q': r.trace['q'], 'q_ref': r.trace['q_ref'],
+         'u': r.trace['u']}
+        for e, r in zip(exps, simulate(exps, record=True))
+    ]
+    paths = fig.plot_runs(series, out / 'table1_100ms.png', title='Table 1, 100 ms input delay (paper Figs. 2-3)')
+    gains = rows_[0].get('gain_set', 'table') if rows_ else 'table'
+    name = f'table{table}_rms.png' if table == 1 or gains == 'table' else f'table{table}_rms_{gains}.png'
+    title = TITLES[table].replace('ours (paper)', 'ours beside the paper')
+    paths.append(fig.plot_table_rms(rows_, out / name, title=title, labels=LABELS))
+    return paths
 
 
 def to_json(rows_: Sequence[dict[str, Any]]) -> str:

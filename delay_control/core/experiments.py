@@ -3,7 +3,13 @@
 * Table 1: the four controllers at seven delays (1-200 ms), assumed delay = actual.
 * Table 2: PD+CTR at 100 ms, every element of ``B`` changed by a percentage.
 * Table 3: PD+CTR and PID+CTR at an actual delay of 100 ms, the assumed delay
-  off by a percentage.
+  off by a percentage.  Its -100 % row ("no prediction") is, as the paper's numbers
+  show (they equal Table 1's traditional PID and PD at 100 ms), the traditional
+  controller with its own Table 1 gains; the other reading, the compensated
+  controller with ``tau_hat = 0``, is an optional extra row (``variant``).
+
+The paper's procedure for Tables 2 and 3: one set of gains per controller, fixed
+for the whole table; only what the table varies changes from cell to cell.
 
 Each table's gains come from a base experiment per cell (built by the caller
 from the configuration files); this module only says which runs make a table
@@ -25,6 +31,10 @@ from delay_control.core.simulate import Experiment
 TABLES = (1, 2, 3)
 TABLE3_DELAY = 0.1
 TABLE2_DELAY = 0.1
+#: The traditional counterpart of each compensated controller (Table 3's -100 % row).
+TRADITIONAL = {'pid_ctr': 'pid', 'pd_ctr': 'pd'}
+#: Label of Table 3's other reading of -100 %: the compensated law with tau_hat = 0.
+NO_PREDICTION = 'CTR law, tau_hat = 0'
 
 
 def paper_tables() -> dict[str, Any]:
@@ -44,6 +54,9 @@ class Cell:
         experiment: What to run.
         paper_rms: The paper's RMS error per link, deg.
         paper_max: The paper's maximum absolute error per link, deg (Table 1 only).
+        column: The table column the cell belongs to (a controller name; Table 3's
+            -100 % row runs the traditional controller in the compensated one's column).
+        variant: Empty for the paper's reading of a cell; else what the extra row is.
 
     """
 
@@ -52,14 +65,16 @@ class Cell:
     experiment: Experiment
     paper_rms: tuple[float, float]
     paper_max: tuple[float, float] | None = None
+    column: str = ''
+    variant: str = ''
 
     @property
     def controller(self) -> str:
-        """The cell's controller name."""
-        return self.experiment.controller.kind
+        """The cell's column: the controller the table reports (see ``column``)."""
+        return self.column or self.experiment.controller.kind
 
 
-def table_cells(table: int, base: Callable[[str, float], Experiment]) -> list[Cell]:
+def table_cells(table: int, base: Callable[[str, float], Experiment], *, variants: bool = False) -> list[Cell]:
     """Return the runs of ``table``.
 
     Args:
@@ -67,6 +82,8 @@ def table_cells(table: int, base: Callable[[str, float], Experiment]) -> list[Ce
         base: ``base(controller, delay_s)`` returns the experiment (gains, plant, ...)
             to use for that controller at that actual delay; its assumed delay is
             replaced as the table requires.
+        variants: Table 3: add the other reading of the -100 % row (the compensated
+            law with ``tau_hat = 0``, labelled :data:`NO_PREDICTION`) after the paper's.
 
     """
     paper = paper_tables()
@@ -90,7 +107,13 @@ def table_cells(table: int, base: Callable[[str, float], Experiment]) -> list[Ce
             for pct, rms in zip(t3['percent_error'], t3['rms'][kind]):
                 exp = replace(base(kind, TABLE3_DELAY), delay=TABLE3_DELAY)
                 exp = exp.with_controller(assumed_delay=TABLE3_DELAY * (1.0 + pct / 100.0))
-                cells.append(Cell(3, pct, exp, _pair(rms)))
+                if pct == -100:
+                    trad = replace(base(TRADITIONAL[kind], TABLE3_DELAY), delay=TABLE3_DELAY)
+                    cells.append(Cell(3, pct, trad.with_controller(assumed_delay=0.0), _pair(rms), column=kind))
+                    if variants:
+                        cells.append(Cell(3, pct, exp, _pair(rms), column=kind, variant=NO_PREDICTION))
+                else:
+                    cells.append(Cell(3, pct, exp, _pair(rms)))
     else:
         raise ConfigError(f'table must be one of {TABLES}, got {table!r}')
     return cells
@@ -101,7 +124,11 @@ def _pair(v: Any) -> tuple[float, float]:
 
 
 def robust_conditions(table: int) -> list[Callable[[Experiment], Experiment]]:
-    """What Table 2 or 3 varies, as conditions for tuning gains robust to it."""
+    """What Table 2 or 3 varies, as conditions for tuning gains that finish every cell.
+
+    These are the cells the compensated controller runs in the paper's reading; Table 3's
+    -100 % row is the traditional controller, not a condition on the compensated gains.
+    """
     paper = paper_tables()
     if table == 2:
         return [
@@ -113,7 +140,7 @@ def robust_conditions(table: int) -> list[Callable[[Experiment], Experiment]]:
         return [
             (lambda e, p=float(p): e.with_controller(assumed_delay=e.delay * (1.0 + p / 100.0)))
             for p in paper['table3']['percent_error']
-            if p != 0
+            if p not in (0, -100)
         ]
     raise ConfigError(f'only Tables 2 and 3 have robustness conditions, not {table!r}')
 
