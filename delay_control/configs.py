@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from delay_control import params
+from delay_control.core import sensing
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import paper_tables
 from delay_control.core.simulate import Experiment
@@ -106,7 +108,7 @@ def table_base(table: int) -> Callable[[str, float], Experiment]:
         if path not in cache:
             cache[path] = load(path)
         cfg = override(cache[path], 'predictor_controller', controller=kind)
-        return params.experiment(cfg)
+        return experiment(cfg)
 
     return base
 
@@ -165,9 +167,16 @@ def with_flags(
     return cfg
 
 
+def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
+    """Build the offline experiment of ``config``, with ``plant_sim``'s sensing model (off by default)."""
+    exp = params.experiment(config)
+    sens = sensing.from_params(params.merged('plant_sim', config.get('plant_sim', {})))
+    return replace(exp, sensing=sens) if sens.enabled else exp
+
+
 def experiment_with(config: Mapping[str, Mapping[str, Any]], **flags: Any) -> Experiment:
     """Build the offline experiment of ``config`` with :func:`with_flags` overrides."""
-    return params.experiment(with_flags(config, **flags))
+    return experiment(with_flags(config, **flags))
 
 
 def table1_delays_ms() -> list[int]:

@@ -162,6 +162,18 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('clock_mode', 'wall', 'wall: timers on the node clock; lockstep: own /clock, one step per command', choices=('wall', 'lockstep'), read_only=True),
         Param('lockstep_timeout', 5.0, 'lockstep: warn when no command came back for this long (wall time), s', lo=0.01, hi=3600.0),
         Param('max_steps', 0, 'lockstep: stop stepping after this many samples (0: no limit)', lo=0, hi=2**62, read_only=True),
+        # the sensing model (delay_control/core/sensing.py); off: the controller sees the exact state
+        Param('sensing.enabled', False, 'sensing model on: quantised positions, backward-difference velocity, '
+              'torque ripple and noise (below)', read_only=True),
+        Param('sensing.counts_per_rev', 614400.0, 'position counts per revolution (the paper\'s resolvers: 614400; '
+              '0: exact)', lo=0.0, hi=1e12, read_only=True),
+        Param('sensing.velocity_filter', 0.0, 'time constant of the first-order filter on the backward-difference '
+              'velocity, s (0: none)', lo=0.0, hi=10.0, read_only=True),
+        _pair('sensing.torque_noise', [0.0, 0.0], 'standard deviation of white torque noise per link, N m', hi=1e4),
+        _pair('sensing.ripple_amplitude', [0.0, 0.0], 'torque ripple amplitude per link (A sin(n q)), N m',
+              lo=-1e4, hi=1e4),
+        _pair('sensing.ripple_cycles', [0.0, 0.0], 'torque ripple cycles per revolution per link (n)', lo=-1e6, hi=1e6),
+        Param('sensing.seed', 0, 'seed of the torque noise', lo=0, hi=2**31 - 1, read_only=True),
         PAUSED,
     ),
     'delay_relay': (

@@ -210,7 +210,7 @@ def tune_table(
             cfg.pop('/**')
         cfg = configs.override(cfg, 'predictor_controller', controller=kind, assumed_delay=delay)
         cfg = configs.override(cfg, 'delay_relay', delay=delay)
-        return params.experiment(cfg)
+        return configs.experiment(cfg)
 
     if table == 1:
         for ms in delays_ms or configs.table1_delays_ms():
@@ -278,7 +278,7 @@ def tune_default(
     out: list[dict[str, Any]] = []
     loaded = configs.override(configs.load(path), 'delay_relay', delay=delay)
     for kind in controllers or KINDS:
-        exp = params.experiment(configs.override(loaded, 'predictor_controller', controller=kind, assumed_delay=delay))
+        exp = configs.experiment(configs.override(loaded, 'predictor_controller', controller=kind, assumed_delay=delay))
         res = tune(exp, checked=checked, rounds=rounds, progress=progress)
         out.append({'table': 'default', 'controller': kind, 'delay_ms': 50, **tuned_row(res)})
         if res.admissible:

@@ -2,7 +2,8 @@
  * The core's hot loops, compiled: a line-for-line transcription of the Python kernels
  *
  *   arm.accel, integrate._deriv / rk4_hold / advance, delay_line.ring_push / ring_get,
- *   controllers.law_step, simulate._run_one, analysis.replay._replay_loop
+ *   controllers.law_step, sensing.quantise / lowpass / measure / actuate,
+ *   simulate._run_one, analysis.replay._replay_loop
  *
  * with the same operations in the same order, so that the three ways of running them
  * (this file, numba, plain Python) give the same numbers to rounding; the tests check
@@ -26,8 +27,11 @@ enum { S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED,
        S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2, NS };
 /* Metrics row (simulate.M_*). */
 enum { M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N, NM };
+/* Sensing parameter and state rows (sensing.N_*). */
+enum { N_ON, N_LSB, N_FILT, N_NOISE, N_RA1, N_RA2, N_RN1, N_RN2, NN };
+enum { N_Q1, N_Q2, N_V1, N_V2, N_STARTED, NNS };
 
-#define DC_ABI 1
+#define DC_ABI 2
 
 typedef struct {
     double a, b;
@@ -40,7 +44,9 @@ int64_t dc_layout(int64_t *out, int64_t n)
                          G_B11, G_B12, G_B21, G_B22, G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY,
                          G_MP1, G_MP2, G_MP3, S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV,
                          S_STARTED, S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2,
-                         M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N};
+                         M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N,
+                         NN, NNS, N_ON, N_LSB, N_FILT, N_NOISE, N_RA1, N_RA2, N_RN1, N_RN2,
+                         N_Q1, N_Q2, N_V1, N_V2, N_STARTED};
     const int64_t len = (int64_t)(sizeof v / sizeof v[0]);
     for (int64_t i = 0; i < n && i < len; ++i)
         out[i] = v[i];
@@ -240,13 +246,58 @@ dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double 
     return u;
 }
 
+/* --- sensing ------------------------------------------------------------------------ */
+
+static inline double quantise(double q, double lsb)
+{
+    if (lsb > 0.0)
+        return floor(q / lsb + 0.5) * lsb;
+    return q;
+}
+
+static inline double lowpass(double y, double x, double a) { return a * y + (1.0 - a) * x; }
+
+typedef struct {
+    double q1, q2, v1, v2;
+} dc_quad;
+
+static inline dc_quad measure(const double *sp, double *ss, double h, double q1, double q2, double dq1,
+                              double dq2)
+{
+    const double m1 = quantise(q1, sp[N_LSB]);
+    const double m2 = quantise(q2, sp[N_LSB]);
+    if (ss[N_STARTED] == 0.0) {
+        ss[N_V1] = dq1;
+        ss[N_V2] = dq2;
+        ss[N_STARTED] = 1.0;
+    } else {
+        ss[N_V1] = lowpass(ss[N_V1], (m1 - ss[N_Q1]) / h, sp[N_FILT]);
+        ss[N_V2] = lowpass(ss[N_V2], (m2 - ss[N_Q2]) / h, sp[N_FILT]);
+    }
+    ss[N_Q1] = m1;
+    ss[N_Q2] = m2;
+    dc_quad out = {m1, m2, ss[N_V1], ss[N_V2]};
+    return out;
+}
+
+static inline dc_pair actuate(const double *sp, double q1, double q2, double u1, double u2, double n1, double n2)
+{
+    if (sp[N_RA1] != 0.0)
+        u1 += sp[N_RA1] * sin(sp[N_RN1] * q1);
+    if (sp[N_RA2] != 0.0)
+        u2 += sp[N_RA2] * sin(sp[N_RN2] * q2);
+    dc_pair out = {u1 + n1, u2 + n2};
+    return out;
+}
+
 /* --- simulate._run_one: run b of a batch, to its end or its abort ---------------- */
 
 void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, const double *dist,
                 const double *plim, double *x, const double *gains, double *cstate, double *chist,
                 int64_t Hc, double *dstate, double *dhist, int64_t Hd, const int64_t *dd,
                 const double *df, double h, int64_t substeps, int64_t rec_every, double *rec,
-                int64_t nrec, double *metrics)
+                int64_t nrec, double *metrics, const double *sense, double *sstate, const double *noise,
+                int64_t Hn)
 {
     p += 7 * b;
     dist += 6 * b;
@@ -261,13 +312,19 @@ void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, c
     const double f = df[b];
     rec += 8 * nrec * b;
     double *m = metrics + NM * b;
+    const double *sp = sense + NN * b;
+    double *ss = sstate + NNS * b;
+    noise += 2 * Hn * b;
     for (int64_t k = 0; k < nsteps; ++k) {
         const double t = (double)k * h;
         const double *r = ref + 4 * k;
         const double qd1 = r[0], qd2 = r[1];
         const double e1 = qd1 - x[0];
         const double e2 = qd2 - x[1];
-        const dc_pair u = dc_law_step(g, s, chist, Hc, h, t, x[0], x[1], x[2], x[3], qd1, qd2, r[2], r[3]);
+        dc_quad y = {x[0], x[1], x[2], x[3]};
+        if (sp[N_ON] > 0.0)
+            y = measure(sp, ss, h, x[0], x[1], x[2], x[3]);
+        const dc_pair u = dc_law_step(g, s, chist, Hc, h, t, y.q1, y.q2, y.v1, y.v2, qd1, qd2, r[2], r[3]);
         m[M_SQ1] += e1 * e1;
         m[M_SQ2] += e2 * e2;
         m[M_MAX1] = py_max(m[M_MAX1], fabs(e1));
@@ -284,6 +341,15 @@ void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, c
         a.b = clamp(a.b, plim[1]);
         c.a = clamp(c.a, plim[0]);
         c.b = clamp(c.b, plim[1]);
+        if (sp[N_ON] > 0.0) {
+            double n1 = 0.0, n2 = 0.0;
+            if (sp[N_NOISE] > 0.0) {
+                n1 = noise[2 * k];
+                n2 = noise[2 * k + 1];
+            }
+            a = actuate(sp, x[0], x[1], a.a, a.b, n1, n2);
+            c = actuate(sp, x[0], x[1], c.a, c.b, n1, n2);
+        }
         if (rec_every > 0 && k % rec_every == 0) {
             double *o = rec + 8 * (k / rec_every);
             o[0] = x[0], o[1] = x[1], o[2] = x[2], o[3] = x[3];

@@ -27,7 +27,7 @@ import numpy as np
 
 from delay_control.core.errors import InputError
 
-ABI = 1
+ABI = 2
 #: Names of the layout constants, in the order ``dc_layout`` returns them.
 LAYOUT = (
     'ABI', 'NG', 'NS', 'NM', 'G_KIND', 'G_K1', 'G_K2', 'G_A1', 'G_A2', 'G_C1', 'G_C2',
@@ -35,6 +35,8 @@ LAYOUT = (
     'G_MP1', 'G_MP2', 'G_MP3', 'S_I1', 'S_I2', 'S_E01', 'S_E02', 'S_G1', 'S_G2', 'S_TPREV',
     'S_STARTED', 'S_ABORTED', 'S_ABORT_T', 'S_HITS', 'S_COUNT', 'S_W1', 'S_W2',
     'M_SQ1', 'M_SQ2', 'M_MAX1', 'M_MAX2', 'M_PK1', 'M_PK2', 'M_N',
+    'NN', 'NNS', 'N_ON', 'N_LSB', 'N_FILT', 'N_NOISE', 'N_RA1', 'N_RA2', 'N_RN1', 'N_RN2',
+    'N_Q1', 'N_Q2', 'N_V1', 'N_V2', 'N_STARTED',
 )  # fmt: skip
 
 _D = ctypes.c_double
@@ -77,7 +79,8 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     lib.dc_advance.restype = None
     lib.dc_law_step.argtypes = [_P, _P, _P, _I, _D, _D, _D, _D, _D, _D, _D, _D, _D, _D]
     lib.dc_law_step.restype = Pair
-    lib.dc_run_one.argtypes = [_I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _P, _I, _P, _P, _D, _I, _I, _P, _I, _P]
+    lib.dc_run_one.argtypes = [_I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _P, _I, _P, _P, _D, _I, _I, _P, _I, _P,
+                               _P, _P, _P, _I]
     lib.dc_run_one.restype = None
     lib.dc_replay_loop.argtypes = [_P, _P, _P, _I, _D, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.dc_replay_loop.restype = _I
@@ -113,7 +116,7 @@ def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int 
     return int(arr.ctypes.data)
 
 
-_WRITTEN = {'x', 's', 'hist', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out', 'status'}
+_WRITTEN = {'x', 's', 'hist', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out', 'status', 'sstate'}
 _POOL: ThreadPoolExecutor | None = None
 
 
@@ -127,7 +130,7 @@ def _pool() -> ThreadPoolExecutor:
 def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
     """Return the wrapped kernels by the name of the Python function each replaces."""
     lay = layout(lib)
-    ng, ns, nm = lay['NG'], lay['NS'], lay['NM']
+    ng, ns, nm, nn, nns = lay['NG'], lay['NS'], lay['NM'], lay['NN'], lay['NNS']
     c_rk4, c_adv, c_law, c_run, c_replay = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step, lib.dc_run_one, lib.dc_replay_loop
 
     def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-untyped-def]
@@ -143,11 +146,14 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
                   hist.shape[0], h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)  # fmt: skip
         return r.a, r.b
 
-    def loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics):  # type: ignore[no-untyped-def]
+    def loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics,  # type: ignore[no-untyped-def]
+             sense, sstate, noise):
         nb = x.shape[0]
         nrec = rec.shape[1]
         if rec_every > 0 and (ref.shape[0] - 1) // rec_every >= nrec:
             raise InputError(f'record buffer of {nrec} rows is too short for {ref.shape[0]} steps')
+        if np.any(sense[:, lay['N_NOISE']] > 0.0) and noise.shape[1] < ref.shape[0]:
+            raise InputError(f'noise of {noise.shape[1]} rows is too short for {ref.shape[0]} steps')
         args = (
             ref.shape[0], _ptr(ref, 'ref', shape=(None, 4)), _ptr(p, 'p', shape=(nb, 7)),
             _ptr(dist, 'dist', shape=(nb, 6)), _ptr(plim, 'plim', shape=(nb, 2)), _ptr(x, 'x', shape=(nb, 4)),
@@ -155,7 +161,8 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
             _ptr(chist, 'chist', shape=(nb, None, 2)), chist.shape[1], _ptr(dstate, 'dstate', shape=(nb, 1)),
             _ptr(dhist, 'dhist', shape=(nb, None, 2)), dhist.shape[1], _ptr(dd, 'dd', np.int64, (nb,)),
             _ptr(df, 'df', shape=(nb,)), h, _count(substeps), int(rec_every), _ptr(rec, 'rec', shape=(nb, None, 8)),
-            nrec, _ptr(metrics, 'metrics', shape=(nb, nm)),
+            nrec, _ptr(metrics, 'metrics', shape=(nb, nm)), _ptr(sense, 'sense', shape=(nb, nn)),
+            _ptr(sstate, 'sstate', shape=(nb, nns)), _ptr(noise, 'noise', shape=(nb, None, 2)), noise.shape[1],
         )  # fmt: skip
         # Runs are independent: one task each, spread over the cores (ctypes drops the GIL).
         if nb == 1 or (os.cpu_count() or 1) == 1:

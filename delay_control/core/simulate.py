@@ -23,6 +23,7 @@ from delay_control.core.controllers import NS, S_ABORT_T, S_ABORTED, S_HITS, Con
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import advance
+from delay_control.core.sensing import N_NOISE, N_ON, NNS, Sensing, actuate, measure
 from delay_control.core.trajectory import SineProfile
 
 if TYPE_CHECKING:
@@ -46,6 +47,7 @@ class Experiment:
         substeps: RK4 steps per control period.
         initial_state: ``[q1, q2, dq1, dq2]`` at ``t = 0`` (rad, rad/s).
         label: Free text carried into the result.
+        sensing: What the controller sees and the motors add (off: the ideal plant).
 
     """
 
@@ -59,6 +61,7 @@ class Experiment:
     substeps: int = 1
     initial_state: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     label: str = ''
+    sensing: Sensing = field(default_factory=Sensing)
 
     def __post_init__(self) -> None:
         """Validate the run's settings."""
@@ -145,6 +148,7 @@ class RunResult:
             'gains': {k: list(v) for k, v in spec.gains.items()},
             'torque_policy': spec.torque_policy,
             'label': exp.label,
+            'sensing': exp.sensing.to_row(),
         }
 
 
@@ -154,14 +158,18 @@ NM = 7
 
 
 @jit
-def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substeps, rec_every, rec, m):  # type: ignore[no-untyped-def]
+def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substeps, rec_every, rec, m, sp, ss, noise):  # type: ignore[no-untyped-def]
     """Run one experiment to the end (or to its abort)."""
     for k in range(ref.shape[0]):
         t = k * h
         qd1, qd2 = ref[k, 0], ref[k, 1]
         e1 = qd1 - x[0]
         e2 = qd2 - x[1]
-        u1, u2 = law_step(g, s, chist, h, t, x[0], x[1], x[2], x[3], qd1, qd2, ref[k, 2], ref[k, 3])
+        if sp[N_ON] > 0.0:
+            y1, y2, v1, v2 = measure(sp, ss, h, x[0], x[1], x[2], x[3])
+        else:
+            y1, y2, v1, v2 = x[0], x[1], x[2], x[3]
+        u1, u2 = law_step(g, s, chist, h, t, y1, y2, v1, v2, qd1, qd2, ref[k, 2], ref[k, 3])
         m[M_SQ1] += e1 * e1
         m[M_SQ2] += e2 * e2
         m[M_MAX1] = max(m[M_MAX1], abs(e1))
@@ -179,6 +187,12 @@ def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substep
         a2 = min(max(a2, -plim[1]), plim[1])
         c1 = min(max(c1, -plim[0]), plim[0])
         c2 = min(max(c2, -plim[1]), plim[1])
+        if sp[N_ON] > 0.0:
+            n1, n2 = 0.0, 0.0
+            if sp[N_NOISE] > 0.0:
+                n1, n2 = noise[k, 0], noise[k, 1]
+            a1, a2 = actuate(sp, x[0], x[1], a1, a2, n1, n2)
+            c1, c2 = actuate(sp, x[0], x[1], c1, c2, n1, n2)
         if rec_every > 0 and k % rec_every == 0:
             r = rec[k // rec_every]
             r[0], r[1], r[2], r[3] = x[0], x[1], x[2], x[3]
@@ -187,12 +201,12 @@ def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substep
 
 
 @partial(kernel, parallel=True)
-def _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics):  # type: ignore[no-untyped-def]
+def _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics, sense, sstate, noise):  # type: ignore[no-untyped-def]
     # Runs are independent: one per thread at a time, each to its end.
     for b in prange(x.shape[0]):
         _run_one(
             ref, p[b], dist[b], plim[b], x[b], gains[b], cstate[b], chist[b], dstate[b], dhist[b],
-            dd[b], df[b], h, substeps, rec_every, rec[b], metrics[b],
+            dd[b], df[b], h, substeps, rec_every, rec[b], metrics[b], sense[b], sstate[b], noise[b],
         )  # fmt: skip
 
 
@@ -245,7 +259,12 @@ def _simulate_group(exps: list[Experiment], rec_every: int) -> list[RunResult]:
     nrec = (nsteps + rec_every - 1) // rec_every if rec_every > 0 else 0
     rec = np.full((nb, max(nrec, 1), 8), np.nan)
     metrics = np.zeros((nb, NM))
-    _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, first.substeps, rec_every, rec, metrics)
+    sense = np.stack([e.sensing.as_array(h) for e in exps])
+    sstate = np.zeros((nb, NNS))
+    noisy = any(e.sensing.noisy for e in exps)
+    noise = np.stack([e.sensing.noise(nsteps) for e in exps]) if noisy else np.zeros((nb, 1, 2))
+    _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, first.substeps, rec_every, rec, metrics,
+          sense, sstate, noise)  # fmt: skip
     out = []
     for b, exp in enumerate(exps):
         m = metrics[b]

@@ -63,6 +63,7 @@ from std_msgs.msg import Float64MultiArray
 from delay_control import params as schema
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import rk4_hold
+from delay_control.core.sensing import PlantSensing, from_params
 from delay_control.nodes._common import (
     ERROR,
     OK,
@@ -110,6 +111,8 @@ class PlantSim(Node):
         self.lockstep = v['clock_mode'] == 'lockstep'
         self.substeps = int(v['substeps'])
         self._load_model()
+        #: what the controller sees and the motors add (sensing.*; off: the exact state and torque)
+        self.sensing = PlantSensing(from_params(v), self.period)
         rk4_hold(self._p, self._dist, np.zeros(4), 0.0, self.period, 0.0, 0.0, 1)  # load the compiled kernel now
         #: ``[q1, q2, dq1, dq2]`` at sample ``k``.
         self.x = np.array([*v['initial_position'], *v['initial_velocity']], dtype=np.float64)
@@ -258,16 +261,16 @@ class PlantSim(Node):
         self._held = self._limited(u)
 
     def _integrate(self, t: float) -> None:
-        u1, u2 = self._held
+        u1, u2 = self.sensing.torque(self.k, self.x, *self._held)
         rk4_hold(self._p, self._dist, self.x, t, self.period, u1, u2, self.substeps)
-        self._applied = self._held
+        self._applied = (u1, u2)
 
     def _publish(self, stamp: int) -> None:
         m = self._msg
         set_stamp(m.header.stamp, stamp)
-        x = self.x
-        m.position = [float(x[0]), float(x[1])]
-        m.velocity = [float(x[2]), float(x[3])]
+        q1, q2, v1, v2 = self.sensing.measure(self.x)
+        m.position = [q1, q2]
+        m.velocity = [v1, v2]
         m.effort = [float(self._applied[0]), float(self._applied[1])]
         self._state_pub.publish(m)
 

@@ -85,6 +85,34 @@ def test_every_backend_runs_the_same_closed_loops() -> None:
         assert runs['native']['q'] == runs['numba']['q']
 
 
+SIM_SENSING = SIM.replace(
+    'for k, g, p in json.loads(sys.argv[1])]; ',
+    'for k, g, p in json.loads(sys.argv[1])]; '
+    'from dataclasses import replace; from delay_control.core.sensing import Sensing; '
+    'exps = [replace(e, sensing=Sensing(enabled=True, velocity_filter=0.004 * i, torque_noise=(0.5 * (i % 2), 0.1), '
+    '        ripple_amplitude=(2.0, 0.2), ripple_cycles=(16.0, 8.0), seed=i)) for i, e in enumerate(exps)]; ',
+)
+
+
+def test_every_backend_runs_the_same_sensing_model() -> None:
+    """Quantisation, backward difference and filter, ripple and noise: all backends agree; C equals numba."""
+    assert SIM_SENSING != SIM
+    cases = [[k, GAINS[k[:3].rstrip('_')], 'abort'] for k in KINDS]
+    runs = {}
+    for name in _available():
+        out = subprocess.run([sys.executable, '-c', SIM_SENSING, json.dumps(cases)], env=_backend_env(name),
+                             capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+        runs[name] = json.loads(out.stdout)
+    ref = runs['python']
+    for name, got in runs.items():
+        for key in ('q', 'u', 'rms'):
+            for a, b in zip(got[key], ref[key]):
+                np.testing.assert_allclose(np.array(a, dtype=float), np.array(b, dtype=float), rtol=1e-10, atol=1e-12,
+                                           err_msg=f'{name} vs python: {key}')  # fmt: skip
+    if 'native' in runs and 'numba' in runs:
+        assert runs['native']['q'] == runs['numba']['q'] and runs['native']['u'] == runs['numba']['u']
+
+
 def test_native_start_does_not_import_numba() -> None:
     """The point of the C kernels: a fresh process starts without numba's half second."""
     if 'native' not in _available():
@@ -214,9 +242,9 @@ def test_layout_mismatch_is_caught() -> None:
     lib = _native.load()
     assert lib is not None
     lay = _native.layout(lib)
-    from delay_control.core import controllers, simulate  # noqa: PLC0415
+    from delay_control.core import controllers, sensing, simulate  # noqa: PLC0415
 
-    python = {**vars(controllers), **vars(simulate), 'ABI': _native.ABI}
+    python = {**vars(controllers), **vars(simulate), **vars(sensing), 'ABI': _native.ABI}
     assert {name: python.get(name) for name in lay} == lay
     with pytest.raises(OSError, match='S_COUNT'):
         _native.check_layout(lib, {'S_COUNT': lay['S_COUNT'] + 1}, 'a test')
