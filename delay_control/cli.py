@@ -75,11 +75,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return cmd_sweep_through_ros(args)
     from delay_control import shape
 
+    sensing = _sensing(args)
     t0 = time.perf_counter()
     print(f'table {args.table}: simulating ...', file=sys.stderr, flush=True)
     table = args.table
     sets = [args.gains] if table == 1 else [args.gains, *(g for g in sweep.GAIN_SETS if g != args.gains)]
-    runs = [(g, *sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3)) for g in sets]
+    runs = [(g, *sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3,
+                                 sensing=sensing)) for g in sets]  # fmt: skip
+    ideal = [sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3)[1]
+             for g in sets] if sensing else [None] * len(sets)  # fmt: skip
     n = sum(len(c) for _, c, _ in runs)
     print(f'table {table}: {n} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)', file=sys.stderr)
     gains, cells, results = runs[0]
@@ -88,14 +92,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         Path(args.json).write_text(sweep.to_json(rows), encoding='utf-8')
     if args.csv:
         Path(args.csv).write_text(sweep.to_csv(rows), encoding='utf-8')
-    for i, (g, c, r) in enumerate(runs):
+    for i, ((g, c, r), ref) in enumerate(zip(runs, ideal)):
         title = sweep.TITLES[table] + (f'\ngains fixed for the whole table: {sweep.GAIN_SETS[g]}' if table != 1 else '')
-        print(('\n' if i else '') + sweep.format_table(table, c, r, title=title))
+        if sensing:
+            title += f'\nsensing model on (ours with it / the ideal plant (paper)): {sensing.to_row()}'
+        print(('\n' if i else '') + sweep.format_table(table, c, r, title=title, ideal=ref))
         print(shape.format_shape(sweep.rows(c, r, table, g), sweep.LABELS))
     if args.figures:
         for path in sweep.figures(args.figures, table, rows):
             print(f'wrote {path}', file=sys.stderr)
     return 0
+
+
+def _sensing(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """The sensing model the sweep flags ask for, or ``None`` (the configuration's: off)."""
+    from delay_control.core.sensing import Sensing
+
+    if not args.sensing:
+        if args.velocity_filter or args.torque_noise or args.ripple:
+            raise DelayControlError('--velocity-filter, --torque-noise and --ripple need --sensing')
+        return None
+    ripple = args.ripple or [0.0, 0.0, 0.0, 0.0]
+    return Sensing(enabled=True, velocity_filter=args.velocity_filter or 0.0,
+                   torque_noise=tuple(args.torque_noise or (0.0, 0.0)), ripple_amplitude=tuple(ripple[:2]),
+                   ripple_cycles=tuple(ripple[2:]))  # fmt: skip
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -152,6 +172,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--figures', metavar='DIR', type=Path,
                    help="draw figures into DIR: Table 1's 100 ms runs as the paper's Figs. 2-3, and our RMS beside "
                         "the paper's for this table")
+    p.add_argument('--sensing', action='store_true',
+                   help="run with the plant's sensing model (resolver of 614,400 counts/rev, backward-difference "
+                        'velocity), beside the ideal plant')
+    p.add_argument('--velocity-filter', type=float, metavar='S', help='with --sensing: velocity filter time constant, s')
+    p.add_argument('--torque-noise', type=float, nargs=2, metavar=('N1', 'N2'),
+                   help='with --sensing: white torque noise std per link, N m')
+    p.add_argument('--ripple', type=float, nargs=4, metavar=('A1', 'A2', 'C1', 'C2'),
+                   help='with --sensing: torque ripple amplitude per link (N m) and cycles per revolution')
     p.add_argument('--through-ros', action='store_true',
                    help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers')
     add_sweep_arguments(p)

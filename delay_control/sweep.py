@@ -15,6 +15,7 @@ from typing import Any
 from delay_control import configs, params
 from delay_control.core.controllers import KINDS
 from delay_control.core.errors import ConfigError
+from delay_control.core.sensing import Sensing
 from delay_control.core.experiments import Cell, robust_conditions, table_cells
 from delay_control.core.simulate import Experiment, RunResult, simulate
 from delay_control.core.tune import TuneResult, loop_conditions, tune, tuned_row
@@ -35,7 +36,8 @@ GAIN_SETS = {
 
 
 def run_table(
-    table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False
+    table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False,
+    sensing: Sensing | None = None,
 ) -> tuple[list[Cell], list[RunResult]]:
     """Simulate every cell of ``table`` with the gains in ``config/``, batched.
 
@@ -44,6 +46,7 @@ def run_table(
         torque_policy: ``abort`` (the paper: a trial that touches a limit ends) or ``clamp``.
         gains: Tables 2 and 3: one of :data:`GAIN_SETS`; the gains are fixed for the whole table.
         variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
+        sensing: Run every cell with this sensing model (``None``: as the configuration says; off there).
 
     """
     if gains not in GAIN_SETS:
@@ -51,6 +54,8 @@ def run_table(
     base = configs.table_base(1 if gains == 'nominal' else table)
     cells = table_cells(table, base, variants=variants)
     exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
+    if sensing is not None:
+        exps = [replace(e, sensing=sensing) for e in exps]
     return cells, simulate(exps)
 
 
@@ -72,17 +77,21 @@ def rows(
     return out
 
 
-def _fmt(ours: Sequence[float], paper: Sequence[float] | None, res: RunResult) -> list[str]:
+def _fmt(ours: Sequence[float], paper: Sequence[float] | None, res: RunResult,
+         ideal: Sequence[float] | None = None) -> list[str]:
     flag = '' if res.ok else ('!' if res.aborted else '*')
-    return [
-        f'{o:.3f}{flag} ({p:.3f})' if paper is not None else f'{o:.3f}{flag}'
-        for o, p in zip(ours, paper if paper is not None else [None, None])
-    ]
+    out = []
+    for j, o in enumerate(ours):
+        text = f'{o:.3f}{flag}' + (f' / {ideal[j]:.3f}' if ideal is not None else '')
+        out.append(text + (f' ({paper[j]:.3f})' if paper is not None else ''))
+    return out
 
 
-def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult], *, title: str = '') -> str:
-    """Our numbers beside the paper's, laid out as the paper's table."""
+def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult], *, title: str = '',
+                 ideal: Sequence[RunResult] | None = None) -> str:
+    """Our numbers beside the paper's, laid out as the paper's table (``ideal``: the ideal plant's beside ours)."""
     by = {(c.controller, c.key, c.variant): (c, r) for c, r in zip(cells, results)}
+    ideal_by = {(c.controller, c.key, c.variant): r for c, r in zip(cells, ideal)} if ideal is not None else {}
     kinds = [k for k in KINDS if any(c.controller == k for c in cells)]
     keys = list(dict.fromkeys((c.key, c.variant) for c in cells))
     head_key = {1: 'delay ms', 2: 'B change %', 3: 'delay error %'}[table]
@@ -100,7 +109,8 @@ def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult]
             line = [label]
             for k in kinds:
                 cell, res = by[(k, key, variant)]
-                line += _fmt(getattr(res, attr), getattr(cell, pattr), res)
+                ref = ideal_by.get((k, key, variant))
+                line += _fmt(getattr(res, attr), getattr(cell, pattr), res, getattr(ref, attr) if ref else None)
             body.append(line)
         widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
         lines.append(f'{name}:')
