@@ -1,7 +1,8 @@
 # Table 2 at 100 ms input delay.
 # Gains from `delay-control tune --table 2 --write` (the procedure: README, "Tuning";
 # delay_control/core/tune.py). Loads unchanged with `--ros-args --params-file`.
-# Every cell of the table is a margin check, so the gains are robust to the B scalings of Table 2.
+# One gain set for the whole table, as the paper's: every cell of Table 2 must finish;
+# these are the gains the paper's results imply (README, "Results").
 /**:
   ros__parameters:
     joint_names: [joint1, joint2]

@@ -1,7 +1,8 @@
 # Table 3 at 100 ms input delay.
 # Gains from `delay-control tune --table 3 --write` (the procedure: README, "Tuning";
 # delay_control/core/tune.py). Loads unchanged with `--ros-args --params-file`.
-# Every cell of the table is a margin check, so the gains are robust to the assumed-delay errors of Table 3.
+# One gain set for the whole table, as the paper's: every cell of Table 3 but -100 % (the traditional controller runs there) must finish;
+# these are the gains the paper's results imply (README, "Results").
 /**:
   ros__parameters:
     joint_names: [joint1, joint2]

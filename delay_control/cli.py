@@ -98,6 +98,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             title += f'\nsensing model on (ours with it / the ideal plant (paper)): {sensing.to_row()}'
         print(('\n' if i else '') + sweep.format_table(table, c, r, title=title, ideal=ref))
         print(shape.format_shape(sweep.rows(c, r, table, g), sweep.LABELS))
+        if args.margins:
+            print(sweep.format_margins(table, c, sweep.gain_margins(c)))
     if args.figures:
         for path in sweep.figures(args.figures, table, rows):
             print(f'wrote {path}', file=sys.stderr)
@@ -172,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--figures', metavar='DIR', type=Path,
                    help="draw figures into DIR: Table 1's 100 ms runs as the paper's Figs. 2-3, and our RMS beside "
                         "the paper's for this table")
+    p.add_argument('--margins', action='store_true',
+                   help='also find how near each cell is to instability (its gain margin) and rank that against the '
+                        "paper's errors")
     p.add_argument('--sensing', action='store_true',
                    help="run with the plant's sensing model (resolver of 614,400 counts/rev, backward-difference "
                         'velocity), beside the ideal plant')

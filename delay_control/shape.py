@@ -148,10 +148,11 @@ def format_shape(rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str] | 
     labels = labels or {}
     lines = ['Shape against the paper (rho: Spearman rank correlation of the column; failed cells rank worst):']
     for s in column_shapes(rows):
-        ratios = '  '.join(f'{k:+g}/{s.nominal_key:g}: {o:.2f} (paper {p:.2f})' for k, (o, p) in s.ratios.items())
+        sign = '+' if s.table != 1 else ''
+        ratios = '  '.join(f'{k:{sign}g}/{s.nominal_key:g}: {o:.2f} (paper {p:.2f})' for k, (o, p) in s.ratios.items())
         failed = ', '.join(f'{k:+g} at {t:.2f} s' if t is not None else f'{k:+g}' for k, t in s.failed) or 'none'
         lines.append(f'  {labels.get(s.column, s.column):>8} link{s.link + 1}: rho {s.rho:+.2f}  {ratios}  '
-                     f'worst {s.worst_key:+g} (paper {s.paper_worst_key:+g})  failed: {failed}')
+                     f'worst {s.worst_key:{sign}g} (paper {s.paper_worst_key:{sign}g})  failed: {failed}')
     for t in targets(rows):
         lines.append(f'  target {"MET" if t.met else "NOT MET"}: {t.what}: {t.detail}')
     return '\n'.join(lines)

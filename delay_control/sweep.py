@@ -8,15 +8,18 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from delay_control import configs, params
-from delay_control.core.controllers import KINDS
+from delay_control.core.controllers import GAIN_NAMES, KINDS
 from delay_control.core.errors import ConfigError
-from delay_control.core.sensing import Sensing
 from delay_control.core.experiments import Cell, robust_conditions, table_cells
+from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, RunResult, simulate
 from delay_control.core.tune import TuneResult, loop_conditions, tune, tuned_row
 
@@ -122,6 +125,45 @@ def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult]
             f'{LABELS[c.controller]} {c.key:+g}{" (" + c.variant + ")" if c.variant else ""}'
             + (f' at {r.aborted_at:.2f} s' if r.aborted else f' ({r.limit_hits} steps at a limit)')
             for c, r in failed))
+    return '\n'.join(lines)
+
+
+def gain_margins(cells: Sequence[Cell], *, top: float = 16.0, points: int = 33) -> list[float]:
+    """Per cell, the largest factor on its main gain (``ka``/``kb``, both links) with which it still finishes.
+
+    A trial near its stability limit is where hardware shows large errors; this says how near
+    each cell of our model is (``inf``: beyond ``top``; 0: it fails as it is).
+    """
+    factors = np.geomspace(1.0, top, points)
+    exps = []
+    for c in cells:
+        spec = c.experiment.controller
+        name = GAIN_NAMES[spec.kind][0]
+        for f in factors:
+            gains = dict(spec.gains)
+            gains[name] = tuple(f * v for v in gains[name])
+            exps.append(c.experiment.with_controller(gains=gains, torque_policy='abort'))
+    res = simulate(exps)
+    out = []
+    for i in range(len(cells)):
+        ok = [r.ok for r in res[i * points:(i + 1) * points]]
+        bad = next((j for j, o in enumerate(ok) if not o), None)
+        out.append(math.inf if bad is None else (0.0 if bad == 0 else float(factors[bad - 1])))
+    return out
+
+
+def format_margins(table: int, cells: Sequence[Cell], margins: Sequence[float]) -> str:
+    """The gain margins per column, and how they rank against the paper's errors."""
+    from delay_control import shape
+
+    lines = ['Gain margin per cell (largest factor on ka/kb that still finishes; near 1: near instability), '
+             'and rho of 1/margin with the paper\'s column:']
+    for col in dict.fromkeys(c.controller for c in cells if not c.variant):
+        idx = [i for i, c in enumerate(cells) if c.controller == col and not c.variant]
+        inv = [1.0 / margins[i] if margins[i] > 0 else math.inf for i in idx]
+        rho = [shape.spearman(inv, [cells[i].paper_rms[link] for i in idx]) for link in (0, 1)]
+        cellwise = ' '.join(f'{cells[i].key:+g}:{margins[i]:.2f}' for i in idx)
+        lines.append(f'  {LABELS[col]:>8}: {cellwise}   rho link1 {rho[0]:+.2f} link2 {rho[1]:+.2f}')
     return '\n'.join(lines)
 
 
@@ -245,14 +287,15 @@ def tune_table(
             if res.admissible:
                 cfg['predictor_controller'].update(_gains_params(kind, res))
         if write:
-            what = 'the B scalings of Table 2' if table == 2 else 'the assumed-delay errors of Table 3'
+            what = 'Table 2' if table == 2 else 'Table 3 but -100 % (the traditional controller runs there)'
             _merge_write(
                 path,
                 cfg,
                 TUNE_HEADER.format(
                     title=f'Table {table} at 100 ms input delay.',
                     table=table,
-                    extra=f'Every cell of the table is a margin check, so the gains are robust to {what}.',
+                    extra=(f"One gain set for the whole table, as the paper's: every cell of {what} must finish;\n"
+                           "these are the gains the paper's results imply (README, \"Results\")."),
                 ),
             )
     return out
