@@ -205,6 +205,8 @@ def to_csv(rows_: Sequence[dict[str, Any]]) -> str:
                     f[f'gain_{g}_1'], f[f'gain_{g}_2'] = vals
             elif isinstance(v, list):
                 f[f'{k}_1'], f[f'{k}_2'] = v
+            elif isinstance(v, dict):
+                f[k] = json.dumps(v, sort_keys=True)
             elif v is not None or k in ('aborted_at',):
                 f[k] = v
         flat.append(f)

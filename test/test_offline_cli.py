@@ -77,3 +77,34 @@ def test_bad_flags(capsys: pytest.CaptureFixture[str]) -> None:
     assert 'delay' in capsys.readouterr().err
     assert main(['sim', '--config', '/nonexistent.yaml']) == 2
     assert 'does not exist' in capsys.readouterr().err
+
+
+def test_sweep_table3_shows_both_readings_both_gain_sets_and_the_shape(tmp_path: Path,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    js = tmp_path / 't3.json'
+    assert main(['sweep', '--table', '3', '--json', str(js), '--figures', str(tmp_path / 'fig')]) == 0
+    out = capsys.readouterr().out
+    assert '-100 (PID, PD: Table 1 gains)' in out and '-100 (CTR law, tau_hat = 0)' in out
+    assert "Table 1's 100 ms gains" in out and 'failed: PD+CTR +20 at ' in out  # the nominal set fails cells
+    assert out.count('rank correlation >= 0.7 in every column') == 2
+    rows = json.loads(js.read_text())['rows']
+    assert all(r['gain_set'] == 'table' and r['sensing'] is False for r in rows)
+    trad = [r for r in rows if r['key'] == -100 and not r['variant']]
+    assert sorted((r['column'], r['controller']) for r in trad) == [('pd_ctr', 'pd'), ('pid_ctr', 'pid')]
+    # the traditional rows run with their Table 1 gains, as the paper's -100 % row
+    t1 = configs.load(configs.table_config(1, 100))['predictor_controller']
+    assert {r['controller']: r['gains']['ka' if r['controller'] == 'pid' else 'kb'] for r in trad} == {
+        'pid': t1['pid.ka'], 'pd': t1['pd.kb']}
+    for name in ('table1_100ms_error.png', 'table1_100ms_torque.png', 'table3_rms.png'):
+        assert (tmp_path / 'fig' / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n', name
+
+
+def test_sweep_with_the_sensing_model_prints_it_beside_the_ideal_plant(tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    js = tmp_path / 't1s.json'
+    assert main(['sweep', '--table', '1', '--sensing', '--velocity-filter', '0.002', '--json', str(js)]) == 0
+    out = capsys.readouterr().out
+    assert "sensing model on (ours with it / the ideal plant (paper)): {'counts_per_rev': 614400.0" in out
+    rows = json.loads(js.read_text())['rows']
+    assert all(r['sensing']['velocity_filter'] == 0.002 for r in rows)
+    assert main(['sweep', '--table', '1', '--torque-noise', '1', '1']) == 2  # needs --sensing
