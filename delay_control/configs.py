@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from delay_control import params
+from delay_control.core import sensing
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import paper_tables
 from delay_control.core.simulate import Experiment
@@ -93,15 +95,20 @@ def override(config: Mapping[str, Mapping[str, Any]], node: str, **values: Any) 
 
 
 def table_base(table: int) -> Callable[[str, float], Experiment]:
-    """Return ``base(controller, delay)`` reading the table's configuration files."""
+    """Return ``base(controller, delay)`` reading the table's configuration files.
+
+    Tables 2 and 3 hold the compensated controllers' gains; a traditional controller
+    there (Table 3's -100 % row) runs with its Table 1 gains at that delay, as the paper's.
+    """
     cache: dict[Path, dict[str, dict[str, Any]]] = {}
 
     def base(kind: str, delay: float) -> Experiment:
-        path = table_config(table, delay * 1000.0 if table == 1 else None)
+        own = table != 1 and kind.endswith('_ctr')
+        path = table_config(table) if own else table_config(1, delay * 1000.0)
         if path not in cache:
             cache[path] = load(path)
         cfg = override(cache[path], 'predictor_controller', controller=kind)
-        return params.experiment(cfg)
+        return experiment(cfg)
 
     return base
 
@@ -160,9 +167,16 @@ def with_flags(
     return cfg
 
 
+def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
+    """Build the offline experiment of ``config``, with ``plant_sim``'s sensing model (off by default)."""
+    exp = params.experiment(config)
+    sens = sensing.from_params(params.merged('plant_sim', config.get('plant_sim', {})))
+    return replace(exp, sensing=sens) if sens.enabled else exp
+
+
 def experiment_with(config: Mapping[str, Mapping[str, Any]], **flags: Any) -> Experiment:
     """Build the offline experiment of ``config`` with :func:`with_flags` overrides."""
-    return params.experiment(with_flags(config, **flags))
+    return experiment(with_flags(config, **flags))
 
 
 def table1_delays_ms() -> list[int]:

@@ -8,12 +8,18 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from delay_control import configs, params
-from delay_control.core.controllers import KINDS
+from delay_control.core.controllers import GAIN_NAMES, KINDS
+from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, robust_conditions, table_cells
+from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, RunResult, simulate
 from delay_control.core.tune import TuneResult, loop_conditions, tune, tuned_row
 
@@ -25,58 +31,162 @@ TITLES = {
 LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
 
 
-def run_table(table: int, *, torque_policy: str = 'abort') -> tuple[list[Cell], list[RunResult]]:
-    """Simulate every cell of ``table`` with the gains in ``config/``, batched."""
-    cells = table_cells(table, configs.table_base(table))
+#: Which gains Tables 2 and 3 run with (``sweep --gains``).
+GAIN_SETS = {
+    'table': "the table's own file (config/table2.yaml, table3.yaml): the gains the paper's results imply",
+    'nominal': "Table 1's 100 ms gains: chosen at the nominal cell with Table 1's margins, nothing else",
+}
+
+
+def run_table(
+    table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False,
+    sensing: Sensing | None = None,
+) -> tuple[list[Cell], list[RunResult]]:
+    """Simulate every cell of ``table`` with the gains in ``config/``, batched.
+
+    Args:
+        table: 1, 2 or 3.
+        torque_policy: ``abort`` (the paper: a trial that touches a limit ends) or ``clamp``.
+        gains: Tables 2 and 3: one of :data:`GAIN_SETS`; the gains are fixed for the whole table.
+        variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
+        sensing: Run every cell with this sensing model (``None``: as the configuration says; off there).
+
+    """
+    if gains not in GAIN_SETS:
+        raise ConfigError(f'gains must be one of {", ".join(GAIN_SETS)}, got {gains!r}')
+    base = configs.table_base(1 if gains == 'nominal' else table)
+    cells = table_cells(table, base, variants=variants)
     exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
+    if sensing is not None:
+        exps = [replace(e, sensing=sensing) for e in exps]
     return cells, simulate(exps)
 
 
-def rows(cells: Sequence[Cell], results: Sequence[RunResult], table: int | None = None) -> list[dict[str, Any]]:
+def rows(
+    cells: Sequence[Cell], results: Sequence[RunResult], table: int | None = None, gains: str = 'table'
+) -> list[dict[str, Any]]:
     """The documented JSON rows, with the paper's numbers beside ours."""
     out = []
     for cell, res in zip(cells, results):
         row = res.to_row()
         row['table'] = cell.table if table is None else table
+        row['key'] = cell.key
+        row['column'] = cell.controller
+        row['variant'] = cell.variant
+        row['gain_set'] = gains if row['table'] != 1 else 'table'
         row['paper_rms_deg'] = list(cell.paper_rms)
         row['paper_max_deg'] = list(cell.paper_max) if cell.paper_max else None
         out.append(row)
     return out
 
 
-def _fmt(ours: Sequence[float], paper: Sequence[float] | None, res: RunResult) -> list[str]:
+def _fmt(ours: Sequence[float], paper: Sequence[float] | None, res: RunResult,
+         ideal: Sequence[float] | None = None) -> list[str]:
     flag = '' if res.ok else ('!' if res.aborted else '*')
-    return [
-        f'{o:.3f}{flag} ({p:.3f})' if paper is not None else f'{o:.3f}{flag}'
-        for o, p in zip(ours, paper if paper is not None else [None, None])
-    ]
+    out = []
+    for j, o in enumerate(ours):
+        text = f'{o:.3f}{flag}' + (f' / {ideal[j]:.3f}' if ideal is not None else '')
+        out.append(text + (f' ({paper[j]:.3f})' if paper is not None else ''))
+    return out
 
 
-def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult]) -> str:
-    """Our numbers beside the paper's, laid out as the paper's table."""
-    by = {(c.controller, c.key): (c, r) for c, r in zip(cells, results)}
+def format_table(table: int, cells: Sequence[Cell], results: Sequence[RunResult], *, title: str = '',
+                 ideal: Sequence[RunResult] | None = None) -> str:
+    """Our numbers beside the paper's, laid out as the paper's table (``ideal``: the ideal plant's beside ours)."""
+    by = {(c.controller, c.key, c.variant): (c, r) for c, r in zip(cells, results)}
+    ideal_by = {(c.controller, c.key, c.variant): r for c, r in zip(cells, ideal)} if ideal is not None else {}
     kinds = [k for k in KINDS if any(c.controller == k for c in cells)]
-    keys = list(dict.fromkeys(c.key for c in cells))
+    keys = list(dict.fromkeys((c.key, c.variant) for c in cells))
     head_key = {1: 'delay ms', 2: 'B change %', 3: 'delay error %'}[table]
     header = [head_key] + [f'{LABELS[k]} {link}' for k in kinds for link in ('link1', 'link2')]
     blocks = [('RMS', 'rms_deg', 'paper_rms')]
     if table == 1:
         blocks.append(('max |e|', 'max_deg', 'paper_max'))
-    lines = [TITLES[table]]
+    lines = [title or TITLES[table]]
     for name, attr, pattr in blocks:
         body = []
-        for key in keys:
-            line = [f'{key:+g}' if table != 1 else f'{key:g}']
+        for key, variant in keys:
+            label = f'{key:+g}' if table != 1 else f'{key:g}'
+            if table == 3 and key == -100:
+                label += f' ({variant})' if variant else ' (PID, PD: Table 1 gains)'
+            line = [label]
             for k in kinds:
-                cell, res = by[(k, key)]
-                line += _fmt(getattr(res, attr), getattr(cell, pattr), res)
+                cell, res = by[(k, key, variant)]
+                ref = ideal_by.get((k, key, variant))
+                line += _fmt(getattr(res, attr), getattr(cell, pattr), res, getattr(ref, attr) if ref else None)
             body.append(line)
         widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
         lines.append(f'{name}:')
         lines += ['  '.join(v.rjust(w) for v, w in zip(r, widths)) for r in [header, *body]]
-    if not all(r.ok for r in results):
+    failed = [(c, r) for c, r in zip(cells, results) if not r.ok]
+    if failed:
         lines.append('* touched a torque limit (clamped)   ! aborted at a torque limit: the trial would have ended')
+        lines.append('failed: ' + ', '.join(
+            f'{LABELS[c.controller]} {c.key:+g}{" (" + c.variant + ")" if c.variant else ""}'
+            + (f' at {r.aborted_at:.2f} s' if r.aborted else f' ({r.limit_hits} steps at a limit)')
+            for c, r in failed))
     return '\n'.join(lines)
+
+
+def gain_margins(cells: Sequence[Cell], *, top: float = 16.0, points: int = 33) -> list[float]:
+    """Per cell, the largest factor on its main gain (``ka``/``kb``, both links) with which it still finishes.
+
+    A trial near its stability limit is where hardware shows large errors; this says how near
+    each cell of our model is (``inf``: beyond ``top``; 0: it fails as it is).
+    """
+    factors = np.geomspace(1.0, top, points)
+    exps = []
+    for c in cells:
+        spec = c.experiment.controller
+        name = GAIN_NAMES[spec.kind][0]
+        for f in factors:
+            gains = dict(spec.gains)
+            gains[name] = tuple(f * v for v in gains[name])
+            exps.append(c.experiment.with_controller(gains=gains, torque_policy='abort'))
+    res = simulate(exps)
+    out = []
+    for i in range(len(cells)):
+        ok = [r.ok for r in res[i * points:(i + 1) * points]]
+        bad = next((j for j, o in enumerate(ok) if not o), None)
+        out.append(math.inf if bad is None else (0.0 if bad == 0 else float(factors[bad - 1])))
+    return out
+
+
+def format_margins(table: int, cells: Sequence[Cell], margins: Sequence[float]) -> str:
+    """The gain margins per column, and how they rank against the paper's errors."""
+    from delay_control import shape
+
+    lines = ['Gain margin per cell (largest factor on ka/kb that still finishes; near 1: near instability), '
+             'and rho of 1/margin with the paper\'s column:']
+    for col in dict.fromkeys(c.controller for c in cells if not c.variant):
+        idx = [i for i, c in enumerate(cells) if c.controller == col and not c.variant]
+        inv = [1.0 / margins[i] if margins[i] > 0 else math.inf for i in idx]
+        rho = [shape.spearman(inv, [cells[i].paper_rms[link] for i in idx]) for link in (0, 1)]
+        cellwise = ' '.join(f'{cells[i].key:+g}:{margins[i]:.2f}' for i in idx)
+        lines.append(f'  {LABELS[col]:>8}: {cellwise}   rho link1 {rho[0]:+.2f} link2 {rho[1]:+.2f}')
+    return '\n'.join(lines)
+
+
+def figures(out_dir: Any, table: int, rows_: Sequence[dict[str, Any]]) -> list[Any]:
+    """Draw Table 1's 100 ms runs as the paper's Figs. 2-3, and ``rows_`` beside the paper's; return the files."""
+    from pathlib import Path
+
+    from delay_control import figures as fig
+
+    out = Path(out_dir)
+    base = configs.table_base(1)
+    exps = [replace(base(kind, 0.1), delay=0.1).with_controller(assumed_delay=0.1) for kind in KINDS]
+    series = [
+        {'label': LABELS[e.controller.kind], 't': r.trace['t'], 'q': r.trace['q'], 'q_ref': r.trace['q_ref'],
+         'u': r.trace['u']}
+        for e, r in zip(exps, simulate(exps, record=True))
+    ]
+    paths = fig.plot_runs(series, out / 'table1_100ms.png', title='Table 1, 100 ms input delay (paper Figs. 2-3)')
+    gains = rows_[0].get('gain_set', 'table') if rows_ else 'table'
+    name = f'table{table}_rms.png' if table == 1 or gains == 'table' else f'table{table}_rms_{gains}.png'
+    title = TITLES[table].replace('ours (paper)', 'ours beside the paper')
+    paths.append(fig.plot_table_rms(rows_, out / name, title=title, labels=LABELS))
+    return paths
 
 
 def to_json(rows_: Sequence[dict[str, Any]]) -> str:
@@ -95,6 +205,8 @@ def to_csv(rows_: Sequence[dict[str, Any]]) -> str:
                     f[f'gain_{g}_1'], f[f'gain_{g}_2'] = vals
             elif isinstance(v, list):
                 f[f'{k}_1'], f[f'{k}_2'] = v
+            elif isinstance(v, dict):
+                f[k] = json.dumps(v, sort_keys=True)
             elif v is not None or k in ('aborted_at',):
                 f[k] = v
         flat.append(f)
@@ -152,7 +264,7 @@ def tune_table(
             cfg.pop('/**')
         cfg = configs.override(cfg, 'predictor_controller', controller=kind, assumed_delay=delay)
         cfg = configs.override(cfg, 'delay_relay', delay=delay)
-        return params.experiment(cfg)
+        return configs.experiment(cfg)
 
     if table == 1:
         for ms in delays_ms or configs.table1_delays_ms():
@@ -177,14 +289,15 @@ def tune_table(
             if res.admissible:
                 cfg['predictor_controller'].update(_gains_params(kind, res))
         if write:
-            what = 'the B scalings of Table 2' if table == 2 else 'the assumed-delay errors of Table 3'
+            what = 'Table 2' if table == 2 else 'Table 3 but -100 % (the traditional controller runs there)'
             _merge_write(
                 path,
                 cfg,
                 TUNE_HEADER.format(
                     title=f'Table {table} at 100 ms input delay.',
                     table=table,
-                    extra=f'Every cell of the table is a margin check, so the gains are robust to {what}.',
+                    extra=(f"One gain set for the whole table, as the paper's: every cell of {what} must finish;\n"
+                           "these are the gains the paper's results imply (README, \"Results\")."),
                 ),
             )
     return out
@@ -220,7 +333,7 @@ def tune_default(
     out: list[dict[str, Any]] = []
     loaded = configs.override(configs.load(path), 'delay_relay', delay=delay)
     for kind in controllers or KINDS:
-        exp = params.experiment(configs.override(loaded, 'predictor_controller', controller=kind, assumed_delay=delay))
+        exp = configs.experiment(configs.override(loaded, 'predictor_controller', controller=kind, assumed_delay=delay))
         res = tune(exp, checked=checked, rounds=rounds, progress=progress)
         out.append({'table': 'default', 'controller': kind, 'delay_ms': 50, **tuned_row(res)})
         if res.admissible:
