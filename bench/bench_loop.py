@@ -169,10 +169,11 @@ def main() -> int:
     p.add_argument('--floor-duration', type=float, default=20.0)
     p.add_argument('--external-runs', type=int, default=3)
     p.add_argument('--lockstep-duration', type=float, default=10.0)
-    p.add_argument('--only', choices=('floor', 'wall', 'external', 'lockstep'), action='append')
+    p.add_argument('--gc-duration', type=float, default=30.0, help="one run per realtime.gc mode (0: none)")
+    p.add_argument('--only', choices=('floor', 'wall', 'gc', 'external', 'lockstep'), action='append')
     p.add_argument('--out', type=Path)
     args = p.parse_args()
-    only = set(args.only or ('floor', 'wall', 'external', 'lockstep'))
+    only = set(args.only or ('floor', 'wall', 'gc', 'external', 'lockstep'))
     out = args.out or Path(tempfile.mkdtemp(prefix='bench_loop_'))
     print(f'# bench_loop: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, output in {out}')
     floors: dict[str, dict[str, float]] = {}
@@ -191,6 +192,19 @@ def main() -> int:
             runs = [run(out / f'wall_rt{rt}_{i}', '--clock', 'wall', '--duration', f'{args.duration:g}', '--realtime', rt)
                     for i in range(args.runs)]
             report_wall(f'--realtime {rt}', runs, lockstep_rms, floors)
+    if 'gc' in only and args.gc_duration:
+        print(f'\n### the garbage collector ({args.gc_duration:g} s per mode, SCHED_FIFO by role)')
+        for mode in ('default', 'freeze', 'manual'):
+            cfg = gc_config(out, mode)
+            s = run(out / f'gc_{mode}', '--config', str(cfg), '--realtime', 'config', '--duration',
+                    f'{args.gc_duration:g}')
+            if s.get('status') != 'completed':
+                print(f'  gc {mode}: {s.get("status")}: {s.get("reason")}')
+                continue
+            t = s['timing']
+            ticks = s['duration_s'] * s['rate_hz']
+            print(f'  gc {mode}: ' + '; '.join(f'{n} missed {t[n]["missed_deadlines"] / ticks * 100:.3f} %, '
+                                               f'max period {t[n]["period_max_ms"]:.2f} ms' for n in NODES))
     if 'external' in only and args.external_runs:
         if importlib.util.find_spec('delay_control.testing.drive') is None:
             print('\n### external drive: skipped (delay_control.testing.drive is not in this checkout)')
@@ -209,13 +223,28 @@ def main() -> int:
     return 0
 
 
+def gc_config(out: Path, mode: str) -> Path:
+    """The default configuration with SCHED_FIFO by role and ``realtime.gc: mode`` for every node."""
+    from delay_control import configs  # noqa: PLC0415
+
+    cfg = configs.load(configs.default_config())
+    for node, prio in ROLE_PRIORITY.items():
+        cfg = configs.override(cfg, node, **{'realtime.policy': 'fifo', 'realtime.priority': prio,
+                                             'realtime.lock_memory': True, 'realtime.gc': mode})
+    path = out / f'gc_{mode}.yaml'
+    out.mkdir(parents=True, exist_ok=True)
+    configs.write(path, cfg, f'bench_loop.py: default config, SCHED_FIFO by role, realtime.gc {mode}')
+    return path
+
+
 def external(out: Path, runs: int) -> None:
     """Runs against the external test drive, a process of its own on the wall clock."""
     done = 0
     print(f'\n### external drive (delay_control.testing.drive), {runs} runs of 20 s, a process per node')
     for i in range(runs):
         env = _env()
-        drive = subprocess.Popen([sys.executable, '-m', 'delay_control.testing.drive'], env=env,
+        # a ros2_control PC runs its loop at SCHED_FIFO 50 (controller_manager); so does the test drive here
+        drive = subprocess.Popen(['chrt', '-f', '50', sys.executable, '-m', 'delay_control.testing.drive'], env=env,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']

@@ -26,13 +26,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from delay_control import configs  # noqa: E402
 from delay_control.run.orchestrator import Orchestrator  # noqa: E402
-from delay_control.run.plan import make_plan, unshared  # noqa: E402
+from delay_control.run.plan import make_plan  # noqa: E402
 
 
 def _config(out: Path) -> Path:
     cfg = configs.override(configs.load(configs.default_config()), 'predictor_controller', torque_policy='clamp')
     path = out / 'bench_config.yaml'
-    configs.write(path, unshared(cfg), 'bench_run.py: config/default.yaml with torque_policy clamp')
+    configs.write(path, cfg, 'bench_run.py: config/default.yaml with torque_policy clamp')
     return path
 
 

@@ -1,7 +1,7 @@
 # The main job: the paper's trajectory for 20 s, PD+CTR at 50 ms delay, wall clock.
 # Gains from `delay-control tune --default --write` (the procedure: README, "Tuning";
 # delay_control/core/tune.py): Table 1's procedure at 50 ms, plus margins for a loop
-# through ROS (the actual delay 30% shorter or longer, for 40 s). Loads
+# through ROS (the actual delay 15% shorter or longer, for 40 s). Loads
 # unchanged with `--ros-args --params-file`.
 /**:
   ros__parameters:
@@ -33,12 +33,12 @@ predictor_controller:
       alpha1: [18.626, 10.377]
       alpha2: [4.0, 4.0]
     pid_ctr:
-      ka: [139.495, 7.1687]
-      alpha1: [10.377, 33.429]
+      ka: [271.442, 13.9495]
+      alpha1: [18.626, 18.626]
       alpha2: [4.0, 4.0]
     pd:
       kb: [18.932, 0.9729]
       alpha: [33.429, 33.429]
     pd_ctr:
-      kb: [139.495, 7.1687]
-      alpha: [18.626, 33.429]
+      kb: [271.442, 13.9495]
+      alpha: [18.626, 60.0]

@@ -194,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument('--table', type=int, choices=(1, 2, 3))
     which.add_argument('--default', action='store_true',
-                       help='config/default.yaml: 50 ms, with margins for a loop through ROS (delay +-30%% for 40 s)')
+                       help='config/default.yaml: 50 ms, with margins for a loop through ROS (delay +-15%% for 40 s)')
     p.add_argument('--controllers', nargs='+', choices=KINDS, help='only these (default: the table\'s)')
     p.add_argument('--delays', nargs='+', type=float, metavar='MS', help='Table 1: only these delays, ms')
     p.add_argument('--rounds', type=int, default=2, help='coordinate-descent rounds (default 2)')

@@ -21,7 +21,7 @@ from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, robust_conditions, table_cells
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, RunResult, simulate
-from delay_control.core.tune import TuneResult, loop_conditions, tune, tuned_row
+from delay_control.core.tune import LOOP_SPREAD, TuneResult, loop_conditions, tune, tuned_row
 
 TITLES = {
     1: 'Table 1: RMS and max |error| per link (deg) by input delay; ours (paper)',
@@ -316,7 +316,7 @@ def tune_default(
     rounds: int = 2,
     write: bool = False,
     progress: Callable[[str], None] | None = None,
-    spread: float = 0.3,
+    spread: float = LOOP_SPREAD,
     duration: float = 40.0,
 ) -> list[dict[str, Any]]:
     """Tune the gains of the default configuration (50 ms, for loops through ROS); with ``write``, update it.

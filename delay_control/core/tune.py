@@ -77,14 +77,20 @@ def margin_conditions(period: float) -> dict[str, Condition]:
     }
 
 
-def loop_conditions(spread: float = 0.3, duration: float = 40.0) -> dict[str, Condition]:
+#: How much shorter or longer than assumed the actual delay of a loop through ROS may be.
+LOOP_SPREAD = 0.15
+
+
+def loop_conditions(spread: float = LOOP_SPREAD, duration: float = 40.0) -> dict[str, Condition]:
     """Margins for a loop closed through ROS on the wall clock (the default configuration).
 
     There the delay the plant sees is the relay's plus transport and scheduling, and it
-    varies from sample to sample: measured on a 2-core machine, 1-4 ms more than the
-    relay's on average, at times tens of ms.  So the actual delay may be ``spread``
-    shorter or longer than assumed, and these runs last ``duration``: a loop that is
-    only slightly unstable grows slowly, and 20 s would not show it.
+    varies from sample to sample.  Measured on a 2-core machine with the loop's nodes at
+    SCHED_FIFO (bench/bench_loop.py): the command-to-effort delay within 1 ms of the
+    assumed 51 ms, the relay's own error under 0.5 ms at p99 and a few ms at worst (before
+    real-time scheduling: 1-4 ms on average, tens of ms at times, hence 30 % then).  So the
+    actual delay may be ``spread`` shorter or longer than assumed, and these runs last
+    ``duration``: a loop that is only slightly unstable grows slowly, and 20 s would not show it.
     """
     return {
         f'delay -{spread:.0%} for {duration:g} s': lambda e: replace(e, delay=e.delay * (1.0 - spread), duration=duration),

@@ -407,6 +407,8 @@ class Diagnostics:
         """Build and publish the status now (nothing while a :class:`RunGate` holds the node)."""
         if self._gate is not None and not self._gate.running:
             return
+        if APPLIED.get('gc') == 'manual':
+            realtime.collect_young()  # just after a tick, once a period: the collector's only turn
         level, message, values = self._build()
         if APPLIED:
             values = {**values, 'sched_policy': APPLIED['policy'], 'sched_priority': APPLIED['priority'],

@@ -47,7 +47,7 @@ def test_table1_gains_pass_their_margins() -> None:
 
 
 def test_gains_beyond_the_margin_are_caught_by_the_loop_conditions() -> None:
-    """Table 1's 50 ms PD+CTR gains do best offline but fail +30 % delay for 40 s: why the default differs."""
+    """Table 1's 50 ms PD+CTR gains do best offline but fail +15 % delay for 40 s: why the default differs."""
     e = configs.table_base(1)('pd_ctr', 0.05).with_controller(torque_policy='abort')
     runs = simulate([c(e) for c in loop_conditions().values()])
     assert not all(r.ok for r in runs)
