@@ -7,6 +7,8 @@ import os
 from datetime import datetime, timezone
 from typing import TYPE_CHECKING, Any
 
+from .metadata import ROSBAG2_RECORD, record_distro
+
 if TYPE_CHECKING:
     from .reader import Bag
 
@@ -30,7 +32,7 @@ def bag_info(bag: Bag | str | os.PathLike[str]) -> dict[str, Any]:
     if not hasattr(bag, 'files'):
         bag = open_bag(bag)  # type: ignore[arg-type]
     meta = bag.metadata_yaml or {}
-    distros = [rec.get('ros_distro') for rec in bag.metadata_records('rosbag2') if rec.get('ros_distro')]
+    distros = [d for rec in bag.metadata_records(ROSBAG2_RECORD) if (d := record_distro(rec))]
     compressions = sorted({c or 'none' for mf in bag.files for c in mf.compressions})
     return {
         'path': str(bag.path),

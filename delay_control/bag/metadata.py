@@ -21,8 +21,11 @@ Layout (``rosbag2_storage/yaml.hpp`` of Jazzy)::
 
 rosbag2 writes this file only when a recording closes; a killed recorder
 leaves none, which :func:`delay_control.bag.recover.recover_bag` rebuilds from
-the MCAP contents.  The same mapping (without the top-level key) is stored in
-the MCAP metadata record ``rosbag2`` under ``serialized_metadata``.
+the MCAP contents.  The MCAP file ends with a metadata record ``rosbag2`` as
+rosbag2_storage_mcap writes it (``MCAPStorage::update_metadata``): key
+``ROS_DISTRO``; and, as later rosbag2 releases add, ``serialized_metadata``
+(the same mapping without the top-level key), from which a reader restores
+``custom_data`` of a bag whose ``metadata.yaml`` was lost.
 """
 
 from __future__ import annotations
@@ -47,6 +50,8 @@ METADATA_FILE = 'metadata.yaml'
 METADATA_VERSION = 9
 ROS_DISTRO = 'jazzy'
 CONFIG_KEY = 'delay_control.config'
+ROSBAG2_RECORD = 'rosbag2'  # MCAP metadata record of rosbag2_storage_mcap
+DISTRO_KEY = 'ROS_DISTRO'  # its key for the distribution (older files of this package wrote 'ros_distro')
 CONFIG_RECORD = 'delay_control'  # MCAP metadata record holding CONFIG_KEY, written first
 RECOVERY_RECORD = 'delay_control.recovery'  # MCAP metadata record written by recover_bag
 
@@ -126,6 +131,16 @@ def build_metadata(
 def dump_serialized(info: dict[str, Any]) -> str:
     """YAML of the inner mapping, for the MCAP ``rosbag2`` metadata record."""
     return yaml.safe_dump(info, sort_keys=False, default_flow_style=False)
+
+
+def rosbag2_record(info: dict[str, Any]) -> dict[str, str]:
+    """The ``rosbag2`` MCAP metadata record of a bag whose ``metadata.yaml`` mapping is ``info``."""
+    return {'serialized_metadata': dump_serialized(info), DISTRO_KEY: str(info.get('ros_distro', ROS_DISTRO))}
+
+
+def record_distro(record: dict[str, str]) -> str:
+    """The distribution a ``rosbag2`` record names (``''`` if none)."""
+    return record.get(DISTRO_KEY) or record.get('ros_distro') or ''
 
 
 def write_metadata_file(bag_dir: Path, info: dict[str, Any]) -> Path:

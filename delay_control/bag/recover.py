@@ -27,13 +27,15 @@ from mcap.writer import Writer as McapWriter
 from .errors import RecoverError
 from .mcapio import McapFile
 from .metadata import (
+    ROSBAG2_RECORD,
+    record_distro,
+    rosbag2_record,
     CONFIG_KEY,
     RECOVERY_RECORD,
     ROS_DISTRO,
     FileEntry,
     TopicEntry,
     build_metadata,
-    dump_serialized,
     write_metadata_file,
 )
 from .reader import Bag, bag_files
@@ -129,7 +131,7 @@ def metadata_from_bag(bag: Bag, ros_distro: str | None = None) -> dict[str, Any]
         custom[CONFIG_KEY] = config if isinstance(config, str) else config_json(config)
     distro = ros_distro or (bag.metadata_yaml or {}).get('ros_distro')
     if not distro:
-        distro = next((r['ros_distro'] for r in bag.metadata_records('rosbag2') if r.get('ros_distro')), ROS_DISTRO)
+        distro = next((d for r in bag.metadata_records(ROSBAG2_RECORD) if (d := record_distro(r))), ROS_DISTRO)
     return build_metadata(topics=topics, files=files, custom_data=custom, ros_distro=str(distro))
 
 
@@ -152,7 +154,7 @@ def _rewrite(mf: McapFile, target: Path, info: dict[str, Any]) -> int:
             for cid, c in sorted(mf.channels.items())
         }
         for name, data in mf.metadata:
-            if name != 'rosbag2':  # rewritten below with the new counts
+            if name != ROSBAG2_RECORD:  # rewritten below with the new counts
                 writer.add_metadata(name, data)
         for batch in mf.all_messages():
             for i, cid in enumerate(batch.channel.tolist()):
@@ -179,7 +181,7 @@ def _rewrite(mf: McapFile, target: Path, info: dict[str, Any]) -> int:
                 'reason': report.reason,
             },
         )
-        writer.add_metadata('rosbag2', {'serialized_metadata': dump_serialized(info), 'ros_distro': info['ros_distro']})
+        writer.add_metadata(ROSBAG2_RECORD, rosbag2_record(info))
         writer.finish()
         out.flush()
         os.fsync(out.fileno())

@@ -3,16 +3,20 @@
 The type information comes from :mod:`rosbags` (ternaris), which ships the
 message definitions of ROS 2 Jazzy, so nothing here needs a ROS install.
 
-Schema text follows rosbag2's ``ros2msg`` encoding
-(rosbag2 ``docs/message_definition_encoding.md``): the top-level definition
+Schema text follows rosbag2's ``ros2msg`` encoding: the top-level definition
 first, then every dependency preceded by a line of 80 ``=`` and a line
-``MSG: pkg/msg/Name``; as rosbag2's ``LocalMessageDefinitionSource`` does, an
-empty line precedes each separator.
+``MSG: <type>``, where ``<type>`` is written exactly as the fields name it
+(``std_msgs/Header``), as rosbag2_cpp's ``LocalMessageDefinitionSource`` heads
+its sections.  Decoders (Foxglove's ``@foxglove/rosmsg``, ``mcap_ros2``) look a
+field's type up by that name, so ``MSG: std_msgs/msg/Header`` (the form of the
+example in rosbag2's ``docs/message_definition_encoding.md``) leaves them without
+a definition.  The text is exactly what rosbags' typestore generates for Jazzy
+(``generate_msgdef``): rosbag2 also copies the ``.msg`` files' comments and
+blank lines, which no decoder reads.
 """
 
 from __future__ import annotations
 
-import re
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
@@ -24,9 +28,6 @@ if TYPE_CHECKING:
     from collections.abc import Iterable
 
     from rosbags.typesys.store import Typestore
-
-SEPARATOR = '=' * 80
-_MSG_LINE = re.compile(r'^MSG: ([A-Za-z0-9_]+)/([A-Za-z0-9_]+)$', re.MULTILINE)
 
 
 @lru_cache(maxsize=1)
@@ -64,9 +65,7 @@ def message_definition(msgtype: str, typestore: Typestore | None = None) -> str:
     store = _store(typestore)
     _require(msgtype, store)
     text, _ = store.generate_msgdef(msgtype, ros_version=2)
-    # rosbags writes 'MSG: pkg/Name'; rosbag2 documents 'MSG: pkg/msg/Name'.
-    text = _MSG_LINE.sub(r'MSG: \1/msg/\2', text)
-    return text.replace(f'\n{SEPARATOR}\n', f'\n\n{SEPARATOR}\n')
+    return text
 
 
 def type_hash(msgtype: str, typestore: Typestore | None = None) -> str:

@@ -11,8 +11,9 @@ On-disk layout, as ``ros2 bag record -s mcap`` of Jazzy writes it, so that
   ``topic_type_hash`` (``RIHS01_...``), as the Jazzy storage plugin;
 * messages with log time = receive time, publish time = send time and a
   per-topic sequence counter (as the MCAP spec asks of recorders);
-* on close, a metadata record ``rosbag2`` with ``serialized_metadata`` (the
-  content of ``metadata.yaml``) and ``ros_distro``, then summary and footer;
+* on close, a metadata record ``rosbag2`` with ``ROS_DISTRO`` (as the MCAP
+  storage plugin) and ``serialized_metadata`` (the content of ``metadata.yaml``),
+  then summary and footer;
 * chunks compressed inside MCAP (zstd by default), hence ``compression_format``
   and ``compression_mode`` are empty in ``metadata.yaml``, as rosbag2 does for
   MCAP storage-level compression.
@@ -50,11 +51,11 @@ from .errors import BagWriteError
 from .metadata import (
     CONFIG_KEY,
     CONFIG_RECORD,
-    ROS_DISTRO,
+    ROSBAG2_RECORD,
     FileEntry,
     TopicEntry,
     build_metadata,
-    dump_serialized,
+    rosbag2_record,
     write_metadata_file,
 )
 from .qos import Qos, normalize_qos, qos_to_yaml
@@ -331,7 +332,7 @@ class BagWriter:
         if self._thread is not threading.current_thread():
             self._thread.join()
         info = self.metadata()
-        self._mcap.add_metadata('rosbag2', {'serialized_metadata': dump_serialized(info), 'ros_distro': ROS_DISTRO})
+        self._mcap.add_metadata(ROSBAG2_RECORD, rosbag2_record(info))
         self._mcap.finish()
         self._file.flush()
         os.fsync(self._file.fileno())

@@ -125,8 +125,9 @@ def test_mcap_library_view(sample: tuple[Path, dict]) -> None:
         assert all(s.encoding == 'ros2msg' for s in schemas.values())
         text = schemas[JS].data.decode()
         assert text.startswith('std_msgs/Header header\n')
-        assert '\n\n' + '=' * 80 + '\nMSG: std_msgs/msg/Header\n' in text
-        assert '=' * 80 + '\nMSG: builtin_interfaces/msg/Time\n' in text
+        # sections headed by the type as the field names it (rosbag2_cpp, rosbags; what Foxglove looks up)
+        assert '\n' + '=' * 80 + '\nMSG: std_msgs/Header\n' in text and 'MSG: std_msgs/msg/' not in text
+        assert '=' * 80 + '\nMSG: builtin_interfaces/Time\n' in text
         assert text == message_definition(JS)
         for channel in summary.channels.values():
             assert channel.message_encoding == 'cdr'
@@ -134,7 +135,7 @@ def test_mcap_library_view(sample: tuple[Path, dict]) -> None:
             assert qos[0]['reliability'] == 'reliable' and qos[0]['depth'] == 10
             assert channel.metadata['topic_type_hash'] == STORE.hash_rihs01(schemas_by_id(summary)[channel.schema_id])
         records = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert records['rosbag2']['ros_distro'] == 'jazzy'
+        assert records['rosbag2']['ROS_DISTRO'] == 'jazzy'  # the key rosbag2_storage_mcap writes
         serialized = yaml.safe_load(records['rosbag2']['serialized_metadata'])
         on_disk = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
         assert serialized == on_disk

@@ -1,0 +1,111 @@
+"""A bag recorded by ``delay-control run`` read by the tools users open it with.
+
+* Foxglove's own TypeScript parsers (``test/js``: ``@mcap/core``, ``@foxglove/rosmsg``
+  with ``{ros2: true}``, ``@foxglove/rosmsg2-serialization``), installed with ``npm ci``
+  from the committed lock file into ``test/js/node_modules`` (again only when the lock
+  changes); skipped with the reason where node or npm is missing.
+* ``mcap_ros2`` (mcap-ros2-support), the Python decoder of the MCAP project.
+* The schema of every recorded type against what rosbags' typestore generates for Jazzy.
+
+Each must decode every message: its count per topic equals ``metadata.yaml``'s.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.typesys import Stores, get_typestore
+
+from run_procs import Orchestration
+
+JS_DIR = Path(__file__).resolve().parents[1] / 'js'
+STEPS = 1000
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The main job's path (lockstep, one process), 1 s: the bag directory."""
+    out = tmp_path_factory.mktemp('interop') / 'run'
+    o = Orchestration(out, ['--clock', 'lockstep', '--single-process', '--duration', str(STEPS / 1000.0)])
+    try:
+        code = o.wait(timeout=180)
+    finally:
+        o.close()
+    assert code == 0, o.text()
+    return out / 'bag'
+
+
+def _metadata_counts(bag: Path) -> dict[str, int]:
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    return {t['topic_metadata']['name']: t['message_count'] for t in info['topics_with_message_count']}
+
+
+def _npm_ci() -> Path:
+    """``test/js/node_modules`` from the lock file (``npm ci``), reused while the lock is unchanged."""
+    node, npm = shutil.which('node'), shutil.which('npm')
+    if node is None or npm is None:
+        pytest.skip(f'Foxglove parsers need Node.js and npm: {"node" if node is None else "npm"} not found on PATH')
+    lock = hashlib.sha256((JS_DIR / 'package-lock.json').read_bytes()).hexdigest()
+    stamp = JS_DIR / 'node_modules' / '.delay_control-lock'
+    if not stamp.is_file() or stamp.read_text() != lock:
+        res = subprocess.run([npm, 'ci', '--no-audit', '--no-fund', '--loglevel=error'], cwd=JS_DIR,
+                             capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, f'npm ci in {JS_DIR} failed:\n{res.stdout}{res.stderr}'
+        stamp.write_text(lock)
+    return Path(node)
+
+
+def test_foxglove_parsers_decode_every_message(recorded: Path) -> None:
+    node = _npm_ci()
+    res = subprocess.run([str(node), str(JS_DIR / 'decode_bag.js'), str(recorded / 'bag_0.mcap')],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out['profile'] == 'ros2' and 'rosbag2' in out['metadata']
+    expected = _metadata_counts(recorded)
+    assert set(out['topics']) == set(expected)
+    for topic, entry in out['topics'].items():
+        assert entry['errors'] == 0 and entry['first_error'] is None, (topic, entry['first_error'])
+        assert entry['count'] == expected[topic], topic
+    for topic in ('/joint_states', '/reference', '/effort_command', '/effort_controller/commands', '/clock'):
+        assert expected[topic] == STEPS, topic
+    assert expected['/diagnostics'] > 0
+    # decoded values, not only counts: the field layout Foxglove plots
+    js = out['topics']['/joint_states']['first']
+    assert js['name'] == ['joint1', 'joint2'] and len(js['position']) == 2
+    assert js['header']['stamp'] == {'sec': 0, 'nanosec': 0}
+    assert out['topics']['/reference']['first']['joint_names'] == ['joint1', 'joint2']
+    assert len(out['topics']['/effort_command']['first']['data']) == 2
+    assert out['topics']['/diagnostics']['first']['status'][0]['values']
+
+
+def test_mcap_ros2_decodes_every_message(recorded: Path) -> None:
+    seen: Counter[str] = Counter()
+    with (recorded / 'bag_0.mcap').open('rb') as f:
+        for _, channel, _, _ in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            seen[channel.topic] += 1
+    assert dict(seen) == _metadata_counts(recorded)
+
+
+def test_message_definitions_equal_rosbags_jazzy(recorded: Path) -> None:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with (recorded / 'bag_0.mcap').open('rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    schemas = list(summary.schemas.values())
+    assert {s.name for s in schemas} == {
+        'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory', 'std_msgs/msg/Float64MultiArray',
+        'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock'}
+    for schema in schemas:
+        assert schema.encoding == 'ros2msg'
+        text, _ = store.generate_msgdef(schema.name, ros_version=2)
+        assert schema.data == text.encode(), schema.name
