@@ -103,3 +103,22 @@ def test_colcon_build_installs_like_a_ros_package(tmp_path: Path) -> None:
     assert code == 0, out
     assert 'Traceback' not in out, out
     assert _backend(sys.executable, env, cwd=tmp_path, prelude=f'source {ws}/install/setup.bash && ') == 'native'
+
+
+def test_package_xml_names_every_ros_package_the_code_imports() -> None:
+    """rosdep installs what package.xml lists: every ROS package imported anywhere must be there."""
+    import ast
+    import xml.etree.ElementTree as ET
+
+    deps = {e.text for e in ET.parse(TOP / 'package.xml').getroot() if e.tag in ('exec_depend', 'depend')}
+    ros = set()
+    for path in (TOP / 'delay_control').rglob('*.py'):
+        for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level else [])
+            ros.update(n.split('.')[0] for n in names)
+    ros &= {'rclpy', 'std_msgs', 'std_srvs', 'sensor_msgs', 'trajectory_msgs', 'rosgraph_msgs', 'diagnostic_msgs',
+            'builtin_interfaces', 'rcl_interfaces', 'rosidl_runtime_py', 'ament_index_python', 'geometry_msgs',
+            'lifecycle_msgs', 'action_msgs', 'controller_manager_msgs', 'rclpy_message_converter'}
+    assert ros - deps == set()
+    assert {'std_srvs', 'diagnostic_msgs', 'rosgraph_msgs', 'rosidl_runtime_py'} <= ros
