@@ -13,8 +13,10 @@ or strings.  Angles are radians, times seconds, torques N m.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,8 @@ from delay_control.core.simulate import Experiment
 from delay_control.core.trajectory import SineProfile
 
 INF = math.inf
+#: Parameters every rclpy node declares itself (a file may set them for any node).
+_BUILTIN = frozenset({'use_sim_time', 'start_type_description_service'})
 
 
 @dataclass(frozen=True)
@@ -245,7 +249,7 @@ def check(node: str, values: Mapping[str, Any], *, unknown_ok: bool = False) -> 
     for name, value in values.items():
         p = table.get(name)
         if p is None:
-            if not unknown_ok and name not in ('use_sim_time',):
+            if not unknown_ok and name not in _BUILTIN:
                 errors.append(f'{node}: unknown parameter {name!r}')
             continue
         msg = p.check(value, n_joints)
@@ -254,14 +258,151 @@ def check(node: str, values: Mapping[str, Any], *, unknown_ok: bool = False) -> 
     return errors
 
 
-def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
-    """Read a ROS parameter file into ``{node: {name: value}}`` with ``/**`` values spread.
+#: A token of a node name or namespace (rcl: letters, digits, underscores, not starting with a digit).
+_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
 
-    Only this package's nodes (and ``experiment``) are taken; every value is checked,
-    and an unknown node or parameter name is an error (a misspelling must not pass).
+
+@dataclass(frozen=True)
+class Section:
+    """One ``<node name>: ros__parameters:`` section of a parameter file, as rcl reads its key.
+
+    rcl_yaml_param_parser takes the key (and the keys of maps it is nested in, joined by
+    ``/``) as a node name, fully qualified with a leading ``/`` added if missing; rclcpp
+    and rclpy apply a section to a node whose fully qualified name matches it, ``/*``
+    standing for one token and ``/**`` for any number (``/**``: every node;
+    ``/**/name``: ``name`` in any namespace; ``/arm/name``: only in ``/arm``).  Sections
+    apply in file order, a later value winning.
+
+    Attributes:
+        key: The key as written (nested keys joined by ``/``).
+        tokens: Its tokens: names, ``*`` or ``**``.
+        values: Its parameters, nested groups flattened to dotted names.
+    """
+
+    key: str
+    tokens: tuple[str, ...]
+    values: dict[str, Any]
+
+    @property
+    def name(self) -> str:
+        """The fully qualified pattern, e.g. ``/**/predictor_controller``."""
+        return '/' + '/'.join(self.tokens)
+
+    @property
+    def node(self) -> str | None:
+        """The node name the section is for, ``None`` when its last token is a wildcard."""
+        return None if self.tokens[-1] in ('*', '**') else self.tokens[-1]
+
+    @property
+    def namespace(self) -> str | None:
+        """The namespace the section is for (``''``: the root), ``None`` when it has a wildcard."""
+        ns = self.tokens[:-1]
+        return None if any(t in ('*', '**') for t in ns) else '/'.join(ns)
+
+    def matches(self, node: str, namespace: str = '') -> bool:
+        """Whether rcl applies this section to ``node`` in ``namespace`` (``''`` or ``'arm/x'``)."""
+        fqn = '/' + '/'.join(t for t in (*namespace.strip('/').split('/'), node) if t)
+        return _pattern(self.tokens).fullmatch(fqn) is not None
+
+
+@lru_cache(maxsize=256)
+def _pattern(tokens: tuple[str, ...]) -> re.Pattern[str]:
+    # rclcpp/rclpy's rule: '/*' -> '(/\w+)', so '/**' -> '(/\w+)*'
+    parts = [r'(/\w+)*' if t == '**' else r'(/\w+)' if t == '*' else '/' + re.escape(t) for t in tokens]
+    return re.compile(''.join(parts))
+
+
+def _key_tokens(key: str) -> tuple[str, ...] | None:
+    tokens = tuple(key.strip('/').split('/'))
+    ok = all(t in ('*', '**') or _TOKEN.fullmatch(t) for t in tokens)
+    return tokens if ok and not key.endswith('/') else None
+
+
+def sections(doc: Any, where: str = 'parameter file') -> list[Section]:
+    """The sections of a parsed parameter file, in file order (nested namespace maps flattened).
 
     Raises:
-        ConfigError: The file is unreadable, not in ROS layout, or has a bad value.
+        ConfigError: Not ROS layout, or a key rcl would not take as a node name.
+    """
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f'{where}: not a ROS parameter file (expected "node_name: ros__parameters: ...")')
+    out: list[Section] = []
+
+    def walk(prefix: str, key: Any, body: Any) -> None:
+        name = f'{prefix}/{str(key).strip("/")}' if prefix else str(key)
+        if not isinstance(body, Mapping) or not body:
+            raise ConfigError(f'{where}: section {name!r} has no ros__parameters')
+        tokens = _key_tokens(name)
+        if tokens is None:
+            raise ConfigError(f'{where}: {name!r} is not a node name rcl accepts (tokens of letters, digits and '
+                              "'_', or the wildcards * and **, separated by '/')")
+        for sub, value in body.items():
+            if sub == 'ros__parameters':
+                if value is not None and not isinstance(value, Mapping):
+                    raise ConfigError(f'{where}: {name}: ros__parameters must be a mapping, got {value!r}')
+                out.append(Section(name, tokens, _flatten(value or {})))
+            else:
+                walk(name, sub, value)
+
+    for key, body in doc.items():
+        walk('', key, body)
+    return out
+
+
+def _namespace(found: list[Section], where: str) -> str:
+    # The namespace the offline tools model: that of the sections naming one of our nodes outright.
+    spaces = {s.namespace for s in found if s.node in NODE_PARAMS and s.namespace is not None}
+    if len(spaces) > 1:
+        listed = ', '.join(sorted('/' + n for n in spaces))
+        raise ConfigError(f'{where}: sections for nodes in several namespaces ({listed}); the offline tools model '
+                          'one arm: keep the sections of one namespace')
+    return spaces.pop() if spaces else ''
+
+
+def node_values(found: list[Section], node: str, namespace: str = '') -> dict[str, Any]:
+    """What rcl gives ``node`` in ``namespace``: every matching section in file order, later winning.
+
+    A section for ``node`` by name gives all its values; a wildcard section (``/**``, ``/*``)
+    gives those of ``node``'s parameters it sets.
+    """
+    names = {p.name for p in NODE_PARAMS.get(node, ())}
+    out: dict[str, Any] = {}
+    for s in found:
+        if s.matches(node, namespace):
+            out.update(s.values if s.node == node else {k: v for k, v in s.values.items() if k in names})
+    return out
+
+
+def config_values(config: Mapping[str, Any] | None, node: str) -> dict[str, Any]:
+    """``node``'s values in a configuration ``{key: {param: value}}`` whose keys follow rcl (see :class:`Section`).
+
+    For configurations read back from elsewhere (a bag's stored configuration): keys that
+    are not node names are skipped, and the namespace is that of the named sections (the
+    root when they disagree), never an error.
+    """
+    if not isinstance(config, Mapping):
+        return {}
+    found = [Section(str(k), t, _flatten(v)) for k, v in config.items()
+             if isinstance(v, Mapping) and (t := _key_tokens(str(k))) is not None]
+    try:
+        ns = _namespace(found, 'configuration')
+    except ConfigError:
+        ns = ''
+    return node_values(found, node, ns)
+
+
+def load_params_file(path: str | Path, namespace: str | None = None) -> dict[str, dict[str, Any]]:
+    """Read a ROS parameter file into ``{node: {name: value}}``, as rcl gives each of our nodes its values.
+
+    Node name keys follow rcl (see :class:`Section`): ``predictor_controller``,
+    ``/predictor_controller``, ``/arm/predictor_controller``, ``arm: predictor_controller:``,
+    ``/**/predictor_controller``, ``/**``, ``/*``.  The nodes are taken in ``namespace``
+    (default: the one the file's named sections are in, else the root).  Every value is
+    checked; a section for a node this package does not have, or a parameter no node it
+    applies to declares, is an error (a misspelling must not pass).
+
+    Raises:
+        ConfigError: The file is unreadable, not in ROS layout, or has a bad key or value.
 
     """
     path = Path(path)
@@ -270,30 +411,24 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         doc = yaml.load(path.read_text(encoding='utf-8'), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError(f'cannot read parameter file {path}: {err}') from err
-    if not isinstance(doc, dict):
-        raise ConfigError(f'{path}: not a ROS parameter file (expected "node_name: ros__parameters: ...")')
-    flat: dict[str, dict[str, Any]] = {}
-    for key, body in doc.items():
-        if not isinstance(body, dict) or 'ros__parameters' not in body:
-            raise ConfigError(f'{path}: section {key!r} has no ros__parameters')
-        values = _flatten(body['ros__parameters'] or {})
-        flat[str(key).lstrip('/')] = values
-    shared = flat.pop('**', {})
-    out: dict[str, dict[str, Any]] = {}
+    found = sections(doc, str(path))
+    ns = _namespace(found, str(path)) if namespace is None else namespace.strip('/')
     errors: list[str] = []
-    for node in flat:
-        if node not in NODE_PARAMS:
-            errors.append(f'{path}: unknown node {node!r} (known: {", ".join(NODE_PARAMS)})')
+    for s in found:
+        if s.node is not None and s.node not in NODE_PARAMS:
+            errors.append(f'{path}: unknown node {s.node!r} in {s.key!r} (known: {", ".join(NODE_PARAMS)})')
+        elif s.node is None:
+            targets = [n for n in NODE_PARAMS if s.matches(n, ns)]
+            known = {p.name for n in targets for p in NODE_PARAMS[n]} | _BUILTIN
+            errors += [f'{path}: {s.key}: unknown parameter {k!r}' for k in sorted(set(s.values) - known)
+                       if targets]
+    out: dict[str, dict[str, Any]] = {}
     for node in NODE_PARAMS:
-        names = {p.name for p in NODE_PARAMS[node]}
-        values = {k: v for k, v in shared.items() if k in names}
-        values.update(flat.get(node, {}))
+        values = node_values(found, node, ns)
         errors += [f'{path}: {e}' for e in check(node, values)]
         out[node] = values
-    unused = set(shared) - {p.name for ps in NODE_PARAMS.values() for p in ps} - {'use_sim_time'}
-    errors += [f'{path}: /**: unknown parameter {n!r}' for n in sorted(unused)]
     if errors:
-        raise ConfigError('\n'.join(errors))
+        raise ConfigError('\n'.join(dict.fromkeys(errors)))
     return out
 
 

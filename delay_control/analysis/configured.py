@@ -71,17 +71,8 @@ class Configured:
 
 
 def section(config: Mapping[str, Any] | None, node: str) -> dict[str, Any]:
-    """``node``'s values in a stored configuration, with the shared (``/**``) ones it takes spread in."""
-    if not isinstance(config, Mapping):
-        return {}
-    own = config.get(node)
-    values = dict(own) if isinstance(own, Mapping) else {}
-    names = set(params.defaults(node))
-    for shared in ('/**', '**'):
-        extra = config.get(shared)
-        if isinstance(extra, Mapping):
-            values = {**{k: v for k, v in extra.items() if k in names}, **values}
-    return values
+    """``node``'s values in a stored configuration, with the shared (``/**``, ``/**/node``, ...) ones rcl gives it."""
+    return params.config_values(config, node)
 
 
 def _merged(config: Mapping[str, Any], node: str) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from delay_control import params
 from delay_control.bag import Bag, EmptyBagError, RawMessages, open_bag
 from delay_control.bag.decoders import (
     JOINT_STATE,
@@ -43,7 +44,7 @@ from .errors import AnalysisError, MissingTopicError, WrongTypeError
 #: Serialised bytes of one topic gathered before they are decoded (bounds the raw memory).
 DECODE_BYTES = 16 << 20
 #: Nodes whose parameters may hold ``joint_names`` / ``rate_hz``, in the order they are looked up.
-_SHARED_NODES = ('predictor_controller', 'plant_sim', 'trajectory_generator', '/**', '**')
+_SHARED_NODES = ('predictor_controller', 'plant_sim', 'trajectory_generator')
 
 
 @dataclass(frozen=True)
@@ -184,26 +185,18 @@ class Recording:
 
 
 def config_value(config: Mapping[str, Any] | None, node: str, name: str, default: Any = None) -> Any:
-    """Value of ``node``'s parameter ``name`` in a stored configuration (``default`` if absent)."""
-    if not isinstance(config, Mapping):
-        return default
-    section = config.get(node)
-    if isinstance(section, Mapping) and name in section:
-        return section[name]
-    for shared in ('/**', '**'):
-        section = config.get(shared)
-        if isinstance(section, Mapping) and name in section:
-            return section[name]
-    return default
+    """Value of ``node``'s parameter ``name`` in a stored configuration (``default`` if absent).
+
+    Keys are read as rcl reads a parameter file: ``node``, ``/node``, ``/ns/node``, ``/**``, ``/**/node``, ...
+    """
+    return params.config_values(config, node).get(name, default)
 
 
 def _shared(config: Mapping[str, Any] | None, name: str) -> Any:
-    if not isinstance(config, Mapping):
-        return None
     for node in _SHARED_NODES:
-        section = config.get(node)
-        if isinstance(section, Mapping) and name in section:
-            return section[name]
+        value = config_value(config, node, name)
+        if value is not None:
+            return value
     return None
 
 

@@ -1,0 +1,142 @@
+"""Parameter files as rcl reads them: the offline loader gives each node what rclpy gives it.
+
+The independent fact is rclpy itself: each file is handed to a real rclpy node with
+``--ros-args --params-file`` (and a namespace), which takes the values rcl's parser and
+rclpy's node-name matching assign to it; ``load_params_file`` must agree, for every key
+form rcl accepts.  Files with unknown nodes or parameters are refused in one line each.
+"""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from delay_control import params
+from delay_control.cli import main
+from delay_control.core.errors import ConfigError
+
+rclpy = pytest.importorskip('rclpy')
+from rclpy.context import Context  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+
+FILES = {
+    'wildcard namespace': '''
+        /**/predictor_controller:
+          ros__parameters:
+            assumed_delay: 0.1
+            pd_ctr: {kb: [10.0, 1.0]}
+        ''',
+    'fully qualified': '''
+        /arm/predictor_controller:
+          ros__parameters:
+            assumed_delay: 0.12
+        /arm/delay_relay:
+          ros__parameters:
+            delay: 0.12
+        ''',
+    'nested namespace maps, then /** (file order: the later value wins)': '''
+        arm:
+          predictor_controller:
+            ros__parameters:
+              rate_hz: 250.0
+              controller: pid
+        /**:
+          ros__parameters:
+            rate_hz: 500.0
+        ''',
+    'single-token wildcard': '''
+        /*/*:
+          ros__parameters:
+            diagnostics_period: 2.0
+        /arm/plant_sim:
+          ros__parameters:
+            fd: [1.0, 0.5]
+        ''',
+    'leading slash left out, /** first': '''
+        /**:
+          ros__parameters:
+            rate_hz: 500.0
+        arm/trajectory_generator:
+          ros__parameters:
+            rate_hz: 100.0
+        ''',
+}
+#: Parameters every rclpy node declares itself.
+BUILTIN = ('use_sim_time', 'start_type_description_service')
+NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / 'params.yaml'
+    path.write_text(textwrap.dedent(text), encoding='utf-8')
+    return path
+
+
+def _rclpy_values(path: Path, node: str, namespace: str) -> dict:
+    """The parameter overrides a real rclpy node named ``node`` in ``namespace`` takes from ``path``."""
+    context = Context()
+    rclpy.init(context=context, args=['--ros-args', '--params-file', str(path)],
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        n = Node(node, namespace=namespace, context=context, automatically_declare_parameters_from_overrides=True)
+        try:
+            got = {p.name: p.value for p in n._parameters.values() if p.name not in BUILTIN}  # noqa: SLF001
+        finally:
+            n.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    return {k: list(v) if isinstance(v, (list, tuple)) or hasattr(v, 'tolist') else v for k, v in got.items()}
+
+
+@pytest.mark.parametrize('name', list(FILES))
+def test_each_node_gets_what_rclpy_gives_it(tmp_path: Path, name: str) -> None:
+    path = _write(tmp_path, FILES[name])
+    ours = params.load_params_file(path)  # namespace: that of the named sections (/arm), else the root
+    assert any(ours.values()), 'the file must set something'
+    for node in NODES:
+        theirs = _rclpy_values(path, node, '/arm')
+        assert ours[node] == theirs, (node, ours[node], theirs)
+    # the same file, the nodes in the root namespace: only what rcl gives them there
+    for node in NODES:
+        assert params.load_params_file(path, namespace='')[node] == _rclpy_values(path, node, '/'), node
+
+
+@pytest.mark.parametrize(
+    ('text', 'needle'),
+    [
+        ('/**/predictor_controler:\n  ros__parameters: {rate_hz: 500.0}\n', "unknown node 'predictor_controler'"),
+        ('/arm/gripper:\n  ros__parameters: {x: 1}\n', "unknown node 'gripper'"),
+        ('/**:\n  ros__parameters: {rate_hzz: 500.0}\n', "/**: unknown parameter 'rate_hzz'"),
+        ('/**/plant_sim:\n  ros__parameters: {asumed_delay: 0.1}\n', "plant_sim: unknown parameter 'asumed_delay'"),
+        ('/a b/plant_sim:\n  ros__parameters: {}\n', 'is not a node name rcl accepts'),
+        ('/a/plant_sim:\n  ros__parameters: {}\n/b/plant_sim:\n  ros__parameters: {}\n', 'several namespaces'),
+        ('plant_sim: 3\n', 'has no ros__parameters'),
+    ],
+)
+def test_unknown_keys_and_nodes_are_refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                       text: str, needle: str) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match='.'):
+        params.load_params_file(path)
+    assert main(['sim', '--config', str(path), '--duration', '0.01']) == 2
+    err = capsys.readouterr().err
+    assert needle in err and 'Traceback' not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_every_tool_takes_such_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _write(tmp_path, '''
+        /**/predictor_controller:
+          ros__parameters:
+            controller: pd
+        /arm/delay_relay:
+          ros__parameters:
+            delay: 0.1
+        ''')
+    assert main(['sim', '--config', str(path), '--duration', '1', '--json']) == 0
+    import json
+
+    (row,) = json.loads(capsys.readouterr().out)['rows']
+    assert row['controller'] == 'pd' and row['delay_ms'] == pytest.approx(100.0)
