@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,30 +39,32 @@ def _topics(args: argparse.Namespace) -> Any:
     return TopicNames(**{role: name for role, name in given.items() if name}, explicit=explicit)
 
 
-def _default_out(first: Path) -> Path:
-    # Beside the first bag when that directory is writable, else ./report.
-    bag = first.resolve()
-    parent = (bag.parent if bag.name == 'metadata.yaml' else bag).parent
-    return parent / 'report' if os.access(parent, os.W_OK) else Path('report')
-
-
 # -- report ---------------------------------------------------------------------------------
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """Analyse one or more bags; print the report, write it and the figures to --out."""
+    """Analyse one or more bags; print the report (--format) on stdout; with --out, write it and the figures."""
     from delay_control.analysis import report
     from delay_control.analysis.errors import AnalysisError
     from delay_control.analysis.recording import load_recording
     from delay_control.figures import FigureError
+    from delay_control.progress import Progress
 
     options = report.ReportOptions(effort_timing=args.effort_timing, max_delay_s=args.max_delay)
     reports = []
-    for bag in args.bags:
-        rec = load_recording(bag, topics=_topics(args), joints=args.joint_names)
-        reports.append(report.analyse(rec, options))
-    out = args.out or _default_out(args.bags[0])
-    print(report.format_markdown(reports), end='')
+    for i, bag in enumerate(args.bags):
+        what = f'report {bag}' if len(args.bags) == 1 else f'report {bag} ({i + 1}/{len(args.bags)})'
+        with Progress(what, unit='msgs', quiet=args.quiet) as bar:
+            def step(done: int, total: int, bar: Progress = bar) -> None:
+                bar.total = total
+                bar.set(done)
+
+            rec = load_recording(bag, topics=_topics(args), joints=args.joint_names, progress=step)
+            reports.append(report.analyse(rec, options))
+    sys.stdout.write(report.FORMATS[args.format](reports))
+    if args.out is None:
+        return 0
+    out = args.out
     try:
         written = [report.write_report(reports, out, args.format)]
         if not args.no_figures:
@@ -73,7 +74,8 @@ def cmd_report(args: argparse.Namespace) -> int:
                 print(f'no figures: {err}', file=sys.stderr)
     except OSError as err:
         raise AnalysisError(f'cannot write the report to {out}: {err}') from err
-    print('written: ' + ', '.join(str(p) for p in written))
+    if not args.quiet:
+        print('written: ' + ', '.join(str(p) for p in written), file=sys.stderr)
     return 0
 
 
@@ -161,10 +163,13 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
     """Add report, replay, resim, play and bag (info, recover) to a subparsers action."""
     p = sub.add_parser('report', help='errors, delays, timing and drops of recorded runs; figures')
     p.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='bag directories or .mcap files')
-    p.add_argument('--out', type=Path, metavar='DIR', help='output directory (default: report/ beside the first bag)')
-    p.add_argument('--format', choices=('md', 'csv', 'json'), default='md', help='report file format (default md)')
-    p.add_argument('--svg', action='store_true', help='figures as SVG instead of PNG')
-    p.add_argument('--no-figures', action='store_true', help='write no figures')
+    p.add_argument('--out', type=Path, metavar='DIR',
+                   help='also write report.<format> and the figures into DIR (default: nothing is written)')
+    p.add_argument('--format', choices=('md', 'csv', 'json'), default='md',
+                   help='what stdout carries (and report.<format> with --out): md (default), csv, json')
+    p.add_argument('--svg', action='store_true', help='figures as SVG instead of PNG (with --out)')
+    p.add_argument('--no-figures', action='store_true', help='with --out: write no figures')
+    p.add_argument('--quiet', '-q', action='store_true', help='no progress or file lines on stderr')
     p.add_argument('--effort-timing', choices=('end', 'start'), default='end',
                    help="JointState effort is the torque over the period ending (default, this project's plant) "
                         'or starting at the stamp')

@@ -169,7 +169,6 @@ class DelayEstimate:
         residual: Mean squared difference at the lag / mean square of the output (0: exact copy).
         n: Grid samples used.
         span_s: Stretch of time used, s.
-        at_limit: The best lag is at the end of the searched range (raise --max-delay).
     """
 
     samples: float
@@ -177,12 +176,15 @@ class DelayEstimate:
     residual: float
     n: int
     span_s: float
-    at_limit: bool
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly form."""
         return {'ms': self.ms, 'samples': self.samples, 'residual': self.residual, 'grid_samples': self.n,
-                'span_s': self.span_s, 'at_search_limit': self.at_limit}
+                'span_s': self.span_s}
+
+
+class UnmeasurableDelay(ValueError):
+    """The recording cannot show the delay; the message says why."""
 
 
 def _hold(t: np.ndarray, u: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -194,23 +196,25 @@ def _hold(t: np.ndarray, u: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 def estimate_delay(
     t_in: np.ndarray, u_in: np.ndarray, t_out: np.ndarray, u_out: np.ndarray, period_ns: float, max_lag_s: float
-) -> DelayEstimate | None:
+) -> DelayEstimate:
     """Estimate how far ``u_out`` lags ``u_in`` (both ``(N, K)``, times in ns, sorted).
 
     Lags from ``-max_lag`` to ``+max_lag`` are searched (a negative result means the
     "output" leads: wrong topics, or the effort convention, ``--effort-timing``).
 
-    Returns:
-        The estimate, or ``None`` when the series do not overlap or carry no signal.
+    Raises:
+        UnmeasurableDelay: The series do not overlap, one carries no signal or a constant
+            (a shifted constant looks the same at every lag), or no lag in the searched
+            range fits better than the range's end.
     """
     k = min(u_in.shape[1], u_out.shape[1])
     if k == 0 or t_in.size < 4 or t_out.size < 4 or not period_ns > 0:
-        return None
+        raise UnmeasurableDelay(f'too few samples ({t_in.size} in, {t_out.size} out, {k} columns)')
     start, stop = max(t_in[0], t_out[0]), min(t_in[-1], t_out[-1])
-    total = int((stop - start) // period_ns) + 1
+    total = int((stop - start) // period_ns) + 1 if stop >= start else 0
     n = min(total, MAX_DELAY_SAMPLES)
     if n < 8:
-        return None
+        raise UnmeasurableDelay(f'the two series overlap for {max(n, 0)} periods only')
     first = (total - n) // 2  # the middle of a long recording, clear of start and end
     grid = start + np.rint((first + np.arange(n)) * period_ns).astype(np.int64)
     lo, hi = np.searchsorted(t_in, grid[0], side='right') - 1, np.searchsorted(t_in, grid[-1], side='right')
@@ -219,8 +223,12 @@ def estimate_delay(
     t_out, u_out = t_out[max(lo, 0) : hi], u_out[max(lo, 0) : hi]
     x = _hold(t_in, u_in[:, :k], grid)
     y = _hold(t_out, u_out[:, :k], grid)
-    if not (np.any(x) and np.any(y)):
-        return None
+    for what, z in (('input', x), ('output', y)):
+        if not np.any(z):
+            raise UnmeasurableDelay(f'the {what} is zero throughout')
+        if np.all(np.ptp(z, axis=0) <= 1e-12 * np.max(np.abs(z), axis=0)):
+            values = ', '.join(f'{v:.6g}' for v in z[0])
+            raise UnmeasurableDelay(f'the {what} is constant ({values}): a constant looks the same at every lag')
     lag_max = max(1, min(int(round(max_lag_s * 1e9 / period_ns)), n // 2))
     nfft = 1 << int(math.ceil(math.log2(n + lag_max + 1)))
     corr = np.zeros(2 * lag_max + 1)
@@ -245,6 +253,9 @@ def estimate_delay(
         den = a - 2.0 * b + c2
         if den > 0:
             frac = float(np.clip(0.5 * (a - c2) / den, -0.5, 0.5))
+    if best in (0, mse.size - 1):
+        raise UnmeasurableDelay(f'no lag within +-{lag_max * period_ns * 1e-6:g} ms fits: the best is at the end of the '
+                                'search (raise --max-delay, or check that the topics belong together)')
     lag = float(lags[best]) + frac
     power = float(cy[n] / n) if cy[n] > 0 else 1.0
     return DelayEstimate(
@@ -253,5 +264,4 @@ def estimate_delay(
         residual=float(mse[best] / power),
         n=n,
         span_s=float(n * period_ns * 1e-9),
-        at_limit=best in (0, mse.size - 1),
     )

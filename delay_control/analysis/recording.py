@@ -138,7 +138,7 @@ class Recording:
         bag: The opened bag (summary, truncation reports, stored configuration).
         config: The stored configuration ``{node: {param: value}}`` or ``None``.
         joints: The analysed joints (columns of ``states`` and ``reference``).
-        joints_from: Where ``joints`` came from (``--joint-names``, ``config``, ``messages``).
+        joints_from: Where ``joints`` came from (``--joint-names``, ``reference``, ``config``, ``joint_states``).
         states: The measured states.
         reference: The reference, if read.
         command: The controller's commands, if in the bag.
@@ -390,8 +390,11 @@ def _merge_commands(parts: list[_Part], topic: str) -> CommandSeries:
     return CommandSeries(topic, log_time, data)
 
 
-def read_topics(bag: Bag, topics: Sequence[str]) -> dict[str, JointSeries | CommandSeries]:
+def read_topics(bag: Bag, topics: Sequence[str],
+                progress: Callable[[int], None] | None = None) -> dict[str, JointSeries | CommandSeries]:
     """Decode several topics of ``bag`` in one pass over its files.
+
+    ``progress(n)`` is called after each batch of ``n`` messages is read.
 
     Raises:
         EmptyBagError: The bag holds no messages.
@@ -406,6 +409,8 @@ def read_topics(bag: Bag, topics: Sequence[str]) -> dict[str, JointSeries | Comm
         if owner:
             for cid, batch in mf.batches(owner):
                 accs[owner[cid]].add(batch)
+                if progress is not None:
+                    progress(len(batch))
     out: dict[str, JointSeries | CommandSeries] = {}
     for t, acc in accs.items():
         acc.flush()
@@ -422,19 +427,21 @@ def read_topics(bag: Bag, topics: Sequence[str]) -> dict[str, JointSeries | Comm
 def _pick_joints(
     states: JointSeries, reference: JointSeries | None, given: Sequence[str] | None, config: Mapping[str, Any] | None
 ) -> tuple[list[str], str]:
+    # The links: --joint-names, else the reference's joint_names (what the arm is asked to do),
+    # else the stored configuration's, else the joint_states joints (no reference, no config).
     if given:
         joints, source = list(given), '--joint-names'
+    elif reference is not None and reference.joints:
+        joints, source = list(reference.joints), 'reference'
     elif (names := config_joint_names(config)) is not None:
         joints, source = names, 'config'
+    elif reference is None and states.joints:
+        return list(states.joints), 'joint_states'
     else:
-        joints = [j for j in states.joints if reference is None or j in reference.joints]
-        if not joints:
-            msg = (f'joint_states ({states.topic}: {", ".join(states.joints) or "no names"}) and the reference '
-                   f'({reference.topic if reference else "-"}: {", ".join(reference.joints) if reference else "-"}) '
-                   'share no joint; name them with --joint-names')
-            raise AnalysisError(msg)
-        return joints, 'messages'
-    hint = ' (from the stored configuration; override with --joint-names)' if source == 'config' else ''
+        raise AnalysisError(f'no joint names: the reference ({reference.topic if reference else "-"}) names no '
+                            'joint and the bag stores no configuration with joint_names; name them with --joint-names')
+    hint = {'config': ' (from the stored configuration; override with --joint-names)',
+            'reference': " (the reference's joint_names; override with --joint-names)"}.get(source, '')
     for series, what in ((states, 'joint_states'), (reference, 'reference')):
         if series is None:
             continue
@@ -453,16 +460,19 @@ def load_recording(
     joints: Sequence[str] | None = None,
     need: Sequence[str] = ('joint_states', 'reference'),
     want: Sequence[str] = ('command', 'applied'),
+    progress: Callable[[int, int], None] | None = None,
 ) -> Recording:
     """Open a bag and decode the topics of the roles in ``need`` (required) and ``want`` (if present).
 
     Args:
         path: Bag directory, its ``metadata.yaml`` or an ``.mcap`` file.
         topics: Topic names of the roles (default :class:`TopicNames`).
-        joints: Joints to analyse; default ``joint_names`` of the stored
-            configuration, else the JointState joints that the reference also has.
+        joints: Joints to analyse, the links in order; default the reference's
+            ``joint_names``, else those of the stored configuration (else, without a
+            reference, the JointState joints).
         need: Roles that must be in the bag.
         want: Roles read when present.
+        progress: ``progress(done, total)`` in messages while the topics are read.
 
     Raises:
         NotABagError: ``path`` is not a bag.
@@ -478,7 +488,16 @@ def load_recording(
     for role in roles:
         resolved[role] = _resolve(bag, names, role, required=role in need or role == 'joint_states')
     wanted = list(dict.fromkeys(t for t in resolved.values() if t is not None))
-    data = read_topics(bag, wanted)
+    total = sum(bag.topics[t].message_count for t in wanted)
+    done = 0
+
+    def step(n: int) -> None:
+        nonlocal done
+        done += n
+        if progress is not None:
+            progress(done, total)
+
+    data = read_topics(bag, wanted, step)
     states = data[resolved['joint_states']]  # type: ignore[index]
     assert isinstance(states, JointSeries)
     reference = data[resolved['reference']] if resolved.get('reference') else None

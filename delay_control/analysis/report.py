@@ -105,24 +105,31 @@ def _effort(rec: Recording) -> np.ndarray:
 
 
 def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[str, Any]:
+    # 'relay' / 'total': the estimate, or None with the reason under 'unmeasurable'
     out: dict[str, Any] = {}
     cmd = rec.command
     if cmd is None or len(cmd) < 4:
         out['note'] = 'no effort_command topic: the delay cannot be measured'
         return out
     u = rec.command_columns(cmd)
+    why: dict[str, str] = {}
+
+    def measure(key: str, t_out: np.ndarray, u_out: np.ndarray) -> None:
+        try:
+            out[key] = metrics.estimate_delay(cmd.log_time, u, t_out, u_out, period_ns, options.max_delay_s).as_dict()
+        except metrics.UnmeasurableDelay as err:
+            out[key], why[key] = None, str(err)
+
     if rec.applied is not None and len(rec.applied):
-        est = metrics.estimate_delay(cmd.log_time, u, rec.applied.log_time, rec.command_columns(rec.applied),
-                                     period_ns, options.max_delay_s)
-        out['relay'] = est.as_dict() if est else None
+        measure('relay', rec.applied.log_time, rec.command_columns(rec.applied))
     effort = _effort(rec)
     if np.isfinite(effort).any():
         shift = int(round(period_ns)) if options.effort_timing == 'end' else 0
         order = np.argsort(rec.states.stamp, kind='stable')
-        est = metrics.estimate_delay(cmd.log_time, u, rec.states.stamp[order] - shift, effort[order], period_ns,
-                                     options.max_delay_s)
-        out['total'] = est.as_dict() if est else None
+        measure('total', rec.states.stamp[order] - shift, effort[order])
         out['effort_timing'] = options.effort_timing
+    if why:
+        out['unmeasurable'] = why
     return out
 
 
@@ -244,11 +251,10 @@ def _delay_rows(d: dict[str, Any], conf: dict[str, Any], period_ms: float) -> li
         if key in d:
             est = d[key]
             if est is None:
-                rows.append([what, '-', '-', 'no overlap or no signal'])
+                why = (d.get('unmeasurable') or {}).get(key, 'no signal')
+                rows.append([what, 'cannot be measured', '-', why])
                 continue
             note = f'residual {est["residual"]:.2g}, {est["span_s"]:.1f} s used'
-            if est['at_search_limit']:
-                note += ', AT SEARCH LIMIT (raise --max-delay)'
             if key == 'total':
                 note += f', effort timing {d["effort_timing"]}'
             rows.append([what, _f(est['ms'], 3), _f(est['samples'], 2), note])

@@ -76,8 +76,8 @@ def test_report_on_a_rosbags_bag(cli, foreign, tmp_path: Path) -> None:  # type:
     (d,) = json.loads((tmp_path / 'report.json').read_text())['bags']
     # found by type: the only JointState and the only JointTrajectory topic
     assert d['topics']['joint_states'] == '/arm/joint_states' and d['topics']['reference'] == '/arm/setpoint'
-    # joints from the messages: those the reference has too (no gripper), in order of first appearance
-    assert d['joints'] == ['j2', 'j1'] and d['joints_from'] == 'messages'
+    # the links are the reference's joint_names (no gripper), in the order they first appear
+    assert d['joints'] == ['j2', 'j1'] and d['joints_from'] == 'reference'
     rms, mx, outside = _expected(data)
     np.testing.assert_allclose(d['error']['rms_deg'], rms[::-1], rtol=1e-9)
     np.testing.assert_allclose(d['error']['max_deg'], mx[::-1], rtol=1e-9)

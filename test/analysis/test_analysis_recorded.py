@@ -83,11 +83,20 @@ def test_report_formats_and_side_by_side(cli, run_bag: RecordedRun, tmp_path: Pa
     assert body['comparison']['delays'] == ['10', '50'] and body['comparison']['controllers'] == ['pd', 'pd_ctr']
 
 
-def test_default_output_directory_is_beside_the_bag(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_formats_go_to_stdout_and_files_only_with_out(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     run = recorded_run(tmp_path / 'short', run_config(duration=0.3))
-    res = cli('report', run.path, '--no-figures')
+    before = sorted(p.name for p in tmp_path.iterdir())
+    res = cli('report', run.path, '--format', 'json')
     assert res.code == 0, res.err
-    assert (tmp_path / 'report' / 'report.md').is_file()
+    (d,) = json.loads(res.out)['bags']  # stdout is the JSON alone (pipeable into jq)
+    assert d['name'] == 'short' and len(d['error']['rms_deg']) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written without --out
+    res = cli('report', run.path, '--format', 'csv', '--quiet')
+    rows = list(csv.DictReader(io.StringIO(res.out)))
+    assert [r['joint'] for r in rows] == ['joint1', 'joint2'] and res.err == ''
+    res = cli('report', run.path, '--format', 'json', '--out', tmp_path / 'rep', '--no-figures')
+    assert json.loads(res.out) == json.loads((tmp_path / 'rep' / 'report.json').read_text())
+    assert 'written: ' in res.err and 'written' not in res.out
 
 
 def test_replay_reproduces_the_recorded_commands(cli, run_bag: RecordedRun, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
