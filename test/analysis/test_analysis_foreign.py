@@ -107,3 +107,79 @@ def test_report_with_explicit_topics_and_joints(cli, foreign, tmp_path: Path) ->
     assert bad.code == 2 and "no reference topic 'reference'" in bad.err and '/arm/setpoint' in bad.err
     bad = cli('report', path, '--command-topic', 'effort', '--no-figures', '--out', tmp_path)
     assert bad.code == 2 and "no command topic 'effort'" in bad.err
+
+
+# -- the issue's bag: JointState [joint2, gripper, joint1], JointTrajectory [joint1, joint2] ------------------
+
+OFFSET_DEG = (0.3682, 0.1417)  # exact tracking error of joint1, joint2: the measured position lags by a constant
+EFFORT = {'joint1': 5.0, 'joint2': -2.0, 'gripper': 0.5}  # constant, so no delay can be measured from it
+
+
+def _issue_bag(path: Path, config: dict | None = None) -> None:
+    """1 s at 1 kHz written by rosbags: states, references and commands at the same stamps."""
+    from analysis_bags import FMA, multi_array
+
+    ts = T0 + np.arange(1000, dtype=np.int64) * 1_000_000
+    qd = _q((ts - T0) * 1e-9)
+    q = qd - np.radians(OFFSET_DEG)
+    cmd_order = (config or {}).get('predictor_controller', {}).get('joint_names', ['joint1', 'joint2'])
+    with RosbagsWriter(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        if config is not None:
+            writer.set_custom_data('delay_control.config', json.dumps(config))
+        cs = writer.add_connection('/joint_states', JS, typestore=STORE)
+        cr = writer.add_connection('/reference', JT, typestore=STORE)
+        cc = writer.add_connection('/effort_command', FMA, typestore=STORE)
+        for i, t in enumerate(ts.tolist()):
+            writer.write(cr, t, reference(t, ['joint1', 'joint2'], qd[i], [0, 0], [0, 0]))
+            writer.write(cs, t, joint_state(t, ['joint2', 'gripper', 'joint1'], [q[i, 1], 0.01, q[i, 0]], [0.0] * 3,
+                                            [EFFORT['joint2'], EFFORT['gripper'], EFFORT['joint1']]))
+            writer.write(cc, t, multi_array([EFFORT[j] for j in cmd_order]))
+
+
+def _report(cli, path: Path) -> dict:  # type: ignore[no-untyped-def]
+    res = cli('report', path, '--format', 'json', '--quiet')
+    assert res.code == 0, res.err
+    (d,) = json.loads(res.out)['bags']
+    return d
+
+
+def test_links_are_the_references_joints_for_every_series(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    _issue_bag(tmp_path / 'issue')
+    d = _report(cli, tmp_path / 'issue')
+    assert d['joints'] == ['joint1', 'joint2'] and d['joints_from'] == 'reference'
+    np.testing.assert_allclose(d['error']['rms_deg'], OFFSET_DEG, rtol=1e-9)
+    np.testing.assert_allclose(d['error']['max_deg'], OFFSET_DEG, rtol=1e-9)
+    # the command (no config: in the links' order) and the applied effort (by name) in the same order
+    np.testing.assert_allclose(d['torque']['peak_command'], [5.0, 2.0])
+    np.testing.assert_allclose(d['torque']['peak_applied'], [5.0, 2.0])
+    # constant effort: the delay cannot be measured, and the report says why instead of a number
+    md = d['measured_delay']
+    assert md['total'] is None and 'constant' in md['unmeasurable']['total']
+    text = cli('report', tmp_path / 'issue', '--quiet').out
+    row = next(line for line in text.splitlines() if 'joint_states effort' in line)
+    assert 'cannot be measured' in row and 'constant' in row and 'ms' not in row.split('|')[2]
+    assert 'SEARCH LIMIT' not in text and '-1000' not in text
+
+
+def test_command_columns_follow_the_stored_configuration(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    config = {'predictor_controller': {'joint_names': ['joint2', 'joint1']}}  # the controller's order
+    _issue_bag(tmp_path / 'cfg', config)
+    d = _report(cli, tmp_path / 'cfg')
+    assert d['joints'] == ['joint1', 'joint2'] and d['joints_from'] == 'reference'  # the reference still wins
+    np.testing.assert_allclose(d['error']['rms_deg'], OFFSET_DEG, rtol=1e-9)
+    np.testing.assert_allclose(d['torque']['peak_command'], [5.0, 2.0])  # mapped by the config's names
+    np.testing.assert_allclose(d['torque']['peak_applied'], [5.0, 2.0])
+
+
+def test_no_joint_names_anywhere_is_one_clear_line(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / 'nameless'
+    ts = T0 + np.arange(100, dtype=np.int64) * 1_000_000
+    with RosbagsWriter(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        cs = writer.add_connection('/joint_states', JS, typestore=STORE)
+        cr = writer.add_connection('/reference', JT, typestore=STORE)
+        for t in ts.tolist():
+            writer.write(cr, t, reference(t, [], [0.1, 0.2], [0, 0], [0, 0]))
+            writer.write(cs, t, joint_state(t, ['b', 'a'], [0.2, 0.1], [0, 0], [0, 0]))
+    bad = cli('report', path)
+    assert bad.code == 2 and 'no joint names' in bad.err and '--joint-names' in bad.err
+    assert len(bad.err.strip().splitlines()) == 1 and 'Traceback' not in bad.err
