@@ -57,6 +57,7 @@ data_files = [
     ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
     (f'share/{PACKAGE}', ['package.xml']),
     (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml'))),
+    (f'share/{PACKAGE}/layouts', sorted(glob('layouts/*.json') + glob('layouts/*.xml'))),
 ]
 launchers = wheel_launchers()
 if launchers:

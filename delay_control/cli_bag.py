@@ -149,6 +149,20 @@ def cmd_bag_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_layout(args: argparse.Namespace) -> int:
+    """Print the installed layout's path once it is checked against the bag (every topic and field it plots)."""
+    from delay_control import layouts
+
+    path = layouts.layout_path(args.tool)
+    missing = layouts.check(args.tool, args.bag)
+    if missing:
+        raise layouts.LayoutError(f'the {args.tool} layout does not match bag {args.bag}: it has no '
+                                  f'{", ".join(missing[:6])}{" ..." if len(missing) > 6 else ""} '
+                                  f'({len(missing)} of the names the layout plots)')
+    print(path)
+    return 0
+
+
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -204,6 +218,11 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    help='before playing, wait up to S s (default 10) until every topic has a subscriber')
     p.add_argument('--ros-args', nargs=argparse.REMAINDER, default=[], help='arguments for rclpy (remaps, ...)')
     p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser('layout', help='the Foxglove or PlotJuggler layout for a bag: checked against it, path printed')
+    p.add_argument('tool', choices=('foxglove', 'plotjuggler'))
+    p.add_argument('bag', type=Path, metavar='BAG', help='the bag the layout is for')
+    p.set_defaults(func=cmd_layout)
 
     p = sub.add_parser('bag', help='inspect or repair a bag')
     bsub = p.add_subparsers(dest='bag_command', required=True)

@@ -44,6 +44,8 @@ def test_ament_index_finds_the_venv_install(venv_install: Path) -> None:
     assert (venv_install / 'share' / 'delay_control' / 'package.xml').is_file()
     shipped = {p.name for p in (venv_install / 'share' / 'delay_control' / 'config').glob('*.yaml')}
     assert shipped == {p.name for p in (TOP / 'config').glob('*.yaml')} and 'default.yaml' in shipped
+    layouts = {p.name for p in (venv_install / 'share' / 'delay_control' / 'layouts').iterdir()}
+    assert layouts == {'delay_control.foxglove.json', 'delay_control.plotjuggler.xml'}
     # the C kernels were built and are the ones the installed package runs
     assert _backend(sys.executable, env, cwd=venv_install) == 'native'
 
@@ -92,6 +94,8 @@ def test_colcon_build_installs_like_a_ros_package(tmp_path: Path) -> None:
     assert (inst / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'delay_control').is_file()
     assert (inst / 'share' / 'delay_control' / 'package.xml').is_file()
     assert (inst / 'share' / 'delay_control' / 'config' / 'default.yaml').is_file()
+    for name in ('delay_control.foxglove.json', 'delay_control.plotjuggler.xml'):
+        assert (inst / 'share' / 'delay_control' / 'layouts' / name).is_file(), name
     for node in NODES:
         assert os.access(inst / 'lib' / 'delay_control' / node, os.X_OK), node
     # what `ros2 run delay_control plant_sim` does after `source install/setup.bash`

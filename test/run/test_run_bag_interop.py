@@ -109,3 +109,43 @@ def test_message_definitions_equal_rosbags_jazzy(recorded: Path) -> None:
         assert schema.encoding == 'ros2msg'
         text, _ = store.generate_msgdef(schema.name, ros_version=2)
         assert schema.data == text.encode(), schema.name
+
+
+# -- the shipped layouts -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize('tool', ['foxglove', 'plotjuggler'])
+def test_every_topic_and_field_a_layout_names_is_in_the_bag(recorded: Path, tool: str, tmp_path: Path) -> None:
+    from delay_control import layouts
+
+    path = layouts.layout_path(tool)
+    names = layouts.foxglove_names(path) if tool == 'foxglove' else layouts.plotjuggler_names(path)
+    assert len(names) >= 14  # positions and references, efforts, the error's inputs, diagnostics
+    for needed in ('/joint_states', '/reference', '/effort_command', '/effort_controller/commands', '/diagnostics'):
+        assert any(n.startswith(needed) for n in names), needed
+    assert layouts.check(tool, recorded) == []
+    # the check sees a name the bag lacks
+    bad = tmp_path / path.name
+    bad.write_text(path.read_text().replace('/joint_states', '/joint_state'))
+    missing = layouts.check(tool, recorded, bad)
+    assert missing and all('/joint_state' in n for n in missing)
+
+
+def test_layout_command_prints_the_path_or_refuses_in_one_line(recorded: Path, tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from delay_control import layouts
+    from delay_control.cli import main
+
+    assert main(['layout', 'plotjuggler', str(recorded)]) == 0
+    assert Path(capsys.readouterr().out.strip()) == layouts.layout_path('plotjuggler')
+    # a bag without the run's topics: one clear line, exit 2
+    from delay_control.bag import BagWriter
+
+    other = tmp_path / 'other'
+    with BagWriter(other) as bag:
+        bag.add_topic('/chatter', 'std_msgs/msg/Float64MultiArray')
+    assert main(['layout', 'foxglove', str(other)]) == 2
+    err = capsys.readouterr().err
+    assert 'does not match bag' in err and '/joint_states' in err and len(err.strip().splitlines()) == 1
+    assert main(['layout', 'foxglove', str(tmp_path / 'nothing')]) == 2
+    assert 'Traceback' not in capsys.readouterr().err
