@@ -33,6 +33,7 @@ from delay_control.bag import Bag, EmptyBagError, RawMessages, open_bag
 from delay_control.bag.decoders import (
     JOINT_STATE,
     MULTI_ARRAY,
+    POSITIONAL,
     TRAJECTORY,
     decode_joint_states,
     decode_joint_trajectory,
@@ -424,6 +425,22 @@ def read_topics(bag: Bag, topics: Sequence[str],
 # -- joints -----------------------------------------------------------------------------
 
 
+def _positional(name: str) -> bool:
+    return name == POSITIONAL.format(name[1:]) and name[1:].isdigit()
+
+
+def _name_columns(reference: JointSeries, names: list[str] | None, source: str) -> JointSeries:
+    """A reference without joint_names, its columns named ``names`` (the configuration's order)."""
+    if not names:
+        raise AnalysisError(f'no joint names: the reference ({reference.topic}) names no joint and the bag stores no '
+                            'configuration with joint_names; name them with --joint-names')
+    if len(names) != len(reference.joints):
+        raise AnalysisError(f'the reference ({reference.topic}) names no joint and has {len(reference.joints)} '
+                            f'columns, but {source} names {len(names)} joints ({", ".join(names)})')
+    return JointSeries(reference.topic, list(names), reference.stamp, reference.log_time, reference.position,
+                       reference.velocity, reference.extra)
+
+
 def _pick_joints(
     states: JointSeries, reference: JointSeries | None, given: Sequence[str] | None, config: Mapping[str, Any] | None
 ) -> tuple[list[str], str]:
@@ -502,7 +519,14 @@ def load_recording(
     assert isinstance(states, JointSeries)
     reference = data[resolved['reference']] if resolved.get('reference') else None
     config = stored_config(bag)
+    nameless = isinstance(reference, JointSeries) and bool(reference.joints) and all(
+        _positional(j) for j in reference.joints)
+    if nameless:
+        reference = _name_columns(reference, list(joints) if joints else config_joint_names(config),  # type: ignore[arg-type]
+                                  '--joint-names' if joints else 'the stored configuration')
     picked, source = _pick_joints(states, reference, joints, config)  # type: ignore[arg-type]
+    if nameless and source == 'reference':
+        source = 'config'  # the reference's columns took the configuration's names
     rec = Recording(
         path=Path(path),
         bag=bag,

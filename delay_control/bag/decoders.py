@@ -193,6 +193,11 @@ def decode_joint_states(
 _JT_ARRAYS = ('positions', 'velocities', 'accelerations', 'effort')
 
 
+#: Name of column ``i`` of a JointTrajectory whose ``joint_names`` is empty; readers that know the
+#: joints (a stored configuration's ``joint_names``) put the real names in their place.
+POSITIONAL = '#{}'
+
+
 def decode_joint_trajectory(
     raw: RawMessages, typestore: Typestore, joints: Sequence[str] | None = None
 ) -> JointTrajectoryArrays:
@@ -246,6 +251,10 @@ def decode_joint_trajectory(
         )
 
     parts = _parts(raw, typestore, from_layout, from_msg)
+    for part in parts:  # no joint_names: keep the columns, named by position (see POSITIONAL)
+        width = part.arrays['positions'].shape[1] if part.arrays['positions'].ndim == 2 else 0
+        if not part.names and width:
+            part.names = [POSITIONAL.format(i) for i in range(width)]
     names = _joint_order(parts, joints)
     n = len(raw)
     arrays = _by_name(parts, n, names, _JT_ARRAYS)

@@ -183,3 +183,23 @@ def test_no_joint_names_anywhere_is_one_clear_line(cli, tmp_path: Path) -> None:
     bad = cli('report', path)
     assert bad.code == 2 and 'no joint names' in bad.err and '--joint-names' in bad.err
     assert len(bad.err.strip().splitlines()) == 1 and 'Traceback' not in bad.err
+
+
+def test_a_reference_without_joint_names_takes_the_configurations(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    # the reference's columns are in the configuration's joint_names order; states by name
+    path = tmp_path / 'nameless_cfg'
+    config = {'predictor_controller': {'joint_names': ['joint1', 'joint2']}}
+    ts = T0 + np.arange(200, dtype=np.int64) * 1_000_000
+    with RosbagsWriter(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        writer.set_custom_data('delay_control.config', json.dumps(config))
+        cs = writer.add_connection('/joint_states', JS, typestore=STORE)
+        cr = writer.add_connection('/reference', JT, typestore=STORE)
+        for t in ts.tolist():
+            writer.write(cr, t, reference(t, [], [0.1, 0.2], [0, 0], [0, 0]))
+            qd = np.array([0.1, 0.2]) - np.radians(OFFSET_DEG)
+            writer.write(cs, t, joint_state(t, ['joint2', 'joint1'], qd[::-1], [0, 0], [0, 0]))
+    d = _report(cli, path)
+    assert d['joints'] == ['joint1', 'joint2'] and d['joints_from'] == 'config'
+    np.testing.assert_allclose(d['error']['rms_deg'], OFFSET_DEG, rtol=1e-9)
+    bad = cli('report', path, '--joint-names', 'joint1', 'joint2', 'joint3')
+    assert bad.code == 2 and 'names no joint and has 2 columns' in bad.err
