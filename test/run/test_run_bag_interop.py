@@ -149,3 +149,65 @@ def test_layout_command_prints_the_path_or_refuses_in_one_line(recorded: Path, t
     assert 'does not match bag' in err and '/joint_states' in err and len(err.strip().splitlines()) == 1
     assert main(['layout', 'foxglove', str(tmp_path / 'nothing')]) == 2
     assert 'Traceback' not in capsys.readouterr().err
+
+
+def test_type_hashes_are_those_rclpy_reports(recorded: Path) -> None:
+    """metadata.yaml's type_description_hash and the channels' topic_type_hash: what a real publisher announces."""
+    import importlib
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    info = yaml.safe_load((recorded / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    listed = {t['topic_metadata']['type']: t['topic_metadata']['type_description_hash']
+              for t in info['topics_with_message_count']}
+    with (recorded / 'bag_0.mcap').open('rb') as f:
+        summary = make_reader(f).get_summary()
+    for channel in summary.channels.values():
+        assert channel.metadata['topic_type_hash'] == listed[summary.schemas[channel.schema_id].name]
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node('type_hash_probe', namespace='/type_hash_probe', context=context)
+        for i, msgtype in enumerate(sorted(listed)):
+            pkg, _, name = msgtype.split('/')
+            node.create_publisher(getattr(importlib.import_module(f'{pkg}.msg'), name), f't{i}', 1)
+        for i, msgtype in enumerate(sorted(listed)):
+            for _ in range(50):
+                found = node.get_publishers_info_by_topic(f'/type_hash_probe/t{i}')
+                if found:
+                    break
+                time.sleep(0.05)
+            assert found and found[0].topic_type == msgtype
+            assert str(found[0].topic_type_hash) == listed[msgtype], msgtype
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+QOS_KEYS = ['history', 'depth', 'reliability', 'durability', 'deadline', 'lifespan', 'liveliness',
+            'liveliness_lease_duration', 'avoid_ros_namespace_conventions']  # rosbag2_storage qos.cpp, in order
+
+
+def test_offered_qos_profiles_in_jazzys_form(recorded: Path) -> None:
+    """Version 9: a YAML list of profiles, enums as rmw's strings, durations {sec, nsec}; the channel holds the same."""
+    text = (recorded / 'metadata.yaml').read_text()
+    info = yaml.safe_load(text)['rosbag2_bagfile_information']
+    assert info['version'] == 9 and info['ros_distro'] == 'jazzy'
+    with (recorded / 'bag_0.mcap').open('rb') as f:
+        summary = make_reader(f).get_summary()
+    channels = {c.topic: c for c in summary.channels.values()}
+    for entry in info['topics_with_message_count']:
+        meta = entry['topic_metadata']
+        profiles = meta['offered_qos_profiles']
+        assert isinstance(profiles, list) and profiles, meta['name']
+        for p in profiles:
+            assert list(p) == QOS_KEYS
+            assert p['history'] in ('keep_last', 'keep_all', 'system_default', 'unknown')
+            assert p['reliability'] in ('reliable', 'best_effort', 'system_default', 'best_available', 'unknown')
+            assert p['durability'] in ('volatile', 'transient_local', 'system_default', 'best_available', 'unknown')
+            for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
+                assert list(p[key]) == ['sec', 'nsec'] and all(isinstance(v, int) for v in p[key].values())
+        assert yaml.safe_load(channels[meta['name']].metadata['offered_qos_profiles']) == profiles
