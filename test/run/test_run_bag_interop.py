@@ -6,6 +6,8 @@
   changes); skipped with the reason where node or npm is missing.
 * ``mcap_ros2`` (mcap-ros2-support), the Python decoder of the MCAP project.
 * The schema of every recorded type against what rosbags' typestore generates for Jazzy.
+* The shipped layouts: every topic and field they name is in the bag; the Foxglove layout's
+  user script (compiled with tsc, fed the bag as Foxglove plays it) gives report's errors.
 
 Each must decode every message: its count per topic equals ``metadata.yaml``'s.
 """
@@ -211,3 +213,40 @@ def test_offered_qos_profiles_in_jazzys_form(recorded: Path) -> None:
             for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
                 assert list(p[key]) == ['sec', 'nsec'] and all(isinstance(v, int) for v in p[key].values())
         assert yaml.safe_load(channels[meta['name']].metadata['offered_qos_profiles']) == profiles
+
+
+def test_foxglove_tracking_error_script_pairs_by_stamp_like_report(recorded: Path) -> None:
+    """The layout's user script, compiled with tsc and fed the bag as Foxglove plays it, gives report's errors."""
+    import numpy as np
+
+    from delay_control import layouts
+    from delay_control.analysis import report
+    from delay_control.analysis.recording import load_recording
+
+    node = _npm_ci()
+    res = subprocess.run([str(node), str(JS_DIR / 'run_user_script.js'), str(layouts.layout_path('foxglove')),
+                          str(recorded / 'bag_0.mcap')], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    (script,) = json.loads(res.stdout).values()
+    outs = [o['output'] for o in script['outputs']]
+    assert script['output'] == '/studio_script/tracking_error' and len(outs) == STEPS  # one per joint state
+    # every state paired with the reference of its own stamp (lockstep: one each)
+    assert all(o['state_stamp'] == o['reference_stamp'] for o in outs)
+    # the values: reference minus position by joint name, from mcap_ros2's decoding
+    states, refs = {}, {}
+    with (recorded / 'bag_0.mcap').open('rb') as f:
+        for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=['/joint_states', '/reference']):
+            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            (states if channel.topic == '/joint_states' else refs)[key] = msg
+    got = np.array([[o['link1'], o['link2']] for o in outs])
+    want = []
+    for o in outs:
+        s = states[(o['state_stamp']['sec'], o['state_stamp']['nanosec'])]
+        r = refs[(o['reference_stamp']['sec'], o['reference_stamp']['nanosec'])]
+        want.append([np.degrees(r.points[0].positions[i] - s.position[list(s.name).index(j)])
+                     for i, j in enumerate(r.joint_names)])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    # and report, which matches states to references by stamp, has the same RMS
+    d = report.analyse(load_recording(recorded)).data
+    np.testing.assert_allclose(np.sqrt(np.mean(got**2, axis=0)), d['error']['rms_deg'], rtol=1e-9)
