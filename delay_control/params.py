@@ -504,19 +504,21 @@ def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
 
     The offline loop has no transport: the total delay is exactly the relay's
     ``delay``, so ``loop_delay`` is left out of ``tau_hat`` (as in lockstep runs).
+    Keys may be rcl's (``/**``, ``/ns/node``, ...; see :func:`config_values`), as in a
+    configuration stored in a bag by another tool.
     """
-    plant = merged('plant_sim', config.get('plant_sim', {}))
-    relay = merged('delay_relay', config.get('delay_relay', {}))
-    exp = merged('experiment', config.get('experiment', {}))
+    plant = merged('plant_sim', config_values(config, 'plant_sim'))
+    relay = merged('delay_relay', config_values(config, 'delay_relay'))
+    exp = merged('experiment', config_values(config, 'experiment'))
     if relay['delay_model'] != 'constant' or relay['drop_probability'] > 0:
         raise ConfigError('the offline simulator models a constant delay without drops (delay_relay.delay_model)')
     return Experiment(
-        controller=controller_spec(config.get('predictor_controller', {}), include_loop_delay=False),
+        controller=controller_spec(config_values(config, 'predictor_controller'), include_loop_delay=False),
         delay=relay['delay'],
         duration=exp['duration'],
         rate_hz=plant['rate_hz'],
         arm=arm_params(plant),
-        trajectory=trajectory(config.get('trajectory_generator', {})),
+        trajectory=trajectory(config_values(config, 'trajectory_generator')),
         disturbance=disturbance(plant),
         substeps=plant['substeps'],
         initial_state=(*plant['initial_position'], *plant['initial_velocity']),

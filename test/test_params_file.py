@@ -140,3 +140,16 @@ def test_every_tool_takes_such_a_file(tmp_path: Path, capsys: pytest.CaptureFixt
 
     (row,) = json.loads(capsys.readouterr().out)['rows']
     assert row['controller'] == 'pd' and row['delay_ms'] == pytest.approx(100.0)
+
+
+def test_a_stored_configuration_with_rcl_keys_reads_the_same() -> None:
+    """A bag's configuration written by another tool keeps rcl's keys; the offline tools read it the same way."""
+    rcl_style = {'/**': {'rate_hz': 500.0}, '/**/delay_relay': {'delay': 0.1},
+                 '/predictor_controller': {'controller': 'pd', 'assumed_delay': 0.1}, 'run': {'flags': {'x': 1}}}
+    plain = {'plant_sim': {'rate_hz': 500.0}, 'delay_relay': {'delay': 0.1, 'rate_hz': 500.0},
+             'predictor_controller': {'controller': 'pd', 'assumed_delay': 0.1, 'rate_hz': 500.0},
+             'trajectory_generator': {'rate_hz': 500.0}}
+    assert params.experiment(rcl_style) == params.experiment(plain)
+    assert params.experiment(rcl_style).rate_hz == 500.0 and params.experiment(rcl_style).delay == 0.1
+    for node in NODES:
+        assert params.config_values(rcl_style, node) == plain[node]
