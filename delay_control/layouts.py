@@ -75,7 +75,8 @@ def plotjuggler_names(path: Path) -> list[str]:
     names = [c.get('name', '') for c in root.iter('curve')]
     for snippet in root.iter('snippet'):
         linked, extra = snippet.find('linked_source'), snippet.find('additional_sources')
-        names += [e.text or '' for e in ([linked] if linked is not None else []) + list(extra if extra is not None else [])]
+        sources = ([linked] if linked is not None else []) + list(extra if extra is not None else [])
+        names += [e.text or '' for e in sources]
     return [n for n in names if n not in custom]
 
 

@@ -254,8 +254,9 @@ def estimate_delay(
         if den > 0:
             frac = float(np.clip(0.5 * (a - c2) / den, -0.5, 0.5))
     if best in (0, mse.size - 1):
-        raise UnmeasurableDelay(f'no lag within +-{lag_max * period_ns * 1e-6:g} ms fits: the best is at the end of the '
-                                'search (raise --max-delay, or check that the topics belong together)')
+        span = lag_max * period_ns * 1e-6
+        raise UnmeasurableDelay(f'no lag within +-{span:g} ms fits: the best is at the end of the search '
+                                '(raise --max-delay, or check that the topics belong together)')
     lag = float(lags[best]) + frac
     power = float(cy[n] / n) if cy[n] > 0 else 1.0
     return DelayEstimate(

@@ -522,8 +522,9 @@ def load_recording(
     nameless = isinstance(reference, JointSeries) and bool(reference.joints) and all(
         _positional(j) for j in reference.joints)
     if nameless:
-        reference = _name_columns(reference, list(joints) if joints else config_joint_names(config),  # type: ignore[arg-type]
-                                  '--joint-names' if joints else 'the stored configuration')
+        labels = list(joints) if joints else config_joint_names(config)
+        given_by = '--joint-names' if joints else 'the stored configuration'
+        reference = _name_columns(reference, labels, given_by)  # type: ignore[arg-type]
     picked, source = _pick_joints(states, reference, joints, config)  # type: ignore[arg-type]
     if nameless and source == 'reference':
         source = 'config'  # the reference's columns took the configuration's names

@@ -185,7 +185,8 @@ def test_no_joint_names_anywhere_is_one_clear_line(cli, tmp_path: Path) -> None:
     assert len(bad.err.strip().splitlines()) == 1 and 'Traceback' not in bad.err
 
 
-def test_a_reference_without_joint_names_takes_the_configurations(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_a_reference_without_joint_names_takes_the_configurations(  # type: ignore[no-untyped-def]
+        cli, tmp_path: Path) -> None:
     # the reference's columns are in the configuration's joint_names order; states by name
     path = tmp_path / 'nameless_cfg'
     config = {'predictor_controller': {'joint_names': ['joint1', 'joint2']}}
