@@ -26,7 +26,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- Not in rosdep's base keys: install with pip (see README). -->
-  <!-- mcap, rosbags; optional numba (python3-numba) speeds up the offline sweeps. -->
+  <!-- mcap, rosbags, zstandard (the bag extra); optional numba (python3-numba) speeds up the offline sweeps. -->
   <exec_depend>python3-numba</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
