@@ -165,3 +165,24 @@ def test_tiny_topics(tmp_path: Path, n: int) -> None:
     _write(tmp_path / 't', '/js', JS, [(T0 + i, ser(JS, joint_state(T0, ['a', 'b'], [1.0, 2.0]))) for i in range(n)])
     js = open_bag(tmp_path / 't').joint_states('/js')
     np.testing.assert_array_equal(js.position, [[1.0, 2.0]] * n)
+
+
+def test_bags_of_the_earlier_schema_form_still_decode(tmp_path: Path) -> None:
+    """Bags written before the schema fix head sections 'MSG: std_msgs/msg/Header' after a blank line."""
+    import re
+
+    from delay_control.bag import jazzy_typestore, message_definition
+    from delay_control.bag.schemas import typestore_from_schemas
+
+    js = 'sensor_msgs/msg/JointState'
+    text = message_definition(js)
+    assert 'MSG: std_msgs/Header\n' in text
+    old = re.sub(r'^MSG: (\w+)/(\w+)$', r'MSG: \1/msg/\2', text, flags=re.MULTILINE).replace('\n===', '\n\n===')
+    assert 'MSG: std_msgs/msg/Header' in old and old != text
+    store = typestore_from_schemas([(js, 'ros2msg', old)])
+    jazzy = jazzy_typestore()
+    T = jazzy.types
+    msg = T[js](header=T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](sec=1, nanosec=2), frame_id='f'),
+                name=['a'], position=np.array([1.5]), velocity=np.array([0.0]), effort=np.array([0.0]))
+    back = store.deserialize_cdr(jazzy.serialize_cdr(msg, js), js)
+    assert back.name == ['a'] and back.position[0] == 1.5 and back.header.stamp.nanosec == 2
