@@ -130,8 +130,10 @@ def _plotjuggler_ok(name: str, samples: dict[str, list[Any]], types: dict[str, s
     if types[topic] == 'diagnostic_msgs/msg/DiagnosticArray':
         for msg in samples[topic]:
             for st in msg.status:
-                prefix = f'{st.hardware_id}/{st.name}/' if st.hardware_id else f'{st.name}/'
-                if rest.startswith(prefix) and (rest[len(prefix):] in {kv.key for kv in st.values} | {'level'}):
+                # the status itself is the level series; each value a series below it
+                prefix = f'{st.hardware_id}/{st.name}' if st.hardware_id else st.name
+                if rest == prefix or (rest.startswith(prefix + '/') and rest[len(prefix) + 1:] in
+                                      {kv.key for kv in st.values}):
                     return True
         return False
     steps: list[tuple[str, str]] = []
