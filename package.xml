@@ -19,12 +19,14 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rosidl_runtime_py</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- Not in rosdep's base keys: install with pip (see README). -->
-  <!-- mcap, rosbags; optional numba (python3-numba) speeds up the offline sweeps. -->
+  <!-- mcap, rosbags, zstandard (the bag extra); optional numba (python3-numba) speeds up the offline sweeps. -->
   <exec_depend>python3-numba</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

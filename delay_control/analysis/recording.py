@@ -28,10 +28,12 @@ from typing import Any
 
 import numpy as np
 
+from delay_control import params
 from delay_control.bag import Bag, EmptyBagError, RawMessages, open_bag
 from delay_control.bag.decoders import (
     JOINT_STATE,
     MULTI_ARRAY,
+    POSITIONAL,
     TRAJECTORY,
     decode_joint_states,
     decode_joint_trajectory,
@@ -43,7 +45,7 @@ from .errors import AnalysisError, MissingTopicError, WrongTypeError
 #: Serialised bytes of one topic gathered before they are decoded (bounds the raw memory).
 DECODE_BYTES = 16 << 20
 #: Nodes whose parameters may hold ``joint_names`` / ``rate_hz``, in the order they are looked up.
-_SHARED_NODES = ('predictor_controller', 'plant_sim', 'trajectory_generator', '/**', '**')
+_SHARED_NODES = ('predictor_controller', 'plant_sim', 'trajectory_generator')
 
 
 @dataclass(frozen=True)
@@ -137,7 +139,7 @@ class Recording:
         bag: The opened bag (summary, truncation reports, stored configuration).
         config: The stored configuration ``{node: {param: value}}`` or ``None``.
         joints: The analysed joints (columns of ``states`` and ``reference``).
-        joints_from: Where ``joints`` came from (``--joint-names``, ``config``, ``messages``).
+        joints_from: Where ``joints`` came from (``--joint-names``, ``reference``, ``config``, ``joint_states``).
         states: The measured states.
         reference: The reference, if read.
         command: The controller's commands, if in the bag.
@@ -184,26 +186,18 @@ class Recording:
 
 
 def config_value(config: Mapping[str, Any] | None, node: str, name: str, default: Any = None) -> Any:
-    """Value of ``node``'s parameter ``name`` in a stored configuration (``default`` if absent)."""
-    if not isinstance(config, Mapping):
-        return default
-    section = config.get(node)
-    if isinstance(section, Mapping) and name in section:
-        return section[name]
-    for shared in ('/**', '**'):
-        section = config.get(shared)
-        if isinstance(section, Mapping) and name in section:
-            return section[name]
-    return default
+    """Value of ``node``'s parameter ``name`` in a stored configuration (``default`` if absent).
+
+    Keys are read as rcl reads a parameter file: ``node``, ``/node``, ``/ns/node``, ``/**``, ``/**/node``, ...
+    """
+    return params.config_values(config, node).get(name, default)
 
 
 def _shared(config: Mapping[str, Any] | None, name: str) -> Any:
-    if not isinstance(config, Mapping):
-        return None
     for node in _SHARED_NODES:
-        section = config.get(node)
-        if isinstance(section, Mapping) and name in section:
-            return section[name]
+        value = config_value(config, node, name)
+        if value is not None:
+            return value
     return None
 
 
@@ -397,8 +391,11 @@ def _merge_commands(parts: list[_Part], topic: str) -> CommandSeries:
     return CommandSeries(topic, log_time, data)
 
 
-def read_topics(bag: Bag, topics: Sequence[str]) -> dict[str, JointSeries | CommandSeries]:
+def read_topics(bag: Bag, topics: Sequence[str],
+                progress: Callable[[int], None] | None = None) -> dict[str, JointSeries | CommandSeries]:
     """Decode several topics of ``bag`` in one pass over its files.
+
+    ``progress(n)`` is called after each batch of ``n`` messages is read.
 
     Raises:
         EmptyBagError: The bag holds no messages.
@@ -413,6 +410,8 @@ def read_topics(bag: Bag, topics: Sequence[str]) -> dict[str, JointSeries | Comm
         if owner:
             for cid, batch in mf.batches(owner):
                 accs[owner[cid]].add(batch)
+                if progress is not None:
+                    progress(len(batch))
     out: dict[str, JointSeries | CommandSeries] = {}
     for t, acc in accs.items():
         acc.flush()
@@ -426,22 +425,40 @@ def read_topics(bag: Bag, topics: Sequence[str]) -> dict[str, JointSeries | Comm
 # -- joints -----------------------------------------------------------------------------
 
 
+def _positional(name: str) -> bool:
+    return name == POSITIONAL.format(name[1:]) and name[1:].isdigit()
+
+
+def _name_columns(reference: JointSeries, names: list[str] | None, source: str) -> JointSeries:
+    """A reference without joint_names, its columns named ``names`` (the configuration's order)."""
+    if not names:
+        raise AnalysisError(f'no joint names: the reference ({reference.topic}) names no joint and the bag stores no '
+                            'configuration with joint_names; name them with --joint-names')
+    if len(names) != len(reference.joints):
+        raise AnalysisError(f'the reference ({reference.topic}) names no joint and has {len(reference.joints)} '
+                            f'columns, but {source} names {len(names)} joints ({", ".join(names)})')
+    return JointSeries(reference.topic, list(names), reference.stamp, reference.log_time, reference.position,
+                       reference.velocity, reference.extra)
+
+
 def _pick_joints(
     states: JointSeries, reference: JointSeries | None, given: Sequence[str] | None, config: Mapping[str, Any] | None
 ) -> tuple[list[str], str]:
+    # The links: --joint-names, else the reference's joint_names (what the arm is asked to do),
+    # else the stored configuration's, else the joint_states joints (no reference, no config).
     if given:
         joints, source = list(given), '--joint-names'
+    elif reference is not None and reference.joints:
+        joints, source = list(reference.joints), 'reference'
     elif (names := config_joint_names(config)) is not None:
         joints, source = names, 'config'
+    elif reference is None and states.joints:
+        return list(states.joints), 'joint_states'
     else:
-        joints = [j for j in states.joints if reference is None or j in reference.joints]
-        if not joints:
-            msg = (f'joint_states ({states.topic}: {", ".join(states.joints) or "no names"}) and the reference '
-                   f'({reference.topic if reference else "-"}: {", ".join(reference.joints) if reference else "-"}) '
-                   'share no joint; name them with --joint-names')
-            raise AnalysisError(msg)
-        return joints, 'messages'
-    hint = ' (from the stored configuration; override with --joint-names)' if source == 'config' else ''
+        raise AnalysisError(f'no joint names: the reference ({reference.topic if reference else "-"}) names no '
+                            'joint and the bag stores no configuration with joint_names; name them with --joint-names')
+    hint = {'config': ' (from the stored configuration; override with --joint-names)',
+            'reference': " (the reference's joint_names; override with --joint-names)"}.get(source, '')
     for series, what in ((states, 'joint_states'), (reference, 'reference')):
         if series is None:
             continue
@@ -460,16 +477,19 @@ def load_recording(
     joints: Sequence[str] | None = None,
     need: Sequence[str] = ('joint_states', 'reference'),
     want: Sequence[str] = ('command', 'applied'),
+    progress: Callable[[int, int], None] | None = None,
 ) -> Recording:
     """Open a bag and decode the topics of the roles in ``need`` (required) and ``want`` (if present).
 
     Args:
         path: Bag directory, its ``metadata.yaml`` or an ``.mcap`` file.
         topics: Topic names of the roles (default :class:`TopicNames`).
-        joints: Joints to analyse; default ``joint_names`` of the stored
-            configuration, else the JointState joints that the reference also has.
+        joints: Joints to analyse, the links in order; default the reference's
+            ``joint_names``, else those of the stored configuration (else, without a
+            reference, the JointState joints).
         need: Roles that must be in the bag.
         want: Roles read when present.
+        progress: ``progress(done, total)`` in messages while the topics are read.
 
     Raises:
         NotABagError: ``path`` is not a bag.
@@ -485,12 +505,29 @@ def load_recording(
     for role in roles:
         resolved[role] = _resolve(bag, names, role, required=role in need or role == 'joint_states')
     wanted = list(dict.fromkeys(t for t in resolved.values() if t is not None))
-    data = read_topics(bag, wanted)
+    total = sum(bag.topics[t].message_count for t in wanted)
+    done = 0
+
+    def step(n: int) -> None:
+        nonlocal done
+        done += n
+        if progress is not None:
+            progress(done, total)
+
+    data = read_topics(bag, wanted, step)
     states = data[resolved['joint_states']]  # type: ignore[index]
     assert isinstance(states, JointSeries)
     reference = data[resolved['reference']] if resolved.get('reference') else None
     config = stored_config(bag)
+    nameless = isinstance(reference, JointSeries) and bool(reference.joints) and all(
+        _positional(j) for j in reference.joints)
+    if nameless:
+        labels = list(joints) if joints else config_joint_names(config)
+        given_by = '--joint-names' if joints else 'the stored configuration'
+        reference = _name_columns(reference, labels, given_by)  # type: ignore[arg-type]
     picked, source = _pick_joints(states, reference, joints, config)  # type: ignore[arg-type]
+    if nameless and source == 'reference':
+        source = 'config'  # the reference's columns took the configuration's names
     rec = Recording(
         path=Path(path),
         bag=bag,
