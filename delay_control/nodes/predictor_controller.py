@@ -139,6 +139,7 @@ class PredictorController(Node):
         self._ref_error: str | None = None
         self._last_t: int | None = None
         self._ages: list[int] = []  # wall: age of the state each step used, ns
+        self._sq_error = [0.0, 0.0, 0.0]  # sum of squared tracking errors per link, steps (the running RMS)
         self._t_base: int | None = None  # stamp of the first state stepped: the core's t = 0
         self._faulted = False
         self._abort_logged = False
@@ -294,6 +295,11 @@ class PredictorController(Node):
             self._t_base = state.stamp
         # the stamp, less a constant (the core only takes differences): exact to the ns
         u = self.controller.step_one((state.stamp - self._t_base) * 1e-9, *state.q, *state.dq, *ref.q, *ref.dq)
+        e1, e2 = ref.q[0] - state.q[0], ref.q[1] - state.q[1]
+        sq = self._sq_error
+        sq[0] += e1 * e1
+        sq[1] += e2 * e2
+        sq[2] += 1.0
         if not self._abort_logged and self.controller.aborted_one():
             self._abort_logged = True
             self.get_logger().error(
@@ -383,6 +389,9 @@ class PredictorController(Node):
         values.update(self.counters)
         values['limit_hits'] = int(self.controller.limit_hits[0])
         values['velocity_source'] = self.velocity_source
+        sq = self._sq_error
+        if sq[2]:  # as the controller sees it: its state against the reference it used
+            values['tracking_rms_deg'] = ' '.join(f'{math.degrees(math.sqrt(v / sq[2])):.4f}' for v in sq[:2])
         if not self.lockstep:
             ages, self._ages = self._ages, []
             values.update({f'state_age_{k}': v for k, v in percentiles_ms(ages).items()})

@@ -42,6 +42,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--startup-timeout', type=float, default=60.0, metavar='S',
                    help='longest wait for the nodes to come up and connect (default 60)')
     p.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
+    p.add_argument('--quiet', action='store_true', help='no progress line while the experiment runs (stderr)')
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -54,7 +55,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                      assumed_delay=args.assumed_delay, duration=args.duration, clock=args.clock,
                      plant=args.plant, single_process=args.single_process, realtime=args.realtime,
                      out=args.out, discovery=args.discovery)
-    outcome = Orchestrator(plan, startup_timeout=args.startup_timeout).run()
+    outcome = Orchestrator(plan, startup_timeout=args.startup_timeout, quiet=args.quiet).run()
     s = summ.build(plan, outcome)
     print(summ.format_text(s))
     if outcome.status == 'completed' and not getattr(args, 'no_figures', False):

@@ -37,6 +37,7 @@ from typing import Any
 
 import delay_control
 from delay_control import realtime
+from delay_control.progress import Progress
 from delay_control.nodes._common import QOS_LOCKSTEP, QOS_PUB
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
 from delay_control.run import procs
@@ -147,12 +148,14 @@ class Orchestrator:
         plan: What to run.
         startup_timeout: Longest wait for the processes to come up and connect, s.
         log: Progress lines go here.
+        quiet: No live progress of the experiment (the start and stop lines still go to ``log``).
 
     """
 
     def __init__(self, plan: RunPlan, *, startup_timeout: float = 60.0,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, quiet: bool = False) -> None:
         self.plan = plan
+        self.quiet = quiet
         self.startup_timeout = startup_timeout
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self.children: list[procs.Child] = []
@@ -351,7 +354,29 @@ class Orchestrator:
             if reply is None or not reply.get('success'):
                 raise NodeFailed(n, f'refused or did not answer /{n}/start: {reply}', self._owner[n].tail())
 
+    def _progress_fields(self) -> dict[str, Any]:
+        """Missed deadlines (all nodes) and the controller's running RMS, from the newest diagnostics."""
+        fields: dict[str, Any] = {}
+        missed = 0
+        for st in self.sup.status.values():
+            try:
+                missed += int(float(st.value('missed_deadlines') or 0))
+            except ValueError:
+                pass
+        if not self.plan.lockstep:
+            fields['missed'] = missed
+        ctrl = self.sup.status.get('predictor_controller')
+        rms = ctrl.value('tracking_rms_deg') if ctrl is not None else ''
+        if rms:
+            fields['RMS'] = ' / '.join(rms.split()) + ' deg'
+        return fields
+
     def _wait_done(self, t_start: float) -> None:
+        with Progress('run', self.plan.steps if self.plan.lockstep else self.plan.duration,
+                      'steps' if self.plan.lockstep else 's', quiet=self.quiet) as progress:
+            self._wait_done_showing(t_start, progress)
+
+    def _wait_done_showing(self, t_start: float, progress: Progress) -> None:
         plan = self.plan
         last_sample, last_change = '', time.monotonic()
         stall = max(10.0, 3.0 * float(plan.config['plant_sim']['diagnostics_period']))
@@ -361,12 +386,17 @@ class Orchestrator:
             if not plan.lockstep:
                 if now - t_start >= plan.duration:
                     return
+                progress.set(now - t_start, **self._progress_fields())
                 self.sup.spin(min(_TICK, plan.duration - (now - t_start)))
                 continue
             st = self.sup.status.get('plant_sim')
             if st is not None and st.value('finished') == 'True':
                 return
             sample = st.value('sample') if st is not None else ''
+            try:
+                progress.set(int(sample or 0), **self._progress_fields())
+            except ValueError:
+                pass
             if sample != last_sample:
                 last_sample, last_change = sample, now
             elif now - last_change > stall:
