@@ -444,14 +444,16 @@ class RunGate:
         paused: Wait for ``~/start``.
         counters: Returns the node's own counters for the stop reply.
         lock: Held while stopping (a node that publishes from another thread).
+        on_stop: Called once stopped, before the counts are taken (to publish what a node batches).
 
     """
 
     def __init__(self, node: Node, paused: bool, counters: Callable[[], Mapping[str, Any]] | None = None,
-                 lock: Any = None) -> None:
+                 lock: Any = None, on_stop: Callable[[], None] | None = None) -> None:
         self._node = node
         self._counters = counters
         self._lock = lock
+        self._on_stopped = on_stop
         self.started = not paused
         self.stopped = False
         self._pubs: list[CountedPublisher] = []
@@ -497,6 +499,8 @@ class RunGate:
                 self.stopped = True
         else:
             self.stopped = True
+        if self._on_stopped is not None:
+            self._on_stopped()
         body = {'node': self._node.get_fully_qualified_name(), 'published': self.counts(),
                 'counters': dict(self._counters()) if self._counters is not None else {}}
         response.success, response.message = True, json.dumps(body, default=str)

@@ -11,10 +11,12 @@ Inputs, joints matched by name (any order, other joints ignored):
   accelerations; ``header.stamp`` = the time the setpoint is for).  Same rules.
 
 Output: ``effort_command`` (std_msgs/Float64MultiArray in ``joint_names`` order), exactly
-one per control step.  The time handed to the core is the joint state's stamp, counted
-from the first state's stamp (the core uses differences only; an absolute ROS time in
-seconds would lose sub-microsecond resolution in a float).  An abort time in the log is
-on that scale.
+one per control step.  ``~/step_info`` (std_msgs/Int64MultiArray, batched) says what each one
+was computed from - state and reference stamps, held periods, zeros sent without a step -
+so that ``replay`` can recompute it (:mod:`delay_control.step_log`).  The time handed to
+the core is the joint state's stamp, counted from the first state's stamp (the core uses
+differences only; an absolute ROS time in seconds would lose sub-microsecond resolution in
+a float).  An abort time in the log is on that scale.
 
 trigger=timer
     Steps at ``rate_hz`` (a paced timer) on the newest state and reference, one command
@@ -56,10 +58,11 @@ from typing import Any
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
+from delay_control import step_log
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
 from delay_control.core.errors import ConfigError
 from delay_control.nodes._common import (
@@ -139,13 +142,20 @@ class PredictorController(Node):
         self._new_problems = 0
         self.stats = LoopStats()
         self._out = Float64MultiArray()
+        self._src = (-1, -1)  # stamps of the state and reference of the step being published
+        self._held = 0  # periods held before it
+        self._flags = 0  # step_log flags
         self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {
             **self.counters, 'aborted': bool(self.controller.aborted[0]),
-            'limit_hits': int(self.controller.limit_hits[0])})
+            'limit_hits': int(self.controller.limit_hits[0])}, on_stop=lambda: self.step_log.flush())
 
         qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
         pub_qos = QOS_LOCKSTEP if self.lockstep else QOS_PUB
         self._pub = self.gate.publisher(self.create_publisher(Float64MultiArray, 'effort_command', pub_qos))
+        # what each command was computed from, for replay (delay_control.step_log: batched, ~0 per step)
+        self.step_log = step_log.StepLog(
+            self.gate.publisher(self.create_publisher(Int64MultiArray, step_log.TOPIC, QOS_LOCKSTEP)),
+            Int64MultiArray(), MultiArrayDimension)
         self._state_sub = self.create_subscription(JointState, 'joint_states', self._on_state, qos)
         self._ref_sub = self.create_subscription(JointTrajectory, 'reference', self._on_reference, qos)
         if self.lockstep:
@@ -168,6 +178,7 @@ class PredictorController(Node):
         if changed & _SPEC_PARAMS:
             self._build()
             self.counters['rebuilds'] += 1
+            self._flags |= step_log.REBUILT
             self.get_logger().info(f'controller rebuilt ({", ".join(sorted(changed))} changed): state reset')
         if 'diagnostics_period' in changed:
             self.diag.set_period(self.params['diagnostics_period'])
@@ -253,6 +264,7 @@ class PredictorController(Node):
             self._faulted = False
             self.controller.restart()  # resuming after commanding zero: from rest, window kept
         self._last_t = state.stamp
+        self._src = (state.stamp, ref.stamp)
         if self._t_base is None:
             self._t_base = state.stamp
         # the stamp, less a constant (the core only takes differences): exact to the ns
@@ -272,6 +284,10 @@ class PredictorController(Node):
             self._faulted = True
             u = (0.0, 0.0)
             self.controller.hold(1, command=u)  # the plant gets this zero: the window must know
+            self.step_log.add(-1, -1, self._held, self._flags | step_log.ZERO)
+        else:
+            self.step_log.add(self._src[0], self._src[1], self._held, self._flags)
+        self._held = self._flags = 0
         self._out.data = [u[0], u[1]]
         self._pub.publish(self._out)
 
@@ -308,6 +324,7 @@ class PredictorController(Node):
         if len(due) > 1:
             self.controller.hold(len(due) - 1)  # late: the last command stayed in effect
             self.counters['held_periods'] += len(due) - 1
+            self._held = len(due) - 1
         self._publish(self._timer_step(now))
         self.stats.steps(len(due))
 

@@ -46,6 +46,8 @@ from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
 #: Relay remaps that close the loop (as nodes/compose.py).
 RELAY_REMAPS = ['-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands']
 JOINT_STATE, TRAJECTORY = 'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory'
+#: What each command was computed from (delay_control.step_log), for replay.
+STEP_INFO, INT64_ARRAY = '/predictor_controller/step_info', 'std_msgs/msg/Int64MultiArray'
 MULTI_ARRAY, DIAGNOSTICS, CLOCK = 'std_msgs/msg/Float64MultiArray', 'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock'
 #: (SIGINT, SIGTERM) timeouts when stopping processes, s: after a completed run, after a failure.
 STOP_TIMEOUTS = (3.0, 2.0)
@@ -166,7 +168,8 @@ class Orchestrator:
                   topic_spec('/reference', TRAJECTORY, transient_local=lock, depth=depth),
                   topic_spec('/effort_command', MULTI_ARRAY, transient_local=lock, depth=depth),
                   topic_spec('/effort_controller/commands', MULTI_ARRAY, transient_local=lock, depth=depth),
-                  topic_spec('/diagnostics', DIAGNOSTICS)]
+                  topic_spec('/diagnostics', DIAGNOSTICS),
+                  topic_spec(STEP_INFO, INT64_ARRAY, transient_local=True, depth=QOS_LOCKSTEP.depth)]
         if lock:
             topics.append(topic_spec('/clock', CLOCK, transient_local=True, depth=depth))
         return topics
@@ -181,6 +184,7 @@ class Orchestrator:
             '/effort_command': (['predictor_controller'], ['delay_relay', RECORDER]),
             '/effort_controller/commands': (['delay_relay'], [plant, RECORDER]),
             '/diagnostics': (list(self.plan.nodes), [RECORDER]),
+            STEP_INFO: (['predictor_controller'], [RECORDER]),
         }
         if self.plan.lockstep:
             edges['/clock'] = (['plant_sim'], ['trajectory_generator', RECORDER])

@@ -1,0 +1,78 @@
+"""What each control step of the controller node was computed from: the record ``replay`` needs.
+
+A wall-clock bag alone does not tell which state and which reference a command
+was computed from (the node's and the recorder's receive orders differ), how
+many periods a late tick held the previous command, or which zeros were sent
+without a step.  The node therefore logs, per published command, one row of
+:data:`FIELDS`:
+
+``seq``                 index of the command among those the node published (0, 1, ...)
+``state_stamp_ns``      ``header.stamp`` of the joint state stepped on (-1: none, a zero)
+``reference_stamp_ns``  ``header.stamp`` of the reference stepped on (-1: none)
+``held_periods``        periods before this command in which the previous one stayed in effect
+                        (``Controller.hold``: a late tick)
+``flags``               :data:`ZERO` the node sent zero without stepping (stale, missing or bad
+                        input: it enters the predictor window as zero); :data:`REBUILT` the
+                        controller was rebuilt by a parameter change before this command
+
+Cost per step: four integers written into a preallocated buffer.  The rows go out
+in batches of :data:`BATCH` as one ``std_msgs/Int64MultiArray`` on ``~/step_info``
+(row-major, ``layout.dim`` names the fields), and the rest when the node is
+stopped (``flush``): one publish per 100 ms at 1 kHz instead of one per step.
+This module imports no ROS: the node hands in its publisher and message.
+"""
+
+from __future__ import annotations
+
+from array import array
+from typing import Any
+
+FIELDS = ('seq', 'state_stamp_ns', 'reference_stamp_ns', 'held_periods', 'flags')
+WIDTH = len(FIELDS)
+SEQ, STATE_STAMP, REF_STAMP, HELD, FLAGS = range(WIDTH)
+#: Flag bits.
+ZERO, REBUILT = 1, 2
+#: Rows per published message.
+BATCH = 100
+#: The topic, relative to the controller node.
+TOPIC = '~/step_info'
+
+
+class StepLog:
+    """Collects one row per command; publishes full batches (and the rest on :meth:`flush`).
+
+    Args:
+        publisher: Has ``publish(msg)``.
+        msg: A ``std_msgs/Int64MultiArray`` to fill (reused).
+        dimension: The ``std_msgs/MultiArrayDimension`` class.
+    """
+
+    __slots__ = ('_pub', '_msg', '_dim', '_buf', '_n', 'seq')
+
+    def __init__(self, publisher: Any, msg: Any, dimension: type) -> None:
+        self._pub, self._msg, self._dim = publisher, msg, dimension
+        self._buf = array('q', bytes(8 * WIDTH * BATCH))
+        self._n = 0
+        self.seq = 0
+
+    def add(self, state_stamp: int, ref_stamp: int, held: int, flags: int) -> None:
+        """Log the command about to be published."""
+        i = self._n * WIDTH
+        b = self._buf
+        b[i], b[i + 1], b[i + 2], b[i + 3], b[i + 4] = self.seq, state_stamp, ref_stamp, held, flags
+        self.seq += 1
+        self._n += 1
+        if self._n == BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        """Publish the rows not yet published (nothing if there are none)."""
+        n = self._n
+        if not n:
+            return
+        msg = self._msg
+        msg.layout.dim = [self._dim(label='steps', size=n, stride=n * WIDTH),
+                          self._dim(label=','.join(FIELDS), size=WIDTH, stride=WIDTH)]
+        msg.data = self._buf[: n * WIDTH]
+        self._n = 0
+        self._pub.publish(msg)
