@@ -91,6 +91,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     print(replay.format_result(res))
     if args.figure:
         print(f'figure: {replay.plot(res, rec, args.figure)}')
+    if res.compared == 0 and res.t_ns.size:
+        print('no command could be recomputed (see "not reproduced" above)', file=sys.stderr)
+        return 1
     if res.override:
         return 0
     if res.max_abs_diff <= REPLAY_TOLERANCE:

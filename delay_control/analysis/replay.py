@@ -1,22 +1,31 @@
 """``delay-control replay``: the recorded inputs through a core controller, against the recorded commands.
 
 Every recorded ``effort_command`` message is one control step of the node; the
-replay computes it again from what the node had at that moment:
+replay computes it again from what the node had then, by the node's rules
+(:mod:`delay_control.nodes.predictor_controller`):
 
-* the newest usable joint state logged at or before the command (log time;
-  at equal log times the command follows, as in lockstep bags where all
-  messages of a step carry its time);
-* the reference: in lockstep runs (``trigger: joint_states``, or
-  ``experiment.clock: lockstep``) the one stamped like that state, as the node
-  pairs them; otherwise the newest logged at or before the command;
-* the time handed to the core: the state's stamp less the first one's, in s
-  (as the node does; the core only takes differences).
+* **Step records** (``/predictor_controller/step_info``, :mod:`delay_control.step_log`;
+  in every bag ``run`` records): command ``k`` was computed from the state and the
+  reference with the recorded stamps, after the recorded number of held periods
+  (a late tick: the previous command entered the predictor window again,
+  ``Controller.hold``), or was a zero sent without a step (stale, missing or bad
+  input: it enters the window as zero, and the laws restart from rest at the next
+  step, ``Controller.restart``).  This holds on the wall clock too.
+* **Lockstep bags without them**: the node steps once per joint_states message, in
+  order, with the reference stamped like the state: command ``k`` is the ``k``-th
+  state's.  (Log times do not pair them: the recorder logs each message when it
+  gets it, and a command may arrive a sample after the next state.)  A state that
+  cannot be used or has no reference gave zero; a recorded zero where the law
+  would command torque is such a fault (the node could not step).
+* **Wall-clock bags without them**: the newest state and reference logged before
+  each command; an approximation (the node and the recorder receive in different
+  orders, and held periods are unknown), said so in the notes.
 
-The node's rules for zero commands are followed: before any input it commands
-zero; a recorded all-zero command where the controller would command torque
-is a step the node could not compute (stale or missing input) and is counted,
-and, as in the node, the controller restarts from rest at the next step; a
-state stamp going backwards restarts it too.
+The time handed to the core is the state's stamp less the first stepped one's, in
+s (as the node does); a state stamp going backwards rebuilds the controller (as the
+node does).  A command that cannot be recomputed (its state not in the bag, no step
+record for it, gains changed during the run) is left out of the comparison and
+counted with its reason.
 
 With the recorded controller and gains the replay reproduces the recorded
 commands to floating-point precision; another controller (``--controller``,
@@ -35,9 +44,29 @@ from typing import Any
 import numpy as np
 import yaml
 
-from delay_control import params
-from delay_control.core._jit import kernel
-from delay_control.core.controllers import GAIN_NAMES, Controller, ControllerSpec, law_step
+from delay_control import params, step_log
+from delay_control.core._jit import jit, kernel
+from delay_control.core.controllers import (
+    G_DHAT,
+    G_KIND,
+    GAIN_NAMES,
+    S_ABORTED,
+    S_COUNT,
+    S_E01,
+    S_E02,
+    S_G1,
+    S_G2,
+    S_I1,
+    S_I2,
+    S_STARTED,
+    S_TPREV,
+    S_W1,
+    S_W2,
+    Controller,
+    ControllerSpec,
+    law_step,
+)
+from delay_control.core.delay_line import ring_get, ring_push
 from delay_control.core.errors import ConfigError
 
 from .configured import LABELS, configured, controller_spec, section
@@ -46,7 +75,12 @@ from .metrics import estimate_period_ns
 from delay_control.figures import Trace, plot_traces
 from .recording import Recording, config_rate_hz
 
-NO_INPUT, COMPUTED, FAULT_ZERO = 0, 1, 2
+#: Status of each command.
+NO_INPUT, COMPUTED, FAULT_ZERO, NOT_REPRODUCED = 0, 1, 2, 3
+#: What the replay loop does for each command (its ``plan``).
+P_SKIP, P_ZERO, P_STEP, P_CHECK, P_RESET = -1, 0, 1, 2, 3
+#: The step records' topic in bags of ``run``.
+STEP_INFO = '/predictor_controller/step_info'
 
 
 @dataclass
@@ -59,10 +93,14 @@ class ReplayResult:
         lockstep: References were paired by stamp (lockstep rule).
         t_ns: Log times of the commands.
         recorded: Recorded commands.
-        replayed: Replayed commands.
-        status: Per command: 0 no input yet, 1 computed, 2 zero in the recording (node fault).
-        resets: Controller restarts (after a fault, or a stamp going backwards).
+        replayed: Replayed commands (NaN where not reproduced).
+        status: Per command: :data:`NO_INPUT`, :data:`COMPUTED`, :data:`FAULT_ZERO`, :data:`NOT_REPRODUCED`.
+        resets: Controller rebuilds (a stamp going backwards).
         period_s: Nominal period the controller ran with.
+        source: How commands were paired with their inputs.
+        held: Periods held (late ticks) before the commands, in all.
+        unreproduced: Reason -> number of commands left out for it.
+        notes: Other remarks.
     """
 
     spec: ControllerSpec
@@ -74,16 +112,25 @@ class ReplayResult:
     status: np.ndarray
     resets: int
     period_s: float
+    source: str = ''
+    held: int = 0
+    unreproduced: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
     @property
     def diff(self) -> np.ndarray:
-        """Replayed minus recorded (NaN where the recording has no value)."""
-        return self.replayed - self.recorded
+        """Replayed minus recorded over the reproduced commands (NaN where the recording has no value)."""
+        d = self.replayed - self.recorded
+        return d[self.status != NOT_REPRODUCED]
+
+    @property
+    def compared(self) -> int:
+        """Commands recomputed and compared."""
+        return int((self.status != NOT_REPRODUCED).sum())
 
     @property
     def max_abs_diff(self) -> float:
-        """Largest ``|replayed - recorded|`` over commands and links (inf if a recorded value is missing)."""
+        """Largest ``|replayed - recorded|`` over compared commands and links (inf if a recorded value is missing)."""
         d = np.abs(self.diff)
         if d.size == 0:
             return 0.0
@@ -101,46 +148,91 @@ class ReplayResult:
 
     @property
     def first_mismatch(self) -> int | None:
-        """Index of the first command differing by more than 1e-9 N m."""
-        bad = np.flatnonzero(~(np.abs(self.diff) <= 1e-9).all(axis=1))
-        return int(bad[0]) if bad.size else None
+        """Index (among all commands) of the first compared one differing by more than 1e-9 N m."""
+        bad = (self.status != NOT_REPRODUCED) & ~(np.abs(self.replayed - self.recorded) <= 1e-9).all(axis=1)
+        idx = np.flatnonzero(bad)
+        return int(idx[0]) if idx.size else None
+
+
+@jit
+def _hold(g, s, hist, periods, u1, u2):  # type: ignore[no-untyped-def]
+    """``Controller.hold``: ``(u1, u2)`` enters the window ``periods`` times (not when aborted)."""
+    if s[S_ABORTED] > 0.0:
+        return
+    dhat = int(g[G_DHAT])
+    for _ in range(periods):
+        ring_push(hist, s[S_COUNT:], u1, u2)
+        if int(g[G_KIND]) == 3 and dhat > 0:
+            a, c = ring_get(hist, s[S_COUNT:], dhat)
+            s[S_W1] += u1 - a
+            s[S_W2] += u2 - c
 
 
 @kernel
-def _replay_loop(g, s, hist, h, tb, stamps, q, dq, qr, dqr, have, rec_zero, out, status):  # type: ignore[no-untyped-def]
-    """Step the controller once per recorded command (see module doc); returns the restarts."""
+def _replay_loop(g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status):  # type: ignore[no-untyped-def]
+    """Step the controller once per recorded command by its ``plan`` (see module doc); returns the rebuilds.
+
+    ``held[i]`` periods of the last command are held first.  ``P_ZERO``: the node sent
+    zero without stepping; ``P_STEP``: a step; ``P_CHECK``: a step, unless it commands
+    torque (the recording has zero there): then a ``P_ZERO``; ``P_RESET``: a step on a
+    rebuilt controller; ``P_SKIP``: not reproduced (NaN, the state is left as is).
+    The core's time is the stamp less the first stepped one's, as in the node.
+    """
     resets = 0
-    restart = False
-    last = np.int64(-(2**62))
+    faulted = False
+    never = np.int64(-(2**62))
+    last = never
+    tb = never
     for i in range(stamps.size):
-        if not have[i]:
-            out[i, 0] = 0.0
-            out[i, 1] = 0.0
-            status[i] = 0
-            restart = True
+        if held[i] > 0:
+            a, b = ring_get(hist, s[S_COUNT:], 0)
+            _hold(g, s, hist, held[i], a, b)
+        p = plan[i]
+        if p == -1:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan
+            status[i] = 3
             continue
-        if stamps[i] < last:
-            restart = True
-        if restart:
-            s[:] = 0.0
-            hist[:] = 0.0
-            if last > -(2**62):
-                resets += 1
-            restart = False
-        t = (stamps[i] - tb) * 1e-9
-        u1, u2 = law_step(g, s, hist, h, t, q[i, 0], q[i, 1], dq[i, 0], dq[i, 1], qr[i, 0], qr[i, 1],
-                          dqr[i, 0], dqr[i, 1])
-        if rec_zero[i] and (u1 != 0.0 or u2 != 0.0):
-            # The node commanded zero here without stepping (a stale or missing input).
-            out[i, 0] = 0.0
-            out[i, 1] = 0.0
-            status[i] = 2
-            restart = True
-        else:
-            out[i, 0] = u1
-            out[i, 1] = u2
-            status[i] = 1
-        last = stamps[i]
+        if p == 2:
+            s_bak[:] = s
+            hist_bak[:] = hist
+        was_resets = resets
+        if p != 0:
+            if p == 3 or stamps[i] < last:
+                s[:] = 0.0
+                hist[:] = 0.0
+                if last > never:
+                    resets += 1
+                faulted = False
+            if faulted:  # Controller.restart
+                s[S_I1] = 0.0
+                s[S_I2] = 0.0
+                s[S_E01] = 0.0
+                s[S_E02] = 0.0
+                s[S_G1] = 0.0
+                s[S_G2] = 0.0
+                s[S_TPREV] = 0.0
+                s[S_STARTED] = 0.0
+            t0 = stamps[i] if tb == never else tb
+            t = (stamps[i] - t0) * 1e-9
+            u1, u2 = law_step(g, s, hist, h, t, q[i, 0], q[i, 1], dq[i, 0], dq[i, 1], qr[i, 0], qr[i, 1],
+                              dqr[i, 0], dqr[i, 1])
+            if p != 2 or (u1 == 0.0 and u2 == 0.0):
+                out[i, 0] = u1
+                out[i, 1] = u2
+                status[i] = 1
+                faulted = False
+                last = stamps[i]
+                tb = t0
+                continue
+            s[:] = s_bak  # the node did not step: a zero (P_CHECK)
+            hist[:] = hist_bak
+            resets = was_resets
+        _hold(g, s, hist, 1, 0.0, 0.0)
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+        status[i] = 0 if last == never else 2
+        faulted = True
     return resets
 
 
@@ -192,28 +284,122 @@ def _spec(rec: Recording, controller: str | None, gains: Path | None) -> tuple[C
     return controller_spec(values, lockstep=conf.lockstep), conf.lockstep, controller is not None or gains is not None
 
 
-def _inputs(rec: Recording, lockstep: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the state and of the reference each command was computed from (-1: none yet)."""
+@dataclass
+class _Plan:
+    """Per command: the state and reference rows (-1: none), the loop's plan and held periods."""
+
+    s_idx: np.ndarray
+    r_idx: np.ndarray
+    plan: np.ndarray
+    held: np.ndarray
+    source: str
+    unreproduced: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def skip(self, mask: np.ndarray, reason: str) -> None:
+        """Leave the commands of ``mask`` (not yet left out) out, for ``reason``."""
+        mask = mask & (self.plan != P_SKIP)
+        n = int(mask.sum())
+        if n:
+            self.plan[mask] = P_SKIP
+            self.unreproduced[reason] = self.unreproduced.get(reason, 0) + n
+
+
+def step_records(rec: Recording) -> np.ndarray | None:
+    """The controller's step records (:mod:`delay_control.step_log`), rows sorted by ``seq``; ``None``: none."""
+    bag = rec.bag
+    topic = next((t for t in (STEP_INFO, STEP_INFO.lstrip('/')) if t in bag.topics), None)
+    if topic is None or not bag.topics[topic].message_count:
+        return None
+    rows = [np.asarray(msg.data, dtype=np.int64) for _, _, _, msg in bag.messages(topic)]
+    flat = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+    if flat.size % step_log.WIDTH:
+        raise AnalysisError(f'bag {rec.path}: {topic} rows are not of {step_log.WIDTH} fields')
+    table = flat.reshape(-1, step_log.WIDTH)
+    return table[np.argsort(table[:, step_log.SEQ], kind='stable')]
+
+
+def _by_stamp(stamps: np.ndarray, ok: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """Row of ``stamps`` (among ``ok`` rows; the last of equal ones) equal to each of ``want``, -1 where none."""
+    rows = np.flatnonzero(ok)
+    order = rows[np.argsort(stamps[rows], kind='stable')]
+    sorted_st = stamps[order]
+    hit = np.searchsorted(sorted_st, want, side='right') - 1
+    found = (hit >= 0) & (sorted_st[np.clip(hit, 0, None)] == want) if order.size else np.zeros(want.size, bool)
+    return np.where(found, order[np.clip(hit, 0, None)] if order.size else -1, -1)
+
+
+def _finite(series: Any) -> np.ndarray:
+    return np.isfinite(series.position).all(axis=1) & np.isfinite(series.velocity).all(axis=1)
+
+
+def _plan(rec: Recording, lockstep: bool) -> _Plan:
+    """Pair every command with its inputs by the rules of the module doc."""
     assert rec.command is not None and rec.reference is not None
-    c = rec.command.log_time
+    n = len(rec.command)
     st, ref = rec.states, rec.reference
-    ok_s = np.flatnonzero(np.isfinite(st.position).all(axis=1) & np.isfinite(st.velocity).all(axis=1))
-    pos = np.searchsorted(st.log_time[ok_s], c, side='right') - 1
-    s_idx = np.where(pos >= 0, ok_s[np.clip(pos, 0, None)], -1) if ok_s.size else np.full(c.size, -1)
-    ok_r = np.flatnonzero(np.isfinite(ref.position).all(axis=1) & np.isfinite(ref.velocity).all(axis=1))
-    if ok_r.size == 0:
-        return s_idx, np.full(c.size, -1)
+    rec_zero = np.all(rec.command_columns(rec.command) == 0.0, axis=1)
+    records = step_records(rec)
+    if records is not None:
+        return _plan_from_records(rec, records, n)
+    s_ok, r_ok = _finite(st), _finite(ref)
     if lockstep:
-        # the reference stamped like the state (of equal stamps, the last received)
-        stamps = ref.stamp[ok_r]
-        order = np.argsort(stamps, kind='stable')
-        sorted_st, sorted_idx = stamps[order], ok_r[order]
-        want = st.stamp[np.clip(s_idx, 0, None)]
-        hit = np.searchsorted(sorted_st, want, side='right') - 1
-        found = (hit >= 0) & (sorted_st[np.clip(hit, 0, None)] == want) & (s_idx >= 0)
-        return s_idx, np.where(found, sorted_idx[np.clip(hit, 0, None)], -1)
-    pos = np.searchsorted(ref.log_time[ok_r], c, side='right') - 1
-    return s_idx, np.where(pos >= 0, ok_r[np.clip(pos, 0, None)], -1)
+        out = _Plan(np.full(n, -1), np.full(n, -1), np.full(n, P_STEP, dtype=np.int8), np.zeros(n, np.int64),
+                    'lockstep: the k-th command from the k-th joint state, with the reference of its stamp')
+        m = min(n, len(st))
+        out.s_idx[:m] = np.arange(m)
+        if len(st) != n:
+            out.notes.append(f'{len(st)} joint states and {n} commands: paired in order from the first')
+        out.skip(np.arange(n) >= m, 'no joint state recorded for it')
+        have_s = (out.s_idx >= 0) & s_ok[np.clip(out.s_idx, 0, None)]
+        out.r_idx = np.where(have_s, _by_stamp(ref.stamp, r_ok, st.stamp[np.clip(out.s_idx, 0, None)]), -1)
+    else:
+        c = rec.command.log_time
+        out = _Plan(np.full(n, -1), np.full(n, -1), np.full(n, P_STEP, dtype=np.int8), np.zeros(n, np.int64),
+                    'wall clock without step records: the newest state and reference logged before each command')
+        out.notes.append('the bag has no step records (/predictor_controller/step_info): which state and reference '
+                         'each command came from, and the late ticks, are guessed from log times')
+        for series, ok, idx in ((st, s_ok, out.s_idx), (ref, r_ok, out.r_idx)):
+            rows = np.flatnonzero(ok)
+            pos = np.searchsorted(series.log_time[rows], c, side='right') - 1
+            idx[:] = np.where(pos >= 0, rows[np.clip(pos, 0, None)], -1) if rows.size else -1
+    keep = out.plan != P_SKIP
+    out.plan[keep & ((out.s_idx < 0) | (out.r_idx < 0))] = P_ZERO
+    out.plan[keep & (out.plan == P_STEP) & rec_zero] = P_CHECK
+    return out
+
+
+def _plan_from_records(rec: Recording, records: np.ndarray, n: int) -> _Plan:
+    assert rec.reference is not None
+    st, ref = rec.states, rec.reference
+    m = min(n, records.shape[0])
+    seq = records[:m, step_log.SEQ]
+    out = _Plan(np.full(n, -1), np.full(n, -1), np.full(n, P_STEP, dtype=np.int8), np.zeros(n, np.int64),
+                'step records: the state and reference stamps, held periods and zeros the controller logged')
+    if records.shape[0] > n:
+        out.notes.append(f'{records.shape[0]} step records and {n} commands: the last records have no command')
+    out.skip(np.arange(n) >= m, 'no step record for it (the recording ended first)')
+    row = np.full(n, -1)
+    good = seq == np.arange(m)
+    if not good.all():
+        first = int(np.flatnonzero(~good)[0])
+        out.skip(np.arange(n) >= first, 'step records missing from the bag at and after it')
+    row[:m] = np.arange(m)
+    rec_rows = records[np.clip(row, 0, None)]
+    flags = rec_rows[:, step_log.FLAGS]
+    out.held[:m] = rec_rows[:m, step_log.HELD]
+    zero = (flags & step_log.ZERO) != 0
+    rebuilt = np.flatnonzero((flags & step_log.REBUILT) != 0)
+    if rebuilt.size:
+        out.skip(np.arange(n) >= rebuilt[0], 'the controller was rebuilt by a parameter change (new values not '
+                 'in the bag) at or before it')
+    out.plan[(out.plan != P_SKIP) & zero] = P_ZERO
+    stepped = out.plan == P_STEP
+    out.s_idx = np.where(stepped, _by_stamp(st.stamp, _finite(st), rec_rows[:, step_log.STATE_STAMP]), -1)
+    out.r_idx = np.where(stepped, _by_stamp(ref.stamp, _finite(ref), rec_rows[:, step_log.REF_STAMP]), -1)
+    out.skip(stepped & (out.s_idx < 0), 'its joint state is not in the bag')
+    out.skip(stepped & (out.r_idx < 0), 'its reference is not in the bag')
+    return out
 
 
 def _period(rec: Recording) -> float:
@@ -226,28 +412,32 @@ def _period(rec: Recording) -> float:
     return period * 1e-9
 
 
-def run_spec(rec: Recording, spec: ControllerSpec, lockstep: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
-    """Replay ``spec``: ``(recorded, replayed, status, resets, period)``."""
+def run_spec(rec: Recording, spec: ControllerSpec, plan: _Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
+    """Replay ``spec`` by ``plan``: ``(recorded, replayed, status, resets, period)``."""
     if len(rec.joints) != 2:
         raise AnalysisError(f'the controllers are for two links; {len(rec.joints)} joints selected '
                             f'({", ".join(rec.joints)}): pick two with --joint-names')
     assert rec.command is not None and rec.reference is not None
     recorded = rec.command_columns(rec.command)
-    s_idx, r_idx = _inputs(rec, lockstep)
-    have = (s_idx >= 0) & (r_idx >= 0)
-    si, ri = np.clip(s_idx, 0, None), np.clip(r_idx, 0, None)
+    si, ri = np.clip(plan.s_idx, 0, None), np.clip(plan.r_idx, 0, None)
     st, ref = rec.states, rec.reference
     period = _period(rec)
     ctrl = Controller(spec, period)
-    stamps = np.ascontiguousarray(st.stamp[si])
-    tb = int(stamps[have][0]) if have.any() else 0
-    rec_zero = np.all(recorded == 0.0, axis=1)
-    out = np.zeros((stamps.size, 2))
-    status = np.zeros(stamps.size, dtype=np.int8)
+    n = recorded.shape[0]
+    out = np.zeros((n, 2))
+    status = np.zeros(n, dtype=np.int8)
+    if n and (len(st) == 0 or len(ref) == 0):
+        si = ri = np.zeros(n, dtype=np.int64)
+        st_pos = st_vel = r_pos = r_vel = np.zeros((n, 2))
+        stamps = np.zeros(n, dtype=np.int64)
+    else:
+        stamps = np.ascontiguousarray(st.stamp[si])
+        st_pos, st_vel = np.ascontiguousarray(st.position[si]), np.ascontiguousarray(st.velocity[si])
+        r_pos, r_vel = np.ascontiguousarray(ref.position[ri]), np.ascontiguousarray(ref.velocity[ri])
     resets = _replay_loop(
-        ctrl.gains[0], ctrl.state[0], ctrl.history[0], period, np.int64(tb), stamps,
-        np.ascontiguousarray(st.position[si]), np.ascontiguousarray(st.velocity[si]),
-        np.ascontiguousarray(ref.position[ri]), np.ascontiguousarray(ref.velocity[ri]), have, rec_zero, out, status,
+        ctrl.gains[0], ctrl.state[0], ctrl.history[0], np.zeros_like(ctrl.state[0]), np.zeros_like(ctrl.history[0]),
+        period, stamps, st_pos, st_vel, r_pos, r_vel, np.ascontiguousarray(plan.plan),
+        np.ascontiguousarray(plan.held), out, status,
     )  # fmt: skip
     return recorded, out, status, int(resets), period
 
@@ -258,13 +448,16 @@ def replay(rec: Recording, *, controller: str | None = None, gains: Path | None 
     Raises:
         MissingConfigError: No stored configuration and no override.
         ConfigError: Bad override.
-        AnalysisError: Not two joints, unknown rate.
+        AnalysisError: Not two joints, unknown rate, malformed step records.
     """
     if rec.command is None or rec.reference is None:
         raise AnalysisError(f'bag {rec.path}: replay needs the effort_command and reference topics')
     spec, lockstep, override = _spec(rec, controller, gains)
-    recorded, out, status, resets, period = run_spec(rec, spec, lockstep)
-    return ReplayResult(spec, override, lockstep, rec.command.log_time, recorded, out, status, resets, period)
+    plan = _plan(rec, lockstep)
+    recorded, out, status, resets, period = run_spec(rec, spec, plan)
+    return ReplayResult(spec, override, lockstep, rec.command.log_time, recorded, out, status, resets, period,
+                        source=plan.source, held=int(plan.held.sum()), unreproduced=plan.unreproduced,
+                        notes=plan.notes)
 
 
 def hint(res: ReplayResult, rec: Recording) -> str:
@@ -277,8 +470,8 @@ def hint(res: ReplayResult, rec: Recording) -> str:
         alt = ControllerSpec(**{**_spec_fields(res.spec), 'assumed_delay': other})
     except ConfigError:
         return ''
-    recorded, out, _, _, _ = run_spec(rec, alt, res.lockstep)
-    if np.all(np.abs(out - recorded) <= 1e-9):
+    recorded, out, status, _, _ = run_spec(rec, alt, _plan(rec, res.lockstep))
+    if np.all(np.abs(out - recorded)[status != NOT_REPRODUCED] <= 1e-9):
         return (f'; with tau_hat = {other * 1e3:g} ms (loop_delay {"added" if res.lockstep else "left out"}) they match: '
                 'the run did not follow the lockstep/wall rule for loop_delay')
     return ''
@@ -294,19 +487,27 @@ def format_result(res: ReplayResult) -> str:
     """The comparison in words."""
     spec = res.spec
     n = res.t_ns.size
-    counts = {k: int((res.status == k).sum()) for k in (NO_INPUT, COMPUTED, FAULT_ZERO)}
+    counts = {k: int((res.status == k).sum()) for k in (NO_INPUT, COMPUTED, FAULT_ZERO, NOT_REPRODUCED)}
     gains = ', '.join(f'{k} {list(v)}' for k, v in spec.gains.items())
     how = 'as recorded' if not res.override else 'override'
-    pairing = ('lockstep: each state with the reference of its stamp' if res.lockstep
-               else 'newest state and reference at each command')
     d = res.diff
     per_link = [float(np.nanmax(np.abs(d[:, j]))) if np.isfinite(d[:, j]).any() else math.nan for j in range(2)]
+    restarts = int(((res.status[1:] == COMPUTED) & (res.status[:-1] == FAULT_ZERO)).sum())
     lines = [
         f'replay: {LABELS.get(spec.kind, spec.kind)} ({spec.kind}, {how}), tau_hat {spec.assumed_delay * 1e3:g} ms, '
         f'gains {gains}, period {res.period_s * 1e3:g} ms',
-        f'  {n} recorded commands: {counts[COMPUTED]} computed, {counts[NO_INPUT]} before any input (zero), '
-        f'{counts[FAULT_ZERO]} zero in the recording (node fault), {res.resets} controller restarts; {pairing}',
-        f'  max |replayed - recorded|: {res.max_abs_diff:.3g} N m (link1 {per_link[0]:.3g}, link2 {per_link[1]:.3g})',
+        f'  inputs: {res.source}',
+        f'  {n} recorded commands: {counts[COMPUTED]} computed, {counts[NO_INPUT]} zero before the first step, '
+        f'{counts[FAULT_ZERO]} zero without a step (stale or missing input), {counts[NOT_REPRODUCED]} not reproduced; '
+        f'{res.held} held periods (late ticks), {restarts} restarts after a zero, {res.resets} rebuilds '
+        '(stamp went back)',
+    ]
+    for reason, k in res.unreproduced.items():
+        lines.append(f'  not reproduced: {k} command(s): {reason}')
+    lines += [f'  note: {note}' for note in res.notes]
+    lines += [
+        f'  max |replayed - recorded| over {res.compared} compared: {res.max_abs_diff:.3g} N m '
+        f'(link1 {per_link[0]:.3g}, link2 {per_link[1]:.3g})',
         f'  RMS difference: link1 {res.rms_diff[0]:.6g} N m, link2 {res.rms_diff[1]:.6g} N m',
     ]
     if res.override:

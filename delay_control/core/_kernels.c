@@ -2,7 +2,7 @@
  * The core's hot loops, compiled: a line-for-line transcription of the Python kernels
  *
  *   arm.accel, integrate._deriv / rk4_hold / advance, delay_line.ring_push / ring_get,
- *   controllers.law_step, simulate._run_one, analysis.replay._replay_loop
+ *   controllers.law_step, simulate._run_one, analysis.replay._hold / _replay_loop
  *
  * with the same operations in the same order, so that the three ways of running them
  * (this file, numba, plain Python) give the same numbers to rounding; the tests check
@@ -27,7 +27,7 @@ enum { S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED,
 /* Metrics row (simulate.M_*). */
 enum { M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N, NM };
 
-#define DC_ABI 1
+#define DC_ABI 2
 
 typedef struct {
     double a, b;
@@ -293,50 +293,97 @@ void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, c
     }
 }
 
-/* --- analysis.replay._replay_loop ------------------------------------------------ */
+/* --- analysis.replay._hold / _replay_loop ------------------------------------------- */
 
-int64_t dc_replay_loop(const double *g, double *s, double *hist, int64_t H, double h, int64_t tb,
-                       int64_t n, const int64_t *stamps, const double *q, const double *dq,
-                       const double *qr, const double *dqr, const uint8_t *have,
-                       const uint8_t *rec_zero, double *out, int8_t *status)
+static void replay_hold(const double *g, double *s, double *hist, int64_t H, int64_t periods, double u1, double u2)
+{
+    if (s[S_ABORTED] > 0.0)
+        return;
+    const int64_t dhat = (int64_t)g[G_DHAT];
+    double *count = s + S_COUNT;
+    for (int64_t k = 0; k < periods; ++k) {
+        ring_push(hist, H, count, u1, u2);
+        if ((int64_t)g[G_KIND] == 3 && dhat > 0) {
+            const dc_pair a = ring_get(hist, H, count, dhat);
+            s[S_W1] += u1 - a.a;
+            s[S_W2] += u2 - a.b;
+        }
+    }
+}
+
+int64_t dc_replay_loop(const double *g, double *s, double *hist, double *s_bak, double *hist_bak, int64_t H,
+                       double h, int64_t n, const int64_t *stamps, const double *q, const double *dq,
+                       const double *qr, const double *dqr, const int8_t *plan, const int64_t *held,
+                       double *out, int8_t *status)
 {
     int64_t resets = 0;
-    int restart = 0;
+    int faulted = 0;
     const int64_t never = -((int64_t)1 << 62);
     int64_t last = never;
+    int64_t tb = never;
     for (int64_t i = 0; i < n; ++i) {
-        if (!have[i]) {
-            out[2 * i] = 0.0;
-            out[2 * i + 1] = 0.0;
-            status[i] = 0;
-            restart = 1;
+        if (held[i] > 0) {
+            const dc_pair a = ring_get(hist, H, s + S_COUNT, 0);
+            replay_hold(g, s, hist, H, held[i], a.a, a.b);
+        }
+        const int8_t p = plan[i];
+        if (p == -1) {
+            out[2 * i] = NAN;
+            out[2 * i + 1] = NAN;
+            status[i] = 3;
             continue;
         }
-        if (stamps[i] < last)
-            restart = 1;
-        if (restart) {
+        if (p == 2) {
             for (int64_t j = 0; j < NS; ++j)
-                s[j] = 0.0;
+                s_bak[j] = s[j];
             for (int64_t j = 0; j < 2 * H; ++j)
-                hist[j] = 0.0;
-            if (last > never)
-                resets += 1;
-            restart = 0;
+                hist_bak[j] = hist[j];
         }
-        const double t = (double)(stamps[i] - tb) * 1e-9;
-        const dc_pair u = dc_law_step(g, s, hist, H, h, t, q[2 * i], q[2 * i + 1], dq[2 * i], dq[2 * i + 1],
-                                      qr[2 * i], qr[2 * i + 1], dqr[2 * i], dqr[2 * i + 1]);
-        if (rec_zero[i] && (u.a != 0.0 || u.b != 0.0)) {
-            out[2 * i] = 0.0;
-            out[2 * i + 1] = 0.0;
-            status[i] = 2;
-            restart = 1;
-        } else {
-            out[2 * i] = u.a;
-            out[2 * i + 1] = u.b;
-            status[i] = 1;
+        const int64_t was_resets = resets;
+        if (p != 0) {
+            if (p == 3 || stamps[i] < last) {
+                for (int64_t j = 0; j < NS; ++j)
+                    s[j] = 0.0;
+                for (int64_t j = 0; j < 2 * H; ++j)
+                    hist[j] = 0.0;
+                if (last > never)
+                    resets += 1;
+                faulted = 0;
+            }
+            if (faulted) {
+                s[S_I1] = 0.0;
+                s[S_I2] = 0.0;
+                s[S_E01] = 0.0;
+                s[S_E02] = 0.0;
+                s[S_G1] = 0.0;
+                s[S_G2] = 0.0;
+                s[S_TPREV] = 0.0;
+                s[S_STARTED] = 0.0;
+            }
+            const int64_t t0 = tb == never ? stamps[i] : tb;
+            const double t = (double)(stamps[i] - t0) * 1e-9;
+            const dc_pair u = dc_law_step(g, s, hist, H, h, t, q[2 * i], q[2 * i + 1], dq[2 * i], dq[2 * i + 1],
+                                          qr[2 * i], qr[2 * i + 1], dqr[2 * i], dqr[2 * i + 1]);
+            if (p != 2 || (u.a == 0.0 && u.b == 0.0)) {
+                out[2 * i] = u.a;
+                out[2 * i + 1] = u.b;
+                status[i] = 1;
+                faulted = 0;
+                last = stamps[i];
+                tb = t0;
+                continue;
+            }
+            for (int64_t j = 0; j < NS; ++j)
+                s[j] = s_bak[j];
+            for (int64_t j = 0; j < 2 * H; ++j)
+                hist[j] = hist_bak[j];
+            resets = was_resets;
         }
-        last = stamps[i];
+        replay_hold(g, s, hist, H, 1, 0.0, 0.0);
+        out[2 * i] = 0.0;
+        out[2 * i + 1] = 0.0;
+        status[i] = last == never ? 0 : 2;
+        faulted = 1;
     }
     return resets;
 }

@@ -27,7 +27,7 @@ import numpy as np
 
 from delay_control.core.errors import InputError
 
-ABI = 1
+ABI = 2
 #: Names of the layout constants, in the order ``dc_layout`` returns them.
 LAYOUT = (
     'ABI', 'NG', 'NS', 'NM', 'G_KIND', 'G_K1', 'G_K2', 'G_A1', 'G_A2', 'G_C1', 'G_C2',
@@ -79,7 +79,7 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     lib.dc_law_step.restype = Pair
     lib.dc_run_one.argtypes = [_I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _P, _I, _P, _P, _D, _I, _I, _P, _I, _P]
     lib.dc_run_one.restype = None
-    lib.dc_replay_loop.argtypes = [_P, _P, _P, _I, _D, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.dc_replay_loop.argtypes = [_P, _P, _P, _P, _P, _I, _D, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.dc_replay_loop.restype = _I
     got = layout(lib)
     if got.get('ABI') != ABI:
@@ -113,7 +113,7 @@ def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int 
     return int(arr.ctypes.data)
 
 
-_WRITTEN = {'x', 's', 'hist', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out', 'status'}
+_WRITTEN = {'x', 's', 'hist', 's_bak', 'hist_bak', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out', 'status'}
 _POOL: ThreadPoolExecutor | None = None
 
 
@@ -164,13 +164,14 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
         else:
             list(_pool().map(lambda b: c_run(b, *args), range(nb)))
 
-    def replay_loop(g, s, hist, h, tb, stamps, q, dq, qr, dqr, have, rec_zero, out, status):  # type: ignore[no-untyped-def]
+    def replay_loop(g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status):  # type: ignore[no-untyped-def]
         n = stamps.shape[0]
         return int(c_replay(
-            _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)), hist.shape[0],
-            h, int(tb), n, _ptr(stamps, 'stamps', np.int64, (n,)), _ptr(q, 'q', shape=(n, 2)),
+            _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
+            _ptr(s_bak, 's_bak', shape=(ns,)), _ptr(hist_bak, 'hist_bak', shape=hist.shape), hist.shape[0],
+            h, n, _ptr(stamps, 'stamps', np.int64, (n,)), _ptr(q, 'q', shape=(n, 2)),
             _ptr(dq, 'dq', shape=(n, 2)), _ptr(qr, 'qr', shape=(n, 2)), _ptr(dqr, 'dqr', shape=(n, 2)),
-            _ptr(have, 'have', np.bool_, (n,)), _ptr(rec_zero, 'rec_zero', np.bool_, (n,)),
+            _ptr(plan, 'plan', np.int8, (n,)), _ptr(held, 'held', np.int64, (n,)),
             _ptr(out, 'out', shape=(n, 2)), _ptr(status, 'status', np.int8, (n,)),
         ))  # fmt: skip
 

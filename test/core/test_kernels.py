@@ -168,27 +168,33 @@ def test_integrators_in_c_equal_python() -> None:
 
 @native
 def test_replay_loop_in_c_equals_python() -> None:
-    """Gaps, a stamp going back and recorded zeros: the restarts and statuses agree too."""
+    """Every plan (zero, step, checked step, rebuild, skip), held periods and a stamp going back: all agree."""
     rng = np.random.default_rng(11)
     n, h = 600, 0.001
-    spec = ControllerSpec('pd_ctr', GAINS['pd'], assumed_delay=0.01)
-    g = spec.pack(h)
-    stamps = (np.arange(n, dtype=np.int64) * 1_000_000) + 5_000_000_000
-    stamps[300:] -= 50_000_000  # a restart
-    q, dq, qr, dqr = (np.ascontiguousarray(rng.normal(0, 0.2, (n, 2))) for _ in range(4))
-    have = rng.random(n) > 0.02
-    rec_zero = rng.random(n) > 0.97
-    outs = []
-    for fn in (replay._replay_loop, replay._replay_loop.__wrapped__):
-        s, hist = np.zeros(NS), np.zeros((spec.window_samples(h), 2))
-        out, status = np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
-        resets = fn(g, s, hist, h, int(stamps[0]), stamps, q, dq, qr, dqr, have, rec_zero, out, status)
-        outs.append((resets, out, status))
-    (ra, oa, sa), (rb, ob, sb) = outs
-    assert ra == rb and ra > 0
-    np.testing.assert_array_equal(sa, sb)
-    np.testing.assert_allclose(oa, ob, rtol=1e-12, atol=1e-12)
-    assert set(np.unique(sa)) == {0, 1, 2}
+    for kind in ('pd_ctr', 'pid_ctr'):
+        spec = ControllerSpec(kind, GAINS['pd' if kind == 'pd_ctr' else 'pid'], assumed_delay=0.01)
+        g = spec.pack(h)
+        stamps = (np.arange(n, dtype=np.int64) * 1_000_000) + 5_000_000_000
+        stamps[300:] -= 50_000_000  # a restart
+        q, dq, qr, dqr = (np.ascontiguousarray(rng.normal(0, 0.2, (n, 2))) for _ in range(4))
+        plan = rng.choice(np.array([replay.P_SKIP, replay.P_ZERO, replay.P_STEP, replay.P_CHECK, replay.P_RESET],
+                                   dtype=np.int8), n, p=[0.02, 0.03, 0.85, 0.08, 0.02])
+        plan[:3] = replay.P_ZERO
+        held = np.where(rng.random(n) > 0.95, rng.integers(1, 4, n), 0).astype(np.int64)
+        outs = []
+        for fn in (replay._replay_loop, replay._replay_loop.__wrapped__):
+            s, hist = np.zeros(NS), np.zeros((spec.window_samples(h), 2))
+            out, status = np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
+            resets = fn(g, s, hist, np.zeros_like(s), np.zeros_like(hist), h, stamps, q, dq, qr, dqr, plan, held,
+                        out, status)
+            outs.append((resets, out, status, s, hist))
+        (ra, oa, sa, xa, ha), (rb, ob, sb, xb, hb) = outs
+        assert ra == rb and ra > 0
+        np.testing.assert_array_equal(sa, sb)
+        np.testing.assert_allclose(oa, ob, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(xa, xb, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(ha, hb, rtol=1e-12, atol=1e-12)
+        assert set(np.unique(sa)) == {0, 1, 2, 3}
 
 
 @native
