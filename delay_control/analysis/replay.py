@@ -333,13 +333,13 @@ def _finite(series: Any) -> np.ndarray:
     return np.isfinite(series.position).all(axis=1) & np.isfinite(series.velocity).all(axis=1)
 
 
-def _plan(rec: Recording, lockstep: bool) -> _Plan:
+def _plan(rec: Recording, lockstep: bool, use_records: bool = True) -> _Plan:
     """Pair every command with its inputs by the rules of the module doc."""
     assert rec.command is not None and rec.reference is not None
     n = len(rec.command)
     st, ref = rec.states, rec.reference
     rec_zero = np.all(rec.command_columns(rec.command) == 0.0, axis=1)
-    records = step_records(rec)
+    records = step_records(rec) if use_records else None
     if records is not None:
         return _plan_from_records(rec, records, n)
     s_ok, r_ok = _finite(st), _finite(ref)
@@ -442,8 +442,9 @@ def run_spec(rec: Recording, spec: ControllerSpec, plan: _Plan) -> tuple[np.ndar
     return recorded, out, status, int(resets), period
 
 
-def replay(rec: Recording, *, controller: str | None = None, gains: Path | None = None) -> ReplayResult:
-    """Replay the recording (see module doc).
+def replay(rec: Recording, *, controller: str | None = None, gains: Path | None = None,
+           use_records: bool = True) -> ReplayResult:
+    """Replay the recording (see module doc); ``use_records=False`` ignores the step records.
 
     Raises:
         MissingConfigError: No stored configuration and no override.
@@ -453,7 +454,7 @@ def replay(rec: Recording, *, controller: str | None = None, gains: Path | None 
     if rec.command is None or rec.reference is None:
         raise AnalysisError(f'bag {rec.path}: replay needs the effort_command and reference topics')
     spec, lockstep, override = _spec(rec, controller, gains)
-    plan = _plan(rec, lockstep)
+    plan = _plan(rec, lockstep, use_records)
     recorded, out, status, resets, period = run_spec(rec, spec, plan)
     return ReplayResult(spec, override, lockstep, rec.command.log_time, recorded, out, status, resets, period,
                         source=plan.source, held=int(plan.held.sum()), unreproduced=plan.unreproduced,
@@ -506,8 +507,8 @@ def format_result(res: ReplayResult) -> str:
         lines.append(f'  not reproduced: {k} command(s): {reason}')
     lines += [f'  note: {note}' for note in res.notes]
     lines += [
-        f'  max |replayed - recorded| over {res.compared} compared: {res.max_abs_diff:.3g} N m '
-        f'(link1 {per_link[0]:.3g}, link2 {per_link[1]:.3g})',
+        f'  max |replayed - recorded|: {res.max_abs_diff:.3g} N m (link1 {per_link[0]:.3g}, link2 {per_link[1]:.3g}) '
+        f'over the {res.compared} compared',
         f'  RMS difference: link1 {res.rms_diff[0]:.6g} N m, link2 {res.rms_diff[1]:.6g} N m',
     ]
     if res.override:

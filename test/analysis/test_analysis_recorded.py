@@ -172,7 +172,8 @@ def test_main_cli_has_the_bag_subcommands(run_bag: RecordedRun, capsys: pytest.C
 
 
 def test_replay_of_a_timer_run_follows_the_node_rules(run_bag: RecordedRun, tmp_path: Path) -> None:
-    """Wall-clock (timer) run: newest state and reference at each command, zeros before inputs, a fault."""
+    """Wall-clock (timer) bag without step records: newest state and reference at each command, zeros before
+    inputs, a fault (the zero enters the window, the laws restart from rest)."""
     from analysis_bags import FMA, JS, JT, joint_state, multi_array, reference
 
     from delay_control import params
@@ -199,10 +200,12 @@ def test_replay_of_a_timer_run_follows_the_node_rules(run_bag: RecordedRun, tmp_
             s = int(stamps[k])
             bag.write('joint_states', s + 100_000, joint_state(s, names, run_bag.q[k], run_bag.dq[k], [0, 0]))
             bag.write('reference', s + 150_000, reference(s, names, run_bag.q_ref[k], run_bag.dq_ref[k], [0, 0]))
-            if k == fault:  # a stale input: the node commands zero without stepping, then starts afresh
+            if k == fault:  # a stale input: the node commands zero without stepping; it enters the window
                 expected.append((s + 400_000, np.zeros(2)))
-                ctrl = Controller(spec, 0.001)
+                ctrl.hold(1, command=np.zeros(2))
                 continue
+            if k == fault + 1:
+                ctrl.restart()  # resuming: the laws from rest, the window kept
             for extra in range(2 if k == twice else 1):  # a second tick on the same state
                 u = ctrl.step((s - t0) * 1e-9, run_bag.q[k], run_bag.dq[k], run_bag.q_ref[k], run_bag.dq_ref[k])[0]
                 expected.append((s + 400_000 + extra * 50_000, u.copy()))
@@ -213,4 +216,4 @@ def test_replay_of_a_timer_run_follows_the_node_rules(run_bag: RecordedRun, tmp_
     assert not res.lockstep and res.spec.assumed_delay == pytest.approx(0.052)
     assert res.max_abs_diff == 0.0  # the node's own arithmetic, bit for bit
     assert int((res.status == replay.NO_INPUT).sum()) == 3 and int((res.status == replay.FAULT_ZERO).sum()) == 1
-    assert res.resets == 1
+    assert res.resets == 0 and 'no step records' in res.notes[0]

@@ -14,6 +14,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
 from delay_control import params
+from delay_control.analysis import replay
+from delay_control.analysis.recording import load_recording
 from delay_control.bag import open_bag
 from delay_control.core.simulate import simulate
 
@@ -128,6 +130,45 @@ def test_metadata_yaml_agrees_with_the_contents(lockstep) -> None:
     assert Path(out / 'bag' / meta['relative_file_paths'][0]).is_file()
 
 
+def _replayed(bag: Path, **kw) -> replay.ReplayResult:
+    return replay.replay(load_recording(bag, need=('joint_states', 'reference', 'command'), want=()), **kw)
+
+
+def test_replay_recomputes_every_command_of_the_run(lockstep) -> None:
+    """A process per node: the recorded commands again, from the recorded inputs, to the last bit."""
+    code, out, text = lockstep
+    assert code == 0, text
+    res = _replayed(out / 'bag')
+    assert res.source.startswith('step records') and not res.unreproduced
+    assert res.compared == STEPS and (res.status == replay.COMPUTED).all()
+    assert res.max_abs_diff <= 1e-9
+    # the lockstep rule alone (k-th command from the k-th state) gives the same, and the node's
+    # own records say the same pairing
+    bare = _replayed(out / 'bag', use_records=False)
+    assert bare.source.startswith('lockstep') and bare.max_abs_diff <= 1e-9
+    states = open_bag(out / 'bag').joint_states('/joint_states')
+    records = replay.step_records(load_recording(out / 'bag'))
+    assert records is not None and records.shape == (STEPS, 5)
+    np.testing.assert_array_equal(records[:, 1], states.stamp)
+    np.testing.assert_array_equal(records[:, 2], states.stamp)  # the reference stamped like its state
+
+
+def test_one_process_pid_ctr_run_replays_exactly(tmp_path) -> None:
+    """All nodes in one process (the README's main job), PID+CTR: it integrates over the stamps."""
+    o = Orchestration(tmp_path / 'run', ['--clock', 'lockstep', '--duration', '1.5', '--single-process',
+                                         '--controller', 'pid_ctr', '--no-figures'])
+    try:
+        code = o.wait(timeout=120)
+        text = o.text()
+    finally:
+        o.close()
+    assert code == 0, text
+    for use_records in (True, False):
+        res = _replayed(o.out / 'bag', use_records=use_records)
+        assert res.spec.kind == 'pid_ctr' and res.compared == 1500
+        assert res.max_abs_diff <= 1e-9, (use_records, res.max_abs_diff, res.first_mismatch)
+
+
 def test_a_torque_abort_ends_the_run_naming_the_controller(tmp_path) -> None:
     """A limit the first commands exceed: the controller aborts (torque_policy=abort), the run fails at once."""
 
@@ -147,3 +188,6 @@ def test_a_torque_abort_ends_the_run_naming_the_controller(tmp_path) -> None:
     assert res.aborted  # the offline core aborts too
     # the run ended at the abort, not after 20 s of sim time
     assert open_bag(o.out / 'bag').topics['/joint_states'].message_count < 20000
+    # the aborted controller's zeros replay too
+    res = _replayed(o.out / 'bag')
+    assert res.compared > 0 and res.max_abs_diff <= 1e-9 and (res.recorded == 0.0).any()

@@ -8,6 +8,8 @@ import time
 
 import numpy as np
 
+from delay_control.analysis import replay
+from delay_control.analysis.recording import load_recording
 from delay_control.bag import open_bag, recover_bag
 
 from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
@@ -40,6 +42,19 @@ def test_wall_run_of_3_s_completes_with_a_summary(orchestrate, clamp_config) -> 
     # ... a few ms at most after the plant's first sample
     js = bag.joint_states('/joint_states')
     assert 0 <= ref.stamp.min() - js.stamp.min() < 200_000_000
+    _replays_exactly(o)
+
+
+def _replays_exactly(o) -> None:
+    """Every command again from the recorded inputs by the node's rules (late ticks, stale inputs, restarts)."""
+    rec = load_recording(o.out / 'bag', need=('joint_states', 'reference', 'command'), want=())
+    res = replay.replay(rec)
+    assert res.source.startswith('step records') and not res.unreproduced, res.unreproduced
+    assert res.compared == len(rec.command) > 100
+    assert res.max_abs_diff <= 1e-9, (res.max_abs_diff, res.first_mismatch, replay.format_result(res))
+    # the zeros it sent without a step are the node's own count of them
+    zeros = int(((res.status == replay.NO_INPUT) | (res.status == replay.FAULT_ZERO)).sum())
+    assert zeros == o.summary()['dropped']['predictor_controller']['zero_commands']
 
 
 def _running(o) -> None:
@@ -112,3 +127,4 @@ def test_sigint_stops_everything_cleanly_with_status_130(orchestrate, clamp_conf
     assert not bag.truncated and (o.out / 'bag' / 'metadata.yaml').is_file()
     for topic, m in s['messages'].items():
         assert bag.topics[topic].message_count == m['published'], topic
+    _replays_exactly(o)  # interrupted: the step records were flushed at the stop
