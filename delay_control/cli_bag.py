@@ -126,7 +126,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
     return play.play(
         args.bag, rate=args.rate, topics=args.topics, loop=args.loop, clock_hz=args.clock, delay_s=args.delay,
-        wait_s=args.wait_for_subscribers, ros_args=args.ros_args,
+        wait_s=args.wait_for_subscribers, ros_args=args.ros_args, timing=args.timing,
     )
 
 
@@ -196,7 +196,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics (default all)')
     p.add_argument('--loop', action='store_true', help='play again and again until interrupted')
     p.add_argument('--clock', type=_positive, nargs='?', const=40.0, metavar='HZ',
-                   help='publish /clock from the log times at HZ (default 40) while playing')
+                   help='publish /clock (playback time) at HZ (default 40) while playing')
+    p.add_argument('--timing', choices=('auto', 'log', 'stamp'), default='auto',
+                   help='time messages by log time or by their stamp (auto: stamps for a lockstep bag of run)')
     p.add_argument('--delay', type=float, default=0.0, metavar='S', help='wait S seconds before playing')
     p.add_argument('--wait-for-subscribers', type=float, nargs='?', const=10.0, default=0.0, metavar='S',
                    help='before playing, wait up to S s (default 10) until every topic has a subscriber')

@@ -2,10 +2,19 @@
 
 What ``ros2 bag play`` does (not available in a pip-only install): every
 message of the chosen topics is published as recorded (its CDR bytes, through
-an rclpy publisher of its type, ``publisher.publish(raw_bytes)``), at the wall
-time ``start + (log_time - first log time) / rate``.  Times are absolute
-deadlines, so sleeping never accumulates error; a late message is published at
-once and the next deadlines are unchanged.  ``--clock`` publishes ``/clock``
+an rclpy publisher of its type, ``publisher.publish(raw_bytes)``), at the
+monotonic time ``start + (t - t_first) / rate``.  Times are absolute deadlines,
+so sleeping never accumulates error; a late message is published at once and
+the next deadlines are unchanged.  The bag is read and decompressed by a thread
+a few chunks ahead of the publishing loop, so that decoding a chunk never
+stalls it (it did, by up to 200 ms).
+
+``t`` is the log time (``--timing log``) or, for messages that begin with a
+header or a time (``--timing stamp``), their stamp.  The default (``auto``)
+takes the stamps for a lockstep bag of ``run``: there the log time is the
+recorder's reading of the simulated clock when a message arrived, which lags the
+step by up to hundreds of ms in bursts, while the stamps are the steps' times
+(1 kHz exactly); other bags play by log time.  ``--clock`` publishes ``/clock``
 (``rosgraph_msgs/Clock``) with the playback time at a fixed rate (ros2 bag's
 ``--clock`` default: 40 Hz), and leaves out a ``/clock`` topic recorded in the
 bag (it would contradict the generated one).  Each topic's publisher uses the
@@ -19,8 +28,11 @@ from __future__ import annotations
 
 import importlib
 import os
+import queue
 import signal
+import struct
 import sys
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from types import FrameType
@@ -34,6 +46,11 @@ from .errors import PlayError
 
 NODE_NAME = 'delay_control_player'
 CLOCK_TOPIC = '/clock'
+TIMINGS = ('auto', 'log', 'stamp')
+#: Chunks decoded ahead of the publishing loop.
+READ_AHEAD = 4
+_TIME_FIRST = ('std_msgs/msg/Header', 'builtin_interfaces/msg/Time')
+_STAMP = struct.Struct('<iI')
 
 
 def message_class(msgtype: str, topic: str = '') -> type:
@@ -92,8 +109,29 @@ def select_topics(bag: Bag, topics: Sequence[str] | None, clock: bool) -> tuple[
     return chosen, notes
 
 
-def _messages(bag: Bag, topics: Sequence[str]) -> Iterator[tuple[str, int, bytes]]:
-    """``(topic, log_ns, cdr)`` in log-time order within each chunk, chunks in file order."""
+def stamped_topics(bag: Bag, topics: Sequence[str]) -> set[str]:
+    """The topics whose messages begin with a header or a time (a stamp right after the CDR header)."""
+    out = set()
+    for t in topics:
+        fields = bag.typestore.fielddefs.get(bag.topics[t].msgtype, ((), ()))[1]
+        if fields and fields[0][1][1] in _TIME_FIRST:
+            out.add(t)
+    return out
+
+
+def resolve_timing(bag: Bag, timing: str) -> str:
+    """``log`` or ``stamp`` for ``timing`` (``auto``: stamps for a lockstep bag of ``run``)."""
+    if timing not in TIMINGS:
+        raise PlayError(f'--timing must be one of {", ".join(TIMINGS)}, got {timing!r}')
+    if timing != 'auto':
+        return timing
+    from .configured import configured
+
+    return 'stamp' if configured(bag.config).clock == 'lockstep' else 'log'
+
+
+def _blocks(bag: Bag, topics: Sequence[str], by_stamp: set[str]) -> Iterator[list[tuple[int, str, bytes]]]:
+    """Per chunk, ``(t_ns, topic, cdr)`` sorted by ``t`` (stable); chunks in file order."""
     for fi, mf in enumerate(bag.files):
         owner = {cid: t for t in topics for f, cid in bag.topics[t].channels if f == fi}
         if not owner:
@@ -103,9 +141,70 @@ def _messages(bag: Bag, topics: Sequence[str]) -> Iterator[tuple[str, int, bytes
             rows = np.flatnonzero(np.isin(batch.channel, wanted))
             if rows.size == 0:
                 continue
-            rows = rows[np.argsort(batch.log_time[rows], kind='stable')]
+            block = []
             for i in rows.tolist():
-                yield owner[int(batch.channel[i])], int(batch.log_time[i]), batch.payload(i)
+                topic, data = owner[int(batch.channel[i])], batch.payload(i)
+                if topic in by_stamp and len(data) >= 12:
+                    sec, nsec = _STAMP.unpack_from(data, 4)
+                    t = sec * 1_000_000_000 + nsec
+                else:
+                    t = int(batch.log_time[i])
+                block.append((t, topic, data))
+            block.sort(key=lambda m: m[0])
+            yield block
+
+
+class _ReadAhead:
+    """Iterates over :func:`_blocks` filled by a thread, :data:`READ_AHEAD` chunks ahead."""
+
+    _END = object()
+
+    def __init__(self, blocks: Iterator[list[tuple[int, str, bytes]]]) -> None:
+        self._q: queue.Queue[Any] = queue.Queue(maxsize=READ_AHEAD)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._fill, args=(blocks,), name='play-reader', daemon=True)
+        self._thread.start()
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _fill(self, blocks: Iterator[list[tuple[int, str, bytes]]]) -> None:
+        try:
+            for block in blocks:
+                if not self._put(block):
+                    return
+        except BaseException as err:  # noqa: BLE001 - handed to the publishing thread
+            self._put(err)
+            return
+        self._put(self._END)
+
+    def __iter__(self) -> Iterator[list[tuple[int, str, bytes]]]:
+        while True:
+            item = self._q.get()
+            if item is self._END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+
+    def close(self) -> None:
+        """Stop the reader (it ends within 0.1 s)."""
+        self._stop.set()
+
+
+class _Count:
+    """Messages published so far (kept across loops, read on Ctrl-C)."""
+
+    __slots__ = ('n',)
+
+    def __init__(self) -> None:
+        self.n = 0
 
 
 def _sleep_until(deadline: float) -> None:
@@ -128,6 +227,7 @@ def play(
     delay_s: float = 0.0,
     wait_s: float = 0.0,
     ros_args: Sequence[str] = (),
+    timing: str = 'auto',
 ) -> int:
     """Play a bag (see module doc); return the exit code (0 done, 130 interrupted).
 
@@ -140,6 +240,7 @@ def play(
         delay_s: Wait this long before playing (each loop).
         wait_s: Wait up to this long until every topic has a subscriber.
         ros_args: Extra ``--ros-args`` for rclpy (remaps, ...).
+        timing: ``log``, ``stamp`` or ``auto`` (see module doc).
 
     Raises:
         PlayError: Unknown topic, type not installed, rclpy not available.
@@ -148,6 +249,8 @@ def play(
         raise PlayError(f'--rate must be positive, got {rate}')
     bag = open_bag(path)
     chosen, notes = select_topics(bag, topics, clock_hz is not None)
+    timing = resolve_timing(bag, timing)
+    by_stamp = stamped_topics(bag, chosen) if timing == 'stamp' else set()
     classes = {t: message_class(bag.topics[t].msgtype, t) for t in chosen}
     try:
         import rclpy
@@ -161,7 +264,7 @@ def play(
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None
-    published = 0
+    sent = _Count()
     try:
         node = rclpy.create_node(NODE_NAME)
         pubs = {t: node.create_publisher(classes[t], t, _qos(bag.topics[t].qos)) for t in chosen}
@@ -178,19 +281,20 @@ def play(
             _wait_for_subscribers(pubs, clock_pub, wait_s)
         total = sum(bag.topics[t].message_count for t in chosen)
         print(f'play: {bag.path}: {total} messages on {len(chosen)} topic(s) ({", ".join(chosen)}), '
-              f'{bag.duration_ns * 1e-9:.3f} s at rate {rate:g}' + (f', /clock at {clock_hz:g} Hz' if clock_hz else ''),
-              flush=True)
+              f'{bag.duration_ns * 1e-9:.3f} s at rate {rate:g}, timed by '
+              + ('stamps' if timing == 'stamp' else 'log times')
+              + (f', /clock at {clock_hz:g} Hz' if clock_hz else ''), flush=True)
         while True:
             if delay_s > 0:
                 time.sleep(delay_s)
-            published += _play_once(bag, chosen, pubs, clock_pub, clock_msg, rate, clock_hz)
+            _play_once(bag, chosen, by_stamp, pubs, clock_pub, clock_msg, rate, clock_hz, sent)
             if not loop:
                 break
         _drain(list(pubs.values()) + ([clock_pub] if clock_pub is not None else []))
-        print(f'play: done, {published} messages published', flush=True)
+        print(f'play: done, {sent.n} messages published', flush=True)
         return 0
     except KeyboardInterrupt:
-        print(f'play: interrupted after {published} messages', file=sys.stderr, flush=True)
+        print(f'play: interrupted after {sent.n} messages', file=sys.stderr, flush=True)
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -231,32 +335,42 @@ def _set_clock(msg: Any, ns: int) -> None:
 
 
 def _play_once(
-    bag: Bag, topics: Sequence[str], pubs: dict[str, Any], clock_pub: Any, clock_msg: Any, rate: float,
-    clock_hz: float | None,
-) -> int:
-    first = bag.start_ns
-    wall0 = time.monotonic()
-    tick = 1.0 / clock_hz if clock_hz else 0.0
-    next_clock = wall0
-    count = 0
+    bag: Bag, topics: Sequence[str], by_stamp: set[str], pubs: dict[str, Any], clock_pub: Any, clock_msg: Any,
+    rate: float, clock_hz: float | None, sent: _Count,
+) -> None:
+    reader = _ReadAhead(_blocks(bag, topics, by_stamp))
+    try:
+        blocks = iter(reader)
+        block = next(blocks, None)
+        if block is None:
+            return
+        # log times count from the bag's start (as ros2 bag play); stamps from the first one
+        first = min(m[0] for m in block) if by_stamp else bag.start_ns
+        wall0 = time.monotonic()
+        tick = 1.0 / clock_hz if clock_hz else 0.0
+        next_clock = wall0
+        scale = 1e-9 / rate
 
-    def clocks_until(deadline: float) -> None:
-        nonlocal next_clock
-        while next_clock <= deadline:
-            _sleep_until(next_clock)
-            _set_clock(clock_msg, first + round((next_clock - wall0) * rate * 1e9))
-            clock_pub.publish(clock_msg)
-            next_clock += tick
+        def clocks_until(deadline: float) -> None:
+            nonlocal next_clock
+            while next_clock <= deadline:
+                _sleep_until(next_clock)
+                _set_clock(clock_msg, first + round((next_clock - wall0) * rate * 1e9))
+                clock_pub.publish(clock_msg)
+                next_clock += tick
 
-    for topic, log_ns, data in _messages(bag, topics):
-        deadline = wall0 + (log_ns - first) * 1e-9 / rate
+        while block is not None:
+            for t, topic, data in block:
+                deadline = wall0 + (t - first) * scale
+                if clock_pub is not None:
+                    clocks_until(deadline)
+                _sleep_until(deadline)
+                pubs[topic].publish(data)
+                sent.n += 1
+            block = next(blocks, None)
         if clock_pub is not None:
-            clocks_until(deadline)
-        _sleep_until(deadline)
-        pubs[topic].publish(data)
-        count += 1
-    if clock_pub is not None:
-        # the end of the bag as the last clock value
-        _set_clock(clock_msg, bag.end_ns)
-        clock_pub.publish(clock_msg)
-    return count
+            # the end of the bag as the last clock value
+            _set_clock(clock_msg, bag.end_ns)
+            clock_pub.publish(clock_msg)
+    finally:
+        reader.close()

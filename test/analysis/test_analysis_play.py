@@ -7,6 +7,7 @@ stopped by its pid whatever happens.
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -141,11 +142,41 @@ def test_play_rate_topics_and_ctrl_c(tmp_path: Path, processes, listener_factory
     assert proc.poll() is None, (tmp_path / 'play.log').read_text()
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=10)
+    lis.spin_for(0.3)
     log = (tmp_path / 'play.log').read_text()
     assert proc.returncode == 130, log
     assert 'interrupted' in log and 'Traceback' not in log
+    # the count it prints is what it sent (more than one loop's worth): what arrived, give or take the
+    # message being published when the signal came and the few in flight when the node went away
+    sent, got = int(re.search(r'interrupted after (\d+) messages', log).group(1)), len(lis.got[js])
+    assert sent > N and got - 1 <= sent <= got + 5, (sent, got)
     assert not lis.got[cmd]  # not chosen
     first = np.array([t for t, _ in lis.got[js][:N]])
     assert np.median(np.abs(np.diff(first) - 0.0025)) < 0.005  # 10 ms at rate 4
     assert 0.1 < first[-1] - first[0] < 0.7  # 0.99 s of bag in about 0.25 s
     assert [m.position[0] for _, m in lis.got[js][N : N + 10]] == [float(i) for i in range(10)]
+
+
+def test_lockstep_bag_plays_by_its_stamps(tmp_path: Path, processes, listener_factory) -> None:  # type: ignore[no-untyped-def]
+    """A lockstep bag of run logs what the recorder's simulated clock read on arrival (bursts); its stamps are
+    the steps.  Here every 10th message is stamped on time but logged with the next nine (90 ms late)."""
+    js = '/play_c/joint_states'
+    cfg = {'experiment': {'clock': 'lockstep'}}
+    with BagWriter(tmp_path / 'lock', config=cfg) as bag:
+        bag.add_topic(js, JS)
+        for i in range(N):
+            t = T0 + i * 10_000_000
+            log = T0 + (i // 10 * 10 + 9) * 10_000_000  # the burst at the end of each tenth
+            bag.write(js, log, joint_state(t, ['joint1', 'joint2'], [float(i), 0.0], [0, 0], [0, 0]))
+    lis = listener_factory({js: JointState})
+    proc = start_cli(['play', str(tmp_path / 'lock'), '--wait-for-subscribers', '15'], tmp_path / 'play.log')
+    processes.append(proc)
+    lis.spin_while(proc, lambda: len(lis.got[js]) >= N, timeout=30)
+    proc.wait(timeout=10)
+    log = (tmp_path / 'play.log').read_text()
+    assert proc.returncode == 0 and 'timed by stamps' in log and f'done, {N} messages published' in log, log
+    got = lis.got[js]
+    assert [m.position[0] for _, m in got] == [float(i) for i in range(N)]
+    arrivals = np.array([t for t, _ in got])
+    # 10 ms apart as stamped (by log time nine of ten would come together)
+    assert np.median(np.abs(np.diff(arrivals) - 0.010)) < 0.005

@@ -1,0 +1,174 @@
+"""Benchmark of ``delay-control play``: does a subscriber get the recorded 1 kHz timing?
+
+Plays a recorded bag (``delay-control play`` as a child process) and measures, with an
+rclpy subscriber in this process on the same private ROS domain (localhost discovery):
+
+* messages received and the received rate per topic;
+* inter-arrival time of the first topic: p50, p99, max (the recorded one beside it);
+* lateness against the recorded timing: each message's arrival offset from the first
+  minus its recorded log-time offset, less the smallest such value (a constant
+  transport delay does not count), p50 / p99 / max;
+* what ``play`` said it published, and on Ctrl-C (``--interrupt-after S``) its count.
+
+Arrival times are the middleware's receive stamps (message info), so this process's
+own callback latency does not count.
+
+    .venv/bin/python bench/bench_play.py [BAG] [--topics /joint_states /reference] [--interrupt-after S]
+
+Without BAG it records a 10 s lockstep run first (``run --clock lockstep --single-process``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# the checkout's package, not an older installed copy (the child imports the same one)
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from delay_control.bag import open_bag  # noqa: E402
+from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ  # noqa: E402
+
+
+def _cli(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
+    with open(log, 'wb') as out:
+        return subprocess.Popen([sys.executable, '-m', 'delay_control.cli', *args], cwd=ROOT, env=env, stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _stamp(data: bytes) -> int:
+    """``header.stamp`` of a serialised message that starts with a std_msgs/Header (after the CDR header)."""
+    sec, nsec = struct.unpack_from('<iI', data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _pct(x: np.ndarray) -> str:
+    return f'p50 {np.percentile(x, 50):.3f}, p99 {np.percentile(x, 99):.3f}, max {x.max():.3f} ms'
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('bag', nargs='?', type=Path)
+    ap.add_argument('--topics', nargs='+', default=['/joint_states', '/reference'])
+    ap.add_argument('--timing', choices=('auto', 'log', 'stamp'), default='auto', help="play's --timing")
+    ap.add_argument('--interrupt-after', type=float, metavar='S', help='Ctrl-C play after S s of playing')
+    opts = ap.parse_args()
+
+    dom = claim_domain()
+    env = ros_environ(dom)
+    apply_to_this_process(dom)
+    tmp = Path(tempfile.mkdtemp(prefix='bench_play_'))
+    bag_path = opts.bag
+    if bag_path is None:
+        bag_path = tmp / 'run' / 'bag'
+        print('recording a 10 s lockstep run ...', flush=True)
+        rec = _cli(['run', '--clock', 'lockstep', '--single-process', '--duration', '10', '--no-figures',
+                    '--out', str(tmp / 'run')], env, tmp / 'run.log')
+        if rec.wait() != 0:
+            print((tmp / 'run.log').read_text(), file=sys.stderr)
+            return 1
+    bag = open_bag(bag_path)
+    topics = [t for t in opts.topics if t in bag.topics]
+    first = topics[0]
+    recorded = {t: bag.raw(t) for t in topics}
+    # the times play schedules by: stamps (lockstep bags of run, --timing auto) or log times
+    from delay_control.analysis.play import resolve_timing
+
+    timing = resolve_timing(bag, opts.timing)
+    stamps_rec = [_stamp(recorded[first].payload(i)) for i in range(len(recorded[first]))]
+    rec_log = dict(zip(stamps_rec, stamps_rec if timing == 'stamp' else recorded[first].log_time.tolist()))
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    from rclpy.executors import SingleThreadedExecutor
+
+    from delay_control.nodes._common import message_class
+
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('bench_play_listener', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    got: dict[str, list[tuple[int, int]]] = {t: [] for t in topics}
+
+    def listener(topic: str):  # type: ignore[no-untyped-def]
+        out = got[topic]
+
+        def on_message(data: bytes, info: dict) -> None:  # type: ignore[type-arg]
+            out.append((int(info['received_timestamp']), _stamp(data)))
+
+        return on_message
+
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    for t in topics:
+        node.create_subscription(message_class(bag.topics[t].msgtype), t, listener(t), qos, raw=True)
+    log = tmp / 'play.log'
+    proc = _cli(['play', str(bag_path), '--topics', *topics, '--wait-for-subscribers', '20', '--timing', opts.timing],
+                env, log)
+    interrupt_at = None
+    try:
+        while proc.poll() is None:
+            ex.spin_once(timeout_sec=0.005)
+            if interrupt_at is None and opts.interrupt_after is not None and got[first]:
+                interrupt_at = time.monotonic() + opts.interrupt_after
+            if interrupt_at is not None and time.monotonic() > interrupt_at:
+                proc.send_signal(signal.SIGINT)
+                interrupt_at = float('inf')
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.005)
+    finally:
+        _stop(proc)
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    print(f'bag {bag_path}: {", ".join(f"{t} {len(recorded[t])}" for t in topics)} messages, '
+          f'{bag.duration_ns * 1e-9:.2f} s')
+    print('play said: ' + ' | '.join(line for line in log.read_text().splitlines() if line.startswith('play:')))
+    for t in topics:
+        arr = np.array([a for a, _ in got[t]], dtype=np.int64)
+        span = (arr[-1] - arr[0]) * 1e-9 if arr.size > 1 else float('nan')
+        print(f'{t}: received {arr.size} of {len(recorded[t])}, rate {(arr.size - 1) / span:.1f} Hz over {span:.2f} s')
+    arr = np.array([a for a, _ in got[first]], dtype=np.int64)
+    stamps = [s for _, s in got[first]]
+    if arr.size > 2:
+        gaps = np.diff(arr) * 1e-6
+        sched = np.array([rec_log[s] for s in stamps_rec], dtype=np.int64)
+        print(f'{first} inter-arrival: {_pct(gaps)} (scheduled by {timing}: {_pct(np.diff(np.sort(sched)) * 1e-6)})')
+        logged = np.array([rec_log.get(s, -1) for s in stamps], dtype=np.int64)
+        ok = logged >= 0
+        late = (arr[ok] - arr[ok][0]) - (logged[ok] - logged[ok][0])
+        late = (late - late.min()) * 1e-6
+        print(f'{first} lateness vs recorded timing ({timing}): {_pct(late)}')
+        in_order = all(b >= a for a, b in zip(logged[ok], logged[ok][1:]))
+        print(f'{first} in recorded order: {in_order}')
+    os.environ.pop('ROS_DOMAIN_ID', None)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
