@@ -8,7 +8,9 @@ rclpy subscriber in this process on the same private ROS domain (localhost disco
 * lateness against the recorded timing: each message's arrival offset from the first
   minus its recorded log-time offset, less the smallest such value (a constant
   transport delay does not count), p50 / p99 / max;
-* what ``play`` said it published, and on Ctrl-C (``--interrupt-after S``) its count.
+* what ``play`` said it published, and on Ctrl-C (``--interrupt-after S``) its count;
+* as the yardstick, the lateness of a bare 1 kHz loop sleeping to absolute deadlines,
+  measured just before (the jitter no player in Python can beat on this machine now).
 
 Arrival times are the middleware's receive stamps (message info), so this process's
 own callback latency does not count.
@@ -67,6 +69,19 @@ def _pct(x: np.ndarray) -> str:
     return f'p50 {np.percentile(x, 50):.3f}, p99 {np.percentile(x, 99):.3f}, max {x.max():.3f} ms'
 
 
+def loop_jitter(seconds: float = 3.0) -> np.ndarray:
+    """Lateness of a bare 1 kHz loop sleeping to absolute deadlines, ms: the machine's own jitter."""
+    t0 = time.monotonic()
+    late = []
+    for k in range(int(seconds * 1000)):
+        deadline = t0 + k * 1e-3
+        left = deadline - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        late.append(time.monotonic() - deadline)
+    return np.array(late) * 1e3
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('bag', nargs='?', type=Path)
@@ -88,6 +103,7 @@ def main() -> int:
         if rec.wait() != 0:
             print((tmp / 'run.log').read_text(), file=sys.stderr)
             return 1
+    jitter = loop_jitter()
     bag = open_bag(bag_path)
     topics = [t for t in opts.topics if t in bag.topics]
     first = topics[0]
@@ -146,6 +162,7 @@ def main() -> int:
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+    print(f'bare 1 kHz sleep loop on this machine now, lateness: {_pct(jitter)} (load {os.getloadavg()[0]:.1f})')
     print(f'bag {bag_path}: {", ".join(f"{t} {len(recorded[t])}" for t in topics)} messages, '
           f'{bag.duration_ns * 1e-9:.2f} s')
     print('play said: ' + ' | '.join(line for line in log.read_text().splitlines() if line.startswith('play:')))

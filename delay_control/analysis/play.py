@@ -49,6 +49,8 @@ CLOCK_TOPIC = '/clock'
 TIMINGS = ('auto', 'log', 'stamp')
 #: Chunks decoded ahead of the publishing loop.
 READ_AHEAD = 4
+#: The interpreter's thread switch interval while playing, s.
+GIL_SWITCH_S = 0.0002
 _TIME_FIRST = ('std_msgs/msg/Header', 'builtin_interfaces/msg/Time')
 _STAMP = struct.Struct('<iI')
 
@@ -164,6 +166,12 @@ class _ReadAhead:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._fill, args=(blocks,), name='play-reader', daemon=True)
         self._thread.start()
+
+    def fill(self, timeout_s: float = 10.0) -> None:
+        """Wait until the reader is :data:`READ_AHEAD` chunks ahead (or done): it then competes less at the start."""
+        end = time.monotonic() + timeout_s
+        while not self._q.full() and self._thread.is_alive() and time.monotonic() < end:
+            time.sleep(0.005)
 
     def _put(self, item: Any) -> bool:
         while not self._stop.is_set():
@@ -339,7 +347,11 @@ def _play_once(
     rate: float, clock_hz: float | None, sent: _Count,
 ) -> None:
     reader = _ReadAhead(_blocks(bag, topics, by_stamp))
+    switch = sys.getswitchinterval()
+    # the reader thread holds the GIL for up to this long when the loop wakes (default 5 ms)
+    sys.setswitchinterval(GIL_SWITCH_S)
     try:
+        reader.fill()
         blocks = iter(reader)
         block = next(blocks, None)
         if block is None:
@@ -374,3 +386,4 @@ def _play_once(
             clock_pub.publish(clock_msg)
     finally:
         reader.close()
+        sys.setswitchinterval(switch)
