@@ -169,7 +169,9 @@ def _hold(g, s, hist, periods, u1, u2):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def _replay_loop(g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status):  # type: ignore[no-untyped-def]
+def _replay_loop(  # type: ignore[no-untyped-def]
+    g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status,
+):
     """Step the controller once per recorded command by its ``plan`` (see module doc); returns the rebuilds.
 
     ``held[i]`` periods of the last command are held first.  ``P_ZERO``: the node sent
@@ -412,7 +414,9 @@ def _period(rec: Recording) -> float:
     return period * 1e-9
 
 
-def run_spec(rec: Recording, spec: ControllerSpec, plan: _Plan) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
+def run_spec(
+    rec: Recording, spec: ControllerSpec, plan: _Plan,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
     """Replay ``spec`` by ``plan``: ``(recorded, replayed, status, resets, period)``."""
     if len(rec.joints) != 2:
         raise AnalysisError(f'the controllers are for two links; {len(rec.joints)} joints selected '

@@ -113,7 +113,8 @@ def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int 
     return int(arr.ctypes.data)
 
 
-_WRITTEN = {'x', 's', 'hist', 's_bak', 'hist_bak', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out', 'status'}
+_WRITTEN = {'x', 's', 'hist', 's_bak', 'hist_bak', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out',
+            'status'}
 _POOL: ThreadPoolExecutor | None = None
 
 
@@ -164,7 +165,9 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
         else:
             list(_pool().map(lambda b: c_run(b, *args), range(nb)))
 
-    def replay_loop(g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status):  # type: ignore[no-untyped-def]
+    def replay_loop(  # type: ignore[no-untyped-def]
+        g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status,
+    ):
         n = stamps.shape[0]
         return int(c_replay(
             _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),

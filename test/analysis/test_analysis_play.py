@@ -157,7 +157,9 @@ def test_play_rate_topics_and_ctrl_c(tmp_path: Path, processes, listener_factory
     assert [m.position[0] for _, m in lis.got[js][N : N + 10]] == [float(i) for i in range(10)]
 
 
-def test_lockstep_bag_plays_by_its_stamps(tmp_path: Path, processes, listener_factory) -> None:  # type: ignore[no-untyped-def]
+def test_lockstep_bag_plays_by_its_stamps(  # type: ignore[no-untyped-def]
+    tmp_path: Path, processes, listener_factory,
+) -> None:
     """A lockstep bag of run logs what the recorder's simulated clock read on arrival (bursts); its stamps are
     the steps.  Here every 10th message is stamped on time but logged with the next nine (90 ms late)."""
     js = '/play_c/joint_states'
