@@ -34,8 +34,9 @@ SEQ, STATE_STAMP, REF_STAMP, HELD, FLAGS = range(WIDTH)
 ZERO, REBUILT = 1, 2
 #: Rows per published message.
 BATCH = 100
-#: The topic, relative to the controller node.
+#: The topic, relative to the controller node, and as ``run`` records it.
 TOPIC = '~/step_info'
+RUN_TOPIC = '/predictor_controller/step_info'
 
 
 class StepLog:

@@ -80,7 +80,7 @@ NO_INPUT, COMPUTED, FAULT_ZERO, NOT_REPRODUCED = 0, 1, 2, 3
 #: What the replay loop does for each command (its ``plan``).
 P_SKIP, P_ZERO, P_STEP, P_CHECK, P_RESET = -1, 0, 1, 2, 3
 #: The step records' topic in bags of ``run``.
-STEP_INFO = '/predictor_controller/step_info'
+STEP_INFO = step_log.RUN_TOPIC
 
 
 @dataclass

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import delay_control
+from delay_control import step_log
 from delay_control.nodes._common import QOS_LOCKSTEP, QOS_PUB
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ
 from delay_control.run import procs
@@ -47,7 +48,7 @@ from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
 RELAY_REMAPS = ['-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands']
 JOINT_STATE, TRAJECTORY = 'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory'
 #: What each command was computed from (delay_control.step_log), for replay.
-STEP_INFO, INT64_ARRAY = '/predictor_controller/step_info', 'std_msgs/msg/Int64MultiArray'
+STEP_INFO, INT64_ARRAY = step_log.RUN_TOPIC, 'std_msgs/msg/Int64MultiArray'
 MULTI_ARRAY, DIAGNOSTICS, CLOCK = 'std_msgs/msg/Float64MultiArray', 'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock'
 #: (SIGINT, SIGTERM) timeouts when stopping processes, s: after a completed run, after a failure.
 STOP_TIMEOUTS = (3.0, 2.0)
