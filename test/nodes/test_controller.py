@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Int64MultiArray
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from delay_control import params as schema
+from delay_control import step_log
 from delay_control.core.controllers import Controller
 from delay_control.nodes._common import QOS_LOCKSTEP, WARN, set_stamp
 from delay_control.nodes.predictor_controller import PredictorController
@@ -104,6 +106,33 @@ def test_lockstep_bad_states_and_lost_reference_give_one_zero_command_each(ros) 
     assert ros.spin_until(lambda: len(cmds) == 4)
     assert cmds[1:] == [[0.0, 0.0]] * 3
     assert ctl.counters['bad_states'] == 2 and ctl.counters['missing_references'] == 1
+
+
+def test_step_info_says_what_each_command_came_from(ros) -> None:
+    """One row per command (stamps, held periods, zero flag), batched; the rest is published at ~/stop."""
+    cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
+    rows: list[list[int]] = []
+    ros.probe.create_subscription(Int64MultiArray, 'predictor_controller/step_info',
+                                  lambda m: rows.extend(np.asarray(m.data).reshape(-1, 5).tolist()), QOS_LOCKSTEP)
+    ctl = ros.node(PredictorController, {'trigger': 'joint_states', 'controller': 'pd'})
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    ms = 1_000_000
+    n = step_log.BATCH + 3
+    for k in range(n):
+        ref_pub.publish(_ref((k + 1) * ms, [0.1, 0.1], [0.0, 0.0]))
+        state_pub.publish(_state((k + 1) * ms, [NAN, 0.0] if k == 7 else [0.0, 0.0], [0.0, 0.0]))
+        assert ros.spin_until(lambda k=k: len(cmds) == k + 1, 5.0)
+    assert ros.spin_until(lambda: len(rows) == step_log.BATCH, 5.0)  # the first batch, before any stop
+    stop = ros.probe.create_client(Trigger, 'predictor_controller/stop')
+    assert stop.wait_for_service(timeout_sec=5.0)
+    reply = stop.call_async(Trigger.Request())
+    assert ros.spin_until(lambda: reply.done() and len(rows) == n, 5.0), len(rows)
+    assert [r[step_log.SEQ] for r in rows] == list(range(n))
+    for k, r in enumerate(rows):
+        if k == 7:  # the NaN state: a zero without a step
+            assert r[1:] == [-1, -1, 0, step_log.ZERO] and cmds[k] == [0.0, 0.0]
+        else:
+            assert r[1:] == [(k + 1) * ms, (k + 1) * ms, 0, 0] and cmds[k] != [0.0, 0.0]
 
 
 def test_timer_mode_matches_core_and_handles_bad_inputs(ros) -> None:
