@@ -9,8 +9,9 @@ rclpy subscriber in this process on the same private ROS domain (localhost disco
   minus its recorded log-time offset, less the smallest such value (a constant
   transport delay does not count), p50 / p99 / max;
 * what ``play`` said it published, and on Ctrl-C (``--interrupt-after S``) its count;
-* as the yardstick, the lateness of a bare 1 kHz loop sleeping to absolute deadlines,
-  measured just before (the jitter no player in Python can beat on this machine now).
+* as the yardstick, the lateness of a bare 1 kHz loop sleeping to absolute deadlines in a
+  process of its own, running meanwhile (the jitter no player in Python can beat on this
+  machine at that time).
 
 Arrival times are the middleware's receive stamps (message info), so this process's
 own callback latency does not count.
@@ -69,17 +70,22 @@ def _pct(x: np.ndarray) -> str:
     return f'p50 {np.percentile(x, 50):.3f}, p99 {np.percentile(x, 99):.3f}, max {x.max():.3f} ms'
 
 
-def loop_jitter(seconds: float = 3.0) -> np.ndarray:
-    """Lateness of a bare 1 kHz loop sleeping to absolute deadlines, ms: the machine's own jitter."""
-    t0 = time.monotonic()
-    late = []
-    for k in range(int(seconds * 1000)):
-        deadline = t0 + k * 1e-3
-        left = deadline - time.monotonic()
-        if left > 0:
-            time.sleep(left)
-        late.append(time.monotonic() - deadline)
-    return np.array(late) * 1e3
+#: A bare 1 kHz loop sleeping to absolute deadlines; prints its lateness in ms (p50 p99 max).
+_BARE_LOOP = """
+import sys, time
+import numpy as np
+n = int(float(sys.argv[1]) * 1000)
+t0 = time.monotonic()
+late = np.empty(n)
+for k in range(n):
+    deadline = t0 + k * 1e-3
+    left = deadline - time.monotonic()
+    if left > 0:
+        time.sleep(left)
+    late[k] = time.monotonic() - deadline
+late *= 1e3
+print(np.percentile(late, 50), np.percentile(late, 99), late.max())
+"""
 
 
 def main() -> int:
@@ -103,7 +109,6 @@ def main() -> int:
         if rec.wait() != 0:
             print((tmp / 'run.log').read_text(), file=sys.stderr)
             return 1
-    jitter = loop_jitter()
     bag = open_bag(bag_path)
     topics = [t for t in opts.topics if t in bag.topics]
     first = topics[0]
@@ -143,8 +148,11 @@ def main() -> int:
     for t in topics:
         node.create_subscription(message_class(bag.topics[t].msgtype), t, listener(t), qos, raw=True)
     log = tmp / 'play.log'
-    proc = _cli(['play', str(bag_path), '--topics', *topics, '--wait-for-subscribers', '20', '--timing', opts.timing],
-                env, log)
+    # the yardstick, at the same time: a bare 1 kHz sleep loop in a process of its own
+    seconds = opts.interrupt_after if opts.interrupt_after is not None else bag.duration_ns * 1e-9
+    bare = subprocess.Popen([sys.executable, '-c', _BARE_LOOP, str(seconds)], stdout=subprocess.PIPE, text=True)
+    timing_flag = [] if opts.timing == 'auto' else ['--timing', opts.timing]
+    proc = _cli(['play', str(bag_path), '--topics', *topics, '--wait-for-subscribers', '20', *timing_flag], env, log)
     interrupt_at = None
     try:
         while proc.poll() is None:
@@ -159,10 +167,13 @@ def main() -> int:
             ex.spin_once(timeout_sec=0.005)
     finally:
         _stop(proc)
+        bare_out = bare.communicate(timeout=seconds + 30)[0].split()
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    print(f'bare 1 kHz sleep loop on this machine now, lateness: {_pct(jitter)} (load {os.getloadavg()[0]:.1f})')
+    p50, p99, worst = (float(v) for v in bare_out)
+    print(f'bare 1 kHz sleep loop in another process meanwhile, lateness: p50 {p50:.3f}, p99 {p99:.3f}, '
+          f'max {worst:.3f} ms (load {os.getloadavg()[0]:.1f})')
     print(f'bag {bag_path}: {", ".join(f"{t} {len(recorded[t])}" for t in topics)} messages, '
           f'{bag.duration_ns * 1e-9:.2f} s')
     print('play said: ' + ' | '.join(line for line in log.read_text().splitlines() if line.startswith('play:')))
