@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import delay_control
-from delay_control import realtime
+from delay_control import realtime, step_log
 from delay_control.progress import Progress
 from delay_control.nodes._common import QOS_LOCKSTEP, QOS_PUB
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
@@ -48,6 +48,8 @@ from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
 #: Relay remaps that close the loop (as nodes/compose.py).
 RELAY_REMAPS = ['-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands']
 JOINT_STATE, TRAJECTORY = 'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory'
+#: What each command was computed from (delay_control.step_log), for replay.
+STEP_INFO, INT64_ARRAY = step_log.RUN_TOPIC, 'std_msgs/msg/Int64MultiArray'
 MULTI_ARRAY, DIAGNOSTICS, CLOCK = 'std_msgs/msg/Float64MultiArray', 'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock'
 #: (SIGINT, SIGTERM) timeouts when stopping processes, s: after a completed run, after a failure.
 STOP_TIMEOUTS = (3.0, 2.0)
@@ -175,7 +177,8 @@ class Orchestrator:
                   topic_spec('/reference', TRAJECTORY, transient_local=lock, depth=depth),
                   topic_spec('/effort_command', MULTI_ARRAY, transient_local=lock, depth=depth),
                   topic_spec('/effort_controller/commands', MULTI_ARRAY, transient_local=lock, depth=depth),
-                  topic_spec('/diagnostics', DIAGNOSTICS)]
+                  topic_spec('/diagnostics', DIAGNOSTICS),
+                  topic_spec(STEP_INFO, INT64_ARRAY, transient_local=True, depth=QOS_LOCKSTEP.depth)]
         if lock:
             topics.append(topic_spec('/clock', CLOCK, transient_local=True, depth=depth))
         return topics
@@ -190,6 +193,7 @@ class Orchestrator:
             '/effort_command': (['predictor_controller'], ['delay_relay', RECORDER]),
             '/effort_controller/commands': (['delay_relay'], [plant, RECORDER]),
             '/diagnostics': (list(self.plan.nodes), [RECORDER]),
+            STEP_INFO: (['predictor_controller'], [RECORDER]),
         }
         if self.plan.lockstep:
             edges['/clock'] = (['plant_sim'], ['trajectory_generator', RECORDER])
