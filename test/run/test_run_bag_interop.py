@@ -106,7 +106,8 @@ def test_message_definitions_equal_rosbags_jazzy(recorded: Path) -> None:
     schemas = list(summary.schemas.values())
     assert {s.name for s in schemas} == {
         'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory', 'std_msgs/msg/Float64MultiArray',
-        'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock'}
+        'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock',
+        'std_msgs/msg/Int64MultiArray'}  # the controller's step records (/predictor_controller/step_info)
     for schema in schemas:
         assert schema.encoding == 'ros2msg'
         text, _ = store.generate_msgdef(schema.name, ros_version=2)
