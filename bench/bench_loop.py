@@ -219,7 +219,7 @@ def main() -> int:
             rate = steps / s['run_s'] if s.get('run_s') else math.nan
             cpu = s.get('cpu_us_per_tick', {})
             print(f'  {shape}: {rate:.0f} steps/s ({steps} steps in {s.get("run_s", math.nan):.2f} s); '
-                  f'CPU us per step: ' + ', '.join(f'{n} {v * rate / 1000:.0f}' for n, v in cpu.items()))
+                  f'CPU us per step: ' + ', '.join(f'{n} {v:.0f}' for n, v in cpu.items()))
     return 0
 
 

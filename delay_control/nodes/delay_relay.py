@@ -199,7 +199,8 @@ class DelayRelay(Node):
             else:
                 self._last_release = max(now + delay_ns, self._last_release)
                 self._queue.append((self._last_release, now, delay_ns, data))
-                self._lock.notify()
+                if len(self._queue) == 1:  # a new head: the release thread sleeps until it (releases never reorder)
+                    self._lock.notify()
             self._release_due(now)
 
     def _overflow(self) -> None:
