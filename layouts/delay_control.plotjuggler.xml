@@ -57,43 +57,53 @@
   </Tab>
   <Tab tab_name="loop diagnostics" containers="1">
    <Container>
-    <DockSplitter orientation="-" sizes="0.250000;0.250000;0.250000;0.250000" count="4">
+    <DockSplitter orientation="-" sizes="0.200000;0.200000;0.200000;0.200000;0.200000" count="5">
      <DockArea name="loop rate, Hz">
       <plot mode="TimeSeries" flip_x="false" flip_y="false" style="Lines">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/diagnostics/delay_control//predictor_controller/loop_rate_hz" color="#1f77b4"/>
-       <curve name="/diagnostics/delay_control//plant_sim/loop_rate_hz" color="#ff7f0e"/>
-       <curve name="/diagnostics/delay_control//delay_relay/loop_rate_hz" color="#2ca02c"/>
-       <curve name="/diagnostics/delay_control//trajectory_generator/loop_rate_hz" color="#d62728"/>
+       <curve name="/diagnostics/delay_control/predictor_controller/predictor_controller: control loop/loop_rate_hz" color="#1f77b4"/>
+       <curve name="/diagnostics/delay_control/plant_sim/plant_sim: arm simulation/loop_rate_hz" color="#ff7f0e"/>
+       <curve name="/diagnostics/delay_control/delay_relay/delay_relay: delay channel/loop_rate_hz" color="#2ca02c"/>
+       <curve name="/diagnostics/delay_control/trajectory_generator/trajectory_generator: reference generator/loop_rate_hz" color="#d62728"/>
       </plot>
      </DockArea>
      <DockArea name="period p99, ms">
       <plot mode="TimeSeries" flip_x="false" flip_y="false" style="Lines">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/diagnostics/delay_control//predictor_controller/period_p99_ms" color="#1f77b4"/>
-       <curve name="/diagnostics/delay_control//plant_sim/period_p99_ms" color="#ff7f0e"/>
-       <curve name="/diagnostics/delay_control//delay_relay/period_p99_ms" color="#2ca02c"/>
-       <curve name="/diagnostics/delay_control//trajectory_generator/period_p99_ms" color="#d62728"/>
+       <curve name="/diagnostics/delay_control/predictor_controller/predictor_controller: control loop/period_p99_ms" color="#1f77b4"/>
+       <curve name="/diagnostics/delay_control/plant_sim/plant_sim: arm simulation/period_p99_ms" color="#ff7f0e"/>
+       <curve name="/diagnostics/delay_control/delay_relay/delay_relay: delay channel/period_p99_ms" color="#2ca02c"/>
+       <curve name="/diagnostics/delay_control/trajectory_generator/trajectory_generator: reference generator/period_p99_ms" color="#d62728"/>
+      </plot>
+     </DockArea>
+     <DockArea name="execution time per tick, average, us">
+      <plot mode="TimeSeries" flip_x="false" flip_y="false" style="Lines">
+       <range left="0" right="1" top="1" bottom="-1"/>
+       <limitY/>
+       <curve name="/diagnostics/delay_control/predictor_controller/predictor_controller: control loop/execution_time.average" color="#1f77b4"/>
+       <curve name="/diagnostics/delay_control/plant_sim/plant_sim: arm simulation/execution_time.average" color="#ff7f0e"/>
+       <curve name="/diagnostics/delay_control/delay_relay/delay_relay: delay channel/execution_time.average" color="#2ca02c"/>
+       <curve name="/diagnostics/delay_control/trajectory_generator/trajectory_generator: reference generator/execution_time.average" color="#d62728"/>
       </plot>
      </DockArea>
      <DockArea name="missed deadlines">
       <plot mode="TimeSeries" flip_x="false" flip_y="false" style="Lines">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/diagnostics/delay_control//predictor_controller/missed_deadlines" color="#1f77b4"/>
-       <curve name="/diagnostics/delay_control//plant_sim/missed_deadlines" color="#ff7f0e"/>
-       <curve name="/diagnostics/delay_control//delay_relay/missed_deadlines" color="#2ca02c"/>
-       <curve name="/diagnostics/delay_control//trajectory_generator/missed_deadlines" color="#d62728"/>
+       <curve name="/diagnostics/delay_control/predictor_controller/predictor_controller: control loop/missed_deadlines" color="#1f77b4"/>
+       <curve name="/diagnostics/delay_control/plant_sim/plant_sim: arm simulation/missed_deadlines" color="#ff7f0e"/>
+       <curve name="/diagnostics/delay_control/delay_relay/delay_relay: delay channel/missed_deadlines" color="#2ca02c"/>
+       <curve name="/diagnostics/delay_control/trajectory_generator/trajectory_generator: reference generator/missed_deadlines" color="#d62728"/>
       </plot>
      </DockArea>
      <DockArea name="relay: applied delay mean / p99, ms">
       <plot mode="TimeSeries" flip_x="false" flip_y="false" style="Lines">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/diagnostics/delay_control//delay_relay/applied_delay_mean_ms" color="#1f77b4"/>
-       <curve name="/diagnostics/delay_control//delay_relay/applied_delay_p99_ms" color="#ff7f0e"/>
+       <curve name="/diagnostics/delay_control/delay_relay/delay_relay: delay channel/applied_delay_mean_ms" color="#1f77b4"/>
+       <curve name="/diagnostics/delay_control/delay_relay/delay_relay: delay channel/applied_delay_p99_ms" color="#ff7f0e"/>
       </plot>
      </DockArea>
     </DockSplitter>

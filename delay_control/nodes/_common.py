@@ -47,6 +47,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
+from delay_control import diagnostic_names as diag_names
 from delay_control import params as schema
 from delay_control import realtime
 from delay_control.core.errors import ConfigError
@@ -328,21 +329,33 @@ class Pacer:
 
 
 class LoopStats:
-    """Loop rate and period percentiles (wall, monotonic) over one diagnostics window."""
+    """Loop rate, period and execution time (wall, monotonic) over one diagnostics window.
+
+    Two clock reads per tick: :meth:`tick` at the start of a loop callback, :meth:`done`
+    at its end; the statistics are computed in :meth:`report` only (once a period).
+    """
 
     def __init__(self) -> None:
         self._ticks: list[int] = []
+        self._exec: list[int] = []
         self._last_tick: int | None = None
+        self._started: int | None = None
         self._steps = 0
         self.total_steps = 0
         self._window_start = time.monotonic_ns()
 
     def tick(self) -> None:
-        """Record one run of the loop (a timer callback, or a lockstep step)."""
+        """Record the start of one run of the loop (a timer callback, or a lockstep step)."""
         now = time.monotonic_ns()
         if self._last_tick is not None:
             self._ticks.append(now - self._last_tick)
-        self._last_tick = now
+        self._last_tick = self._started = now
+
+    def done(self) -> None:
+        """Record the end of the run :meth:`tick` started (its execution time); no tick, nothing."""
+        if self._started is not None:
+            self._exec.append(time.monotonic_ns() - self._started)
+            self._started = None
 
     def steps(self, n: int = 1) -> None:
         """Record ``n`` samples done."""
@@ -350,7 +363,11 @@ class LoopStats:
         self.total_steps += n
 
     def report(self) -> dict[str, Any]:
-        """Return the window's numbers and start a new window."""
+        """Return the window's numbers and start a new window.
+
+        Besides this project's keys (``loop_rate_hz``, ``period_*_ms``), controller_manager's
+        (``periodicity.*`` in Hz, one per period; ``execution_time.*`` in us).
+        """
         now = time.monotonic_ns()
         elapsed = max(now - self._window_start, 1) * 1e-9
         out: dict[str, Any] = {'loop_rate_hz': self._steps / elapsed, 'steps': self.total_steps}
@@ -360,10 +377,22 @@ class LoopStats:
                        period_max_ms=float(d.max()))
         else:
             out.update(period_p50_ms=math.nan, period_p99_ms=math.nan, period_max_ms=math.nan)
+        ticks = np.asarray(self._ticks, dtype=np.float64)
+        out.update(_stats('periodicity', 1e9 / ticks[ticks > 0]))
+        out.update(_stats('execution_time', np.asarray(self._exec, dtype=np.float64) * 1e-3))
         self._ticks = []
+        self._exec = []
         self._steps = 0
         self._window_start = now
         return out
+
+
+def _stats(name: str, values: np.ndarray) -> dict[str, float]:
+    # controller_manager's statistics keys: <name>.average, .standard_deviation, .min, .max
+    if not values.size:
+        return {f'{name}.{k}': math.nan for k in ('average', 'standard_deviation', 'min', 'max')}
+    return {f'{name}.average': float(values.mean()), f'{name}.standard_deviation': float(values.std()),
+            f'{name}.min': float(values.min()), f'{name}.max': float(values.max())}
 
 
 def percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float]:
@@ -384,12 +413,17 @@ class Diagnostics:
     """Publishes one ``diagnostic_msgs/DiagnosticStatus`` on ``/diagnostics`` every period.
 
     ``build()`` returns ``(level, message, values)``; it runs on a steady-clock timer, so
-    diagnostics keep coming under sim time and while a lockstep loop waits.
+    diagnostics keep coming under sim time and while a lockstep loop waits.  The status is
+    named as diagnostic_updater names it (``"<node>: <task>"``, the node's hardware_id; see
+    :mod:`delay_control.diagnostic_names`).
     """
 
     def __init__(self, node: Node, period: float, build: Callable[[], tuple[int, str, Mapping[str, Any]]],
-                 gate: RunGate | None = None) -> None:
+                 gate: RunGate | None = None, task: str = '') -> None:
         self._node = node
+        fqn = node.get_fully_qualified_name()
+        self.name = diag_names.status_name(fqn, task or 'status')
+        self.hardware_id = diag_names.hardware_id(fqn)
         self._build = build
         self._gate = gate
         pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -415,9 +449,9 @@ class Diagnostics:
                       'memory_locked': APPLIED['memory_locked'], 'gc': APPLIED['gc']}
         st = DiagnosticStatus(
             level=bytes([level]) if isinstance(level, int) else level,
-            name=self._node.get_fully_qualified_name(),
+            name=self.name,
             message=message,
-            hardware_id='delay_control',
+            hardware_id=self.hardware_id,
             values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()],
         )
         self.last = st

@@ -49,6 +49,7 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 
+from delay_control.diagnostic_names import TASKS
 from delay_control.nodes._common import (
     OK,
     QOS_LOCKSTEP,
@@ -132,7 +133,8 @@ class DelayRelay(Node):
             sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
             self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
             self._thread.start()
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
+                                task=TASKS['delay_relay'])
 
     # --- model ---------------------------------------------------------------------------
 
@@ -187,9 +189,11 @@ class DelayRelay(Node):
         dropped, delay_i = self._draw(i)
         if self.lockstep:
             self._lockstep_input(i, dropped, delay_i, data)
+            self.stats.done()
             return
         if dropped:
             self.counters['dropped'] += 1
+            self.stats.done()
             return
         now = self._now()
         delay_ns = round(delay_i * 1e9)
@@ -201,6 +205,7 @@ class DelayRelay(Node):
                 self._queue.append((self._last_release, now, delay_ns, data))
                 self._lock.notify()
             self._release_due(now)
+        self.stats.done()
 
     def _overflow(self) -> None:
         self.counters['overflow'] += 1

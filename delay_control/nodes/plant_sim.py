@@ -64,6 +64,7 @@ from delay_control import params as schema
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import rk4_hold
 from delay_control.core.sensing import PlantSensing, from_params
+from delay_control.diagnostic_names import TASKS
 from delay_control.nodes._common import (
     ERROR,
     OK,
@@ -153,7 +154,8 @@ class PlantSim(Node):
             self.running = True
             self.pacer = Pacer(self.rate_hz)
             self._timer = self.create_timer(self.period, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
+                                task=TASKS['plant_sim'])
 
     # --- parameters ------------------------------------------------------------------
 
@@ -245,6 +247,7 @@ class PlantSim(Node):
             self._publish(stamp)
             self._latch(stamp, now)
         self.stats.steps(len(due))
+        self.stats.done()
 
     def _latch(self, t_ns: int, now_ns: int) -> None:
         """Sample and hold at ``t_ns``: the newest command that had arrived by then drives the next period.
@@ -339,6 +342,7 @@ class PlantSim(Node):
         self._integrate(self.k * self.period)
         self.k += 1
         self.stats.steps()
+        self.stats.done()
         if self.max_steps and self.k >= self.max_steps:
             self.finished = True
             self.get_logger().info(f'lockstep: {self.k} samples done (max_steps): stepping stopped')

@@ -66,6 +66,7 @@ from delay_control import params as schema
 from delay_control import step_log
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
 from delay_control.core.errors import ConfigError
+from delay_control.diagnostic_names import TASKS
 from delay_control.nodes._common import (
     ERROR,
     OK,
@@ -175,7 +176,8 @@ class PredictorController(Node):
             self.pacer = Pacer(self.rate_hz)
             self._now = now_ns(self)
             self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
+                                task=TASKS['predictor_controller'])
 
     # --- core controller ---------------------------------------------------------------
 
@@ -350,10 +352,12 @@ class PredictorController(Node):
             if ref is None:
                 self._bad('missing_references', _Bad(f'no reference stamped {state.stamp * 1e-9:.6f} s'))
                 self._publish(None)
+                self.stats.done()
                 continue
             for stamp in [s for s in self._refs if s <= state.stamp]:
                 del self._refs[stamp]
             self._publish(self._compute(state, ref))
+            self.stats.done()
 
     def _on_timer(self) -> None:
         if not self.gate.running:
@@ -362,6 +366,7 @@ class PredictorController(Node):
         self.stats.tick()
         due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
         if not due:
+            self.stats.done()
             return
         if len(due) > 1:
             self.controller.hold(len(due) - 1)  # late: the last command stayed in effect
@@ -369,6 +374,7 @@ class PredictorController(Node):
             self._held = len(due) - 1
         self._publish(self._timer_step(now))
         self.stats.steps(len(due))
+        self.stats.done()
 
     def _timer_step(self, now: int) -> tuple[float, float] | None:
         v = self.params.values

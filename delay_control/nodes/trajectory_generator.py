@@ -32,6 +32,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
 from delay_control.core.errors import ConfigError
+from delay_control.diagnostic_names import TASKS
 from delay_control.nodes._common import (
     OK,
     QOS_LOCKSTEP,
@@ -87,7 +88,8 @@ class TrajectoryGenerator(Node):
             self.pacer = Pacer(self.rate_hz)
             self._now = now_ns(self)
             self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate)
+        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
+                                task=TASKS['trajectory_generator'])
 
     def _on_params(self, changed: set[str]) -> None:
         if changed & _PROFILE:
@@ -124,6 +126,7 @@ class TrajectoryGenerator(Node):
             self._pub.publish(self._encoder.encode(self.pacer.time_ns(k), q, dq, ddq))
             self.published += 1
         self.stats.steps(len(due))
+        self.stats.done()
 
     def _on_clock(self, msg: Clock) -> None:
         if self.gate.stopped:
@@ -134,6 +137,7 @@ class TrajectoryGenerator(Node):
         self.stats.tick()
         self.stats.steps()
         self._send(now, (now - self.t0_ns) * 1e-9)
+        self.stats.done()
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'clock_mode': self.params['clock_mode'], 'profile': self.params['profile'],

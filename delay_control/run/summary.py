@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from delay_control.diagnostic_names import node_of
 from delay_control.run.orchestrator import Outcome
 from delay_control.run.plan import RunPlan
 
@@ -136,13 +137,13 @@ def lockstep_shift(bag: Any, rate_hz: float, max_samples: int = 10000) -> dict[s
 
 
 def diagnostics_by_node(bag: Any) -> dict[str, list[dict[str, str]]]:
-    """Every recorded diagnostics status, by node name (no leading /), in order."""
+    """Every recorded diagnostics status, by node name (no leading /; old and new naming), in order."""
     out: dict[str, list[dict[str, str]]] = {}
     if '/diagnostics' not in bag.topics or not bag.topics['/diagnostics'].message_count:
         return out
     for sample in bag.diagnostics('/diagnostics'):
         for st in sample.status:
-            out.setdefault(st.name.lstrip('/'), []).append({**st.values, 'level': str(st.level), 'message': st.message})
+            out.setdefault(node_of(st.name), []).append({**st.values, 'level': str(st.level), 'message': st.message})
     return out
 
 

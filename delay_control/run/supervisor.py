@@ -28,6 +28,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
+from delay_control.diagnostic_names import node_of
+
 NODE_NAME = '_delay_control_run'
 
 
@@ -65,7 +67,7 @@ class Supervisor:
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         now = time.monotonic()
         for st in msg.status:
-            name = st.name.lstrip('/')
+            name = node_of(st.name)
             level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
             self.status[name] = Status(level, st.message, {kv.key: kv.value for kv in st.values}, now)
             if level == DiagnosticStatus.ERROR[0] and 'abort' in st.message.lower():

@@ -11,6 +11,7 @@ from sensor_msgs.msg import JointState
 
 from delay_control import params as schema
 from delay_control.core.simulate import simulate
+from delay_control.diagnostic_names import TASKS
 from delay_control.nodes._common import QOS_LOCKSTEP, stamp_ns
 from delay_control.nodes.compose import add_nodes, loop_specs
 
@@ -65,8 +66,10 @@ def test_lockstep_loop_equals_offline_simulation(in_process) -> None:
     assert not res.aborted
     np.testing.assert_allclose(online, res.trace['q'], rtol=0, atol=1e-9)
     assert np.abs(online).max() > 0.01  # it moved
-    names = {s.name for a in diags for s in a.status}
-    assert {f'{namespace}/{n}' for n in CONFIG} <= names
+    # diagnostic_updater's naming in a namespace: '<ns>/<node>: <task>', the device under the same name
+    ids = {(s.name, s.hardware_id) for a in diags for s in a.status}
+    ns = namespace.strip('/')
+    assert {(f'{ns}/{n}: {TASKS[n]}', f'delay_control/{ns}/{n}') for n in CONFIG} <= ids
 
 
 def _params_file(config):

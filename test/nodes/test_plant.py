@@ -92,7 +92,7 @@ def test_abort_policy_zero_torque_and_error_status(ros) -> None:
     assert all(list(m.effort) == [0.0, 0.0] for m in got[n + 2:])
 
     def error_status():
-        return [s for a in diags for s in a.status if s.name == plant.get_fully_qualified_name()
+        return [s for a in diags for s in a.status if s.name == f'{ros.namespace.lstrip("/")}/plant_sim: arm simulation'
                 and s.level == DiagnosticStatus.ERROR]
 
     assert ros.spin_until(lambda: error_status(), 2.0)

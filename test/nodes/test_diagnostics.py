@@ -1,0 +1,65 @@
+"""The nodes' /diagnostics: diagnostic_updater's naming, controller_manager's statistics keys."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+
+from delay_control.diagnostic_names import node_of
+from delay_control.nodes._common import LoopStats
+from delay_control.nodes.plant_sim import PlantSim
+from delay_control.nodes.trajectory_generator import TrajectoryGenerator
+
+CM_KEYS = {f'{s}.{k}' for s in ('periodicity', 'execution_time')
+           for k in ('average', 'standard_deviation', 'min', 'max')}
+
+
+def test_loop_stats_periodicity_in_hz_and_execution_time_in_us(monkeypatch) -> None:
+    # ticks start at 0, 1 ms, 3 ms and last 200, 500, 100 us: two periods (1 ms, 2 ms)
+    clock = iter([0, 0, 200_000, 1_000_000, 1_500_000, 3_000_000, 3_100_000, 4_000_000])
+    monkeypatch.setattr(time, 'monotonic_ns', lambda: next(clock))
+    stats = LoopStats()
+    for _ in range(3):
+        stats.tick()
+        stats.steps()
+        stats.done()
+    out = stats.report()
+    assert out['periodicity.average'] == pytest.approx(750.0)  # 1000 Hz and 500 Hz
+    assert out['periodicity.standard_deviation'] == pytest.approx(250.0)
+    assert (out['periodicity.min'], out['periodicity.max']) == (pytest.approx(500.0), pytest.approx(1000.0))
+    assert out['execution_time.average'] == pytest.approx(800.0 / 3)
+    assert (out['execution_time.min'], out['execution_time.max']) == (pytest.approx(100.0), pytest.approx(500.0))
+    assert out['period_max_ms'] == pytest.approx(2.0) and out['loop_rate_hz'] == pytest.approx(750.0)
+
+
+def test_loop_stats_without_ticks_gives_nan_and_done_without_tick_records_nothing(monkeypatch) -> None:
+    stats = LoopStats()
+    stats.done()
+    out = stats.report()
+    assert CM_KEYS <= set(out) and all(math.isnan(out[k]) for k in CM_KEYS)
+
+
+@pytest.mark.parametrize(('cls', 'node', 'task'), [(PlantSim, 'plant_sim', 'arm simulation'),
+                                                  (TrajectoryGenerator, 'trajectory_generator', 'reference generator')])
+def test_a_node_names_its_status_as_diagnostic_updater_does(ros, cls, node, task) -> None:
+    diags: list[DiagnosticArray] = []
+    ros.probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 100)
+    ros.node(cls, {'diagnostics_period': 0.2})
+    ns = ros.namespace.lstrip('/')
+    mine = lambda: [s for a in diags for s in a.status if s.name.startswith(f'{ns}/')]  # noqa: E731
+    assert ros.spin_until(lambda: len(mine()) >= 3, 10.0)
+    st = mine()[-1]
+    # "<node fully qualified, no leading slash>: <task>", one hardware_id for the device
+    assert st.name == f'{ns}/{node}: {task}'
+    assert st.hardware_id == f'delay_control/{ns}/{node}'
+    assert node_of(st.name) == f'{ns}/{node}'
+    values = {kv.key: kv.value for kv in st.values}
+    assert CM_KEYS | {'loop_rate_hz', 'period_p50_ms', 'period_p99_ms', 'period_max_ms'} <= set(values)
+    v = {k: float(values[k]) for k in CM_KEYS | {'period_max_ms'}}
+    # one window's periods in both forms: the slowest tick is the lowest rate
+    assert v['periodicity.min'] == pytest.approx(1e3 / v['period_max_ms'], rel=1e-4)
+    assert v['periodicity.min'] <= v['periodicity.average'] <= v['periodicity.max']
+    assert 0.0 < v['execution_time.min'] <= v['execution_time.average'] <= v['execution_time.max']
