@@ -6,7 +6,8 @@
   names, tracking error as Lua custom series).
 
 :func:`check` lists every topic and field a layout names that a bag lacks, by the naming
-rule of each tool: Foxglove message paths ``/topic.field[i].field``; PlotJuggler series
+rule of each tool: Foxglove message paths ``/topic.field[i].field`` and the diagnostics status a
+panel selects (``selectedHardwareId``, ``selectedName``); PlotJuggler series
 ``/topic/field[i]/field``, with its own names for JointState (``/topic/<joint>/position``)
 and DiagnosticArray (``/topic/<hardware_id>/<status name>/<key>``, plotjuggler-ros's parser).
 """
@@ -66,6 +67,13 @@ def foxglove_names(path: Path) -> list[str]:
         if 'topicToRender' in panel:
             names.append(panel['topicToRender'])
     return [n for n in names if n.split('.', 1)[0] not in outputs]
+
+
+def foxglove_statuses(path: Path) -> list[tuple[str, str, str]]:
+    """The diagnostics statuses the Foxglove layout's panels select: ``(topic, hardware_id, name)``."""
+    doc = json.loads(path.read_text(encoding='utf-8'))
+    return [(p['topicToRender'], p.get('selectedHardwareId', ''), p['selectedName'])
+            for p in doc['configById'].values() if 'topicToRender' in p and p.get('selectedName')]
 
 
 def plotjuggler_names(path: Path) -> list[str]:
@@ -156,6 +164,10 @@ def check(tool: str, bag_path: str | Path, layout: Path | None = None) -> list[s
     bag = open_bag(bag_path)
     samples = _samples(bag)
     if tool == 'foxglove':
-        return [n for n in foxglove_names(path) if not _foxglove_ok(n, samples)]
+        missing = [n for n in foxglove_names(path) if not _foxglove_ok(n, samples)]
+        for topic, hw, name in foxglove_statuses(path):
+            if not any(st.name == name and st.hardware_id == hw for msg in samples.get(topic, []) for st in msg.status):
+                missing.append(f'{topic}: status {name!r} of hardware_id {hw!r}')
+        return missing
     types = {t: i.msgtype for t, i in bag.topics.items()}
     return [n for n in plotjuggler_names(path) if not _plotjuggler_ok(n, samples, types)]

@@ -114,6 +114,29 @@ def test_message_definitions_equal_rosbags_jazzy(recorded: Path) -> None:
         assert schema.data == text.encode(), schema.name
 
 
+# -- diagnostics ------------------------------------------------------------------------------
+
+TASKS = {'plant_sim': 'arm simulation', 'delay_relay': 'delay channel', 'predictor_controller': 'control loop',
+         'trajectory_generator': 'reference generator'}
+
+
+def test_recorded_diagnostics_follow_diagnostic_updater_and_group_by_node(recorded: Path) -> None:
+    from delay_control.bag import open_bag
+    from delay_control.run.summary import diagnostics_by_node, timing
+
+    bag = open_bag(recorded)
+    seen = {(st.name, st.hardware_id) for sample in bag.diagnostics('/diagnostics') for st in sample.status}
+    # '<node>: <task>' (rqt_robot_monitor, diagnostic_aggregator), one hardware_id per device
+    assert seen == {(f'{n}: {task}', f'delay_control/{n}') for n, task in TASKS.items()}
+    diag = diagnostics_by_node(bag)
+    assert set(diag) == set(TASKS)
+    cm = {f'{s}.{k}' for s in ('periodicity', 'execution_time') for k in ('average', 'standard_deviation', 'min', 'max')}
+    for node, rows in diag.items():
+        assert cm <= set(rows[-1]), node
+        assert any(float(r['execution_time.average']) > 0 for r in rows), node
+    assert all(t['loop_rate_hz'] > 0 for t in timing(diag).values())
+
+
 # -- the shipped layouts -----------------------------------------------------------------------
 
 
@@ -132,6 +155,11 @@ def test_every_topic_and_field_a_layout_names_is_in_the_bag(recorded: Path, tool
     bad.write_text(path.read_text().replace('/joint_states', '/joint_state'))
     missing = layouts.check(tool, recorded, bad)
     assert missing and all('/joint_state' in n for n in missing)
+    # and a diagnostics status named the old way ('/<node>', no task), which the bag no longer holds
+    old = tmp_path / f'old_{path.name}'
+    old.write_text(path.read_text().replace('predictor_controller: control loop', '/predictor_controller'))
+    missing = layouts.check(tool, recorded, old)
+    assert missing and all('/predictor_controller' in n for n in missing)
 
 
 def test_layout_command_prints_the_path_or_refuses_in_one_line(recorded: Path, tmp_path: Path,
