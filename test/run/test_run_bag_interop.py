@@ -130,7 +130,8 @@ def test_recorded_diagnostics_follow_diagnostic_updater_and_group_by_node(record
     assert seen == {(f'{n}: {task}', f'delay_control/{n}') for n, task in TASKS.items()}
     diag = diagnostics_by_node(bag)
     assert set(diag) == set(TASKS)
-    cm = {f'{s}.{k}' for s in ('periodicity', 'execution_time') for k in ('average', 'standard_deviation', 'min', 'max')}
+    cm = {f'{s}.{k}' for s in ('periodicity', 'execution_time')
+          for k in ('average', 'standard_deviation', 'min', 'max')}
     for node, rows in diag.items():
         assert cm <= set(rows[-1]), node
         assert any(float(r['execution_time.average']) > 0 for r in rows), node
