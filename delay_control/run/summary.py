@@ -148,7 +148,11 @@ def diagnostics_by_node(bag: Any) -> dict[str, list[dict[str, str]]]:
 
 
 def timing(diag: dict[str, list[dict[str, str]]]) -> dict[str, dict[str, float]]:
-    """Per node: median loop rate and period p50, worst p99 and max over the run; missed deadlines."""
+    """Per node: median loop rate and period p50, worst p99 and max over the run; missed deadlines.
+
+    Also the execution time per tick (controller_manager's ``execution_time.*`` keys, us): the
+    median of the windows' averages and the worst maximum (NaN in bags recorded before them).
+    """
     out: dict[str, dict[str, float]] = {}
     for node, rows in diag.items():
         # the first window may include the wait before the start, the last one the stop
@@ -162,6 +166,10 @@ def timing(diag: dict[str, list[dict[str, str]]]) -> dict[str, dict[str, float]]
             vals = _finite([_num(r.get(key)) for r in rows])
             d[key] = max(vals) if vals else math.nan
         d['missed_deadlines'] = _num(rows[-1].get('missed_deadlines'))
+        avg = _finite([_num(r.get('execution_time.average')) for r in core])
+        d['execution_time_us'] = float(np.median(avg)) if avg else math.nan
+        worst = _finite([_num(r.get('execution_time.max')) for r in rows])
+        d['execution_time_max_us'] = max(worst) if worst else math.nan
         out[node] = d
     return out
 
@@ -327,7 +335,8 @@ def format_text(s: dict[str, Any]) -> str:
         lines.append('  real time       ' + '; '.join(f'{n} {_rt(v)}' for n, v in rt.items()))
     tm = s.get('timing', {})
     tparts = [f'{n} {_f(d["loop_rate_hz"], 1)} Hz, p99 {_f(d["period_p99_ms"], 3)} ms, '
-              f'missed {_f(d["missed_deadlines"], 0)}' for n, d in tm.items() if n != 'stamps_ms']
+              f'missed {_f(d["missed_deadlines"], 0)}, tick {_f(d.get("execution_time_us"), 0)} us'
+              for n, d in tm.items() if n != 'stamps_ms']
     if tparts:
         lines.append('  loop timing     ' + '; '.join(tparts))
     js = (tm.get('stamps_ms') or {}).get('joint_states_stamps')

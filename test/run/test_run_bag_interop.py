@@ -135,7 +135,8 @@ def test_recorded_diagnostics_follow_diagnostic_updater_and_group_by_node(record
     for node, rows in diag.items():
         assert cm <= set(rows[-1]), node
         assert any(float(r['execution_time.average']) > 0 for r in rows), node
-    assert all(t['loop_rate_hz'] > 0 for t in timing(diag).values())
+    for node, t in timing(diag).items():
+        assert t['loop_rate_hz'] > 0 and 0 < t['execution_time_us'] <= t['execution_time_max_us'], node
 
 
 # -- the shipped layouts -----------------------------------------------------------------------
