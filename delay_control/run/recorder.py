@@ -13,6 +13,12 @@
 * QoS: reliable with a deep queue (:data:`DEPTH` per topic), so a recorder that falls
   behind for a few seconds loses nothing; transient local where the publishers are
   (lockstep topics), so the publishers' history reaches it too.
+* Offered QoS, as rosbag2 records it: one profile per publisher, as rmw reports it
+  (``get_publishers_info_by_topic``).  A topic's channel is registered once the
+  recorder has matched every publisher the graph shows (checked every
+  :data:`REGISTER_PERIOD` s and at each ``~/status``; the orchestrator starts the run
+  only then); messages that arrive earlier wait in memory and go in first, in order.
+  At the end, a topic never matched is registered with the publishers known then.
 * Log time = this node's clock (``use_sim_time`` in lockstep runs: the sim time).
 * The run's configuration (``config``) is stored in the bag.
 * Crash-safe: the writer flushes at least every second, so a SIGKILL loses at most the
@@ -26,11 +32,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -44,6 +52,8 @@ from delay_control.nodes._common import APPLIED, go_realtime, make_executor, mes
 #: Subscription queue per topic: 10 s at 1 kHz of slack before anything is lost.
 DEPTH = 10000
 NODE_NAME = 'delay_control_recorder'
+#: How often topics not yet registered are checked for their matched publishers, s (steady clock).
+REGISTER_PERIOD = 0.1
 
 
 def topic_spec(name: str, msgtype: str, *, transient_local: bool = False, depth: int = 10) -> dict[str, Any]:
@@ -59,31 +69,84 @@ class Recorder(Node):
         self.bag = BagWriter(spec['bag'], compression=spec.get('compression', 'zstd'), flush_interval=1.0,
                              config=spec.get('config'))
         self._subs: dict[str, Any] = {}
+        self._types: dict[str, str] = {}
+        self._cids: dict[str, int] = {}
+        self._pending: dict[str, list[tuple[int, bytes]]] = {}
+        self._lock = threading.Lock()
         clock = self.get_clock()
         for t in spec['topics']:
-            offered = Qos(depth=int(t['depth']), reliability='reliable' if t['reliable'] else 'best_effort',
-                          durability='transient_local' if t['transient_local'] else 'volatile')
-            cid = self.bag.add_topic(t['name'], t['type'], qos=offered)
+            self._types[t['name']] = t['type']
+            self._pending[t['name']] = []
             qos = QoSProfile(
                 depth=DEPTH, history=HistoryPolicy.KEEP_LAST,
                 reliability=ReliabilityPolicy.RELIABLE if t['reliable'] else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if t['transient_local'] else DurabilityPolicy.VOLATILE)
             self._subs[t['name']] = self.create_subscription(
-                message_class(t['type']), t['name'], self._writer(cid, clock), qos, raw=True)
+                message_class(t['type']), t['name'], self._writer(t['name'], clock), qos, raw=True)
         self.create_service(Trigger, '~/status', self._on_status)
+        # steady: in lockstep the node's clock stands still until the run starts
+        self._timer = self.create_timer(REGISTER_PERIOD, self.register_matched,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def _writer(self, cid: int, clock: Any) -> Callable[[bytes], None]:
-        write = self.bag.write
+    def offered_qos(self, topic: str) -> list[Qos]:
+        """One profile per publisher of ``topic`` the graph shows, as rmw reports it (as rosbag2 stores them).
+
+        None (an empty list) once the ROS context is gone: the bag must still close.
+        """
+        try:
+            infos = self.get_publishers_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 - context shut down at exit
+            return []
+        return [Qos.from_rclpy(info.qos_profile) for info in infos]
+
+    def register(self, topic: str) -> None:
+        """Add ``topic``'s channel with its publishers' offered QoS; write the messages that waited for it."""
+        with self._lock:
+            if topic in self._cids:
+                return
+            cid = self.bag.add_topic(topic, self._types[topic], qos=self.offered_qos(topic))
+            for stamp, data in self._pending[topic]:
+                self.bag.write(cid, stamp, data)
+            self._pending[topic] = []
+            self._cids[topic] = cid
+
+    def register_matched(self) -> None:
+        """Register every topic whose publishers (all that the graph shows, at least one) are all matched."""
+        for topic, sub in self._subs.items():
+            if topic not in self._cids:
+                matched = sub.get_publisher_count()
+                if matched and matched >= self.count_publishers(topic):
+                    self.register(topic)
+        if len(self._cids) == len(self._subs):
+            self._timer.cancel()
+
+    def register_all(self) -> None:
+        """Register the topics left (at the end): with the publishers known now, possibly none."""
+        for topic in self._subs:
+            self.register(topic)
+
+    def _writer(self, topic: str, clock: Any) -> Callable[[bytes], None]:
+        write, cids, lock = self.bag.write, self._cids, self._lock
 
         def on_message(data: bytes) -> None:
+            cid = cids.get(topic)
+            if cid is None:
+                with lock:
+                    cid = cids.get(topic)
+                    if cid is None:
+                        self._pending[topic].append((clock.now().nanoseconds, bytes(data)))
+                        return
             write(cid, clock.now().nanoseconds, data)
 
         return on_message
 
     def status(self) -> dict[str, Any]:
         """Recorded messages and matched publishers per topic."""
+        self.register_matched()
         counts = self.bag.counts
-        return {'counts': {t: counts.get(t, 0) for t in self._subs},
+        with self._lock:
+            waiting = {t: len(p) for t, p in self._pending.items()}
+        return {'counts': {t: counts.get(t, 0) + waiting[t] for t in self._subs},
                 'matched': {t: s.get_publisher_count() for t, s in self._subs.items()},
                 'realtime': dict(APPLIED) or None}
 
@@ -120,6 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass
     finally:
         if node is not None:
+            node.register_all()
             node.bag.close()  # first: the bag is complete even if the ROS shutdown below hangs
             print(f'recorder: bag closed: {json.dumps(node.bag.counts)}', flush=True)
         try:

@@ -216,6 +216,63 @@ def test_offered_qos_profiles_in_jazzys_form(recorded: Path) -> None:
         assert yaml.safe_load(channels[meta['name']].metadata['offered_qos_profiles']) == profiles
 
 
+def test_offered_qos_profiles_are_what_rclpy_reports_one_per_publisher(recorded: Path) -> None:
+    """As rosbag2's recorder: a profile per publisher, as rmw reports it (/diagnostics: one per node).
+
+    The reference: publishers made here with the QoS the nodes use in lockstep, as rclpy's
+    ``get_publishers_info_by_topic`` reports them (history unknown, depth 0 for a remote publisher).
+    """
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    from delay_control.nodes._common import QOS_LOCKSTEP
+    from delay_control.run.plan import NODES
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    info = yaml.safe_load((recorded / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    recorded_qos = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
+                    for t in info['topics_with_message_count']}
+    assert len(recorded_qos['/diagnostics']) == len(NODES)
+    assert all(len(p) == 1 for t, p in recorded_qos.items() if t != '/diagnostics'), recorded_qos
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        pubs = [rclpy.create_node(n, namespace='/qos_probe', context=context) for n in NODES]
+        probe = rclpy.create_node('qos_probe', namespace='/qos_probe', context=context)
+        for node in pubs:
+            node.create_publisher(DiagnosticArray, '/qos_probe/diagnostics', 10)
+        pubs[0].create_publisher(DiagnosticArray, '/qos_probe/lockstep', QOS_LOCKSTEP)
+        for _ in range(100):
+            diag = probe.get_publishers_info_by_topic('/qos_probe/diagnostics')
+            lock = probe.get_publishers_info_by_topic('/qos_probe/lockstep')
+            if len(diag) == len(NODES) and lock:
+                break
+            time.sleep(0.05)
+        for node in [*pubs, probe]:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+    def as_rosbag2(q) -> dict:  # type: ignore[no-untyped-def]
+        def dur(d) -> dict:  # type: ignore[no-untyped-def]
+            ns = d.nanoseconds
+            return {'sec': 9223372036, 'nsec': 854775807} if ns in (0, 2**63 - 1) else dict(
+                zip(('sec', 'nsec'), divmod(ns, 10**9)))
+        return {'history': q.history.name.lower(), 'depth': q.depth, 'reliability': q.reliability.name.lower(),
+                'durability': q.durability.name.lower(), 'deadline': dur(q.deadline), 'lifespan': dur(q.lifespan),
+                'liveliness': q.liveliness.name.lower(), 'liveliness_lease_duration': dur(q.liveliness_lease_duration),
+                'avoid_ros_namespace_conventions': q.avoid_ros_namespace_conventions}
+
+    assert len(diag) == len(NODES) and len(lock) == 1
+    assert recorded_qos['/diagnostics'] == [as_rosbag2(i.qos_profile) for i in diag]
+    assert recorded_qos['/diagnostics'][0]['history'] == 'unknown' and recorded_qos['/diagnostics'][0]['depth'] == 0
+    for topic in ('/joint_states', '/reference', '/effort_command', '/effort_controller/commands', '/clock'):
+        assert recorded_qos[topic] == [as_rosbag2(lock[0].qos_profile)], topic
+
+
 def test_foxglove_tracking_error_script_pairs_by_stamp_like_report(recorded: Path) -> None:
     """The layout's user script, compiled with tsc and fed the bag as Foxglove plays it, gives report's errors."""
     import numpy as np
