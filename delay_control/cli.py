@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -18,6 +19,7 @@ from delay_control.core import _jit
 from delay_control.core.controllers import KINDS, POLICIES
 from delay_control.core.errors import DelayControlError
 from delay_control.core.simulate import RunResult, simulate
+from delay_control.progress import Progress
 
 
 def _add_experiment_flags(p: argparse.ArgumentParser) -> None:
@@ -77,15 +79,25 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     sensing = _sensing(args)
     t0 = time.perf_counter()
-    print(f'table {args.table}: simulating ...', file=sys.stderr, flush=True)
     table = args.table
     sets = [args.gains] if table == 1 else [args.gains, *(g for g in sweep.GAIN_SETS if g != args.gains)]
-    runs = [(g, *sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3,
-                                 sensing=sensing)) for g in sets]  # fmt: skip
-    ideal = [sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3)[1]
-             for g in sets] if sensing else [None] * len(sets)  # fmt: skip
-    n = sum(len(c) for _, c, _ in runs)
-    print(f'table {table}: {n} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)', file=sys.stderr)
+    batches = [(g, s) for g in sets for s in ([sensing, None] if sensing else [None])]
+    done: dict[tuple[str, bool], tuple[list, list]] = {}
+    failed = 0
+    with Progress(f'sweep table {table}', unit='cells', quiet=args.quiet) as bar:
+        for g, s in batches:
+            cells, results = sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3,
+                                             sensing=s)
+            done[(g, s is not None)] = (cells, results)
+            bar.total = bar.total or len(cells) * len(batches)
+            failed += sum(not r.ok for r in results)
+            bar.update(len(cells), failed=failed)
+    runs = [(g, *done[(g, sensing is not None)]) for g in sets]
+    ideal = [done[(g, False)][1] for g in sets] if sensing else [None] * len(sets)
+    n = sum(len(c) for c, _ in done.values())
+    if not args.quiet:
+        print(f'table {table}: {n} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)',
+              file=sys.stderr)
     gains, cells, results = runs[0]
     rows = sweep.rows(cells, results, table, gains)
     if args.json:
@@ -124,22 +136,18 @@ def cmd_tune(args: argparse.Namespace) -> int:
     """Find gains for a table's cells (see README, "Tuning")."""
     from delay_control import sweep
 
-    def progress(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
+    with Progress('tune', unit='runs', quiet=args.quiet) as bar:
+        def progress(runs: int, what: str, best: float) -> None:
+            bar.update(runs, tuning=what, best=f'{best:.4f} deg' if math.isfinite(best) else 'none admissible yet')
 
-    if args.default:
-        if args.delays:
-            raise DelayControlError('tune --default is at 50 ms; --delays is for --table 1')
-        out = sweep.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write, progress=progress)
-    else:
-        out = sweep.tune_table(
-            args.table,
-            controllers=args.controllers,
-            delays_ms=args.delays,
-            rounds=args.rounds,
-            write=args.write,
-            progress=progress,
-        )
+        if args.default:
+            if args.delays:
+                raise DelayControlError('tune --default is at 50 ms; --delays is for --table 1')
+            out = sweep.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write,
+                                     progress=progress)
+        else:
+            out = sweep.tune_table(args.table, controllers=args.controllers, delays_ms=args.delays,
+                                   rounds=args.rounds, write=args.write, progress=progress)
     text = json.dumps({'rows': out}, indent=2)
     if args.json:
         Path(args.json).write_text(text, encoding='utf-8')
@@ -185,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help='with --sensing: white torque noise std per link, N m')
     p.add_argument('--ripple', type=float, nargs=4, metavar=('A1', 'A2', 'C1', 'C2'),
                    help='with --sensing: torque ripple amplitude per link (N m) and cycles per revolution')
+    p.add_argument('--quiet', '-q', action='store_true', help='no progress line on stderr')
     p.add_argument('--through-ros', action='store_true',
                    help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers')
     add_sweep_arguments(p)
@@ -200,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--rounds', type=int, default=2, help='coordinate-descent rounds (default 2)')
     p.add_argument('--write', action='store_true', help='update the gains in config/ (--default: default.yaml)')
     p.add_argument('--json', metavar='FILE', help='write the results here too')
+    p.add_argument('--quiet', '-q', action='store_true', help='no progress line on stderr')
     p.set_defaults(func=cmd_tune)
 
     from delay_control import cli_bag  # report, replay, resim, play, bag info|recover

@@ -129,6 +129,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     return play.play(
         args.bag, rate=args.rate, topics=args.topics, loop=args.loop, clock_hz=args.clock, delay_s=args.delay,
         wait_s=args.wait_for_subscribers, ros_args=args.ros_args, timing=args.timing,
+        quiet=args.quiet,
     )
 
 
@@ -221,6 +222,7 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument('--delay', type=float, default=0.0, metavar='S', help='wait S seconds before playing')
     p.add_argument('--wait-for-subscribers', type=float, nargs='?', const=10.0, default=0.0, metavar='S',
                    help='before playing, wait up to S s (default 10) until every topic has a subscriber')
+    p.add_argument('--quiet', '-q', action='store_true', help='no progress line on stderr')
     p.add_argument('--ros-args', nargs=argparse.REMAINDER, default=[], help='arguments for rclpy (remaps, ...)')
     p.set_defaults(func=cmd_play)
 

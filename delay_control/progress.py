@@ -69,6 +69,7 @@ class Progress:
         self.fields: dict[str, Any] = {}
         self._last = self.start
         self._drawn = False
+        self._shown: float | None = None
 
     def update(self, n: float = 1, **fields: Any) -> None:
         """Add ``n`` units of work done; ``fields`` (name=value) are shown after the rate."""
@@ -102,6 +103,7 @@ class Progress:
     def _emit(self, now: float) -> None:
         if self.quiet:
             return
+        self._shown = self.done
         if self.tty:
             self.stream.write('\r' + self.line(now) + '\x1b[K')
             self._drawn = True
@@ -110,12 +112,22 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
-        """End the live line (a terminal keeps the last state on its own line)."""
-        if self.quiet or not self._drawn:
+        """End the live line (a terminal keeps the last state on its own line).
+
+        A log gets the final state as a last line unless its last line showed it already
+        (so work shorter than one interval still leaves one line).
+        """
+        if self.quiet:
             return
-        self.stream.write('\r' + self.line() + '\x1b[K\n')
+        if self._drawn:
+            self.stream.write('\r' + self.line() + '\x1b[K\n')
+            self._drawn = False
+        elif not self.tty and self._shown != self.done:
+            self.stream.write(self.line() + '\n')
+            self._shown = self.done
+        else:
+            return
         self.stream.flush()
-        self._drawn = False
 
     def __enter__(self) -> Progress:
         """Return self."""

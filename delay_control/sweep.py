@@ -251,7 +251,7 @@ def tune_table(
     delays_ms: Sequence[float] | None = None,
     rounds: int = 2,
     write: bool = False,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[int, str, float], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Tune the gains of ``table``'s cells; with ``write``, update the files in ``config/``."""
     out: list[dict[str, Any]] = []
@@ -315,7 +315,7 @@ def tune_default(
     controllers: Sequence[str] | None = None,
     rounds: int = 2,
     write: bool = False,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[int, str, float], None] | None = None,
     spread: float = LOOP_SPREAD,
     duration: float = 40.0,
 ) -> list[dict[str, Any]]:

@@ -44,3 +44,16 @@ def test_quiet_prints_nothing() -> None:
         clock.t += 10
         p.update(5)
     assert out.getvalue() == ''
+
+
+def test_a_log_gets_the_final_state_once_even_when_work_is_short() -> None:
+    out, clock = io.StringIO(), Clock()
+    with Progress('sweep', total=24, unit='cells', stream=out, tty=False, clock=clock) as p:
+        clock.t += 1.0
+        p.update(24)
+    assert out.getvalue() == 'sweep: 24/24 cells (100 %), 0:01 elapsed, 0:00 left, 24 cells/s\n'
+    out, clock = io.StringIO(), Clock()
+    with Progress('sweep', total=24, unit='cells', stream=out, tty=False, clock=clock) as p:
+        clock.t += 6.0
+        p.update(24)  # shown at once (past the interval): not again at the end
+    assert out.getvalue().count('\n') == 1

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from delay_control.bag import Bag, Qos, open_bag
+from delay_control.progress import Progress
 
 from .errors import PlayError
 
@@ -207,12 +208,23 @@ class _ReadAhead:
 
 
 class _Count:
-    """Messages published so far (kept across loops, read on Ctrl-C)."""
+    """Messages published so far and how late the latest was at most (kept across loops, read on Ctrl-C)."""
 
-    __slots__ = ('n',)
+    __slots__ = ('n', 'late_max', 'late_1ms')
 
     def __init__(self) -> None:
         self.n = 0
+        self.late_max = 0.0
+        self.late_1ms = 0
+
+    def sent(self, late_s: float, bar: Progress) -> None:
+        """Count one message published ``late_s`` after its deadline; show it on ``bar``."""
+        self.n += 1
+        if late_s > self.late_max:
+            self.late_max = late_s
+        if late_s > 1e-3:
+            self.late_1ms += 1
+        bar.set(self.n, late=f'max {self.late_max * 1e3:.2f} ms, {self.late_1ms} over 1 ms')
 
 
 def _sleep_until(deadline: float) -> None:
@@ -236,6 +248,7 @@ def play(
     wait_s: float = 0.0,
     ros_args: Sequence[str] = (),
     timing: str = 'auto',
+    quiet: bool = False,
 ) -> int:
     """Play a bag (see module doc); return the exit code (0 done, 130 interrupted).
 
@@ -249,6 +262,7 @@ def play(
         wait_s: Wait up to this long until every topic has a subscriber.
         ros_args: Extra ``--ros-args`` for rclpy (remaps, ...).
         timing: ``log``, ``stamp`` or ``auto`` (see module doc).
+        quiet: No progress line on stderr (messages sent of all, rate, lateness so far).
 
     Raises:
         PlayError: Unknown topic, type not installed, rclpy not available.
@@ -292,12 +306,13 @@ def play(
               f'{bag.duration_ns * 1e-9:.3f} s at rate {rate:g}, timed by '
               + ('stamps' if timing == 'stamp' else 'log times')
               + (f', /clock at {clock_hz:g} Hz' if clock_hz else ''), flush=True)
-        while True:
-            if delay_s > 0:
-                time.sleep(delay_s)
-            _play_once(bag, chosen, by_stamp, pubs, clock_pub, clock_msg, rate, clock_hz, sent)
-            if not loop:
-                break
+        with Progress('play', total=None if loop else total, unit='msgs', quiet=quiet) as bar:
+            while True:
+                if delay_s > 0:
+                    time.sleep(delay_s)
+                _play_once(bag, chosen, by_stamp, pubs, clock_pub, clock_msg, rate, clock_hz, sent, bar)
+                if not loop:
+                    break
         _drain(list(pubs.values()) + ([clock_pub] if clock_pub is not None else []))
         print(f'play: done, {sent.n} messages published', flush=True)
         return 0
@@ -344,7 +359,7 @@ def _set_clock(msg: Any, ns: int) -> None:
 
 def _play_once(
     bag: Bag, topics: Sequence[str], by_stamp: set[str], pubs: dict[str, Any], clock_pub: Any, clock_msg: Any,
-    rate: float, clock_hz: float | None, sent: _Count,
+    rate: float, clock_hz: float | None, sent: _Count, bar: Progress,
 ) -> None:
     reader = _ReadAhead(_blocks(bag, topics, by_stamp))
     switch = sys.getswitchinterval()
@@ -378,7 +393,7 @@ def _play_once(
                     clocks_until(deadline)
                 _sleep_until(deadline)
                 pubs[topic].publish(data)
-                sent.n += 1
+                sent.sent(time.monotonic() - deadline, bar)
             block = next(blocks, None)
         if clock_pub is not None:
             # the end of the bag as the last clock value

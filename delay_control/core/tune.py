@@ -136,7 +136,7 @@ def tune(
     scored: Sequence[Condition] = (),
     checked: Sequence[Condition] = (),
     rounds: int = 2,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[int, str, float], None] | None = None,
 ) -> TuneResult:
     """Tune ``base.controller``'s gains at ``base.delay`` (see the module doc).
 
@@ -146,7 +146,8 @@ def tune(
         scored: Extra conditions that count in the score (and are checked).
         checked: Extra conditions that are only checked.
         rounds: Coordinate-descent rounds over the two links.
-        progress: Called with a line of text after each step.
+        progress: ``progress(runs, what, best)`` after each batch: the runs it simulated, what is tuned
+            (controller and delay) and the best admissible score so far, deg (inf: none yet).
 
     """
     grid = grid or Grid()
@@ -167,6 +168,9 @@ def tune(
     evaluated = 0
     history: list[tuple[int, dict[str, tuple[float, float]], float]] = []
 
+    what = f'{kind} at {base.delay * 1e3:g} ms'
+    overall = [np.inf]  # the best score of any search so far (for progress)
+
     def search(candidates: list[dict[str, list[float]]], best: tuple[float, dict[str, list[float]]]) -> tuple[float, dict[str, list[float]]]:
         """Run every candidate under every condition; return the best admissible (or ``best``)."""
         nonlocal evaluated
@@ -182,12 +186,13 @@ def tune(
                 score = float(np.mean([sum(r.rms_deg) for r in runs[: len(score_conds)]]))
                 if score < best[0]:
                     best = (score, g)
+        overall[0] = min(overall[0], best[0])
+        if progress:
+            progress(len(exps), what, overall[0])
         return best
 
-    def note(link: int, best: tuple[float, dict[str, list[float]]], what: str) -> None:
+    def note(link: int, best: tuple[float, dict[str, list[float]]]) -> None:
         history.append((link, {n: tuple(v) for n, v in best[1].items()}, best[0]))
-        if progress:
-            progress(f'{kind} delay {base.delay * 1e3:g} ms: {what}: score {best[0]:.4f} deg')
 
     # 1. tied start
     tied = []
@@ -197,11 +202,11 @@ def tune(
             g[names[2]] = [grid.alpha2[len(grid.alpha2) // 2]] * 2
         tied.append(g)
     start = search(tied, (np.inf, lowest))
-    note(-1, start, 'tied start')
+    note(-1, start)
     # 2.-3. coordinate descent from the tied start and from the lowest gains; keep the better
     starts = [start, (np.inf, lowest)] if np.isfinite(start[0]) else [start]
     results = []
-    for n_start, best in enumerate(starts):
+    for best in starts:
         for rnd, link in itertools.product(range(rounds), (0, 1)):
             # (k, alpha) jointly, then the PID's alpha2 on its own: the integral gain
             # matters least and a joint 3-D grid would cost four times as much
@@ -216,7 +221,7 @@ def tune(
                         g[n][link] = float(val)
                     candidates.append(g)
                 best = search(candidates, best)
-            note(link, best, f'start {n_start + 1} round {rnd + 1} link {link + 1}')
+            note(link, best)
         results.append(best)
     best_score, gains = min(results, key=lambda r: r[0])
     admissible = bool(np.isfinite(best_score))

@@ -4,8 +4,9 @@ Every cell of the table (:func:`delay_control.core.experiments.table_cells`) bec
 run: the table's configuration file (:func:`delay_control.configs.table_config`) plus
 the cell's overrides - controller, delay, assumed delay, ``b_scale_percent`` (and
 ``--duration``) - in lockstep, the four nodes in one process unless ``--multi-process``;
-one bag per cell under ``--out``.  Each cell's RMS error is printed beside the paper's
-and the offline core's (:func:`delay_control.core.simulate.simulate` of the very same
+one bag per cell under ``--out``.  While the cells run, one progress line on stderr
+(:mod:`delay_control.progress`; none with ``--quiet``); at the end, each cell's RMS error
+beside the paper's and the offline core's (:func:`delay_control.core.simulate.simulate` of the very same
 experiment); in lockstep the two agree to rounding.
 """
 
@@ -24,6 +25,7 @@ from delay_control import configs, params
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, table_cells
 from delay_control.core.simulate import Experiment, simulate
+from delay_control.progress import Progress
 from delay_control.run.plan import RunPlan, make_plan
 
 LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
@@ -56,6 +58,18 @@ def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, cloc
     return plan, exp
 
 
+_HEADER = (f'{"controller":>10} {"key":>7} | {"paper RMS l1, l2":>17} | {"offline RMS l1, l2":>17} | '
+           f'{"ROS RMS l1, l2":>17} | status')
+
+
+def key_label(cell: Cell, exp: Experiment) -> str:
+    """The row of a cell; Table 3's -100 % row names the controller it runs, as the offline sweep's table does."""
+    label = f'{cell.key:+g}'
+    if exp.controller.kind != cell.controller:
+        label += f' ({LABELS.get(exp.controller.kind, exp.controller.kind)}: Table 1 gains)'
+    return label
+
+
 def _fmt(v: Any) -> str:
     return f'{v:.4f}' if isinstance(v, float) and math.isfinite(v) else '-'
 
@@ -76,40 +90,49 @@ def run_table(args: argparse.Namespace) -> int:
                        torque_policy=policy) for c in cells]  # every cell checked before anything starts
     offline = simulate([exp for _, exp in plans])
     rows: list[dict[str, Any]] = []
-    code = 0
-    print(f'table {table} through ROS ({clock}, {"one process" if single else "a process per node"}): '
-          f'{len(cells)} cells, bags under {out}', file=sys.stderr, flush=True)
-    header = f'{"controller":>10} {"key":>7} | {"paper RMS l1, l2":>17} | {"offline RMS l1, l2":>17} | {"ROS RMS l1, l2":>17} | status'
-    print(header)
-    for cell, (plan, exp), off in zip(cells, plans, offline):
-        outcome = Orchestrator(plan, startup_timeout=getattr(args, 'startup_timeout', 60.0),
-                               log=lambda line: None).run()
-        s = summ.build(plan, outcome)
-        ros = s.get('error_deg', {}).get('rms') or [math.nan, math.nan]
-        aborted = outcome.error is not None and 'abort' in outcome.error.reason
-        if outcome.status == 'interrupted':
+    lines: list[str] = []
+    code = problems = 0
+    quiet = bool(getattr(args, 'quiet', False))
+    if not quiet:
+        print(f'table {table} through ROS ({clock}, {"one process" if single else "a process per node"}): '
+              f'{len(cells)} cells, bags under {out}', file=sys.stderr, flush=True)
+    with Progress(f'sweep table {table} through ROS', total=len(cells), unit='cells', quiet=quiet) as bar:
+        for cell, (plan, exp), off in zip(cells, plans, offline):
+            bar.set(bar.done, running=f'{LABELS.get(cell.controller, cell.controller)} {key_label(cell, exp)}')
+            outcome = Orchestrator(plan, startup_timeout=getattr(args, 'startup_timeout', 60.0),
+                                   log=lambda line: None, quiet=True).run()
+            s = summ.build(plan, outcome)
+            ros = s.get('error_deg', {}).get('rms') or [math.nan, math.nan]
+            aborted = outcome.error is not None and 'abort' in outcome.error.reason
+            if outcome.status == 'interrupted':
+                summ.write(s, plan.out)
+                bar.close()
+                print('\n'.join([_HEADER, *lines]))
+                print('interrupted', file=sys.stderr)
+                return 130
+            status = outcome.status if not aborted else f'aborted ({"offline too" if off.aborted else "NOT offline"})'
+            lossy = outcome.status == 'completed' and not s.get('lossless')
+            if lossy:
+                status += ', MESSAGE LOSS'
+            if lossy or not (outcome.status == 'completed' or (aborted and off.aborted)):
+                code = 1
+                problems += 1
+            row = {'table': table, 'controller': cell.controller, 'ran': exp.controller.kind, 'key': cell.key,
+                   'delay_ms': exp.delay * 1e3, 'assumed_delay_ms': exp.controller.assumed_delay * 1e3,
+                   'b_scale_percent': exp.controller.b_scale_percent, 'duration_s': exp.duration,
+                   'paper_rms_deg': list(cell.paper_rms), 'offline_rms_deg': list(off.rms_deg),
+                   'offline_aborted': off.aborted, 'ros_rms_deg': ros,
+                   'ros_max_deg': s.get('error_deg', {}).get('max'), 'status': outcome.status,
+                   'reason': outcome.error.reason if outcome.error else None, 'lossless': s.get('lossless'),
+                   'bag': str(plan.bag)}
+            rows.append(row)
             summ.write(s, plan.out)
-            print('interrupted', file=sys.stderr)
-            return 130
-        consistent = outcome.status == 'completed' or (aborted and off.aborted)
-        if not consistent:
-            code = 1
-        status = outcome.status if not aborted else f'aborted ({"offline too" if off.aborted else "NOT offline"})'
-        if outcome.status == 'completed' and not s.get('lossless'):
-            status += ', MESSAGE LOSS'
-            code = 1
-        row = {'table': table, 'controller': cell.controller, 'key': cell.key, 'delay_ms': exp.delay * 1e3,
-               'assumed_delay_ms': exp.controller.assumed_delay * 1e3,
-               'b_scale_percent': exp.controller.b_scale_percent, 'duration_s': exp.duration,
-               'paper_rms_deg': list(cell.paper_rms), 'offline_rms_deg': list(off.rms_deg),
-               'offline_aborted': off.aborted, 'ros_rms_deg': ros, 'ros_max_deg': s.get('error_deg', {}).get('max'),
-               'status': outcome.status, 'reason': outcome.error.reason if outcome.error else None,
-               'lossless': s.get('lossless'), 'bag': str(plan.bag)}
-        rows.append(row)
-        summ.write(s, plan.out)
-        print(f'{LABELS.get(cell.controller, cell.controller):>10} {cell.key:>+7g} | '
-              f'{cell.paper_rms[0]:8.3f} {cell.paper_rms[1]:8.3f} | {_fmt(off.rms_deg[0]):>8} {_fmt(off.rms_deg[1]):>8} | '
-              f'{_fmt(ros[0]):>8} {_fmt(ros[1]):>8} | {status}', flush=True)
+            lines.append(f'{LABELS.get(cell.controller, cell.controller):>10} {key_label(cell, exp):>7} | '
+                         f'{cell.paper_rms[0]:8.3f} {cell.paper_rms[1]:8.3f} | '
+                         f'{_fmt(off.rms_deg[0]):>8} {_fmt(off.rms_deg[1]):>8} | '
+                         f'{_fmt(ros[0]):>8} {_fmt(ros[1]):>8} | {status}')
+            bar.update(1, problems=problems)
+    print('\n'.join([_HEADER, *lines]), flush=True)
     if getattr(args, 'json', None):
         Path(args.json).write_text(json.dumps({'rows': rows}, indent=2, default=str), encoding='utf-8')
     return code

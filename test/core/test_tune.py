@@ -70,3 +70,14 @@ def test_tune_default_refuses_table_only_flags(capsys: pytest.CaptureFixture[str
     assert '--delays is for --table 1' in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(['tune', '--default', '--table', '1'])
+
+
+def test_tune_reports_every_run_it_simulates_and_the_best_score_so_far() -> None:
+    base = replace(configs.table_base(1)('pd_ctr', 0.01), duration=2.0)
+    grid = Grid(k=((20.0, 80.0, 320.0, 5000.0), (2.0, 8.0, 32.0, 500.0)), alpha=(5.0, 20.0), ratios=(0.1,))
+    calls: list[tuple[int, str, float]] = []
+    res = tune(base, grid=grid, rounds=1, progress=lambda n, what, best: calls.append((n, what, best)))
+    assert sum(n for n, _, _ in calls) == res.evaluated
+    assert {what for _, what, _ in calls} == {'pd_ctr at 10 ms'}
+    best = [b for _, _, b in calls]
+    assert all(b <= a for a, b in zip(best, best[1:])) and best[-1] == res.score
