@@ -15,14 +15,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from delay_control import params
-from delay_control.core import sensing
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import paper_tables
 from delay_control.core.simulate import Experiment
@@ -169,9 +167,7 @@ def with_flags(
 
 def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
     """Build the offline experiment of ``config``, with ``plant_sim``'s sensing model (off by default)."""
-    exp = params.experiment(config)
-    sens = sensing.from_params(params.merged('plant_sim', config.get('plant_sim', {})))
-    return replace(exp, sensing=sens) if sens.enabled else exp
+    return params.experiment(config)
 
 
 def experiment_with(config: Mapping[str, Mapping[str, Any]], **flags: Any) -> Experiment:

@@ -24,6 +24,7 @@ import yaml
 
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import GAIN_NAMES, KINDS, POLICIES, ControllerSpec
+from delay_control.core import sensing as sensing_model
 from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment
 from delay_control.core.trajectory import SineProfile
@@ -537,9 +538,12 @@ def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
     The offline loop has no transport: the total delay is exactly the relay's
     ``delay``, so ``loop_delay`` is left out of ``tau_hat`` (as in lockstep runs).
     Keys may be rcl's (``/**``, ``/ns/node``, ...; see :func:`config_values`), as in a
-    configuration stored in a bag by another tool.
+    configuration stored in a bag by another tool.  The plant's sensing model is
+    ``plant_sim``'s ``sensing.*`` (off: the ideal plant, the default ``Sensing()``), so
+    ``resim`` and ``sweep --through-ros`` compare with what the nodes ran.
     """
     plant = merged('plant_sim', config_values(config, 'plant_sim'))
+    sensing = sensing_model.from_params(plant)
     relay = merged('delay_relay', config_values(config, 'delay_relay'))
     exp = merged('experiment', config_values(config, 'experiment'))
     if relay['delay_model'] != 'constant' or relay['drop_probability'] > 0:
@@ -555,4 +559,5 @@ def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
         substeps=plant['substeps'],
         initial_state=(*plant['initial_position'], *plant['initial_velocity']),
         label=exp['label'],
+        sensing=sensing if sensing.enabled else sensing_model.Sensing(),
     )

@@ -108,3 +108,29 @@ def test_sweep_with_the_sensing_model_prints_it_beside_the_ideal_plant(tmp_path:
     rows = json.loads(js.read_text())['rows']
     assert all(r['sensing']['velocity_filter'] == 0.002 for r in rows)
     assert main(['sweep', '--table', '1', '--torque-noise', '1', '1']) == 2  # needs --sensing
+
+
+def test_sweep_progress_goes_to_stderr_and_quiet_silences_it(capsys: pytest.CaptureFixture[str]) -> None:
+    cells = len(paper_tables()['table2']['percent_change'])
+    assert main(['sweep', '--table', '2']) == 0
+    loud = capsys.readouterr()
+    progress = [line for line in loud.err.splitlines() if line.startswith('sweep table 2: ')]
+    assert progress and progress[-1].startswith(f'sweep table 2: {2 * cells}/{2 * cells} cells (100 %)')  # 2 gain sets
+    assert '\r' not in loud.err and 'sweep table' not in loud.out and loud.out.startswith('Table 2')
+    assert main(['sweep', '--table', '2', '--quiet']) == 0
+    quiet = capsys.readouterr()
+    assert quiet.err == '' and quiet.out == loud.out
+
+
+def test_tune_progress_goes_to_stderr_and_quiet_silences_it(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ['tune', '--table', '1', '--delays', '1', '--controllers', 'pd', '--rounds', '1']
+    main(argv)
+    loud = capsys.readouterr()
+    rows = json.loads(loud.out)['rows']  # stdout is the JSON alone
+    lines = loud.err.splitlines()
+    assert lines and all(line.startswith('tune: ') and 'tuning pd at 1 ms, best ' in line for line in lines)
+    assert lines[-1].startswith(f'tune: {rows[0]["evaluated_runs"] / 1000:.3g}k runs, ')
+    assert lines[-1].endswith(f'best {rows[0]["score_deg"]:.4f} deg')
+    main([*argv, '--quiet'])
+    quiet = capsys.readouterr()
+    assert quiet.err == '' and quiet.out == loud.out

@@ -14,12 +14,12 @@ from delay_control.ros_env import ros_environ
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def start_cli(argv: Sequence[str], log: Path) -> subprocess.Popen[bytes]:
-    """Start ``python -m delay_control.cli argv`` with this session's ROS environment."""
-    with open(log, 'wb') as out:
+def start_cli(argv: Sequence[str], log: Path, err: Path | None = None) -> subprocess.Popen[bytes]:
+    """Start ``python -m delay_control.cli argv`` with this session's ROS environment (stderr: ``err`` or ``log``)."""
+    with open(log, 'wb') as out, open(err or os.devnull, 'wb') as errors:
         return subprocess.Popen([sys.executable, '-m', 'delay_control.cli', *argv], cwd=ROOT,
                                 env=ros_environ(int(os.environ['ROS_DOMAIN_ID'])), stdout=out,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                                stderr=errors if err else subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
 def stop(proc: subprocess.Popen[bytes], grace: float = 5.0) -> None:

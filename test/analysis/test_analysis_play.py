@@ -182,3 +182,42 @@ def test_lockstep_bag_plays_by_its_stamps(  # type: ignore[no-untyped-def]
     arrivals = np.array([t for t, _ in got])
     # 10 ms apart as stamped (by log time nine of ten would come together)
     assert np.median(np.abs(np.diff(arrivals) - 0.010)) < 0.005
+
+
+@pytest.mark.parametrize('quiet', [False, True])
+def test_play_shows_its_progress_on_stderr_only(tmp_path: Path, processes, quiet: bool) -> None:  # type: ignore[no-untyped-def]
+    _bag(tmp_path / 'small', '/play_p')
+    out, err = tmp_path / 'play.out', tmp_path / 'play.err'
+    proc = start_cli(['play', str(tmp_path / 'small'), *(['--quiet'] if quiet else [])], out, err)
+    processes.append(proc)
+    proc.wait(timeout=60)
+    stdout, stderr = out.read_text(), err.read_text()
+    assert proc.returncode == 0, stdout + stderr
+    assert 'play: done, 200 messages published' in stdout and 'msgs/s' not in stdout
+    if quiet:
+        assert stderr == ''
+        return
+    lines = stderr.splitlines()
+    assert lines and all(line.startswith('play: ') for line in lines), stderr
+    last = re.fullmatch(r'play: 200/200 msgs \(100 %\), 0:0\d elapsed, 0:00 left, [\d.]+ msgs/s, '
+                        r'late max ([\d.]+) ms, (\d+) over 1 ms', lines[-1])
+    assert last, lines[-1]
+    assert 0 <= int(last.group(2)) <= 200 and float(last.group(1)) >= 0
+
+
+def test_the_count_keeps_the_worst_lateness_and_how_many_were_over_1_ms() -> None:
+    import io
+
+    from delay_control.analysis.play import _Count
+    from delay_control.progress import Progress
+
+    stream, now = io.StringIO(), [0.0]
+    bar = Progress('play', total=4, unit='msgs', stream=stream, tty=False, interval=1.0, clock=lambda: now[0])
+    count = _Count()
+    for late in (0.0002, 0.004, 0.0011, 0.0009):
+        now[0] += 0.5
+        count.sent(late, bar)
+    bar.close()
+    assert (count.n, count.late_1ms) == (4, 2) and count.late_max == 0.004
+    assert stream.getvalue().splitlines()[-1] == (
+        'play: 4/4 msgs (100 %), 0:02 elapsed, 0:00 left, 2 msgs/s, late max 4.00 ms, 2 over 1 ms')

@@ -54,6 +54,15 @@ def test_lockstep_with_sensing_equals_the_offline_model_and_the_bag_says_so(tmp_
     # the effort at sample k is the torque that reached the arm over the period before: ripple and noise included
     np.testing.assert_allclose(js.effort[1:], res.trace['u_applied'][:-1], rtol=0, atol=1e-7)
     assert not np.allclose(res.trace['u_applied'][:-1], res.trace['u'][:-1], atol=1e-3)
+    # resim builds the experiment from the bag's stored configuration: with the sensing model on, so the
+    # recorded (sensed) positions are its true ones read through the resolver, within half a count
+    from delay_control.analysis import resim
+    from delay_control.analysis.recording import load_recording
+
+    assert params.experiment(open_bag(out / 'bag').config).sensing == exp.sensing
+    again = resim.resimulate(load_recording(out / 'bag', need=('joint_states',), want=('reference',)))
+    assert again.sim.experiment.sensing == exp.sensing
+    assert 0 < max(again.max_position_diff[0]) <= math.degrees(LSB / 2 + 1e-9)  # deg
 
 
 def test_wall_clock_plant_publishes_the_sensed_state(tmp_path) -> None:

@@ -36,3 +36,21 @@ def test_table2_through_ros_equals_the_offline_core(tmp_path) -> None:
     # one bag per cell, and the table on stdout beside the paper's numbers
     assert len({r['bag'] for r in rows}) == len(cells)
     assert 'paper RMS' in proc.stdout and proc.stdout.count('completed') == len(cells)
+    # progress: on stderr only (not a terminal: whole lines), the cell table at the end on stdout
+    progress = [line for line in proc.stderr.splitlines() if line.startswith('sweep table 2 through ROS: ')]
+    assert progress and progress[-1].startswith(f'sweep table 2 through ROS: {len(cells)}/{len(cells)} cells (100 %)')
+    assert 'problems 0' in progress[-1] and '\r' not in proc.stderr and 'cells (' not in proc.stdout
+    assert proc.stdout.splitlines()[0].split() == ['controller', 'key', '|', 'paper', 'RMS', 'l1,', 'l2', '|',
+                                                   'offline', 'RMS', 'l1,', 'l2', '|', 'ROS', 'RMS', 'l1,', 'l2',
+                                                   '|', 'status']
+
+
+def test_table3_minus_100_row_is_labelled_by_the_controller_it_runs() -> None:
+    """As the offline table: the -100 % row runs the traditional controller with its Table 1 gains."""
+    from delay_control.run.sweep import key_label
+
+    cells = table_cells(3, configs.table_base(3))
+    labels = {(c.controller, c.key): key_label(c, c.experiment) for c in cells}
+    assert labels[('pid_ctr', -100)] == '-100 (PID: Table 1 gains)'
+    assert labels[('pd_ctr', -100)] == '-100 (PD: Table 1 gains)'
+    assert all(label == f'{key:+g}' for (_, key), label in labels.items() if key != -100)
