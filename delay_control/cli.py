@@ -74,6 +74,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.through_ros:
         from delay_control.run.cli import cmd_sweep_through_ros
 
+        args.sensing_model = _sensing(args)
         return cmd_sweep_through_ros(args)
     from delay_control import shape
 
@@ -195,7 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='with --sensing: torque ripple amplitude per link (N m) and cycles per revolution')
     p.add_argument('--quiet', '-q', action='store_true', help='no progress line on stderr')
     p.add_argument('--through-ros', action='store_true',
-                   help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers')
+                   help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers '
+                        '(with --sensing: the plant node runs the sensing model, the offline numbers too)')
     add_sweep_arguments(p)
     p.set_defaults(func=cmd_sweep)
 

@@ -17,13 +17,14 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
 from delay_control import configs, params
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, table_cells
+from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, simulate
 from delay_control.progress import Progress
 from delay_control.run.plan import RunPlan, make_plan
@@ -32,8 +33,8 @@ LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
 
 
 def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, clock: str, single_process: bool,
-              torque_policy: str | None = None) -> tuple[RunPlan, Experiment]:
-    """The run of one cell and the offline experiment it must reproduce.
+              torque_policy: str | None = None, sensing: Sensing | None = None) -> tuple[RunPlan, Experiment]:
+    """The run of one cell and the offline experiment it must reproduce (``sensing``: the plant's, as ``--sensing``).
 
     Raises:
         ConfigError: The cell does not translate into node parameters exactly.
@@ -44,13 +45,15 @@ def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, cloc
         exp = replace(exp, duration=duration)
     if torque_policy is not None:
         exp = exp.with_controller(torque_policy=torque_policy)
+    if sensing is not None:
+        exp = replace(exp, sensing=sensing)
     spec = exp.controller
     path = configs.table_config(table, exp.delay * 1000.0 if table == 1 else None)
     ctrl: dict[str, Any] = {'b_scale_percent': spec.b_scale_percent, 'torque_policy': spec.torque_policy}
     name = f'{cell.controller}_{cell.key:+g}'.replace('+', 'p').replace('-', 'm')
     plan = make_plan(config=path, controller=spec.kind, delay=exp.delay, assumed_delay=spec.assumed_delay,
                      duration=exp.duration, clock=clock, single_process=single_process, out=out / name,
-                     overrides={'predictor_controller': ctrl})
+                     overrides={'predictor_controller': ctrl, 'plant_sim': sensing_params(exp.sensing)})
     back = params.experiment(plan.config)
     if replace(back, label=exp.label) != exp:
         raise ConfigError(f'table {table} cell {cell.controller} {cell.key:g}: its node parameters do not give '
@@ -70,6 +73,14 @@ def key_label(cell: Cell, exp: Experiment) -> str:
     return label
 
 
+def sensing_params(sensing: Sensing) -> dict[str, Any]:
+    """``plant_sim``'s ``sensing.*`` parameters of a model (off: none, the configuration's stand)."""
+    if not sensing.enabled:
+        return {}
+    return {f'sensing.{f.name}': list(v) if isinstance(v := getattr(sensing, f.name), tuple) else v
+            for f in fields(Sensing)}
+
+
 def _fmt(v: Any) -> str:
     return f'{v:.4f}' if isinstance(v, float) and math.isfinite(v) else '-'
 
@@ -86,8 +97,9 @@ def run_table(args: argparse.Namespace) -> int:
     policy = getattr(args, 'torque_policy', None)
     out = getattr(args, 'out', None) or Path('runs') / time.strftime(f'table{table}_%Y%m%d-%H%M%S')
     cells = table_cells(table, configs.table_base(table))
+    sensing = getattr(args, 'sensing_model', None)
     plans = [cell_plan(table, c, Path(out), duration=duration, clock=clock, single_process=single,
-                       torque_policy=policy) for c in cells]  # every cell checked before anything starts
+                       torque_policy=policy, sensing=sensing) for c in cells]  # every cell checked before anything starts
     offline = simulate([exp for _, exp in plans])
     rows: list[dict[str, Any]] = []
     lines: list[str] = []

@@ -54,3 +54,19 @@ def test_table3_minus_100_row_is_labelled_by_the_controller_it_runs() -> None:
     assert labels[('pid_ctr', -100)] == '-100 (PID: Table 1 gains)'
     assert labels[('pd_ctr', -100)] == '-100 (PD: Table 1 gains)'
     assert all(label == f'{key:+g}' for (_, key), label in labels.items() if key != -100)
+
+
+def test_a_cell_with_the_sensing_model_runs_it_in_the_plant_node_and_offline(tmp_path) -> None:
+    """--through-ros --sensing: the plant node's sensing.* say the model, and the offline experiment is theirs."""
+    from delay_control import params
+    from delay_control.core.sensing import Sensing
+    from delay_control.run.sweep import cell_plan
+
+    model = Sensing(enabled=True, velocity_filter=0.002, torque_noise=(0.1, 0.01), seed=3)
+    cell = table_cells(2, configs.table_base(2))[0]
+    plan, exp = cell_plan(2, cell, tmp_path, duration=0.5, clock='lockstep', single_process=True, sensing=model)
+    assert exp.sensing == model and params.experiment(plan.config).sensing == model
+    plant = params.config_values(plan.config, 'plant_sim')
+    assert plant['sensing.enabled'] is True and plant['sensing.torque_noise'] == [0.1, 0.01]
+    plan, exp = cell_plan(2, cell, tmp_path / 'off', duration=0.5, clock='lockstep', single_process=True)
+    assert not exp.sensing.enabled and not params.experiment(plan.config).sensing.enabled
