@@ -98,8 +98,9 @@ def run_table(args: argparse.Namespace) -> int:
     out = getattr(args, 'out', None) or Path('runs') / time.strftime(f'table{table}_%Y%m%d-%H%M%S')
     cells = table_cells(table, configs.table_base(table))
     sensing = getattr(args, 'sensing_model', None)
+    # every cell checked before anything starts
     plans = [cell_plan(table, c, Path(out), duration=duration, clock=clock, single_process=single,
-                       torque_policy=policy, sensing=sensing) for c in cells]  # every cell checked before anything starts
+                       torque_policy=policy, sensing=sensing) for c in cells]
     offline = simulate([exp for _, exp in plans])
     rows: list[dict[str, Any]] = []
     lines: list[str] = []
@@ -110,7 +111,6 @@ def run_table(args: argparse.Namespace) -> int:
               f'{len(cells)} cells, bags under {out}', file=sys.stderr, flush=True)
     with Progress(f'sweep table {table} through ROS', total=len(cells), unit='cells', quiet=quiet) as bar:
         for cell, (plan, exp), off in zip(cells, plans, offline):
-            bar.set(bar.done, running=f'{LABELS.get(cell.controller, cell.controller)} {key_label(cell, exp)}')
             outcome = Orchestrator(plan, startup_timeout=getattr(args, 'startup_timeout', 60.0),
                                    log=lambda line: None, quiet=True).run()
             s = summ.build(plan, outcome)
@@ -143,7 +143,8 @@ def run_table(args: argparse.Namespace) -> int:
                          f'{cell.paper_rms[0]:8.3f} {cell.paper_rms[1]:8.3f} | '
                          f'{_fmt(off.rms_deg[0]):>8} {_fmt(off.rms_deg[1]):>8} | '
                          f'{_fmt(ros[0]):>8} {_fmt(ros[1]):>8} | {status}')
-            bar.update(1, problems=problems)
+            bar.update(1, problems=problems, last=f'{LABELS.get(cell.controller, cell.controller)} '
+                                                  f'{key_label(cell, exp)} {status}')
     print('\n'.join([_HEADER, *lines]), flush=True)
     if getattr(args, 'json', None):
         Path(args.json).write_text(json.dumps({'rows': rows}, indent=2, default=str), encoding='utf-8')

@@ -185,7 +185,8 @@ def test_lockstep_bag_plays_by_its_stamps(  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize('quiet', [False, True])
-def test_play_shows_its_progress_on_stderr_only(tmp_path: Path, processes, quiet: bool) -> None:  # type: ignore[no-untyped-def]
+def test_play_shows_its_progress_on_stderr_only(  # type: ignore[no-untyped-def]
+        tmp_path: Path, processes, quiet: bool) -> None:
     _bag(tmp_path / 'small', '/play_p')
     out, err = tmp_path / 'play.out', tmp_path / 'play.err'
     proc = start_cli(['play', str(tmp_path / 'small'), *(['--quiet'] if quiet else [])], out, err)
