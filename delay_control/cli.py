@@ -115,7 +115,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(sweep.format_margins(table, c, sweep.gain_margins(c)))
     if args.figures:
         for path in sweep.figures(args.figures, table, rows):
-            print(f'wrote {path}', file=sys.stderr)
+            if not args.quiet:
+                print(f'wrote {path}', file=sys.stderr)
     return 0
 
 
@@ -194,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help='with --sensing: white torque noise std per link, N m')
     p.add_argument('--ripple', type=float, nargs=4, metavar=('A1', 'A2', 'C1', 'C2'),
                    help='with --sensing: torque ripple amplitude per link (N m) and cycles per revolution')
-    p.add_argument('--quiet', '-q', action='store_true', help='no progress line on stderr')
+    p.add_argument('--quiet', '-q', action='store_true', help='no progress or file lines on stderr')
     p.add_argument('--through-ros', action='store_true',
                    help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers '
                         '(with --sensing: the plant node runs the sensing model, the offline numbers too)')

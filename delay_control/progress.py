@@ -111,18 +111,19 @@ class Progress:
             self.stream.write(self.line(now) + '\n')
         self.stream.flush()
 
-    def close(self) -> None:
+    def close(self, *, final: bool = True) -> None:
         """End the live line (a terminal keeps the last state on its own line).
 
         A log gets the final state as a last line unless its last line showed it already
-        (so work shorter than one interval still leaves one line).
+        (so work shorter than one interval still leaves one line); not when the work
+        failed (``final=False``): its error is then the last line.
         """
         if self.quiet:
             return
         if self._drawn:
             self.stream.write('\r' + self.line() + '\x1b[K\n')
             self._drawn = False
-        elif not self.tty and self._shown != self.done:
+        elif final and not self.tty and self._shown != self.done:
             self.stream.write(self.line() + '\n')
             self._shown = self.done
         else:
@@ -133,6 +134,6 @@ class Progress:
         """Return self."""
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        """Close the line."""
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        """Close the line (no final log line when the work raised)."""
+        self.close(final=exc_type is None)

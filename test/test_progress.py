@@ -57,3 +57,15 @@ def test_a_log_gets_the_final_state_once_even_when_work_is_short() -> None:
         clock.t += 6.0
         p.update(24)  # shown at once (past the interval): not again at the end
     assert out.getvalue().count('\n') == 1
+
+
+def test_work_that_fails_leaves_no_final_log_line() -> None:
+    out, clock = io.StringIO(), Clock()
+    try:
+        with Progress('report', total=10, stream=out, tty=False, clock=clock) as p:
+            clock.t += 1
+            p.update(5)
+            raise ValueError('bad bag')
+    except ValueError:
+        pass
+    assert out.getvalue() == ''  # the error is the one line the user sees
