@@ -69,6 +69,7 @@ class Progress:
         self.fields: dict[str, Any] = {}
         self._last = self.start
         self._drawn = False
+        self._shown: float | None = None
 
     def update(self, n: float = 1, **fields: Any) -> None:
         """Add ``n`` units of work done; ``fields`` (name=value) are shown after the rate."""
@@ -102,6 +103,7 @@ class Progress:
     def _emit(self, now: float) -> None:
         if self.quiet:
             return
+        self._shown = self.done
         if self.tty:
             self.stream.write('\r' + self.line(now) + '\x1b[K')
             self._drawn = True
@@ -109,18 +111,29 @@ class Progress:
             self.stream.write(self.line(now) + '\n')
         self.stream.flush()
 
-    def close(self) -> None:
-        """End the live line (a terminal keeps the last state on its own line)."""
-        if self.quiet or not self._drawn:
+    def close(self, *, final: bool = True) -> None:
+        """End the live line (a terminal keeps the last state on its own line).
+
+        A log gets the final state as a last line unless its last line showed it already
+        (so work shorter than one interval still leaves one line); not when the work
+        failed (``final=False``): its error is then the last line.
+        """
+        if self.quiet:
             return
-        self.stream.write('\r' + self.line() + '\x1b[K\n')
+        if self._drawn:
+            self.stream.write('\r' + self.line() + '\x1b[K\n')
+            self._drawn = False
+        elif final and not self.tty and self._shown != self.done:
+            self.stream.write(self.line() + '\n')
+            self._shown = self.done
+        else:
+            return
         self.stream.flush()
-        self._drawn = False
 
     def __enter__(self) -> Progress:
         """Return self."""
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        """Close the line."""
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        """Close the line (no final log line when the work raised)."""
+        self.close(final=exc_type is None)
