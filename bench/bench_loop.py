@@ -56,13 +56,26 @@ def _env() -> dict[str, str]:
     return env
 
 
-def floor(api: str, seconds: float, rt: bool) -> dict[str, float]:
-    """CPU us per tick of each floor role, the five running together as the loop does."""
+def _real_node(node: str) -> list[str]:
+    rt = ['-p', 'realtime.policy:=fifo', '-p', f'realtime.priority:={PRIO[node]}', '-p', 'realtime.lock_memory:=true',
+          '-p', 'realtime.gc:=freeze']
+    remap = ['-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands'] if node == 'delay_relay' else []
+    return [sys.executable, '-m', f'delay_control.nodes.{node}', '--ros-args', *rt, *remap]
+
+
+def floor(api: str, seconds: float, rt: bool, real: str | None = None) -> dict[str, float]:
+    """CPU us per tick of each floor role, the five running together as the loop does.
+
+    With ``real``, that role is the project's node instead (fed by the floor's others): its cost
+    in the same topology, beside the floor role's.
+    """
     env = _env()
     procs = {}
     for node, role in FLOOR_ROLE.items():
         argv = [sys.executable, str(ROOT / 'bench' / 'floor_nodes.py'), role, '--api', api,
                 '--realtime', str(PRIO[node] if rt else 0)]
+        if node == real:
+            argv = _real_node(node)
         procs[node] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                        start_new_session=True)
     try:
@@ -183,6 +196,13 @@ def main() -> int:
         print('\n### rclpy floor (minimal nodes, same topology, EventsExecutor, SCHED_FIFO by role), us per tick')
         for api, f in floors.items():
             print(f'  {api}: ' + ', '.join(f'{n} {v:.0f}' for n, v in f.items()) + f'; all {sum(f.values()) / 1000:.2f} cores')
+        print('\n### each node in the floor topology (the other four roles minimal, raw), us per tick')
+        print('| node | the node | the minimal role, same run of the others | ratio |')
+        print('|---|---|---|---|')
+        for node in NODES:
+            mixed = floor('raw', args.floor_duration, rt=True, real=node)
+            base = floor('raw', args.floor_duration, rt=True)
+            print(f'| {node} | {mixed[node]:.0f} | {base[node]:.0f} | {mixed[node] / base[node]:.2f} |')
     if 'wall' in only:
         lock = run(out / 'lockstep_ref', '--clock', 'lockstep', '--single-process', '--duration', f'{args.duration:g}',
                    '--realtime', 'off')

@@ -30,6 +30,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import sys
 import threading
@@ -52,6 +53,8 @@ from delay_control.nodes._common import APPLIED, go_realtime, make_executor, mes
 #: Subscription queue per topic: 10 s at 1 kHz of slack before anything is lost.
 DEPTH = 10000
 NODE_NAME = 'delay_control_recorder'
+#: Once the bag is closed, the ROS shutdown gets this long before the process exits regardless, s.
+SHUTDOWN_GRACE = 1.5
 #: How often topics not yet registered are checked for their matched publishers, s (steady clock).
 REGISTER_PERIOD = 0.1
 
@@ -186,6 +189,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             node.register_all()
             node.bag.close()  # first: the bag is complete even if the ROS shutdown below hangs
             print(f'recorder: bag closed: {json.dumps(node.bag.counts)}', flush=True)
+            # the bag is complete: a ROS shutdown that hangs (seen once under load) must not make it a failure
+            watchdog = threading.Timer(SHUTDOWN_GRACE, os._exit, (0,))
+            watchdog.daemon = True
+            watchdog.start()
         try:
             executor.remove_node(node) if node is not None else None
         except Exception:  # noqa: BLE001 - already gone
