@@ -30,8 +30,8 @@
 from __future__ import annotations
 
 import argparse
-import os
 import json
+import os
 import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
