@@ -73,13 +73,6 @@ def claim_domain(preferred: int | None = None) -> int:
     raise DomainError(f'no free ROS domain ID in {DOMAIN_RANGE.start}-{DOMAIN_RANGE.stop - 1}')
 
 
-def release_domain(dom: int) -> None:
-    """Give a claimed domain back."""
-    f = _held.pop(dom, None)
-    if f is not None:
-        f.close()
-
-
 def user_domain(base: dict[str, str] | None = None) -> tuple[int, str]:
     """The user's domain and discovery settings, checked: ``(domain, a line that says what they are)``.
 

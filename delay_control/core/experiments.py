@@ -19,7 +19,7 @@ and where the paper's number for each run is.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from importlib import resources
 from typing import Any
@@ -143,8 +143,3 @@ def robust_conditions(table: int) -> list[Callable[[Experiment], Experiment]]:
             if p not in (0, -100)
         ]
     raise ConfigError(f'only Tables 2 and 3 have robustness conditions, not {table!r}')
-
-
-def group_rows(cells: list[Cell], rows: list[Mapping[str, Any]]) -> dict[tuple[str, float], Mapping[str, Any]]:
-    """Index result rows by ``(controller, key)`` (rows in the order of ``cells``)."""
-    return {(c.controller, c.key): r for c, r in zip(cells, rows)}

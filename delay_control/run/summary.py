@@ -2,10 +2,8 @@
 
 The numbers come from the bag.  Tracking error, peak torques, the measured delay and
 the stamp timing come from :func:`delay_control.analysis.report.analyse` (reference at
-each state's stamp minus the measured position; see :mod:`delay_control.analysis.metrics`);
-where that package cannot be imported, :func:`own_metrics` computes the error and peak
-torques from :func:`delay_control.bag.open_bag` arrays the same way (exact stamp
-matches, linear interpolation otherwise).  Loop timing and drops also come from the
+each state's stamp minus the measured position; see :mod:`delay_control.analysis.metrics`).
+Loop timing and drops also come from the
 nodes' ``/diagnostics`` in the bag and their final counters; the message counts compare
 what every node said it published (exact, from its stop reply) with what the bag holds.
 """
@@ -73,32 +71,11 @@ def series(bag: Any, joints: list[str]) -> dict[str, np.ndarray]:
             'effort': states.effort[order][keep]}
 
 
-def own_metrics(bag: Any, joints: list[str]) -> dict[str, Any]:
-    """Error and peak torques from ``open_bag`` arrays (when delay_control.analysis is absent)."""
-    s = series(bag, joints)
-    e = (s['q_ref'] - s['q']) * RAD2DEG
-    return {
-        'error': {'rms_deg': [float(np.sqrt(np.mean(e[:, j] ** 2))) if e.size else math.nan for j in range(e.shape[1])],
-                  'max_deg': [float(np.max(np.abs(e[:, j]))) if e.size else math.nan for j in range(e.shape[1])],
-                  'samples': int(e.shape[0]), 'matching': 'reference interpolated at each state stamp'},
-        'torque': {'peak_command': [float(np.max(np.abs(s['u'][:, j]))) if s['u'].size else math.nan
-                                    for j in range(len(joints))],
-                   'peak_applied': [float(np.nanmax(np.abs(s['effort'][:, j]))) if s['effort'].size else math.nan
-                                    for j in range(len(joints))]},
-        'measured_delay': {}, 'timing_ms': {},
-    }
-
-
 def _analysis(bag_path: Path) -> tuple[dict[str, Any], str]:
-    """The analysis package's report of the bag, else :func:`own_metrics`; and which one it was."""
-    try:
-        from delay_control.analysis.recording import load_recording  # noqa: PLC0415
-        from delay_control.analysis.report import analyse  # noqa: PLC0415
-    except ImportError:
-        from delay_control.bag import open_bag  # noqa: PLC0415
+    """The analysis package's report of the bag, and where it came from."""
+    from delay_control.analysis.recording import load_recording  # noqa: PLC0415
+    from delay_control.analysis.report import analyse  # noqa: PLC0415
 
-        bag = open_bag(bag_path)
-        return own_metrics(bag, list(bag.config['plant_sim']['joint_names'])), 'delay_control.run.summary.own_metrics'
     return analyse(load_recording(bag_path)).data, 'delay_control.analysis.report.analyse'
 
 

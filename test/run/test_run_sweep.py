@@ -30,9 +30,12 @@ def test_table2_through_ros_equals_the_offline_core(tmp_path) -> None:
     for row, cell in zip(rows, cells):
         assert row['status'] == 'completed' and row['lossless'] is True, row
         assert row['b_scale_percent'] == cell.experiment.controller.b_scale_percent
-        assert row['paper_rms_deg'] == list(cell.paper_rms)
+        assert row['paper_rms_deg'] == list(cell.paper_rms)  # the row is the cell's ...
         np.testing.assert_allclose(row['ros_rms_deg'], row['offline_rms_deg'], rtol=1e-9, err_msg=str(row))
         assert (tmp_path / 'bags').joinpath(row['bag']).is_dir()
+    # ... and the cells carry the paper's Table 2 (PD+CTR, B scaled), as printed in the paper
+    paper = {(r['controller'], r['key']): r['paper_rms_deg'] for r in rows}
+    assert paper[('pd_ctr', 0.0)] == [1.172, 1.005] and paper[('pd_ctr', -75.0)] == [2.948, 1.331]
     # one bag per cell, and the table on stdout beside the paper's numbers
     assert len({r['bag'] for r in rows}) == len(cells)
     assert 'paper RMS' in proc.stdout and proc.stdout.count('completed') == len(cells)
