@@ -45,17 +45,22 @@ def config_dir() -> Path:
     env = os.environ.get('DELAY_CONTROL_CONFIG_DIR')
     if env:
         return Path(env)
-    here = Path(__file__).resolve().parent.parent / 'config'
+    return share_dir('config')
+
+
+def share_dir(name: str) -> Path:
+    """The checkout's ``<name>/`` next to the package, else the installed ``share/delay_control/<name>``."""
+    here = Path(__file__).resolve().parent.parent / name
     if here.is_dir():
         return here
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415 - ROS installs only
 
-        return Path(get_package_share_directory(PACKAGE)) / 'config'
+        return Path(get_package_share_directory(PACKAGE)) / name
     except Exception:  # noqa: BLE001 - ament index absent or package not registered
-        import sys
+        import sys  # noqa: PLC0415
 
-        return Path(sys.prefix) / 'share' / PACKAGE / 'config'
+        return Path(sys.prefix) / 'share' / PACKAGE / name
 
 
 def default_config() -> Path:

@@ -90,12 +90,7 @@ def plot_traces(
     axes[-1, 0].set_xlabel('time (s)')
     if any(tr.label for tr in traces):
         axes[0, 0].legend(loc='upper right', fontsize='small')
-    if title:
-        fig.suptitle(title)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 def plot_runs(series: Sequence[Mapping[str, Any]], path: str | Path, *, title: str = '') -> list[Path]:
@@ -157,9 +152,14 @@ def plot_table_rms(rows: Sequence[Mapping[str, Any]], path: str | Path, *, title
             if int(cells[0]['table']) == 1:
                 ax.set_yscale('log')
     axes[0, 0].legend(fontsize='small')
+    return _save(fig, path, title)
+
+
+def _save(fig: Any, path: Path, title: str | None) -> Path:
+    """Title, write and close a figure; return its path."""
     if title:
         fig.suptitle(title)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path

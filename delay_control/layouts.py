@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import re
-import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
@@ -35,15 +34,9 @@ class LayoutError(DelayControlError):
 
 def layout_dir() -> Path:
     """The checkout's ``layouts/``, else the installed ``share/delay_control/layouts``."""
-    here = Path(__file__).resolve().parent.parent / 'layouts'
-    if here.is_dir():
-        return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    from delay_control.configs import share_dir  # noqa: PLC0415 - configs reads YAML: only when asked
 
-        return Path(get_package_share_directory(PACKAGE)) / 'layouts'
-    except Exception:  # noqa: BLE001 - ament index absent or package not registered
-        return Path(sys.prefix) / 'share' / PACKAGE / 'layouts'
+    return share_dir('layouts')
 
 
 def layout_path(tool: str) -> Path:
