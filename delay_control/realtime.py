@@ -15,7 +15,7 @@ import gc
 import os
 import signal
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 POLICIES = ('other', 'fifo', 'rr')
 GC_MODES = ('default', 'freeze', 'manual')
@@ -166,11 +166,6 @@ def describe(applied: dict[str, object]) -> str:
     parts = [sched, f'cpus {applied["cpus"]}' if applied['cpus'] else 'all cpus',
              'memory locked' if applied['memory_locked'] else 'memory not locked', f'gc {applied["gc"]}']
     return ', '.join(parts)
-
-
-def as_dict(settings: Settings) -> dict[str, object]:
-    """The settings as plain values (for a summary)."""
-    return asdict(settings)
 
 
 #: Set by an orchestrator in its children's environment: the pid whose death ends them.

@@ -89,6 +89,15 @@ class Orchestration:
         """Wait for the orchestrator to end; its exit status."""
         return self.proc.wait(timeout=timeout)
 
+    def finish(self, timeout: float = 120.0) -> tuple[int, str]:
+        """Wait for the orchestrator to end, then stop whatever is left; its exit status and output."""
+        try:
+            code = self.wait(timeout=timeout)
+            text = self.text()
+        finally:
+            self.close()
+        return code, text
+
     def summary(self) -> dict:
         """Its summary.json."""
         return json.loads((self.out / 'summary.json').read_text(encoding='utf-8'))

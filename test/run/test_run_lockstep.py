@@ -157,11 +157,7 @@ def test_one_process_pid_ctr_run_replays_exactly(tmp_path) -> None:
     """All nodes in one process (the README's main job), PID+CTR: it integrates over the stamps."""
     o = Orchestration(tmp_path / 'run', ['--clock', 'lockstep', '--duration', '1.5', '--single-process',
                                          '--controller', 'pid_ctr', '--no-figures'])
-    try:
-        code = o.wait(timeout=120)
-        text = o.text()
-    finally:
-        o.close()
+    code, text = o.finish(timeout=120)
     assert code == 0, text
     for use_records in (True, False):
         res = _replayed(o.out / 'bag', use_records=use_records)
@@ -175,11 +171,7 @@ def test_a_torque_abort_ends_the_run_naming_the_controller(tmp_path) -> None:
     cfg = write_config(tmp_path / 'tight.yaml', predictor_controller={'torque_limit': [0.05, 0.01]})
     o = Orchestration(tmp_path / 'run', ['--config', str(cfg), '--clock', 'lockstep', '--duration', '20',
                                          '--single-process'])
-    try:
-        code = o.wait(timeout=120)
-        text = o.text()
-    finally:
-        o.close()
+    code, text = o.finish(timeout=120)
     assert code == 1, text
     assert 'predictor_controller: aborted the run' in text and 'torque limit' in text, text
     s = o.summary()

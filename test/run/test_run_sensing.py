@@ -23,11 +23,7 @@ def _run(tmp_path, name: str, sensing: dict, *args: str):  # type: ignore[no-unt
     """One run with the sensing model (clamp policy: a busy machine's timing cannot abort it); its out dir."""
     cfg = write_config(tmp_path / f'{name}.yaml', plant_sim=sensing, predictor_controller={'torque_policy': 'clamp'})
     o = Orchestration(tmp_path / name, ['--config', str(cfg), '--single-process', *args])
-    try:
-        code = o.wait(timeout=180)
-        text = o.text()
-    finally:
-        o.close()
+    code, text = o.finish(timeout=180)
     assert code == 0, text
     return o.out
 
