@@ -93,6 +93,7 @@ setup(
         'test': [
             'pytest>=7',
             'pytest-timeout',
+            'ruff>=0.6',
             'mcap-ros2-support>=0.5',
             'colcon-core',
             'colcon-ros',
