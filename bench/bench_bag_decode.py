@@ -21,6 +21,7 @@ import argparse
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +29,8 @@ import numpy as np
 # Benchmark the checkout this script lives in, not an installed copy.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from delay_control.bag import BagWriter, jazzy_typestore, open_bag, serialize  # noqa: E402
-from delay_control.bag.decoders import decode_joint_states  # noqa: E402
+from delay_control.bag import BagWriter, jazzy_typestore, open_bag, serialize
+from delay_control.bag.decoders import decode_joint_states
 
 
 def _make_bag(path: Path, seconds: float, rate: float) -> int:
@@ -63,7 +64,7 @@ def _make_bag(path: Path, seconds: float, rate: float) -> int:
     return n
 
 
-def _best(fn, repeat: int) -> tuple[float, object]:
+def _best(fn: Callable[[], object], repeat: int) -> tuple[float, object]:
     best, out = float('inf'), None
     for _ in range(repeat):
         start = time.perf_counter()
@@ -86,7 +87,8 @@ def main() -> None:
         n = _make_bag(path, args.seconds, args.rate)
         write_s = time.perf_counter() - start
         size = (path / f'{path.name}_0.mcap').stat().st_size
-        print(f'bag: {n} JointState + {n} Float64MultiArray messages, {size / 2**20:.1f} MiB, written in {write_s:.1f} s')
+        print(f'bag: {n} JointState + {n} Float64MultiArray messages, {size / 2**20:.1f} MiB, '
+              f'written in {write_s:.1f} s')
 
         bag = open_bag(path)
         store = bag.typestore  # built once from the bag's schemas, as any reader would

@@ -171,7 +171,7 @@ def report_wall(label: str, runs: list[dict[str, Any]], lockstep_rms: list[float
     print(f'state age at the controller: p99 {age:.3f} ms (worst window)')
     rms = np.array([r['error_deg']['rms'] for r in done])
     rel = np.abs(rms / np.asarray(lockstep_rms) - 1.0) * 100
-    print(f'RMS error link1/link2 deg: ' + '; '.join(f'{a:.4f}/{b:.4f}' for a, b in rms)
+    print('RMS error link1/link2 deg: ' + '; '.join(f'{a:.4f}/{b:.4f}' for a, b in rms)
           + f' (lockstep {lockstep_rms[0]:.4f}/{lockstep_rms[1]:.4f}); worst deviation {rel.max():.1f} %')
 
 
@@ -195,7 +195,8 @@ def main() -> int:
             floors[api] = floor(api, args.floor_duration, rt=True)
         print('\n### rclpy floor (minimal nodes, same topology, EventsExecutor, SCHED_FIFO by role), us per tick')
         for api, f in floors.items():
-            print(f'  {api}: ' + ', '.join(f'{n} {v:.0f}' for n, v in f.items()) + f'; all {sum(f.values()) / 1000:.2f} cores')
+            per_node = ', '.join(f'{n} {v:.0f}' for n, v in f.items())
+            print(f'  {api}: {per_node}; all {sum(f.values()) / 1000:.2f} cores')
         print('\n### each node in the floor topology (the other four roles minimal, raw), us per tick')
         print('| node | the node | the minimal role, same run of the others | ratio |')
         print('|---|---|---|---|')
@@ -207,10 +208,11 @@ def main() -> int:
         lock = run(out / 'lockstep_ref', '--clock', 'lockstep', '--single-process', '--duration', f'{args.duration:g}',
                    '--realtime', 'off')
         lockstep_rms = lock['error_deg']['rms']
-        print(f'\nlockstep reference ({args.duration:g} s, one process): RMS {lockstep_rms[0]:.4f} / {lockstep_rms[1]:.4f} deg')
+        print(f'\nlockstep reference ({args.duration:g} s, one process): '
+              f'RMS {lockstep_rms[0]:.4f} / {lockstep_rms[1]:.4f} deg')
         for rt in ('on', 'off'):
-            runs = [run(out / f'wall_rt{rt}_{i}', '--clock', 'wall', '--duration', f'{args.duration:g}', '--realtime', rt)
-                    for i in range(args.runs)]
+            runs = [run(out / f'wall_rt{rt}_{i}', '--clock', 'wall', '--duration', f'{args.duration:g}',
+                        '--realtime', rt) for i in range(args.runs)]
             report_wall(f'--realtime {rt}', runs, lockstep_rms, floors)
     if 'gc' in only and args.gc_duration:
         print(f'\n### the garbage collector ({args.gc_duration:g} s per mode, SCHED_FIFO by role)')

@@ -31,16 +31,26 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 # the checkout's package, not an older installed copy (the child imports the same one)
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from delay_control.bag import open_bag  # noqa: E402
-from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from delay_control.analysis.play import resolve_timing
+from delay_control.bag import open_bag
+from delay_control.nodes._common import message_class
+from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _cli(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
@@ -114,20 +124,9 @@ def main() -> int:
     first = topics[0]
     recorded = {t: bag.raw(t) for t in topics}
     # the times play schedules by: stamps (lockstep bags of run, --timing auto) or log times
-    from delay_control.analysis.play import resolve_timing
-
     timing = resolve_timing(bag, opts.timing)
     stamps_rec = [_stamp(recorded[first].payload(i)) for i in range(len(recorded[first]))]
     rec_log = dict(zip(stamps_rec, stamps_rec if timing == 'stamp' else recorded[first].log_time.tolist()))
-
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from rclpy.signals import SignalHandlerOptions
-
-    from rclpy.executors import SingleThreadedExecutor
-
-    from delay_control.nodes._common import message_class
 
     ctx = Context()
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
@@ -136,7 +135,7 @@ def main() -> int:
     ex.add_node(node)
     got: dict[str, list[tuple[int, int]]] = {t: [] for t in topics}
 
-    def listener(topic: str):  # type: ignore[no-untyped-def]
+    def listener(topic: str) -> Callable[[bytes, dict], None]:
         out = got[topic]
 
         def on_message(data: bytes, info: dict) -> None:  # type: ignore[type-arg]

@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,7 @@ def _sentinels(k: int) -> np.ndarray:
 class Template:
     """A serialised message whose stamp and float64 fields are patched per message."""
 
-    def __init__(self, msgtype: str, build) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, msgtype: str, build: Callable[[list[float]], object]) -> None:
         self.values = _sentinels(8)
         data = serialize(msgtype, build(self.values), jazzy_typestore())
         self.bytes = np.frombuffer(data, dtype=np.uint8)

@@ -24,9 +24,9 @@ from pathlib import Path
 # the checkout's package, not an older installed copy (the children import the same one)
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from delay_control import configs  # noqa: E402
-from delay_control.run.orchestrator import Orchestrator  # noqa: E402
-from delay_control.run.plan import make_plan  # noqa: E402
+from delay_control import configs
+from delay_control.run.orchestrator import Orchestrator
+from delay_control.run.plan import make_plan
 
 
 def _config(out: Path) -> Path:
@@ -54,7 +54,8 @@ def bench(clock: str, single: bool, duration: float, out: Path, config: Path) ->
     return {
         'run': name, 'status': outcome.status, 'wall_s': wall, 'experiment_s': outcome.run_s,
         'connect_s': outcome.connect_s,
-        'cpu_s': {**outcome.cpu_s, 'orchestrator': (self1.ru_utime - self0.ru_utime) + (self1.ru_stime - self0.ru_stime)},
+        'cpu_s': {**outcome.cpu_s,
+                  'orchestrator': (self1.ru_utime - self0.ru_utime) + (self1.ru_stime - self0.ru_stime)},
         'recorded': recorded, 'recorded_per_s': recorded / outcome.run_s if outcome.run_s else 0.0,
         'lost': lost, 'bag_mb': _bag_bytes(plan.bag) / 1e6,
         'per_topic': {t: (outcome.recorded.get(t, 0), n) for t, n in sorted(outcome.published.items())},
@@ -89,7 +90,8 @@ def main() -> int:
               f'connect {r["connect_s"]:.2f} s')
         print('  CPU s/process    ' + ', '.join(f'{k} {v:.2f}' for k, v in cpu.items()) + f'  (sum {total:.2f})')
         print(f'  recorded         {r["recorded"]} messages, {r["recorded_per_s"]:.0f} per second of experiment')
-        print(f'  lost             {r["lost"]}  (' + ', '.join(f'{t} {rec}/{pub}' for t, (rec, pub) in r['per_topic'].items()) + ')')
+        per_topic = ', '.join(f'{t} {rec}/{pub}' for t, (rec, pub) in r['per_topic'].items())
+        print(f'  lost             {r["lost"]}  ({per_topic})')
         print(f'  bag              {r["bag_mb"]:.2f} MB')
     return 0 if all(r['status'] == 'completed' for r in results) else 1
 

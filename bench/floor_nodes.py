@@ -21,18 +21,18 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import rclpy  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from delay_control import realtime  # noqa: E402
-from delay_control.nodes._common import QOS_PUB, QOS_SUB, go_realtime, make_executor, spin, stop_on_signals  # noqa: E402
-from delay_control.run.recorder import DEPTH  # noqa: E402
+from delay_control import realtime
+from delay_control.nodes._common import QOS_PUB, QOS_SUB, go_realtime, make_executor, spin, stop_on_signals
+from delay_control.run.recorder import DEPTH
 
 NAMES = ['joint1', 'joint2']
 _STAMP = struct.Struct('<iI')

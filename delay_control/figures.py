@@ -28,12 +28,13 @@ class FigureError(DelayControlError):
 
 def _pyplot() -> Any:
     try:
-        import matplotlib
+        import matplotlib  # noqa: PLC0415 -- an optional extra, imported when a figure is asked for
 
         matplotlib.use('Agg')  # files only: never a display
-        import matplotlib.pyplot as plt
+        import matplotlib.pyplot as plt  # noqa: PLC0415 -- after matplotlib.use(), as it must be
     except ImportError as err:  # pragma: no cover - depends on the install
-        raise FigureError('figures need matplotlib (pip install matplotlib, or apt install python3-matplotlib)') from err
+        raise FigureError(
+            'figures need matplotlib (pip install matplotlib, or apt install python3-matplotlib)') from err
     return plt
 
 

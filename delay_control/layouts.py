@@ -149,7 +149,7 @@ def _plotjuggler_ok(name: str, samples: dict[str, list[Any]], types: dict[str, s
 
 def check(tool: str, bag_path: str | Path, layout: Path | None = None) -> list[str]:
     """The names ``tool``'s layout reads that ``bag_path`` does not hold (empty: the layout fits)."""
-    from delay_control.bag import open_bag
+    from delay_control.bag import open_bag  # noqa: PLC0415 -- bag reading is the optional 'bag' extra
 
     path = layout or layout_path(tool)
     if not path.is_file():

@@ -68,7 +68,10 @@ def _key(row: Mapping[str, Any]) -> float:
 
 
 def column_shapes(rows: Sequence[Mapping[str, Any]]) -> list[ColumnShape]:
-    """Shape numbers per column and link from sweep rows (``key``, ``column``, ``rms_deg``, ``paper_rms_deg``, ``ok``)."""
+    """Shape numbers per column and link.
+
+    ``rows`` are sweep rows with ``key``, ``column``, ``rms_deg``, ``paper_rms_deg`` and ``ok``.
+    """
     main = [r for r in rows if not r.get('variant')]
     out = []
     for column in dict.fromkeys(r['column'] for r in main):

@@ -194,7 +194,7 @@ def forward_dynamics(
 
 
 @jit
-def accel(p, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
+def accel(p: NDArray[np.float64], q2: float, dq1: float, dq2: float, u1: float, u2: float) -> tuple[float, float]:
     """Joint accelerations for net input torque ``(u1, u2)`` (disturbance already subtracted).
 
     ``p`` is :meth:`ArmParams.as_array`.  Works on floats or on equally shaped arrays.
@@ -214,7 +214,7 @@ def accel(p, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
-def inverse_inertia_py(p1, p2, p3, q2):  # type: ignore[no-untyped-def]
+def inverse_inertia_py(p1: float, p2: float, p3: float, q2: float) -> tuple[float, float, float]:
     """Return ``(Minv11, Minv12, Minv22)`` of the model ``(p1, p2, p3)`` at ``q2``.
 
     Plain Python; :func:`inverse_inertia` is the same function compiled, for the

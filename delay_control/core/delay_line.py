@@ -52,7 +52,7 @@ def split_delay(delay: float, period: float, *, name: str = 'delay') -> tuple[in
 
 
 @jit
-def ring_push(hist, state, u1, u2):  # type: ignore[no-untyped-def]
+def ring_push(hist: NDArray[np.float64], state: NDArray[np.float64], u1: float, u2: float) -> None:
     """Append ``(u1, u2)`` to ring ``hist`` (shape ``(H, 2)``); ``state[0]`` counts pushes."""
     n = int(state[0])
     i = n % hist.shape[0]
@@ -62,7 +62,7 @@ def ring_push(hist, state, u1, u2):  # type: ignore[no-untyped-def]
 
 
 @jit
-def ring_get(hist, state, j):  # type: ignore[no-untyped-def]
+def ring_get(hist: NDArray[np.float64], state: NDArray[np.float64], j: int) -> tuple[float, float]:
     """Return the command pushed ``j`` pushes ago (``j = 0``: the newest), zero before the first."""
     n = int(state[0])
     if j >= n or j >= hist.shape[0]:

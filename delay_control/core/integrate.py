@@ -24,7 +24,8 @@ TWO_PI = 2.0 * np.pi
 
 
 @jit
-def _deriv(p, dist, t, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
+def _deriv(p: NDArray[np.float64], dist: NDArray[np.float64], t: float, q2: float, dq1: float, dq2: float,
+           u1: float, u2: float) -> tuple[float, float]:
     if dist[0] != 0.0:
         u1 -= dist[0] * np.sin(TWO_PI * dist[2] * t + dist[4])
     if dist[1] != 0.0:
@@ -33,7 +34,8 @@ def _deriv(p, dist, t, q2, dq1, dq2, u1, u2):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-untyped-def]
+def rk4_hold(p: NDArray[np.float64], dist: NDArray[np.float64], x: NDArray[np.float64], t: float, duration: float,
+             u1: float, u2: float, substeps: int) -> None:
     """Integrate ``x`` in place over ``[t, t + duration]`` with torque ``(u1, u2)`` held."""
     if duration <= 0.0:
         return
@@ -56,7 +58,8 @@ def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-unty
 
 
 @kernel
-def advance(p, dist, x, t, h, frac, u_early1, u_early2, u_late1, u_late2, substeps):  # type: ignore[no-untyped-def]
+def advance(p: NDArray[np.float64], dist: NDArray[np.float64], x: NDArray[np.float64], t: float, h: float, frac: float,
+            u_early1: float, u_early2: float, u_late1: float, u_late2: float, substeps: int) -> None:
     """Integrate one control period ``[t, t + h]``.
 
     The torque is ``u_early`` for the first ``frac * h`` and ``u_late`` for the rest

@@ -134,7 +134,7 @@ def from_params(values: Mapping[str, Any]) -> Sensing:
 
 
 @jit
-def quantise(q, lsb):  # type: ignore[no-untyped-def]
+def quantise(q: float, lsb: float) -> float:
     """``q`` rounded to the nearest multiple of ``lsb`` (``lsb = 0``: ``q``)."""
     if lsb > 0.0:
         return np.floor(q / lsb + 0.5) * lsb
@@ -142,13 +142,14 @@ def quantise(q, lsb):  # type: ignore[no-untyped-def]
 
 
 @jit
-def lowpass(y, x, a):  # type: ignore[no-untyped-def]
+def lowpass(y: float, x: float, a: float) -> float:
     """One step of ``y' = (x - y) / T`` with ``x`` held, ``a = exp(-h / T)`` (``a = 0``: ``x``)."""
     return a * y + (1.0 - a) * x
 
 
 @jit
-def measure(sp, ss, h, q1, q2, dq1, dq2):  # type: ignore[no-untyped-def]
+def measure(sp: NDArray[np.float64], ss: NDArray[np.float64], h: float, q1: float, q2: float, dq1: float, dq2: float,
+            ) -> tuple[float, float, float, float]:
     """The measured ``(q1, q2, dq1, dq2)`` at this sample; advances the state row ``ss``."""
     m1 = quantise(q1, sp[N_LSB])
     m2 = quantise(q2, sp[N_LSB])
@@ -165,7 +166,8 @@ def measure(sp, ss, h, q1, q2, dq1, dq2):  # type: ignore[no-untyped-def]
 
 
 @jit
-def actuate(sp, q1, q2, u1, u2, n1, n2):  # type: ignore[no-untyped-def]
+def actuate(sp: NDArray[np.float64], q1: float, q2: float, u1: float, u2: float, n1: float, n2: float,
+            ) -> tuple[float, float]:
     """The torque reaching the arm over a period: ``u`` plus ripple at ``q`` plus noise ``n``."""
     if sp[N_RA1] != 0.0:
         u1 += sp[N_RA1] * np.sin(sp[N_RN1] * q1)
