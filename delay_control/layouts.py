@@ -1,15 +1,7 @@
 """The Foxglove and PlotJuggler layouts shipped in ``share/delay_control/layouts``, and their check against a bag.
 
-* ``delay_control.foxglove.json``: Foxglove layout (Plot panels by message path, a user
-  script computing the tracking error per link, the Diagnostics panels on ``/diagnostics``).
-* ``delay_control.plotjuggler.xml``: PlotJuggler layout (curves by PlotJuggler's series
-  names, tracking error as Lua custom series).
-
-:func:`check` lists every topic and field a layout names that a bag lacks, by the naming
-rule of each tool: Foxglove message paths ``/topic.field[i].field`` and the diagnostics status a
-panel selects (``selectedHardwareId``, ``selectedName``); PlotJuggler series
-``/topic/field[i]/field``, with its own names for JointState (``/topic/<joint>/position``)
-and DiagnosticArray (``/topic/<hardware_id>/<status name>/<key>``, plotjuggler-ros's parser).
+:func:`check` lists every topic and field a layout names that a bag lacks, by each tool's naming rule
+(Foxglove message paths, PlotJuggler series names).  The rules: ``doc/tools.md``.
 """
 
 from __future__ import annotations

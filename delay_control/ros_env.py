@@ -1,21 +1,8 @@
 """The environment every ROS process we start runs in (no rclpy import).
 
-Two rules hold for every process this project, its tests or CI start (``local`` discovery):
-
-* ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and no ``ROS_STATIC_PEERS``, so Fast DDS
-  never sends discovery traffic off the machine;
-* a ``ROS_DOMAIN_ID`` of its own per run, so parallel runs do not see each other.
-  :func:`claim_domain` hands out one that no other live process of ours holds,
-  by taking an exclusive ``flock`` on a per-domain lock file; the lock goes with
-  the process (no stale claims after a crash).
-
-A run against a drive on another computer needs the opposite (``user`` discovery,
-``delay-control run --plant external`` by default): the user's ``ROS_DOMAIN_ID``,
-``ROS_AUTOMATIC_DISCOVERY_RANGE`` and ``ROS_STATIC_PEERS`` exactly as any ROS tool reads
-them (:func:`user_domain` checks them).  With Fast DDS (rmw_fastrtps, Jazzy) ``LOCALHOST``
-plus static peers sends discovery only to 127.0.0.1 and to the peers, never multicast;
-``SUBNET`` (the default when unset) multicasts on the local network and adds the peers;
-``OFF`` ignores the peers and would not even connect the run's own nodes, so it is refused.
+``local`` discovery (tests, CI, the default): ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, no static peers, and
+a ``ROS_DOMAIN_ID`` of its own per run (:func:`claim_domain`, by ``flock``).  ``user`` discovery, for a drive
+on another computer, keeps the user's settings (:func:`user_domain` checks them).  Details: ``doc/tools.md``.
 """
 
 from __future__ import annotations

@@ -1,17 +1,8 @@
-"""How well the shape of one of our tables agrees with the paper's, computed from the sweep's rows.
+"""How well the shape of one of our tables agrees with the paper's, from the sweep's rows.
 
-The absolute numbers of a simulation and of the paper's hardware differ (the simulation
-has no sensor, no friction model error, no noise); what must agree is the shape: which
-cells are worse than which.  Per column (controller and link) of a table:
-
-* ``rho``: Spearman's rank correlation of our RMS with the paper's over the column's
-  cells (the paper's reading only, no ``variant`` rows).  A failed cell (touched a
-  torque limit: the trial ended) ranks as worse than any finished cell, ties averaged;
-* ``ratios``: the RMS at the column's extreme keys over the RMS at its nominal key
-  (Tables 2 and 3: key 0; Table 1: its first delay), ours and the paper's;
-* ``failed``: the keys of the failed cells, with the time each failed.
-
-:func:`targets` checks the targets of issue 11 (README, "Results").
+Simulation and hardware differ in absolute numbers; what must agree is which cells are worse than which: per
+column, Spearman's ``rho`` against the paper, the extreme-to-nominal ``ratios``, and the ``failed`` cells.
+:func:`targets` checks issue 11's targets.  Details: ``doc/tools.md``.
 """
 
 from __future__ import annotations

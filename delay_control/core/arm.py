@@ -1,20 +1,8 @@
-"""The two-link direct-drive arm of Section 4 of the paper.
+"""The two-link direct-drive arm of Section 4 of the paper, in SI units, with no gravity (horizontal plane).
 
-.. math::
-
-    M(q)\\ddot q + V_m(q, \\dot q)\\dot q + F_d \\dot q + F_s \\tanh(\\dot q) + d(t) = u(t - \\tau)
-
-with ``M = [[p1 + 2 p3 cos q2, p2 + p3 cos q2], [p2 + p3 cos q2, p2]]`` and the
-centripetal-Coriolis matrix of the paper.  There is no gravity term: the arm
-moves in the horizontal plane.  All quantities are SI (rad, rad/s, N m, kg m^2).
-
-Two forms of the same model live here:
-
-* matrix functions (:func:`mass_matrix`, :func:`coriolis_matrix`, ...) over
-  arrays with any leading batch shape, for analysis and tests;
-* :func:`accel`, the forward dynamics written per component, which the
-  integrator and the compiled simulation loop call.  Tests check that the two
-  agree.
+Two forms of one model: matrix functions over batches (:func:`mass_matrix`, ...) for analysis and tests, and
+:func:`accel`, the forward dynamics per component that the integrator and the compiled loop call; tests check
+that they agree.  The equations: ``doc/model.md``.
 """
 
 from __future__ import annotations

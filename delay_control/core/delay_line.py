@@ -1,17 +1,8 @@
 """The input delay the plant sees: a buffer of the commands issued, one per sample.
 
-Timing convention (used everywhere in the core): at sample ``k`` (time ``t_k = k h``)
-the controller reads the state, issues ``u_k``, and the plant then integrates over
-``[t_k, t_k + h)`` with the *delayed* command.  With ``tau = (d + f) h``, ``d`` a
-whole number and ``0 <= f < 1``, the delayed zero-order-hold signal
-``u(t - tau)`` over that period is
-
-* ``u_{k-d-1}`` for the first ``f h``, then ``u_{k-d}`` for the rest;
-
-commands before the first one are zero.  For ``tau`` a whole number of samples
-(``f = 0``) this is the plain shift by ``d`` samples; otherwise it is still the
-exact delayed ZOH signal, since the integrator splits the period at ``f h``.
-``f`` closer than 1e-9 to 0 or 1 is snapped, so ``0.05 s`` at 1 kHz is 50 samples.
+At sample ``k`` the controller issues ``u_k`` and the plant integrates ``[t_k, t_k + h)`` with the delayed
+zero-order-hold command: for ``tau = (d + f) h``, ``u_{k-d-1}`` for the first ``f h``, then ``u_{k-d}``; zero
+before the first command.  ``f`` within 1e-9 of 0 or 1 is snapped.  The whole convention: ``doc/model.md``.
 """
 
 from __future__ import annotations

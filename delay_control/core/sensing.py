@@ -1,29 +1,9 @@
-"""What the controller sees of the arm, and what the motors add: a model of the testbed's sensing, off by default.
+"""What the controller sees of the arm, and what the motors add: a testbed sensing model, off by default.
 
-The ideal plant hands the controller its exact state.  The paper's testbed measured
-rotor positions with resolvers of 614,400 pulses per revolution (Section 5) and, like
-any such rig, had to estimate velocity from them; its motors also add torque ripple
-and noise.  With the model on (:class:`Sensing`):
-
-* position is quantised to the nearest count, ``q_m = round(q / lsb) lsb`` with
-  ``lsb = 2 pi / counts_per_rev`` (error at most half a count);
-* velocity is the backward difference of the quantised positions,
-  ``(q_m[k] - q_m[k-1]) / h`` (the first sample passes the true velocity: the arm starts
-  at rest), optionally through a first-order low-pass of time constant ``T``, discretised
-  exactly for a held input: ``v[k] = a v[k-1] + (1 - a) d[k]``, ``a = exp(-h / T)``;
-* the torque reaching the arm gains ripple ``A sin(n q)`` (``n`` cycles per revolution of
-  the joint, at the position of the sample, held over the period) and white noise of
-  standard deviation ``sigma`` (one draw per period, from ``numpy``'s default generator
-  seeded with ``seed``, drawn as one ``(steps, 2)`` array: the same sequence offline and
-  in the node).
-
-The paper gives the resolution and nothing else: filter, ripple and noise are off unless
-set.  The errors the tables report stay those of the true position (a resolver's
-quantisation is at most 5e-4 deg).  With the model off nothing of this runs: results are
-bit for bit those of the ideal plant.
-
-The kernels here (:func:`measure`, :func:`actuate`) are plain Python in the numba subset,
-called by the offline loop (and transcribed in ``_kernels.c``) and by the ``plant_sim`` node.
+With it on (:class:`Sensing`), positions are quantised to resolver counts, velocity is their backward
+difference (optionally low-passed), and the torque gains ripple and seeded noise; with it off nothing here runs
+and results are bit for bit the ideal plant's.  :func:`measure` and :func:`actuate` are in the numba subset,
+shared by the offline loop (and ``_kernels.c``) and the ``plant_sim`` node.  The model: ``doc/model.md``.
 """
 
 from __future__ import annotations

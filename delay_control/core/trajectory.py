@@ -1,16 +1,7 @@
-"""Desired trajectories with exact derivatives.
+"""Desired trajectories with exact derivatives (Assumption 2 needs the third).
 
-The paper's trajectory (Section 4), in degrees::
-
-    q_d1(t) = q_d2(t) = 20 sin(1.5 t) (1 - exp(-0.01 t^3))
-
-is the default :class:`SineProfile`.  The general profile, per joint ``i``::
-
-    q_di(t) = offset_i + amplitude_i sin(omega_i t + phase_i) (1 - exp(-ramp_i t^3))
-
-(``ramp_i = 0`` switches the smooth start off: the sine starts at full amplitude).
-Everything is in radians and seconds; first, second and third derivatives are
-the closed forms, not finite differences (Assumption 2 needs the third).
+The default :class:`SineProfile` is the paper's ``q_d = 20 sin(1.5 t) (1 - exp(-0.01 t^3))`` deg on both
+joints; the general profile and its parameters: ``doc/model.md``.  Radians and seconds throughout.
 """
 
 from __future__ import annotations

@@ -1,36 +1,8 @@
 """A test drive that behaves as a robot PC running ros2_control does: ``python -m delay_control.testing.drive``.
 
-``delay-control run --plant external`` controls whatever offers ros2_control's two topics; this is such a
-drive, in a process of its own on the wall clock, for the tests and bench/.  What it copies, and from where:
-
-``/joint_states`` (sensor_msgs/JointState), as ``joint_state_broadcaster`` publishes it
-    The broadcaster creates its publisher with ``rclcpp::SystemDefaultsQoS()``: every policy left to the
-    middleware, which for Fast DDS (Jazzy's default) is a DataWriter's default - reliable, transient local,
-    keep_last 1.  Those are set here explicitly (:data:`QOS_JOINT_STATES`).  The broadcaster orders joints
-    by its interfaces, not by anyone's controller, so the order here is its own (``--state-order``, default
-    ``joint2, gripper, joint1``); a joint without an effort interface (the gripper) is published with effort
-    NaN, as the broadcaster fills a missing interface.  ``effort`` of the arm's joints is the torque applied
-    over the period that just ended; ``header.stamp`` is the sample's time on the wall clock.
-``/effort_controller/commands`` (std_msgs/Float64MultiArray), as an effort ``forward_command_controller``
-    named ``effort_controller`` takes it: ``SystemDefaultsQoS().keep_last(queue_size)`` with ``queue_size``
-    1, a DataReader's default on Fast DDS - best effort, volatile, depth 1 (:data:`QOS_COMMANDS`).  Values
-    in the controller's ``joints`` order (``--joints``).  A command with a non-finite value is dropped, as
-    upstream does; one of the wrong length is dropped too (upstream's update() returns an error for it).
-A command timeout
-    No valid command for ``--command-timeout`` seconds gives zero torque: the watchdog a drive's hardware
-    interface keeps (forward_command_controller itself would hold the last command for ever).
-
-The arm is the core's two-link arm (:mod:`delay_control.core.arm`) with every inertia constant (the masses)
-and both friction terms higher than the controller's nominal model (``--mass-scale``, ``--friction-scale``,
-default +15 %), integrated by the core's ``rk4_hold`` under zero-order hold; commands beyond the motors'
-torque limits saturate.  The loop is controller_manager's: at each 1 kHz tick the arm is integrated up to
-the tick's sample (every sample whose time has come: the physics keeps to the wall clock after a late tick),
-the state is published once, and the newest command is latched for the next period.
-
-Options also give a positions-only drive (``--positions-only``: an empty velocity array, as drives without a
-velocity state interface publish) and the joint names.  On exit (SIGINT/SIGTERM, or ``--duration``) the
-counts go to ``--report FILE`` (JSON) and one line on stderr.  Nodes: ``controller_manager`` (the loop),
-``joint_state_broadcaster`` and ``effort_controller``, as on a ros2_control PC.
+It publishes ``/joint_states`` as joint_state_broadcaster does and takes ``/effort_controller/commands`` as an
+effort forward_command_controller does (their QoS, joint order and bad-command handling), on the wall clock,
+with an arm heavier than the nominal model.  For the tests and bench/; the full behaviour: ``doc/test_drive.md``.
 """
 
 from __future__ import annotations
