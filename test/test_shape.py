@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from delay_control import shape, sweep
+from delay_control import shape, table_runs as sweep
 
 
 def _row(key: float, ours: list[float], paper: list[float], ok: bool = True, column: str = 'pd_ctr', table: int = 2,

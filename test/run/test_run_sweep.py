@@ -50,7 +50,7 @@ def test_table2_through_ros_equals_the_offline_core(tmp_path) -> None:
 
 def test_table3_minus_100_row_is_labelled_by_the_controller_it_runs() -> None:
     """As the offline table: the -100 % row runs the traditional controller with its Table 1 gains."""
-    from delay_control.run.sweep import key_label
+    from delay_control.run.ros_table import key_label
 
     cells = table_cells(3, configs.table_base(3))
     labels = {(c.controller, c.key): key_label(c, c.experiment) for c in cells}
@@ -63,7 +63,7 @@ def test_a_cell_with_the_sensing_model_runs_it_in_the_plant_node_and_offline(tmp
     """--through-ros --sensing: the plant node's sensing.* say the model, and the offline experiment is theirs."""
     from delay_control import params
     from delay_control.core.sensing import Sensing
-    from delay_control.run.sweep import cell_plan
+    from delay_control.run.ros_table import cell_plan
 
     model = Sensing(enabled=True, velocity_filter=0.002, torque_noise=(0.1, 0.01), seed=3)
     cell = table_cells(2, configs.table_base(2))[0]

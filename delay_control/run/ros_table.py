@@ -1,19 +1,12 @@
-"""``delay-control sweep --table N --through-ros``: a paper table through the ROS stack.
+"""A paper table through the ROS stack (``delay-control sweep --table N --through-ros``).
 
-Every cell of the table (:func:`delay_control.core.experiments.table_cells`) becomes a
-run: the table's configuration file (:func:`delay_control.configs.table_config`) plus
-the cell's overrides - controller, delay, assumed delay, ``b_scale_percent`` (and
-``--duration``) - in lockstep, the four nodes in one process unless ``--multi-process``;
-one bag per cell under ``--out``.  While the cells run, one progress line on stderr
-(:mod:`delay_control.progress`; none with ``--quiet``); at the end, each cell's RMS error
-beside the paper's and the offline core's (:func:`delay_control.core.simulate.simulate` of the very same
-experiment); in lockstep the two agree to rounding.
+Every cell becomes a lockstep run of the table's config file plus the cell's overrides, one bag per
+cell; its RMS error is printed beside the paper's and the offline core's for the very same experiment
+(in lockstep the two agree to rounding).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
@@ -85,34 +78,35 @@ def _fmt(v: Any) -> str:
     return f'{v:.4f}' if isinstance(v, float) and math.isfinite(v) else '-'
 
 
-def run_table(args: argparse.Namespace) -> int:
-    """Run every cell of ``args.table``; print and (``--json``) write the rows; 0 if every cell ran."""
-    from delay_control.run import summary as summ  # noqa: PLC0415
-    from delay_control.run.orchestrator import Orchestrator  # noqa: PLC0415
+def run_table(
+    table: int, *, duration: float | None = None, out: Path | None = None, clock: str = 'lockstep',
+    single_process: bool = True, torque_policy: str | None = None, sensing: Sensing | None = None,
+    startup_timeout: float = 60.0, quiet: bool = False,
+) -> tuple[int, list[dict[str, Any]]]:
+    """Run every cell of ``table``; print the rows; return the exit code and the rows.
 
-    table = int(args.table)
-    duration = getattr(args, 'duration', None)
-    clock = getattr(args, 'clock', None) or 'lockstep'
-    single = not getattr(args, 'multi_process', False)
-    policy = getattr(args, 'torque_policy', None)
-    out = getattr(args, 'out', None) or Path('runs') / time.strftime(f'table{table}_%Y%m%d-%H%M%S')
+    The code is 0 if every cell ran as offline, 1 if one did not, 130 after Ctrl-C (the rows so far).
+    ``sensing``: the plant's sensing model (``None``: the configuration's, off); ``out``: default
+    ``runs/table<N>_<time>``.
+    """
+    from delay_control.run import summary as summ  # noqa: PLC0415 -- rclpy is loaded only for a run through ROS
+    from delay_control.run.orchestrator import Orchestrator  # noqa: PLC0415 -- as above
+
+    out = out or Path('runs') / time.strftime(f'table{table}_%Y%m%d-%H%M%S')
     cells = table_cells(table, configs.table_base(table))
-    sensing = getattr(args, 'sensing_model', None)
     # every cell checked before anything starts
-    plans = [cell_plan(table, c, Path(out), duration=duration, clock=clock, single_process=single,
-                       torque_policy=policy, sensing=sensing) for c in cells]
+    plans = [cell_plan(table, c, Path(out), duration=duration, clock=clock, single_process=single_process,
+                       torque_policy=torque_policy, sensing=sensing) for c in cells]
     offline = simulate([exp for _, exp in plans])
     rows: list[dict[str, Any]] = []
     lines: list[str] = []
     code = problems = 0
-    quiet = bool(getattr(args, 'quiet', False))
     if not quiet:
-        print(f'table {table} through ROS ({clock}, {"one process" if single else "a process per node"}): '
+        print(f'table {table} through ROS ({clock}, {"one process" if single_process else "a process per node"}): '
               f'{len(cells)} cells, bags under {out}', file=sys.stderr, flush=True)
     with Progress(f'sweep table {table} through ROS', total=len(cells), unit='cells', quiet=quiet) as bar:
         for cell, (plan, exp), off in zip(cells, plans, offline):
-            outcome = Orchestrator(plan, startup_timeout=getattr(args, 'startup_timeout', 60.0),
-                                   log=lambda line: None, quiet=True).run()
+            outcome = Orchestrator(plan, startup_timeout=startup_timeout, log=lambda _line: None, quiet=True).run()
             s = summ.build(plan, outcome)
             ros = s.get('error_deg', {}).get('rms') or [math.nan, math.nan]
             aborted = outcome.error is not None and 'abort' in outcome.error.reason
@@ -121,7 +115,7 @@ def run_table(args: argparse.Namespace) -> int:
                 bar.close()
                 print('\n'.join([_HEADER, *lines]))
                 print('interrupted', file=sys.stderr)
-                return 130
+                return 130, rows
             status = outcome.status if not aborted else f'aborted ({"offline too" if off.aborted else "NOT offline"})'
             lossy = outcome.status == 'completed' and not s.get('lossless')
             if lossy:
@@ -146,6 +140,4 @@ def run_table(args: argparse.Namespace) -> int:
             bar.update(1, problems=problems, last=f'{LABELS.get(cell.controller, cell.controller)} '
                                                   f'{key_label(cell, exp)} {status}')
     print('\n'.join([_HEADER, *lines]), flush=True)
-    if getattr(args, 'json', None):
-        Path(args.json).write_text(json.dumps({'rows': rows}, indent=2, default=str), encoding='utf-8')
-    return code
+    return code, rows

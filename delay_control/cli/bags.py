@@ -1,9 +1,6 @@
-"""The bag subcommands of ``delay-control``: report, replay, resim, play, bag info/recover.
+"""The subcommands that read bags: report, replay, resim, play, layout, bag info/recover.
 
-:func:`add_subcommands` adds them to the main parser (``delay_control.cli``), whose
-error convention they follow: an error the user can fix raises a
-:class:`~delay_control.core.errors.DelayControlError`.  Heavy imports
-(numpy analyses, matplotlib, rclpy for ``play``) happen inside the commands.
+The analyses (numpy over the bag extra; rclpy for ``play``) are imported when their command runs.
 """
 
 from __future__ import annotations
@@ -14,7 +11,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from delay_control.core.controllers import KINDS
+from delay_control import layouts
+from delay_control.analysis.errors import AnalysisError
+from delay_control.cli import flags
+from delay_control.figures import FigureError
+from delay_control.progress import Progress
 
 #: ``replay`` without an override succeeds when every command matches within this, N m.
 REPLAY_TOLERANCE = 1e-9
@@ -24,7 +25,8 @@ def _topic_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group('topics (relative or absolute; a namespaced /ns/NAME is found too)')
     g.add_argument('--joint-states-topic', metavar='NAME', help='sensor_msgs/JointState (default joint_states)')
     g.add_argument('--reference-topic', metavar='NAME', help='trajectory_msgs/JointTrajectory (default reference)')
-    g.add_argument('--command-topic', metavar='NAME', help="the controller's Float64MultiArray (default effort_command)")
+    g.add_argument('--command-topic', metavar='NAME',
+                   help="the controller's Float64MultiArray (default effort_command)")
     g.add_argument('--applied-topic', metavar='NAME',
                    help='what the plant receives, Float64MultiArray (default effort_controller/commands)')
     p.add_argument('--joint-names', nargs='+', metavar='NAME',
@@ -32,7 +34,7 @@ def _topic_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _topics(args: argparse.Namespace) -> Any:
-    from delay_control.analysis.recording import TopicNames
+    from delay_control.analysis.recording import TopicNames  # noqa: PLC0415 -- the bag extra is optional
 
     given = {role: getattr(args, f'{role}_topic') for role in ('joint_states', 'reference', 'command', 'applied')}
     explicit = frozenset(role for role, name in given.items() if name)
@@ -44,11 +46,8 @@ def _topics(args: argparse.Namespace) -> Any:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Analyse one or more bags; print the report (--format) on stdout; with --out, write it and the figures."""
-    from delay_control.analysis import report
-    from delay_control.analysis.errors import AnalysisError
-    from delay_control.analysis.recording import load_recording
-    from delay_control.figures import FigureError
-    from delay_control.progress import Progress
+    from delay_control.analysis import report  # noqa: PLC0415 -- the bag extra is optional, loaded on use
+    from delay_control.analysis.recording import load_recording  # noqa: PLC0415 -- as above
 
     options = report.ReportOptions(effort_timing=args.effort_timing, max_delay_s=args.max_delay)
     reports = []
@@ -84,8 +83,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Feed the recorded inputs through a core controller; compare with the recorded commands."""
-    from delay_control.analysis import replay
-    from delay_control.analysis.recording import load_recording
+    from delay_control.analysis import replay  # noqa: PLC0415 -- the bag extra is optional, loaded on use
+    from delay_control.analysis.recording import load_recording  # noqa: PLC0415 -- as above
 
     rec = load_recording(args.bag, topics=_topics(args), joints=args.joint_names,
                          need=('joint_states', 'reference', 'command'), want=())
@@ -107,8 +106,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_resim(args: argparse.Namespace) -> int:
     """Re-simulate the bag's configuration offline; print it beside the recorded run."""
-    from delay_control.analysis import resim
-    from delay_control.analysis.recording import load_recording
+    from delay_control.analysis import resim  # noqa: PLC0415 -- the bag extra is optional, loaded on use
+    from delay_control.analysis.recording import load_recording  # noqa: PLC0415 -- as above
 
     rec = load_recording(args.bag, topics=_topics(args), joints=args.joint_names, need=('joint_states',),
                          want=('reference',))
@@ -124,7 +123,7 @@ def cmd_resim(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Publish the recorded messages with their timing (rclpy needed only here)."""
-    from delay_control.analysis import play
+    from delay_control.analysis import play  # noqa: PLC0415 -- rclpy and the bag extra are optional, loaded on use
 
     return play.play(
         args.bag, rate=args.rate, topics=args.topics, loop=args.loop, clock_hz=args.clock, delay_s=args.delay,
@@ -138,7 +137,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
     """Topics, types, counts, duration and stored configuration of a bag."""
-    from delay_control.bag import bag_info, format_info
+    from delay_control.bag import bag_info, format_info  # noqa: PLC0415 -- the bag extra is optional, loaded on use
 
     info = bag_info(args.bag)
     print(json.dumps(info, indent=2, default=str) if args.json else format_info(info))
@@ -147,7 +146,7 @@ def cmd_bag_info(args: argparse.Namespace) -> int:
 
 def cmd_bag_recover(args: argparse.Namespace) -> int:
     """Rewrite a cut-short bag as a complete one."""
-    from delay_control.bag import recover_bag
+    from delay_control.bag import recover_bag  # noqa: PLC0415 -- the bag extra is optional, loaded on use
 
     print(recover_bag(args.bag, keep_original=not args.no_keep_original, force=args.force))
     return 0
@@ -155,8 +154,6 @@ def cmd_bag_recover(args: argparse.Namespace) -> int:
 
 def cmd_layout(args: argparse.Namespace) -> int:
     """Print the installed layout's path once it is checked against the bag (every topic and field it plots)."""
-    from delay_control import layouts
-
     path = layouts.layout_path(args.tool)
     missing = layouts.check(args.tool, args.bag)
     if missing:
@@ -167,17 +164,7 @@ def cmd_layout(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'not a number: {text!r}') from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f'must be positive, got {text}')
-    return value
-
-
-def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_subcommands(sub: Any) -> None:
     """Add report, replay, resim, play and bag (info, recover) to a subparsers action."""
     p = sub.add_parser('report', help='errors, delays, timing and drops of recorded runs; figures')
     p.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='bag directories or .mcap files')
@@ -187,19 +174,22 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    help='what stdout carries (and report.<format> with --out): md (default), csv, json')
     p.add_argument('--svg', action='store_true', help='figures as SVG instead of PNG (with --out)')
     p.add_argument('--no-figures', action='store_true', help='with --out: write no figures')
-    p.add_argument('--quiet', '-q', action='store_true', help='no progress or file lines on stderr')
+    flags.add(p, 'quiet', quiet={'help': 'no progress or file lines on stderr'})
     p.add_argument('--effort-timing', choices=('end', 'start'), default='end',
                    help="JointState effort is the torque over the period ending (default, this project's plant) "
                         'or starting at the stamp')
-    p.add_argument('--max-delay', type=_positive, default=1.0, metavar='S', help='largest delay searched, s (default 1)')
+    p.add_argument('--max-delay', type=flags.positive, default=1.0, metavar='S',
+                   help='largest delay searched, s (default 1)')
     _topic_flags(p)
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser('replay', help='feed recorded inputs through a core controller; compare with the recorded commands')
+    p = sub.add_parser('replay',
+                       help='feed recorded inputs through a core controller; compare with the recorded commands')
     p.add_argument('bag', type=Path, metavar='BAG')
-    p.add_argument('--controller', choices=KINDS, help='another control law than the recorded one')
+    flags.add(p, 'controller', controller={'help': 'another control law than the recorded one'})
     p.add_argument('--gains', type=Path, metavar='FILE',
-                   help='gains: a ROS parameter file (its predictor_controller section) or a YAML mapping gain -> values')
+                   help='gains: a ROS parameter file (its predictor_controller section) or a YAML mapping '
+                        'gain -> values')
     p.add_argument('--figure', type=Path, metavar='FILE', help='plot recorded and replayed commands (.png or .svg)')
     _topic_flags(p)
     p.set_defaults(func=cmd_replay)
@@ -212,17 +202,17 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
     p = sub.add_parser('play', help='publish the recorded messages into ROS with their timing (like ros2 bag play)')
     p.add_argument('bag', type=Path, metavar='BAG')
-    p.add_argument('--rate', type=_positive, default=1.0, help='playback speed factor (default 1)')
+    p.add_argument('--rate', type=flags.positive, default=1.0, help='playback speed factor (default 1)')
     p.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics (default all)')
     p.add_argument('--loop', action='store_true', help='play again and again until interrupted')
-    p.add_argument('--clock', type=_positive, nargs='?', const=40.0, metavar='HZ',
+    p.add_argument('--clock', type=flags.positive, nargs='?', const=40.0, metavar='HZ',
                    help='publish /clock (playback time) at HZ (default 40) while playing')
     p.add_argument('--timing', choices=('auto', 'log', 'stamp'), default='auto',
                    help='time messages by log time or by their stamp (auto: stamps for a lockstep bag of run)')
     p.add_argument('--delay', type=float, default=0.0, metavar='S', help='wait S seconds before playing')
     p.add_argument('--wait-for-subscribers', type=float, nargs='?', const=10.0, default=0.0, metavar='S',
                    help='before playing, wait up to S s (default 10) until every topic has a subscriber')
-    p.add_argument('--quiet', '-q', action='store_true', help='no progress line on stderr')
+    flags.add(p, 'quiet')
     p.add_argument('--ros-args', nargs=argparse.REMAINDER, default=[], help='arguments for rclpy (remaps, ...)')
     p.set_defaults(func=cmd_play)
 

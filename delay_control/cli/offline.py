@@ -1,8 +1,4 @@
-"""``delay-control``: run, sweep, tune and analyse delay-compensation experiments.
-
-Each subcommand is a thin layer over library functions; errors the user can fix
-(bad config, bad flags) print one clear message and exit 2.
-"""
+"""The offline subcommands: ``sim`` (one closed loop), ``sweep`` (a paper table), ``tune`` (gains into config/)."""
 
 from __future__ import annotations
 
@@ -11,43 +7,29 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-from delay_control import configs
+from delay_control import configs, shape, table_formats, table_runs, tuned_configs
+from delay_control.cli import flags
+from delay_control.cli import run as ros
 from delay_control.core import _jit
-from delay_control.core.controllers import KINDS, POLICIES
+from delay_control.core.controllers import KINDS
 from delay_control.core.errors import DelayControlError
-from delay_control.core.simulate import RunResult, simulate
+from delay_control.core.sensing import Sensing
+from delay_control.core.simulate import Experiment, RunResult, simulate
 from delay_control.progress import Progress
 
 
-def _add_experiment_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--config', type=Path, help='ROS parameter file (default: config/default.yaml)')
-    p.add_argument('--controller', choices=KINDS, help='control law (overrides the config)')
-    p.add_argument('--delay', type=float, metavar='S', help='actual input delay, s (the predictor assumes it too)')
-    p.add_argument('--assumed-delay', type=float, metavar='S', help='delay the predictor assumes, s')
-    p.add_argument('--duration', type=float, metavar='S', help='length of the run, s')
-    p.add_argument('--b-scale', type=float, metavar='PCT', help='elementwise change of B, %% (pd_ctr)')
-    p.add_argument('--torque-policy', choices=POLICIES, help='at a torque limit: abort (the paper) or clamp')
-
-
-def _experiment(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _experiment(args: argparse.Namespace) -> Experiment:
     cfg = configs.load(args.config or configs.default_config())
-    return configs.experiment_with(
-        cfg,
-        controller=args.controller,
-        delay=args.delay,
-        assumed_delay=args.assumed_delay,
-        duration=args.duration,
-        b_scale_percent=args.b_scale,
-        torque_policy=args.torque_policy,
-    )
+    return configs.experiment_with(cfg, **flags.experiment_flags(args))
 
 
 def _describe(res: RunResult) -> str:
     e = res.experiment
-    status = 'completed' if res.ok else (f'ABORTED at t = {res.aborted_at:.3f} s (torque limit)' if res.aborted else f'touched a torque limit {res.limit_hits} times (clamped)')
+    status = ('completed' if res.ok else f'ABORTED at t = {res.aborted_at:.3f} s (torque limit)' if res.aborted
+              else f'touched a torque limit {res.limit_hits} times (clamped)')
     return '\n'.join([
         f'controller {e.controller.kind}, delay {e.delay * 1e3:g} ms, assumed {e.controller.assumed_delay * 1e3:g} ms, '
         f'{e.duration:g} s at {e.rate_hz:g} Hz: {status}',
@@ -67,28 +49,33 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0 if res.ok or res.experiment.controller.torque_policy == 'clamp' else 1
 
 
+def _sensing(args: argparse.Namespace) -> Sensing | None:
+    """The sensing model the sweep flags ask for, or ``None`` (the configuration's: off)."""
+    if not args.sensing:
+        if args.velocity_filter or args.torque_noise or args.ripple:
+            raise DelayControlError('--velocity-filter, --torque-noise and --ripple need --sensing')
+        return None
+    ripple = args.ripple or [0.0, 0.0, 0.0, 0.0]
+    return Sensing(enabled=True, velocity_filter=args.velocity_filter or 0.0,
+                   torque_noise=tuple(args.torque_noise or (0.0, 0.0)), ripple_amplitude=tuple(ripple[:2]),
+                   ripple_cycles=tuple(ripple[2:]))  # fmt: skip
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     """A whole table of the paper, batched, beside the paper's numbers."""
-    from delay_control import sweep
-
-    if args.through_ros:
-        from delay_control.run.cli import cmd_sweep_through_ros
-
-        args.sensing_model = _sensing(args)
-        return cmd_sweep_through_ros(args)
-    from delay_control import shape
-
     sensing = _sensing(args)
+    if args.through_ros:
+        return ros.cmd_sweep_through_ros(args, sensing)
     t0 = time.perf_counter()
     table = args.table
-    sets = [args.gains] if table == 1 else [args.gains, *(g for g in sweep.GAIN_SETS if g != args.gains)]
+    sets = [args.gains] if table == 1 else [args.gains, *(g for g in table_runs.GAIN_SETS if g != args.gains)]
     batches = [(g, s) for g in sets for s in ([sensing, None] if sensing else [None])]
     done: dict[tuple[str, bool], tuple[list, list]] = {}
     failed = 0
     with Progress(f'sweep table {table}', unit='cells', quiet=args.quiet) as bar:
         for g, s in batches:
-            cells, results = sweep.run_table(table, torque_policy=args.torque_policy, gains=g, variants=table == 3,
-                                             sensing=s)
+            cells, results = table_runs.run_table(table, torque_policy=args.torque_policy, gains=g,
+                                                  variants=table == 3, sensing=s)
             done[(g, s is not None)] = (cells, results)
             bar.total = bar.total or len(cells) * len(batches)
             failed += sum(not r.ok for r in results)
@@ -100,44 +87,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f'table {table}: {n} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)',
               file=sys.stderr)
     gains, cells, results = runs[0]
-    rows = sweep.rows(cells, results, table, gains)
+    rows = table_runs.rows(cells, results, table, gains)
     if args.json:
-        Path(args.json).write_text(sweep.to_json(rows), encoding='utf-8')
+        Path(args.json).write_text(table_formats.to_json(rows), encoding='utf-8')
     if args.csv:
-        Path(args.csv).write_text(sweep.to_csv(rows), encoding='utf-8')
+        Path(args.csv).write_text(table_formats.to_csv(rows), encoding='utf-8')
     for i, ((g, c, r), ref) in enumerate(zip(runs, ideal)):
-        title = sweep.TITLES[table] + (f'\ngains fixed for the whole table: {sweep.GAIN_SETS[g]}' if table != 1 else '')
+        title = table_runs.TITLES[table]
+        if table != 1:
+            title += f'\ngains fixed for the whole table: {table_runs.GAIN_SETS[g]}'
         if sensing:
             title += f'\nsensing model on (ours with it / the ideal plant (paper)): {sensing.to_row()}'
-        print(('\n' if i else '') + sweep.format_table(table, c, r, title=title, ideal=ref))
-        print(shape.format_shape(sweep.rows(c, r, table, g), sweep.LABELS))
+        print(('\n' if i else '') + table_formats.format_table(table, c, r, title=title, ideal=ref))
+        print(shape.format_shape(table_runs.rows(c, r, table, g), table_runs.LABELS))
         if args.margins:
-            print(sweep.format_margins(table, c, sweep.gain_margins(c)))
+            print(table_formats.format_margins(c, table_runs.gain_margins(c)))
     if args.figures:
-        for path in sweep.figures(args.figures, table, rows):
+        for path in table_runs.figures(args.figures, table, rows):
             if not args.quiet:
                 print(f'wrote {path}', file=sys.stderr)
     return 0
 
 
-def _sensing(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    """The sensing model the sweep flags ask for, or ``None`` (the configuration's: off)."""
-    from delay_control.core.sensing import Sensing
-
-    if not args.sensing:
-        if args.velocity_filter or args.torque_noise or args.ripple:
-            raise DelayControlError('--velocity-filter, --torque-noise and --ripple need --sensing')
-        return None
-    ripple = args.ripple or [0.0, 0.0, 0.0, 0.0]
-    return Sensing(enabled=True, velocity_filter=args.velocity_filter or 0.0,
-                   torque_noise=tuple(args.torque_noise or (0.0, 0.0)), ripple_amplitude=tuple(ripple[:2]),
-                   ripple_cycles=tuple(ripple[2:]))  # fmt: skip
-
-
 def cmd_tune(args: argparse.Namespace) -> int:
     """Find gains for a table's cells (see README, "Tuning")."""
-    from delay_control import sweep
-
     with Progress('tune', unit='runs', quiet=args.quiet) as bar:
         def progress(runs: int, what: str, best: float) -> None:
             bar.update(runs, tuning=what, best=f'{best:.4f} deg' if math.isfinite(best) else 'none admissible yet')
@@ -145,11 +118,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
         if args.default:
             if args.delays:
                 raise DelayControlError('tune --default is at 50 ms; --delays is for --table 1')
-            out = sweep.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write,
-                                     progress=progress)
+            out = tuned_configs.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write,
+                                             progress=progress)
         else:
-            out = sweep.tune_table(args.table, controllers=args.controllers, delays_ms=args.delays,
-                                   rounds=args.rounds, write=args.write, progress=progress)
+            out = tuned_configs.tune_table(args.table, controllers=args.controllers, delays_ms=args.delays,
+                                           rounds=args.rounds, write=args.write, progress=progress)
     text = json.dumps({'rows': out}, indent=2)
     if args.json:
         Path(args.json).write_text(text, encoding='utf-8')
@@ -157,19 +130,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0 if all(r['admissible'] for r in out) else 1
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``delay-control``."""
-    parser = argparse.ArgumentParser(prog='delay-control', description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest='command', required=True)
-
-    from delay_control.run.cli import add_run_arguments, add_sweep_arguments, cmd_run
-
-    p = sub.add_parser('run', help='the main job: one experiment through the ROS 2 nodes, recorded to a bag, summarised')
-    add_run_arguments(p)
-    p.set_defaults(func=cmd_run)
-
+def add_subcommands(sub: Any) -> None:
+    """Add sim, sweep and tune to the subparsers action ``sub``."""
     p = sub.add_parser('sim', help='one closed loop offline; print its metrics')
-    _add_experiment_flags(p)
+    flags.add(p, *flags.EXPERIMENT)
     p.add_argument('--json', action='store_true', help='print the JSON rows instead of text')
     p.set_defaults(func=cmd_sim)
 
@@ -177,8 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--table', type=int, choices=(1, 2, 3), required=True)
     p.add_argument('--json', metavar='FILE', help='write the JSON rows here')
     p.add_argument('--csv', metavar='FILE', help='write a CSV here')
-    p.add_argument('--torque-policy', choices=POLICIES, default='abort', help='abort (the paper, default) or clamp')
-    p.add_argument('--gains', choices=('table', 'nominal'), default='table',
+    flags.add(p, 'torque_policy', torque_policy={'default': 'abort', 'help': 'abort (the paper, default) or clamp'})
+    p.add_argument('--gains', choices=tuple(table_runs.GAIN_SETS), default='table',
                    help="Tables 2, 3: the gains fixed for the table: its own file (default; the gains the paper's "
                         "results imply) or Table 1's 100 ms gains; both are printed, this one goes to --json/--csv")
     p.add_argument('--figures', metavar='DIR', type=Path,
@@ -190,16 +154,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--sensing', action='store_true',
                    help="run with the plant's sensing model (resolver of 614,400 counts/rev, backward-difference "
                         'velocity), beside the ideal plant')
-    p.add_argument('--velocity-filter', type=float, metavar='S', help='with --sensing: velocity filter time constant, s')
+    p.add_argument('--velocity-filter', type=float, metavar='S',
+                   help='with --sensing: velocity filter time constant, s')
     p.add_argument('--torque-noise', type=float, nargs=2, metavar=('N1', 'N2'),
                    help='with --sensing: white torque noise std per link, N m')
     p.add_argument('--ripple', type=float, nargs=4, metavar=('A1', 'A2', 'C1', 'C2'),
                    help='with --sensing: torque ripple amplitude per link (N m) and cycles per revolution')
-    p.add_argument('--quiet', '-q', action='store_true', help='no progress or file lines on stderr')
+    flags.add(p, 'quiet', quiet={'help': 'no progress or file lines on stderr'})
     p.add_argument('--through-ros', action='store_true',
                    help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers '
                         '(with --sensing: the plant node runs the sensing model, the offline numbers too)')
-    add_sweep_arguments(p)
+    ros.add_through_ros_flags(p)
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser('tune', help="find gains for a table's cells, or the default config, with margins (batched)")
@@ -212,27 +177,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--rounds', type=int, default=2, help='coordinate-descent rounds (default 2)')
     p.add_argument('--write', action='store_true', help='update the gains in config/ (--default: default.yaml)')
     p.add_argument('--json', metavar='FILE', help='write the results here too')
-    p.add_argument('--quiet', '-q', action='store_true', help='no progress line on stderr')
+    flags.add(p, 'quiet')
     p.set_defaults(func=cmd_tune)
 
-    from delay_control import cli_bag  # report, replay, resim, play, bag info|recover
-
-    cli_bag.add_subcommands(sub)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``delay-control``."""
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except DelayControlError as err:
-        print(f'delay-control {args.command}: error: {err}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f'delay-control {args.command}: interrupted', file=sys.stderr)
-        return 130
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -1,0 +1,120 @@
+"""The paper's tables run offline: every cell batched, our rows beside the paper's, gain margins, figures.
+
+The ``sweep`` command prints them (:mod:`delay_control.table_formats` lays them out).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from delay_control import configs
+from delay_control import figures as fig
+from delay_control.core.controllers import GAIN_NAMES, KINDS
+from delay_control.core.errors import ConfigError
+from delay_control.core.experiments import Cell, table_cells
+from delay_control.core.sensing import Sensing
+from delay_control.core.simulate import RunResult, simulate
+
+TITLES = {
+    1: 'Table 1: RMS and max |error| per link (deg) by input delay; ours (paper)',
+    2: 'Table 2: PD+CTR at 100 ms, B changed elementwise from M^-1; RMS error (deg); ours (paper)',
+    3: 'Table 3: actual delay 100 ms, assumed delay off by a percentage; RMS error (deg); ours (paper)',
+}
+LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
+
+
+#: Which gains Tables 2 and 3 run with (``sweep --gains``).
+GAIN_SETS = {
+    'table': "the table's own file (config/table2.yaml, table3.yaml): the gains the paper's results imply",
+    'nominal': "Table 1's 100 ms gains: chosen at the nominal cell with Table 1's margins, nothing else",
+}
+
+
+def run_table(
+    table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False,
+    sensing: Sensing | None = None,
+) -> tuple[list[Cell], list[RunResult]]:
+    """Simulate every cell of ``table`` with the gains in ``config/``, batched.
+
+    Args:
+        table: 1, 2 or 3.
+        torque_policy: ``abort`` (the paper: a trial that touches a limit ends) or ``clamp``.
+        gains: Tables 2 and 3: one of :data:`GAIN_SETS`; the gains are fixed for the whole table.
+        variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
+        sensing: Run every cell with this sensing model (``None``: as the configuration says; off there).
+
+    """
+    if gains not in GAIN_SETS:
+        raise ConfigError(f'gains must be one of {", ".join(GAIN_SETS)}, got {gains!r}')
+    base = configs.table_base(1 if gains == 'nominal' else table)
+    cells = table_cells(table, base, variants=variants)
+    exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
+    if sensing is not None:
+        exps = [replace(e, sensing=sensing) for e in exps]
+    return cells, simulate(exps)
+
+
+def rows(
+    cells: Sequence[Cell], results: Sequence[RunResult], table: int | None = None, gains: str = 'table'
+) -> list[dict[str, Any]]:
+    """The documented JSON rows, with the paper's numbers beside ours."""
+    out = []
+    for cell, res in zip(cells, results):
+        row = res.to_row()
+        row['table'] = cell.table if table is None else table
+        row['key'] = cell.key
+        row['column'] = cell.controller
+        row['variant'] = cell.variant
+        row['gain_set'] = gains if row['table'] != 1 else 'table'
+        row['paper_rms_deg'] = list(cell.paper_rms)
+        row['paper_max_deg'] = list(cell.paper_max) if cell.paper_max else None
+        out.append(row)
+    return out
+
+
+def gain_margins(cells: Sequence[Cell], *, top: float = 16.0, points: int = 33) -> list[float]:
+    """Per cell, the largest factor on its main gain (``ka``/``kb``, both links) with which it still finishes.
+
+    A trial near its stability limit is where hardware shows large errors; this says how near
+    each cell of our model is (``inf``: beyond ``top``; 0: it fails as it is).
+    """
+    factors = np.geomspace(1.0, top, points)
+    exps = []
+    for c in cells:
+        spec = c.experiment.controller
+        name = GAIN_NAMES[spec.kind][0]
+        for f in factors:
+            gains = dict(spec.gains)
+            gains[name] = tuple(f * v for v in gains[name])
+            exps.append(c.experiment.with_controller(gains=gains, torque_policy='abort'))
+    res = simulate(exps)
+    out = []
+    for i in range(len(cells)):
+        ok = [r.ok for r in res[i * points:(i + 1) * points]]
+        bad = next((j for j, o in enumerate(ok) if not o), None)
+        out.append(math.inf if bad is None else (0.0 if bad == 0 else float(factors[bad - 1])))
+    return out
+
+
+def figures(out_dir: Any, table: int, rows_: Sequence[dict[str, Any]]) -> list[Any]:
+    """Draw Table 1's 100 ms runs as the paper's Figs. 2-3, and ``rows_`` beside the paper's; return the files."""
+    out = Path(out_dir)
+    base = configs.table_base(1)
+    exps = [replace(base(kind, 0.1), delay=0.1).with_controller(assumed_delay=0.1) for kind in KINDS]
+    series = [
+        {'label': LABELS[e.controller.kind], 't': r.trace['t'], 'q': r.trace['q'], 'q_ref': r.trace['q_ref'],
+         'u': r.trace['u']}
+        for e, r in zip(exps, simulate(exps, record=True))
+    ]
+    paths = fig.plot_runs(series, out / 'table1_100ms.png', title='Table 1, 100 ms input delay (paper Figs. 2-3)')
+    gains = rows_[0].get('gain_set', 'table') if rows_ else 'table'
+    name = f'table{table}_rms.png' if table == 1 or gains == 'table' else f'table{table}_rms_{gains}.png'
+    title = TITLES[table].replace('ours (paper)', 'ours beside the paper')
+    paths.append(fig.plot_table_rms(rows_, out / name, title=title, labels=LABELS))
+    return paths
