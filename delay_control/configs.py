@@ -1,14 +1,11 @@
-"""The experiment configuration files in ``config/`` (ROS parameter files).
+"""The experiment configuration files in ``config/`` (ROS parameter files), found and read.
 
-* ``default.yaml``: the main job: the paper's trajectory for 20 s, PD+CTR at 50 ms.
-* ``table1_<NNN>ms.yaml``: Table 1 at one delay; gains for all four controllers
-  (``controller`` picks one; the sweep runs each).
-* ``table2.yaml``: PD+CTR at 100 ms with gains robust to the ``B`` scalings of Table 2.
-* ``table3.yaml``: PD+CTR and PID+CTR at 100 ms with gains robust to the assumed-delay
-  errors of Table 3.
+* ``default.yaml``: the main job, PD+CTR at 50 ms.
+* ``table1_<NNN>ms.yaml``: Table 1 at one delay, gains for all four controllers.
+* ``table2.yaml``, ``table3.yaml``: the compensated controllers at 100 ms, one gain set for the table.
 
-Every file loads unchanged with ``--ros-args --params-file``.  The gains in them
-come from ``delay-control tune --table N --write`` (see README, "Tuning").
+Every file loads unchanged with ``--ros-args --params-file``; the gains come from ``delay-control
+tune --write`` (:mod:`delay_control.tuned_configs`).
 """
 
 from __future__ import annotations
@@ -31,7 +28,7 @@ PACKAGE = 'delay_control'
 class _NoAliasDumper(yaml.SafeDumper):
     """Write shared values out in full: rcl's parameter parser refuses YAML aliases."""
 
-    def ignore_aliases(self, data: Any) -> bool:
+    def ignore_aliases(self, data: Any) -> bool:  # noqa: ARG002 -- the signature yaml calls
         return True
 
 

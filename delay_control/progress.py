@@ -1,18 +1,10 @@
 """Progress of long work on stderr, one small reusable piece for every command.
 
-On a terminal it is one live line, redrawn at most every :data:`TTY_INTERVAL` s:
-done/total, percent, elapsed and remaining time, rate, and any fields the caller
-adds (missed deadlines, a running RMS, ...).  Into a file or pipe it prints a whole
-line every :data:`LOG_INTERVAL` s instead, so logs stay readable.  ``quiet`` prints
-nothing.  It never touches stdout, which carries the command's result.
-
-Why not tqdm: its non-terminal output is the same carriage-return line (one endless
-line in a log file), and the line layout must carry fields of our own; this is
-the ~80 lines that do exactly that.
-
-    with Progress('report', total=n, unit='msgs', quiet=args.quiet) as p:
-        for batch in batches:
-            p.update(len(batch))
+A terminal gets one live line (done/total, percent, elapsed and remaining time, rate, the caller's
+fields), redrawn at most every TTY_INTERVAL s; a file or pipe gets a whole line every LOG_INTERVAL s,
+so logs stay readable; ``quiet`` prints nothing.  stdout, the command's result, is never touched.
+Not tqdm: its non-terminal output is the same carriage-return line (one endless line in a log), and
+the line must carry fields of our own.
 """
 
 from __future__ import annotations

@@ -64,7 +64,8 @@ def test_sweep_table1_has_every_cell(tmp_path: Path) -> None:
         ('just text\n', 'not a ROS parameter file'),
     ],
 )
-def test_bad_config_is_refused_with_its_name(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str, needle: str) -> None:
+def test_bad_config_is_refused_with_its_name(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str,
+                                            needle: str) -> None:
     path = tmp_path / 'bad.yaml'
     path.write_text(content)
     assert main(['sim', '--config', str(path)]) == 2

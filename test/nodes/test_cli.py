@@ -9,14 +9,16 @@ from pathlib import Path
 import pytest
 from sensor_msgs.msg import JointState
 
+from conftest import Processes, Ros
 
-def _states(ros, topic):
+
+def _states(ros: Ros, topic: str) -> list[JointState]:
     got = []
     ros.probe.create_subscription(JointState, topic, got.append, 100)
     return got
 
 
-def test_params_file_node_section_and_wildcard_and_remap(ros, procs, tmp_path) -> None:
+def test_params_file_node_section_and_wildcard_and_remap(ros: Ros, procs: Processes, tmp_path: Path) -> None:
     path = tmp_path / 'plant.yaml'
     path.write_text(
         '/**:\n'
@@ -40,7 +42,7 @@ def test_params_file_node_section_and_wildcard_and_remap(ros, procs, tmp_path) -
     assert procs.stop(proc) == 'SIGINT' and proc.returncode == 0, procs.log(proc)
 
 
-def test_installed_console_script_publishes_and_stops_on_sigint(ros, procs) -> None:
+def test_installed_console_script_publishes_and_stops_on_sigint(ros: Ros, procs: Processes) -> None:
     script = Path(sys.executable).parent / 'plant_sim'
     if not script.exists():
         pytest.skip('the package is not installed in this interpreter\'s prefix')
@@ -53,7 +55,7 @@ def test_installed_console_script_publishes_and_stops_on_sigint(ros, procs) -> N
     assert proc.returncode == 0 and time.monotonic() - t < 5.0
 
 
-def test_bad_start_parameter_exits_naming_it(procs) -> None:
+def test_bad_start_parameter_exits_naming_it(procs: Processes) -> None:
     proc = procs.start(['delay_control.nodes.predictor_controller', '--ros-args', '-p', 'pd_ctr.kb:=[-60.0, 6.0]'])
     assert proc.wait(timeout=60) == 1
     assert 'pd_ctr.kb' in procs.log(proc)

@@ -5,16 +5,19 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
-from delay_control import configs
+from delay_control import configs, params
 from delay_control.core.experiments import table_cells
+from delay_control.core.sensing import Sensing
+from delay_control.run.ros_table import cell_plan, key_label
 
 from run_procs import ROOT, kill_runs
 
 
-def test_table2_through_ros_equals_the_offline_core(tmp_path) -> None:
+def test_table2_through_ros_equals_the_offline_core(tmp_path: Path) -> None:
     rows_file = tmp_path / 'rows.json'
     try:
         proc = subprocess.run(
@@ -50,8 +53,6 @@ def test_table2_through_ros_equals_the_offline_core(tmp_path) -> None:
 
 def test_table3_minus_100_row_is_labelled_by_the_controller_it_runs() -> None:
     """As the offline table: the -100 % row runs the traditional controller with its Table 1 gains."""
-    from delay_control.run.ros_table import key_label
-
     cells = table_cells(3, configs.table_base(3))
     labels = {(c.controller, c.key): key_label(c, c.experiment) for c in cells}
     assert labels[('pid_ctr', -100)] == '-100 (PID: Table 1 gains)'
@@ -59,12 +60,8 @@ def test_table3_minus_100_row_is_labelled_by_the_controller_it_runs() -> None:
     assert all(label == f'{key:+g}' for (_, key), label in labels.items() if key != -100)
 
 
-def test_a_cell_with_the_sensing_model_runs_it_in_the_plant_node_and_offline(tmp_path) -> None:
+def test_a_cell_with_the_sensing_model_runs_it_in_the_plant_node_and_offline(tmp_path: Path) -> None:
     """--through-ros --sensing: the plant node's sensing.* say the model, and the offline experiment is theirs."""
-    from delay_control import params
-    from delay_control.core.sensing import Sensing
-    from delay_control.run.ros_table import cell_plan
-
     model = Sensing(enabled=True, velocity_filter=0.002, torque_noise=(0.1, 0.01), seed=3)
     cell = table_cells(2, configs.table_base(2))[0]
     plan, exp = cell_plan(2, cell, tmp_path, duration=0.5, clock='lockstep', single_process=True, sensing=model)
