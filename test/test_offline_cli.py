@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -135,3 +137,20 @@ def test_tune_progress_goes_to_stderr_and_quiet_silences_it(capsys: pytest.Captu
     main([*argv, '--quiet'])
     quiet = capsys.readouterr()
     assert quiet.err == '' and quiet.out == loud.out
+
+
+def test_the_installed_console_script_and_python_m_run_the_same_command(tmp_path: Path) -> None:
+    """The wheel carries the cli package: ``delay-control`` (setup.py's entry point) and ``python -m`` both work."""
+    script = Path(sys.executable).parent / 'delay-control'
+    if not script.exists():
+        pytest.skip("the package is not installed in this interpreter's prefix")
+    argv = ['sim', '--controller', 'pd', '--delay', '0.02', '--duration', '0.5', '--json']
+    outs = [subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120, check=False)
+            for cmd in ([str(script), *argv], [sys.executable, '-m', 'delay_control.cli', *argv])]
+    for proc in outs:
+        assert proc.returncode == 0, proc.stderr
+    rows = [json.loads(proc.stdout)['rows'] for proc in outs]
+    assert rows[0] == rows[1] and rows[0][0]['controller'] == 'pd' and rows[0][0]['delay_ms'] == 20
+    bad = subprocess.run([str(script), 'sim', '--delay', '-1'], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120, check=False)
+    assert bad.returncode == 2 and bad.stderr.startswith('delay-control sim: error: ') and 'Traceback' not in bad.stderr
