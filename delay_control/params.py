@@ -1,26 +1,17 @@
-"""Every node's parameters, declared once: name, default, description, range.
+"""Every node's parameters, declared once (name, default, description, range), and the core objects they build.
 
-This module has no rclpy import.  The nodes declare their ROS parameters from
-these tables (and validate every change with :func:`check`); the offline tools
-read the same ROS parameter files (``node_name: ros__parameters:`` with ``/**:``
-for shared values) through :func:`load_params_file` and turn them into core
-objects, so one file drives a run offline, through ROS, and in the bag.
-
-A parameter's type is its default's: float, int, str, bool, or a list of floats
-or strings.  Angles are radians, times seconds, torques N m.
+This module has no rclpy import.  The nodes declare their ROS parameters from these tables (and
+validate every change with :func:`check`); the offline tools read the same ROS parameter files
+through :func:`load_params_file` (rcl's rules: :mod:`delay_control.param_files`) and turn them into
+core objects, so one file drives a run offline, through ROS, and in the bag.  Angles are radians,
+times seconds, torques N m.
 """
 
 from __future__ import annotations
 
-import math
-import re
 from collections.abc import Mapping
-from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
-
-import yaml
 
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import GAIN_NAMES, KINDS, POLICIES, ControllerSpec
@@ -28,101 +19,19 @@ from delay_control.core import sensing as sensing_model
 from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment
 from delay_control.core.trajectory import SineProfile
+from delay_control import param_files
+from delay_control.param_spec import INF, Param
 
-INF = math.inf
 #: Parameters every rclpy node declares itself (a file may set them for any node).
 _BUILTIN = frozenset({'use_sim_time', 'start_type_description_service'})
-
-
-@dataclass(frozen=True)
-class Param:
-    """One parameter of one node.
-
-    Attributes:
-        name: ROS parameter name (dots group, e.g. ``pd_ctr.kb``).
-        default: Default value; its type is the parameter's type.
-        description: What it means, with its unit.
-        lo: Lowest allowed value (each element, for lists).
-        hi: Highest allowed value (each element, for lists).
-        choices: Allowed strings.
-        length: Required list length (``None``: any; ``-1``: as many as ``joint_names``).
-        allow_empty: A list may also be empty (meaning "use the default rule").
-        read_only: May not change once the node runs.
-
-    """
-
-    name: str
-    default: Any
-    description: str
-    lo: float = -INF
-    hi: float = INF
-    choices: tuple[str, ...] | None = None
-    length: int | None = None
-    allow_empty: bool = False
-    read_only: bool = False
-
-    @property
-    def kind(self) -> str:
-        """One of ``bool``, ``int``, ``float``, ``str``, ``float[]``, ``str[]``."""
-        d = self.default
-        if isinstance(d, bool):
-            return 'bool'
-        if isinstance(d, int):
-            return 'int'
-        if isinstance(d, float):
-            return 'float'
-        if isinstance(d, str):
-            return 'str'
-        if isinstance(d, (list, tuple)) and d and isinstance(d[0], str):
-            return 'str[]'
-        return 'float[]'
-
-    def check(self, value: Any, n_joints: int = 2) -> str | None:
-        """Return why ``value`` is refused (naming this parameter), or ``None`` if it is fine."""
-        kind = self.kind
-        name = self.name
-        if kind == 'bool':
-            return None if isinstance(value, bool) else f'{name} must be true or false, got {value!r}'
-        if kind == 'str':
-            if not isinstance(value, str):
-                return f'{name} must be a string, got {value!r}'
-            if self.choices is not None and value not in self.choices:
-                return f'{name} must be one of {", ".join(self.choices)}, got {value!r}'
-            return None
-        if kind == 'str[]':
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) and v for v in value):
-                return f'{name} must be a list of non-empty strings, got {value!r}'
-            if len(set(value)) != len(value):
-                return f'{name} has duplicates: {list(value)!r}'
-            return self._check_length(list(value), n_joints)
-        values = [value] if kind in ('int', 'float') else value
-        if kind == 'float[]' and not isinstance(value, (list, tuple)):
-            return f'{name} must be a list of numbers, got {value!r}'
-        for v in values:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                return f'{name} must be numeric, got {value!r}'
-            if kind == 'int' and not isinstance(v, int):
-                return f'{name} must be an integer, got {value!r}'
-            if not math.isfinite(v):
-                return f'{name} must be finite, got {value!r}'
-            if not self.lo <= v <= self.hi:
-                return f'{name} must be in [{self.lo:g}, {self.hi:g}], got {value!r}'
-        return self._check_length(values, n_joints) if kind == 'float[]' else None
-
-    def _check_length(self, values: list[Any], n_joints: int) -> str | None:
-        if self.allow_empty and not values:
-            return None
-        want = n_joints if self.length == -1 else self.length
-        if want is not None and len(values) != want:
-            return f'{self.name} must have {want} elements, got {len(values)}'
-        return None
 
 
 def _pair(name: str, default: list[float], description: str, lo: float = 0.0, hi: float = INF) -> Param:
     return Param(name, default, description, lo=lo, hi=hi, length=2)
 
 
-JOINTS = Param('joint_names', ['joint1', 'joint2'], 'joint names, in the order of the arrays on the wire', length=2, read_only=True)
+JOINTS = Param('joint_names', ['joint1', 'joint2'], 'joint names, in the order of the arrays on the wire', length=2,
+               read_only=True)
 RATE = Param('rate_hz', 1000.0, 'loop rate, Hz', lo=1.0, hi=10000.0, read_only=True)
 DIAG = Param('diagnostics_period', 1.0, 'period of /diagnostics messages, s', lo=0.05, hi=60.0)
 #: Orchestrated runs: publish nothing until ~/start (see nodes._common.RunGate).
@@ -172,7 +81,8 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('fd', [5.3, 1.1], 'viscous friction per link, N m s'),
         _pair('fs', [8.45, 2.35], 'Coulomb-like friction per link (times tanh(dq)), N m'),
         _pair('torque_limit', [240.0, 20.0], 'actuator torque limit per link, N m', lo=1e-6),
-        Param('torque_policy', 'clamp', 'what a command beyond the limits does: clamp it, or abort the run', choices=POLICIES),
+        Param('torque_policy', 'clamp', 'what a command beyond the limits does: clamp it, or abort the run',
+              choices=POLICIES),
         _pair('initial_position', [0.0, 0.0], 'joint positions at t = 0, rad', lo=-100.0, hi=100.0),
         _pair('initial_velocity', [0.0, 0.0], 'joint velocities at t = 0, rad/s', lo=-100.0, hi=100.0),
         _pair('disturbance_amplitude', [0.0, 0.0], 'additive disturbance amplitude per link, N m', lo=-1e4, hi=1e4),
@@ -180,9 +90,12 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('disturbance_phase', [0.0, 0.0], 'disturbance phase per link, rad', lo=-100.0, hi=100.0),
         Param('substeps', 1, 'RK4 steps per control period', lo=1, hi=1000, read_only=True),
         Param('command_timeout', 0.05, 'a command older than this gives zero torque, s', lo=1e-4, hi=60.0),
-        Param('clock_mode', 'wall', 'wall: timers on the node clock; lockstep: own /clock, one step per command', choices=('wall', 'lockstep'), read_only=True),
-        Param('lockstep_timeout', 5.0, 'lockstep: warn when no command came back for this long (wall time), s', lo=0.01, hi=3600.0),
-        Param('max_steps', 0, 'lockstep: stop stepping after this many samples (0: no limit)', lo=0, hi=2**62, read_only=True),
+        Param('clock_mode', 'wall', 'wall: timers on the node clock; lockstep: own /clock, one step per command',
+              choices=('wall', 'lockstep'), read_only=True),
+        Param('lockstep_timeout', 5.0, 'lockstep: warn when no command came back for this long (wall time), s',
+              lo=0.01, hi=3600.0),
+        Param('max_steps', 0, 'lockstep: stop stepping after this many samples (0: no limit)', lo=0, hi=2**62,
+              read_only=True),
         # the sensing model (delay_control/core/sensing.py); off: the controller sees the exact state
         Param('sensing.enabled', False, 'sensing model on: quantised positions, backward-difference velocity, '
               'torque ripple and noise (below)', read_only=True),
@@ -201,15 +114,19 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
     'delay_relay': (
         DIAG,
         Param('delay', 0.05, 'injected input delay (the paper\'s software delay), s', lo=0.0, hi=10.0),
-        Param('message_type', 'std_msgs/msg/Float64MultiArray', 'type of the relayed messages (relayed serialized)', read_only=True),
+        Param('message_type', 'std_msgs/msg/Float64MultiArray', 'type of the relayed messages (relayed serialized)',
+              read_only=True),
         Param('delay_model', 'constant', 'delay model', choices=('constant', 'uniform', 'gaussian', 'trace')),
-        Param('jitter', 0.0, 'uniform: half-width; gaussian: standard deviation of the added delay, s', lo=0.0, hi=10.0),
+        Param('jitter', 0.0, 'uniform: half-width; gaussian: standard deviation of the added delay, s', lo=0.0,
+              hi=10.0),
         Param('delay_trace', [0.0], 'trace model: delays replayed in a loop, s', lo=0.0, hi=10.0),
         Param('drop_probability', 0.0, 'probability that a message is dropped', lo=0.0, hi=1.0),
         Param('seed', 0, 'random seed of the delay model and drops', lo=0, hi=2**31 - 1),
         Param('max_rate_hz', 2000.0, 'highest input rate the buffer is sized for, Hz', lo=1.0, hi=1e5, read_only=True),
-        Param('lockstep', False, 'sample-shift mode for lockstep runs: one output per input (see README)', read_only=True),
-        Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0, read_only=True),
+        Param('lockstep', False, 'sample-shift mode for lockstep runs: one output per input (see README)',
+              read_only=True),
+        Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0,
+              read_only=True),
         PAUSED,
         *REALTIME,
     ),
@@ -224,17 +141,21 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
             for g in GAIN_NAMES[kind]
         ),
         Param('assumed_delay', 0.05, 'tau_hat: the injected delay the predictor assumes, s', lo=0.0, hi=10.0),
-        Param('loop_delay', 0.0, 'delay the ROS loop adds beyond the relay (added to assumed_delay), s', lo=0.0, hi=1.0),
-        Param('b_matrix', [0.0], 'pd_ctr B, row-major 2x2; [] or [0.0]: M^-1 of the inertia model at q2 = 0', lo=-1e6, hi=1e6),
+        Param('loop_delay', 0.0, 'delay the ROS loop adds beyond the relay (added to assumed_delay), s', lo=0.0,
+              hi=1.0),
+        Param('b_matrix', [0.0], 'pd_ctr B, row-major 2x2; [] or [0.0]: M^-1 of the inertia model at q2 = 0', lo=-1e6,
+              hi=1e6),
         Param('b_scale_percent', 0.0, 'elementwise change of B, % (Table 2)', lo=-99.0, hi=1000.0),
         Param('model.p1', 3.473, 'pid_ctr inertia model p1, kg m^2', lo=1e-6, hi=1e4),
         Param('model.p2', 0.196, 'pid_ctr inertia model p2, kg m^2', lo=1e-6, hi=1e4),
         Param('model.p3', 0.242, 'pid_ctr inertia model p3, kg m^2', lo=0.0, hi=1e4),
         _pair('torque_limit', [240.0, 20.0], 'command limit per link, N m', lo=1e-6),
-        Param('torque_policy', 'abort', 'at a limit: abort (command zero from then on, as the paper) or clamp', choices=POLICIES),
+        Param('torque_policy', 'abort', 'at a limit: abort (command zero from then on, as the paper) or clamp',
+              choices=POLICIES),
         Param('state_timeout', 0.02, 'joint_states older than this: command zero, s', lo=1e-4, hi=60.0),
         Param('reference_timeout', 0.05, 'a reference older than this: command zero, s', lo=1e-4, hi=60.0),
-        Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)', choices=('timer', 'joint_states'), read_only=True),
+        Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)',
+              choices=('timer', 'joint_states'), read_only=True),
         PAUSED,
         *REALTIME,
     ),
@@ -242,13 +163,16 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         JOINTS,
         RATE,
         DIAG,
-        Param('profile', 'paper', 'paper: 20 sin(1.5 t)(1 - exp(-0.01 t^3)) deg; sine: the parameters below', choices=('paper', 'sine')),
-        _pair('amplitude', [0.3490658503988659, 0.3490658503988659], 'sine amplitude per joint, rad', lo=-100.0, hi=100.0),
+        Param('profile', 'paper', 'paper: 20 sin(1.5 t)(1 - exp(-0.01 t^3)) deg; sine: the parameters below',
+              choices=('paper', 'sine')),
+        _pair('amplitude', [0.3490658503988659, 0.3490658503988659], 'sine amplitude per joint, rad', lo=-100.0,
+              hi=100.0),
         _pair('omega', [1.5, 1.5], 'sine angular frequency per joint, rad/s', lo=0.0, hi=1e4),
         _pair('ramp', [0.01, 0.01], 'smooth start c of 1 - exp(-c t^3) per joint, 1/s^3 (0: none)', lo=0.0, hi=1e6),
         _pair('offset', [0.0, 0.0], 'offset per joint, rad', lo=-100.0, hi=100.0),
         _pair('phase', [0.0, 0.0], 'phase per joint, rad', lo=-100.0, hi=100.0),
-        Param('clock_mode', 'wall', 'wall: timer; lockstep: one reference per /clock tick', choices=('wall', 'lockstep'), read_only=True),
+        Param('clock_mode', 'wall', 'wall: timer; lockstep: one reference per /clock tick',
+              choices=('wall', 'lockstep'), read_only=True),
         PAUSED,
         *REALTIME,
     ),
@@ -291,143 +215,28 @@ def check(node: str, values: Mapping[str, Any], *, unknown_ok: bool = False) -> 
     return errors
 
 
-#: A token of a node name or namespace (rcl: letters, digits, underscores, not starting with a digit).
-_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
-
-
-@dataclass(frozen=True)
-class Section:
-    """One ``<node name>: ros__parameters:`` section of a parameter file, as rcl reads its key.
-
-    rcl_yaml_param_parser takes the key (and the keys of maps it is nested in, joined by
-    ``/``) as a node name, fully qualified with a leading ``/`` added if missing; rclcpp
-    and rclpy apply a section to a node whose fully qualified name matches it, ``/*``
-    standing for one token and ``/**`` for any number (``/**``: every node;
-    ``/**/name``: ``name`` in any namespace; ``/arm/name``: only in ``/arm``).  Sections
-    apply in file order, a later value winning.
-
-    Attributes:
-        key: The key as written (nested keys joined by ``/``).
-        tokens: Its tokens: names, ``*`` or ``**``.
-        values: Its parameters, nested groups flattened to dotted names.
-    """
-
-    key: str
-    tokens: tuple[str, ...]
-    values: dict[str, Any]
-
-    @property
-    def name(self) -> str:
-        """The fully qualified pattern, e.g. ``/**/predictor_controller``."""
-        return '/' + '/'.join(self.tokens)
-
-    @property
-    def node(self) -> str | None:
-        """The node name the section is for, ``None`` when its last token is a wildcard."""
-        return None if self.tokens[-1] in ('*', '**') else self.tokens[-1]
-
-    @property
-    def namespace(self) -> str | None:
-        """The namespace the section is for (``''``: the root), ``None`` when it has a wildcard."""
-        ns = self.tokens[:-1]
-        return None if any(t in ('*', '**') for t in ns) else '/'.join(ns)
-
-    def matches(self, node: str, namespace: str = '') -> bool:
-        """Whether rcl applies this section to ``node`` in ``namespace`` (``''`` or ``'arm/x'``)."""
-        fqn = '/' + '/'.join(t for t in (*namespace.strip('/').split('/'), node) if t)
-        return _pattern(self.tokens).fullmatch(fqn) is not None
-
-
-@lru_cache(maxsize=256)
-def _pattern(tokens: tuple[str, ...]) -> re.Pattern[str]:
-    # rclcpp/rclpy's rule: '/*' -> '(/\w+)', so '/**' -> '(/\w+)*'
-    parts = [r'(/\w+)*' if t == '**' else r'(/\w+)' if t == '*' else '/' + re.escape(t) for t in tokens]
-    return re.compile(''.join(parts))
-
-
-def _key_tokens(key: str) -> tuple[str, ...] | None:
-    tokens = tuple(key.strip('/').split('/'))
-    ok = all(t in ('*', '**') or _TOKEN.fullmatch(t) for t in tokens)
-    return tokens if ok and not key.endswith('/') else None
-
-
-def sections(doc: Any, where: str = 'parameter file') -> list[Section]:
-    """The sections of a parsed parameter file, in file order (nested namespace maps flattened).
-
-    Raises:
-        ConfigError: Not ROS layout, or a key rcl would not take as a node name.
-    """
-    if not isinstance(doc, Mapping):
-        raise ConfigError(f'{where}: not a ROS parameter file (expected "node_name: ros__parameters: ...")')
-    out: list[Section] = []
-
-    def walk(prefix: str, key: Any, body: Any) -> None:
-        name = f'{prefix}/{str(key).strip("/")}' if prefix else str(key)
-        if not isinstance(body, Mapping) or not body:
-            raise ConfigError(f'{where}: section {name!r} has no ros__parameters')
-        tokens = _key_tokens(name)
-        if tokens is None:
-            raise ConfigError(f'{where}: {name!r} is not a node name rcl accepts (tokens of letters, digits and '
-                              "'_', or the wildcards * and **, separated by '/')")
-        for sub, value in body.items():
-            if sub == 'ros__parameters':
-                if value is not None and not isinstance(value, Mapping):
-                    raise ConfigError(f'{where}: {name}: ros__parameters must be a mapping, got {value!r}')
-                out.append(Section(name, tokens, _flatten(value or {})))
-            else:
-                walk(name, sub, value)
-
-    for key, body in doc.items():
-        walk('', key, body)
-    return out
-
-
-def _namespace(found: list[Section], where: str) -> str:
-    # The namespace the offline tools model: that of the sections naming one of our nodes outright.
-    spaces = {s.namespace for s in found if s.node in NODE_PARAMS and s.namespace is not None}
-    if len(spaces) > 1:
-        listed = ', '.join(sorted('/' + n for n in spaces))
-        raise ConfigError(f'{where}: sections for nodes in several namespaces ({listed}); the offline tools model '
-                          'one arm: keep the sections of one namespace')
-    return spaces.pop() if spaces else ''
-
-
-def node_values(found: list[Section], node: str, namespace: str = '') -> dict[str, Any]:
-    """What rcl gives ``node`` in ``namespace``: every matching section in file order, later winning.
-
-    A section for ``node`` by name gives all its values; a wildcard section (``/**``, ``/*``)
-    gives those of ``node``'s parameters it sets.
-    """
-    names = {p.name for p in NODE_PARAMS.get(node, ())}
-    out: dict[str, Any] = {}
-    for s in found:
-        if s.matches(node, namespace):
-            out.update(s.values if s.node == node else {k: v for k, v in s.values.items() if k in names})
-    return out
+def _declared(node: str) -> frozenset[str]:
+    return frozenset(p.name for p in NODE_PARAMS.get(node, ()))
 
 
 def config_values(config: Mapping[str, Any] | None, node: str) -> dict[str, Any]:
-    """``node``'s values in a configuration ``{key: {param: value}}`` whose keys follow rcl (see :class:`Section`).
+    """``node``'s values in a configuration read back from elsewhere (a bag's), keys and order as rcl's.
 
-    For configurations read back from elsewhere (a bag's stored configuration): keys that
-    are not node names are skipped, and the namespace is that of the named sections (the
-    root when they disagree), never an error.
+    See :func:`delay_control.param_files.stored_sections`: keys rcl would not take are skipped,
+    and the namespace is that of the named sections (the root when they disagree), never an error.
     """
-    if not isinstance(config, Mapping):
-        return {}
-    found = [Section(str(k), t, _flatten(v)) for k, v in config.items()
-             if isinstance(v, Mapping) and (t := _key_tokens(str(k))) is not None]
+    found = param_files.stored_sections(config)
     try:
-        ns = _namespace(found, 'configuration')
+        ns = param_files.namespace_of(found, NODE_PARAMS, 'configuration')
     except ConfigError:
         ns = ''
-    return node_values(found, node, ns)
+    return param_files.node_values(found, node, _declared(node), ns)
 
 
 def load_params_file(path: str | Path, namespace: str | None = None) -> dict[str, dict[str, Any]]:
-    """Read a ROS parameter file into ``{node: {name: value}}``, as rcl gives each of our nodes its values.
+    """Read a ROS parameter file into ``{node: {name: value}}``, as rclpy gives each of our nodes its values.
 
-    Node name keys follow rcl (see :class:`Section`): ``predictor_controller``,
+    Node name keys follow rcl (see :class:`delay_control.param_files.Section`): ``predictor_controller``,
     ``/predictor_controller``, ``/arm/predictor_controller``, ``arm: predictor_controller:``,
     ``/**/predictor_controller``, ``/**``, ``/*``.  The nodes are taken in ``namespace``
     (default: the one the file's named sections are in, else the root).  Every value is
@@ -436,43 +245,15 @@ def load_params_file(path: str | Path, namespace: str | None = None) -> dict[str
 
     Raises:
         ConfigError: The file is unreadable, not in ROS layout, or has a bad key or value.
-
     """
-    path = Path(path)
-    try:
-        # libyaml's loader where present: the sweep reads a file per table row
-        doc = yaml.load(path.read_text(encoding='utf-8'), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f'cannot read parameter file {path}: {err}') from err
-    found = sections(doc, str(path))
-    ns = _namespace(found, str(path)) if namespace is None else namespace.strip('/')
-    errors: list[str] = []
-    for s in found:
-        if s.node is not None and s.node not in NODE_PARAMS:
-            errors.append(f'{path}: unknown node {s.node!r} in {s.key!r} (known: {", ".join(NODE_PARAMS)})')
-        elif s.node is None:
-            targets = [n for n in NODE_PARAMS if s.matches(n, ns)]
-            known = {p.name for n in targets for p in NODE_PARAMS[n]} | _BUILTIN
-            errors += [f'{path}: {s.key}: unknown parameter {k!r}' for k in sorted(set(s.values) - known)
-                       if targets]
-    out: dict[str, dict[str, Any]] = {}
-    for node in NODE_PARAMS:
-        values = node_values(found, node, ns)
-        errors += [f'{path}: {e}' for e in check(node, values)]
-        out[node] = values
+    where = str(path)
+    found = param_files.file_sections(param_files.read_yaml(path), where)
+    ns = param_files.namespace_of(found, NODE_PARAMS, where) if namespace is None else namespace.strip('/')
+    errors = param_files.unknown_keys(found, {n: _declared(n) | _BUILTIN for n in NODE_PARAMS}, ns, where)
+    out = {n: param_files.node_values(found, n, _declared(n), ns) for n in NODE_PARAMS}
+    errors += [f'{where}: {e}' for n, values in out.items() for e in check(n, values)]
     if errors:
         raise ConfigError('\n'.join(dict.fromkeys(errors)))
-    return out
-
-
-def _flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in tree.items():
-        name = f'{prefix}{k}'
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, name + '.'))
-        else:
-            out[name] = v
     return out
 
 
@@ -511,7 +292,8 @@ def controller_spec(values: Mapping[str, Any], *, include_loop_delay: bool = Tru
 def arm_params(values: Mapping[str, Any]) -> ArmParams:
     """Build the simulated arm from ``plant_sim`` parameter values."""
     v = merged('plant_sim', values)
-    return ArmParams(p1=v['p1'], p2=v['p2'], p3=v['p3'], fd=tuple(v['fd']), fs=tuple(v['fs']), torque_limit=tuple(v['torque_limit']))
+    return ArmParams(p1=v['p1'], p2=v['p2'], p3=v['p3'], fd=tuple(v['fd']), fs=tuple(v['fs']),
+                     torque_limit=tuple(v['torque_limit']))
 
 
 def disturbance(values: Mapping[str, Any]) -> Disturbance:

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from delay_control import params, step_log
+from delay_control import param_files, params, step_log
 from delay_control.core._jit import jit, kernel
 from delay_control.core.controllers import (
     G_DHAT,
@@ -238,16 +238,6 @@ def _replay_loop(  # type: ignore[no-untyped-def]
     return resets
 
 
-def _flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in tree.items():
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, f'{prefix}{k}.'))
-        else:
-            out[f'{prefix}{k}'] = v
-    return out
-
-
 def load_gains(path: Path, kind: str) -> dict[str, Any]:
     """Read gains: a ROS parameter file (its ``predictor_controller`` values) or a YAML mapping.
 
@@ -266,7 +256,7 @@ def load_gains(path: Path, kind: str) -> dict[str, Any]:
     if any(isinstance(v, Mapping) and 'ros__parameters' in v for v in doc.values()):
         return params.load_params_file(path).get('predictor_controller', {})
     values = {}
-    for name, value in _flatten(doc).items():
+    for name, value in param_files.flatten(doc).items():
         values[name if '.' in name or name in params.defaults('predictor_controller') else f'{kind}.{name}'] = value
     errors = params.check('predictor_controller', values)
     if errors:
