@@ -8,12 +8,14 @@ form rcl accepts.  Files with unknown nodes or parameters are refused in one lin
 
 from __future__ import annotations
 
+import json
 import textwrap
 from pathlib import Path
 
 import pytest
+import yaml
 
-from delay_control import params
+from delay_control import param_files, params
 from delay_control.cli import main
 from delay_control.core.errors import ConfigError
 
@@ -136,8 +138,6 @@ def test_every_tool_takes_such_a_file(tmp_path: Path, capsys: pytest.CaptureFixt
             delay: 0.1
         ''')
     assert main(['sim', '--config', str(path), '--duration', '1', '--json']) == 0
-    import json
-
     (row,) = json.loads(capsys.readouterr().out)['rows']
     assert row['controller'] == 'pd' and row['delay_ms'] == pytest.approx(100.0)
 
@@ -153,3 +153,68 @@ def test_a_stored_configuration_with_rcl_keys_reads_the_same() -> None:
     assert params.experiment(rcl_style).rate_hz == 500.0 and params.experiment(rcl_style).delay == 0.1
     for node in NODES:
         assert params.config_values(rcl_style, node) == plain[node]
+
+
+#: Configurations as a bag may store them: the recorder's ``{key: {param: value}}`` (nested maps are
+#: parameter groups) or another tool's parameter-file layout.  Each is handed to rclpy as a file.
+STORED = {
+    '/** after a named node: the later value wins': {
+        'predictor_controller': {'rate_hz': 250.0, 'controller': 'pid'},
+        '/**': {'rate_hz': 500.0, 'diagnostics_period': 2.0},
+    },
+    'named node after /**: the later value wins': {
+        '/**': {'rate_hz': 500.0, 'diagnostics_period': 2.0},
+        '/predictor_controller': {'rate_hz': 250.0},
+        'delay_relay': {'delay': 0.08},
+    },
+    'namespaced names, /**/name and /*/*': {
+        '/arm/predictor_controller': {'assumed_delay': 0.12, 'pd_ctr': {'kb': [10.0, 1.0]}},
+        '/**/delay_relay': {'delay': 0.12, 'jitter': 0.01},
+        '/*/*': {'diagnostics_period': 3.0},
+        '/**/predictor_controller': {'pd_ctr.kb': [20.0, 2.0]},
+        '/arm/plant_sim': {'fd': [1.0, 0.5]},
+        'run': {'flags': {'x': 1}},
+    },
+    'nested groups and dotted names are one parameter': {
+        '/**': {'realtime': {'policy': 'fifo', 'priority': 10}},
+        'plant_sim': {'realtime.priority': 20, 'sensing': {'seed': 3}},
+    },
+    'parameter-file layout, nested namespace maps': {
+        'arm': {'predictor_controller': {'ros__parameters': {'rate_hz': 250.0, 'controller': 'pd'}}},
+        '/**': {'ros__parameters': {'rate_hz': 500.0}},
+        '/arm/trajectory_generator': {'ros__parameters': {'rate_hz': 100.0}},
+    },
+}
+
+
+def _as_params_file(tmp_path: Path, config: dict) -> Path:
+    doc = config if param_files.is_params_file(config) else {k: {'ros__parameters': v} for k, v in config.items()}
+    path = tmp_path / 'stored.yaml'
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding='utf-8')
+    return path
+
+
+@pytest.mark.parametrize('name', list(STORED))
+def test_a_stored_configuration_gives_each_node_what_rclpy_gives_it(tmp_path: Path, name: str) -> None:
+    """The one reader (bag side) against rclpy, in the namespace it picks and in the root."""
+    config = STORED[name]
+    path = _as_params_file(tmp_path, config)
+    found = param_files.stored_sections(config)
+    picked = param_files.namespace_of(found, params.NODE_PARAMS, name)
+    for node in NODES:
+        declared = set(params.defaults(node))
+        # rclpy declares every override it is given; the node takes those it declares
+        theirs = {k: v for k, v in _rclpy_values(path, node, '/' + picked).items() if k in declared}
+        assert params.config_values(config, node) == theirs, (node, theirs)
+        root = {k: v for k, v in _rclpy_values(path, node, '/').items() if k in declared}
+        assert param_files.node_values(found, node, declared, '') == root, (node, root)
+    assert any(params.config_values(config, n) for n in NODES), 'the configuration must set something'
+
+
+def test_a_stored_configuration_in_file_layout_reads_as_the_recorders() -> None:
+    plain = STORED['namespaced names, /**/name and /*/*']
+    wrapped = {k: {'ros__parameters': v} for k, v in plain.items()}
+    junk = {**wrapped, 'a b/plant_sim': {'ros__parameters': {'fd': [9.0, 9.0]}}, 'x': 3}
+    for node in NODES:
+        assert params.config_values(junk, node) == params.config_values(plain, node)
+    assert params.config_values(plain, 'predictor_controller')['pd_ctr.kb'] == [20.0, 2.0]

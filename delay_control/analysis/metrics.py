@@ -64,7 +64,8 @@ class ErrorStats:
         return text
 
 
-def reference_at(ref_stamp: np.ndarray, ref_pos: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def reference_at(ref_stamp: np.ndarray, ref_pos: np.ndarray,
+                 stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Reference positions at ``stamps`` (see module doc).
 
     Args:
