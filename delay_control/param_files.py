@@ -149,14 +149,48 @@ def stored_sections(config: Any) -> list[Section]:
             if isinstance(v, Mapping) and (t := _key_tokens(str(k))) is not None]
 
 
+class _RclLoader(getattr(yaml, 'CSafeLoader', yaml.SafeLoader)):  # type: ignore[misc]
+    """Safe YAML (libyaml's parser where present) with rcl's rule for a key written twice: merged."""
+
+
+def _merge(old: Any, new: Any) -> Any:
+    # rcl_yaml_param_parser keeps one entry per node name and parameter: a repeated section adds to
+    # the first (at its place in the file), a repeated parameter takes the later value.
+    if not (isinstance(old, dict) and isinstance(new, dict)):
+        return new
+    out = dict(old)
+    for k, v in new.items():
+        out[k] = _merge(out[k], v) if k in out else v
+    return out
+
+
+def _mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    loader.flatten_mapping(node)
+    out: dict[Any, Any] = {}
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        if not isinstance(key, (str, int, float, bool)) and key is not None:
+            raise yaml.constructor.ConstructorError(None, None, f'unhashable key {key!r}', key_node.start_mark)
+        value = loader.construct_object(value_node, deep=True)
+        out[key] = _merge(out[key], value) if key in out else value
+    return out
+
+
+_RclLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+
+
 def read_yaml(path: str | Path) -> Any:
-    """Parse a YAML file (libyaml's loader where present: the sweep reads a file per table row).
+    """Parse a parameter file (libyaml's parser where present: the sweep reads a file per table row).
 
     Raises:
-        ConfigError: Unreadable file or bad YAML.
+        ConfigError: Unreadable file or bad YAML (one line: what and where).
     """
     try:
-        return yaml.load(Path(path).read_text(encoding='utf-8'), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+        return yaml.load(Path(path).read_text(encoding='utf-8'), Loader=_RclLoader)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark
+        at = f' (line {mark.line + 1}, column {mark.column + 1})' if mark is not None else ''
+        raise ConfigError(f'cannot read parameter file {path}: {err.problem}{at}') from err
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError(f'cannot read parameter file {path}: {err}') from err
 

@@ -2,8 +2,9 @@
 
 The independent fact is rclpy itself: each file is handed to a real rclpy node with
 ``--ros-args --params-file`` (and a namespace), which takes the values rcl's parser and
-rclpy's node-name matching assign to it; ``load_params_file`` must agree, for every key
-form rcl accepts.  Files with unknown nodes or parameters are refused in one line each.
+rclpy's node-name matching assign to it; ``load_params_file`` (a file) and ``config_values``
+(a configuration stored in a bag) must agree, for every key form rcl accepts.  Files with unknown
+nodes or parameters are refused in one line each.
 """
 
 from __future__ import annotations
@@ -65,6 +66,18 @@ FILES = {
           ros__parameters:
             rate_hz: 100.0
         ''',
+    'a section written twice: rcl merges it into the first': '''
+        /**:
+          ros__parameters:
+            diagnostics_period: 2.0
+            realtime: {policy: fifo, priority: 10}
+        /arm/predictor_controller:
+          ros__parameters: {rate_hz: 250.0}
+        /**:
+          ros__parameters:
+            rate_hz: 500.0
+            realtime: {priority: 20}
+        ''',
 }
 #: Parameters every rclpy node declares itself.
 BUILTIN = ('use_sim_time', 'start_type_description_service')
@@ -116,6 +129,8 @@ def test_each_node_gets_what_rclpy_gives_it(tmp_path: Path, name: str) -> None:
         ('/a b/plant_sim:\n  ros__parameters: {}\n', 'is not a node name rcl accepts'),
         ('/a/plant_sim:\n  ros__parameters: {}\n/b/plant_sim:\n  ros__parameters: {}\n', 'several namespaces'),
         ('plant_sim: 3\n', 'has no ros__parameters'),
+        ('plant_sim:\n  ros__parameters: {fd: [1.0, 2.0}\n', 'cannot read parameter file'),
+        ('? [a, b]\n: 1\n', 'unhashable key'),
     ],
 )
 def test_unknown_keys_and_nodes_are_refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
