@@ -19,7 +19,7 @@ from typing import Any
 from delay_control import params
 from delay_control.core.controllers import ControllerSpec
 
-from .recording import config_rate_hz, config_value
+from .recording import config_rate_hz
 
 LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
 
@@ -109,7 +109,7 @@ def _configured(config: Mapping[str, Any]) -> Configured:
         rate_hz=config_rate_hz(config) or float(ctrl['rate_hz']),
         clock=clock,
         trigger=trigger,
-        label=str(config_value(config, 'experiment', 'label', '') or ''),
+        label=str(section(config, 'experiment').get('label', '') or ''),
     )
 
 

@@ -1,18 +1,12 @@
 """Numbers of a recorded run, vectorised: tracking error, loop timing, gaps, measured delay.
 
-Tracking error (the paper's ``e1 = q_d - q``): for each JointState, the
-reference *at the state's stamp* minus the measured position.  References are
-matched by stamp: a reference stamped exactly at the state's stamp is taken as
-is; otherwise the position is interpolated linearly between the two references
-whose stamps bracket it; states outside the reference's span are left out (and
-counted).  At 1 kHz the interpolation error of the paper's trajectory is below
-1e-7 rad.
-
-Measured delay: the command series and a delayed copy of it (the relay's
-output, or the effort the plant reports) are sampled on one uniform grid
-(zero-order hold: the newest message at each grid time) and the lag that
-minimises the mean squared difference is searched (FFT cross-correlation,
-then a parabola through the three best lags for the fraction of a sample).
+Tracking error (the paper's ``e1 = q_d - q``): for each JointState, the reference *at the state's
+stamp* minus the measured position.  A reference stamped exactly there is taken as is, else it is
+interpolated linearly between the two whose stamps bracket it (at 1 kHz below 1e-7 rad for the
+paper's trajectory); states outside the reference's span are left out and counted.
+Measured delay: the commands and a delayed copy (the relay's output, or the effort the plant
+reports) are sampled on one uniform grid (zero-order hold), and the lag minimising the mean squared
+difference is searched (FFT cross-correlation, then a parabola through the three best lags).
 """
 
 from __future__ import annotations

@@ -114,17 +114,10 @@ class Recording:
 # -- configuration access ---------------------------------------------------------------
 
 
-def config_value(config: Mapping[str, Any] | None, node: str, name: str, default: Any = None) -> Any:
-    """Value of ``node``'s parameter ``name`` in a stored configuration (``default`` if absent).
-
-    Keys are read as rcl reads a parameter file: ``node``, ``/node``, ``/ns/node``, ``/**``, ``/**/node``, ...
-    """
-    return params.config_values(config, node).get(name, default)
-
-
 def _shared(config: Mapping[str, Any] | None, name: str) -> Any:
+    # keys as rcl reads them (node, /ns/node, /**, ...): params.config_values
     for node in _SHARED_NODES:
-        value = config_value(config, node, name)
+        value = params.config_values(config, node).get(name)
         if value is not None:
             return value
     return None

@@ -1,15 +1,11 @@
 """``delay-control report``: what a recorded run shows, per bag and side by side.
 
-Per bag (:func:`analyse`): the controller and delays of the stored
-configuration; the delay *measured* from the recording (the relay's, from
-``effort_command`` to ``effort_controller/commands``, and the total input
-delay, from ``effort_command`` to the effort the plant reports); RMS and
-maximum tracking error per link in degrees (see :mod:`.metrics` for how
-states and references are matched); peak torques; loop timing; dropped
-messages; and, for a bag cut short, how much of it was read back.
-
-Several bags make a table shaped like the paper's Table 1 (rows by delay,
-columns controller x link) and overlaid figures of error and torque per link.
+Per bag (:func:`analyse`): the controller and delays of the stored configuration; the delay
+*measured* from the recording (the relay's, ``effort_command`` to ``effort_controller/commands``,
+and the total input delay, ``effort_command`` to the effort the plant reports); RMS and maximum
+tracking error per link in degrees (:mod:`.metrics`); peak torques; loop timing; dropped messages;
+and, for a bag cut short, how much of it was read back.  Several bags make a table shaped like the
+paper's Table 1 (:mod:`.report_formats`) and overlaid figures of error and torque per link.
 """
 
 from __future__ import annotations
