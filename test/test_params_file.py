@@ -21,9 +21,9 @@ from delay_control.cli import main
 from delay_control.core.errors import ConfigError
 
 rclpy = pytest.importorskip('rclpy')
-from rclpy.context import Context  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from rclpy.context import Context  # noqa: E402 -- after the importorskip
+from rclpy.node import Node  # noqa: E402 -- after the importorskip
+from rclpy.signals import SignalHandlerOptions  # noqa: E402 -- after the importorskip
 
 FILES = {
     'wildcard namespace': '''
@@ -98,7 +98,7 @@ def _rclpy_values(path: Path, node: str, namespace: str) -> dict:
     try:
         n = Node(node, namespace=namespace, context=context, automatically_declare_parameters_from_overrides=True)
         try:
-            got = {p.name: p.value for p in n._parameters.values() if p.name not in BUILTIN}  # noqa: SLF001
+            got = {p.name: p.value for p in n._parameters.values() if p.name not in BUILTIN}  # noqa: SLF001 -- every declared one
         finally:
             n.destroy_node()
     finally:

@@ -41,16 +41,17 @@ def header(stamp_ns: int) -> Any:
 
 def joint_state(stamp_ns: int, names: list[str], q: Any, dq: Any, effort: Any) -> bytes:
     """Serialised sensor_msgs/JointState."""
-    msg = T[JS](header=header(stamp_ns), name=names, position=np.array(q, dtype=float), velocity=np.array(dq, dtype=float),
-                effort=np.array(effort, dtype=float))
+    msg = T[JS](header=header(stamp_ns), name=names, position=np.array(q, dtype=float),
+                velocity=np.array(dq, dtype=float), effort=np.array(effort, dtype=float))
     return serialize(JS, msg)
 
 
 def reference(stamp_ns: int, names: list[str], q: Any, dq: Any, ddq: Any) -> bytes:
     """Serialised trajectory_msgs/JointTrajectory with one point."""
     point = T['trajectory_msgs/msg/JointTrajectoryPoint'](
-        positions=np.array(q, dtype=float), velocities=np.array(dq, dtype=float), accelerations=np.array(ddq, dtype=float),
-        effort=np.zeros(0), time_from_start=T['builtin_interfaces/msg/Duration'](sec=0, nanosec=0))
+        positions=np.array(q, dtype=float), velocities=np.array(dq, dtype=float),
+        accelerations=np.array(ddq, dtype=float), effort=np.zeros(0),
+        time_from_start=T['builtin_interfaces/msg/Duration'](sec=0, nanosec=0))
     return serialize(JT, T[JT](header=header(stamp_ns), joint_names=names, points=[point]))
 
 

@@ -6,12 +6,28 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from delay_control.ros_env import ros_environ
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class CliResult:
+    """Exit code and output of one CLI call."""
+
+    code: int
+    out: str
+    err: str
+
+
+#: The ``cli`` fixture: ``cli(*argv)`` runs a subcommand in this process.
+Cli = Callable[..., CliResult]
+#: The ``processes`` fixture: children stopped at the end of the test.
+Procs = list[subprocess.Popen[bytes]]
 
 
 def start_cli(argv: Sequence[str], log: Path, err: Path | None = None) -> subprocess.Popen[bytes]:

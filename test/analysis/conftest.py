@@ -9,26 +9,16 @@ from __future__ import annotations
 
 import subprocess
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import pytest
 from analysis_bags import RecordedRun, recorded_run
-from analysis_procs import stop
+from analysis_procs import Cli, CliResult, stop
 
 from delay_control import cli as dc_cli
 
 
-@dataclass
-class CliResult:
-    """Exit code and output of one CLI call."""
-
-    code: int
-    out: str
-    err: str
-
-
 @pytest.fixture
-def cli(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
+def cli(capsys: pytest.CaptureFixture[str]) -> Cli:
     """``cli(*argv)``: run a bag subcommand in this process, return code and output."""
 
     def run(*argv: object) -> CliResult:

@@ -8,13 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from analysis_bags import JS, JT, STORE, joint_state, reference
+from analysis_bags import FMA, JS, JT, STORE, joint_state, multi_array, reference
+from analysis_procs import Cli
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
 
 RAD2DEG = 180.0 / math.pi
 T0 = 1_700_000_000_123_000_000
 N = 1500  # 1.5 s of states at 1 kHz
+#: The ``foreign`` fixture: the bag and the arrays written into it.
+Foreign = tuple[Path, dict[str, np.ndarray]]
 
 
 def _q(t: np.ndarray) -> np.ndarray:
@@ -69,7 +72,7 @@ def _expected(data: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, int]
     return np.sqrt(np.mean(e**2, axis=0)), np.max(np.abs(e), axis=0), int((~inside).sum())
 
 
-def test_report_on_a_rosbags_bag(cli, foreign, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_report_on_a_rosbags_bag(cli: Cli, foreign: Foreign, tmp_path: Path) -> None:
     path, data = foreign
     res = cli('report', path, '--out', tmp_path, '--format', 'json')
     assert res.code == 0, res.err
@@ -90,7 +93,7 @@ def test_report_on_a_rosbags_bag(cli, foreign, tmp_path: Path) -> None:  # type:
     assert 'interpolated linearly' in cli('report', path, '--out', tmp_path / 'md', '--no-figures').out
 
 
-def test_report_with_explicit_topics_and_joints(cli, foreign, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_report_with_explicit_topics_and_joints(cli: Cli, foreign: Foreign, tmp_path: Path) -> None:
     path, data = foreign
     res = cli('report', path / 'other_tool.mcap', '--out', tmp_path, '--format', 'json', '--no-figures',
               '--joint-states-topic', 'arm/joint_states', '--reference-topic', '/arm/setpoint',
@@ -117,8 +120,6 @@ EFFORT = {'joint1': 5.0, 'joint2': -2.0, 'gripper': 0.5}  # constant, so no dela
 
 def _issue_bag(path: Path, config: dict | None = None) -> None:
     """1 s at 1 kHz written by rosbags: states, references and commands at the same stamps."""
-    from analysis_bags import FMA, multi_array
-
     ts = T0 + np.arange(1000, dtype=np.int64) * 1_000_000
     qd = _q((ts - T0) * 1e-9)
     q = qd - np.radians(OFFSET_DEG)
@@ -136,14 +137,14 @@ def _issue_bag(path: Path, config: dict | None = None) -> None:
             writer.write(cc, t, multi_array([EFFORT[j] for j in cmd_order]))
 
 
-def _report(cli, path: Path) -> dict:  # type: ignore[no-untyped-def]
+def _report(cli: Cli, path: Path) -> dict:
     res = cli('report', path, '--format', 'json', '--quiet')
     assert res.code == 0, res.err
     (d,) = json.loads(res.out)['bags']
     return d
 
 
-def test_links_are_the_references_joints_for_every_series(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_links_are_the_references_joints_for_every_series(cli: Cli, tmp_path: Path) -> None:
     _issue_bag(tmp_path / 'issue')
     d = _report(cli, tmp_path / 'issue')
     assert d['joints'] == ['joint1', 'joint2'] and d['joints_from'] == 'reference'
@@ -161,7 +162,7 @@ def test_links_are_the_references_joints_for_every_series(cli, tmp_path: Path) -
     assert 'SEARCH LIMIT' not in text and '-1000' not in text
 
 
-def test_command_columns_follow_the_stored_configuration(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_command_columns_follow_the_stored_configuration(cli: Cli, tmp_path: Path) -> None:
     config = {'predictor_controller': {'joint_names': ['joint2', 'joint1']}}  # the controller's order
     _issue_bag(tmp_path / 'cfg', config)
     d = _report(cli, tmp_path / 'cfg')
@@ -171,7 +172,7 @@ def test_command_columns_follow_the_stored_configuration(cli, tmp_path: Path) ->
     np.testing.assert_allclose(d['torque']['peak_applied'], [5.0, 2.0])
 
 
-def test_no_joint_names_anywhere_is_one_clear_line(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_no_joint_names_anywhere_is_one_clear_line(cli: Cli, tmp_path: Path) -> None:
     path = tmp_path / 'nameless'
     ts = T0 + np.arange(100, dtype=np.int64) * 1_000_000
     with RosbagsWriter(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -185,8 +186,8 @@ def test_no_joint_names_anywhere_is_one_clear_line(cli, tmp_path: Path) -> None:
     assert len(bad.err.strip().splitlines()) == 1 and 'Traceback' not in bad.err
 
 
-def test_a_reference_without_joint_names_takes_the_configurations(  # type: ignore[no-untyped-def]
-        cli, tmp_path: Path) -> None:
+def test_a_reference_without_joint_names_takes_the_configurations(
+        cli: Cli, tmp_path: Path) -> None:
     # the reference's columns are in the configuration's joint_names order; states by name
     path = tmp_path / 'nameless_cfg'
     config = {'predictor_controller': {'joint_names': ['joint1', 'joint2']}}

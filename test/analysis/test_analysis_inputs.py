@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from analysis_bags import FMA, JS, RecordedRun, joint_state, multi_array, recorded_run, run_config
+from analysis_procs import Cli, CliResult
 
-from delay_control.bag import BagWriter
+from delay_control.bag import BagWriter, open_bag, serialize
 
 RAD2DEG = 180.0 / math.pi
 
@@ -31,7 +32,7 @@ def _cut(run: RecordedRun, dest: Path, fraction: float) -> Path:
     return dest
 
 
-def test_truncated_bag_reports_what_it_recovered(cli, small_chunks: RecordedRun, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_truncated_bag_reports_what_it_recovered(cli: Cli, small_chunks: RecordedRun, tmp_path: Path) -> None:
     bag = _cut(small_chunks, tmp_path / 'cut', 0.6)
     res = cli('report', bag, '--out', tmp_path / 'rep', '--format', 'json')
     assert res.code == 0, res.err
@@ -54,7 +55,7 @@ def test_truncated_bag_reports_what_it_recovered(cli, small_chunks: RecordedRun,
     fixed = cli('bag', 'recover', bag)
     assert fixed.code == 0 and 'rewritten' in fixed.out
     assert 'Status:            complete' in cli('bag', 'info', bag).out
-    again = cli('report', bag, '--out', tmp_path / 'again', '--format', 'json', '--no-figures')
+    cli('report', bag, '--out', tmp_path / 'again', '--format', 'json', '--no-figures')
     (d2,) = json.loads((tmp_path / 'again' / 'report.json').read_text())['bags']
     assert not d2['recovery']['truncated'] and d2['recovery']['recovered_record']
     assert d2['error']['rms_deg'] == d['error']['rms_deg']
@@ -62,7 +63,7 @@ def test_truncated_bag_reports_what_it_recovered(cli, small_chunks: RecordedRun,
     assert json.loads(info.out)['recovered'] is not None
 
 
-def _assert_clean_error(res, *needles: str) -> None:  # type: ignore[no-untyped-def]
+def _assert_clean_error(res: CliResult, *needles: str) -> None:
     assert res.code == 2, (res.out, res.err)
     assert 'Traceback' not in res.err and res.err.count('\n') == 1, res.err
     assert res.err.startswith('delay-control ')
@@ -70,7 +71,7 @@ def _assert_clean_error(res, *needles: str) -> None:  # type: ignore[no-untyped-
         assert needle in res.err, res.err
 
 
-def test_bad_inputs_give_clear_errors(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_bad_inputs_give_clear_errors(cli: Cli, tmp_path: Path) -> None:
     # a directory that is not a bag, a path that does not exist
     (tmp_path / 'empty').mkdir()
     _assert_clean_error(cli('report', tmp_path / 'empty'), 'is not a bag')
@@ -102,14 +103,10 @@ def test_bad_inputs_give_clear_errors(cli, tmp_path: Path) -> None:  # type: ign
     run = recorded_run(tmp_path / 'run', run_config(duration=0.2))
     nocfg = tmp_path / 'nocfg'
     with BagWriter(nocfg) as bag:
-        from delay_control.bag import open_bag
-
         src = open_bag(run.path)
         for topic, info in src.topics.items():
             bag.add_topic(topic, info.msgtype)
         for topic, log_ns, _, msg in src.messages():
-            from delay_control.bag import serialize
-
             bag.write(topic, log_ns, serialize(src.topics[topic].msgtype, msg, src.typestore))
     _assert_clean_error(cli('replay', nocfg), 'stores no configuration', '--controller')
     ok = cli('replay', nocfg, '--controller', 'pd')

@@ -7,28 +7,33 @@ stopped by its pid whatever happens.
 
 from __future__ import annotations
 
+import io
 import re
 import signal
 import subprocess
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from analysis_bags import FMA, JS, joint_state, multi_array
-from analysis_procs import start_cli
+from analysis_procs import Procs, start_cli
 
 from delay_control.bag import BagWriter
 
 rclpy = pytest.importorskip('rclpy')
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+from rclpy.context import Context  # noqa: E402 -- after the importorskip
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402 -- after the importorskip
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402 -- after the importorskip
+from rclpy.signals import SignalHandlerOptions  # noqa: E402 -- after the importorskip
+from rosgraph_msgs.msg import Clock  # noqa: E402 -- after the importorskip
+from sensor_msgs.msg import JointState  # noqa: E402 -- after the importorskip
+from std_msgs.msg import Float64MultiArray  # noqa: E402 -- after the importorskip
+
+from delay_control.analysis.play import _Count  # noqa: E402 -- imports rclpy: after the importorskip
+from delay_control.progress import Progress  # noqa: E402 -- after the importorskip
 
 N = 100  # per topic: 200 messages at 100 Hz
 T0 = 1_700_000_000_000_000_000
@@ -89,8 +94,12 @@ class Listener:
         rclpy.try_shutdown(context=self.context)
 
 
+#: The ``listener_factory`` fixture: a subscriber node on the given topics, closed at the end.
+ListenerFactory = Callable[[dict[str, type]], Listener]
+
+
 @pytest.fixture
-def listener_factory():  # type: ignore[no-untyped-def]
+def listener_factory() -> Iterator[ListenerFactory]:
     made: list[Listener] = []
 
     def make(topics: dict[str, type]) -> Listener:
@@ -102,7 +111,8 @@ def listener_factory():  # type: ignore[no-untyped-def]
         lis.close()
 
 
-def test_play_publishes_in_order_with_timing_and_clock(tmp_path: Path, processes, listener_factory) -> None:  # type: ignore[no-untyped-def]
+def test_play_publishes_in_order_with_timing_and_clock(tmp_path: Path, processes: Procs,
+                                                       listener_factory: ListenerFactory) -> None:
     js, cmd = _bag(tmp_path / 'small', '/play_a')
     lis = listener_factory({js: JointState, cmd: Float64MultiArray, '/clock': Clock})
     proc = start_cli(['play', str(tmp_path / 'small'), '--clock', '50', '--wait-for-subscribers', '15'],
@@ -132,7 +142,7 @@ def test_play_publishes_in_order_with_timing_and_clock(tmp_path: Path, processes
     assert all(b >= a for a, b in zip(clocks, clocks[1:]))
 
 
-def test_play_rate_topics_and_ctrl_c(tmp_path: Path, processes, listener_factory) -> None:  # type: ignore[no-untyped-def]
+def test_play_rate_topics_and_ctrl_c(tmp_path: Path, processes: Procs, listener_factory: ListenerFactory) -> None:
     js, cmd = _bag(tmp_path / 'small', '/play_b')
     lis = listener_factory({js: JointState, cmd: Float64MultiArray})
     proc = start_cli(['play', str(tmp_path / 'small'), '--rate', '4', '--topics', js, '--loop',
@@ -157,8 +167,8 @@ def test_play_rate_topics_and_ctrl_c(tmp_path: Path, processes, listener_factory
     assert [m.position[0] for _, m in lis.got[js][N : N + 10]] == [float(i) for i in range(10)]
 
 
-def test_lockstep_bag_plays_by_its_stamps(  # type: ignore[no-untyped-def]
-    tmp_path: Path, processes, listener_factory,
+def test_lockstep_bag_plays_by_its_stamps(
+    tmp_path: Path, processes: Procs, listener_factory: ListenerFactory,
 ) -> None:
     """A lockstep bag of run logs what the recorder's simulated clock read on arrival (bursts); its stamps are
     the steps.  Here every 10th message is stamped on time but logged with the next nine (90 ms late)."""
@@ -185,8 +195,8 @@ def test_lockstep_bag_plays_by_its_stamps(  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize('quiet', [False, True])
-def test_play_shows_its_progress_on_stderr_only(  # type: ignore[no-untyped-def]
-        tmp_path: Path, processes, quiet: bool) -> None:
+def test_play_shows_its_progress_on_stderr_only(
+        tmp_path: Path, processes: Procs, quiet: bool) -> None:
     _bag(tmp_path / 'small', '/play_p')
     out, err = tmp_path / 'play.out', tmp_path / 'play.err'
     proc = start_cli(['play', str(tmp_path / 'small'), *(['--quiet'] if quiet else [])], out, err)
@@ -207,11 +217,6 @@ def test_play_shows_its_progress_on_stderr_only(  # type: ignore[no-untyped-def]
 
 
 def test_the_count_keeps_the_worst_lateness_and_how_many_were_over_1_ms() -> None:
-    import io
-
-    from delay_control.analysis.play import _Count
-    from delay_control.progress import Progress
-
     stream, now = io.StringIO(), [0.0]
     bar = Progress('play', total=4, unit='msgs', stream=stream, tty=False, interval=1.0, clock=lambda: now[0])
     count = _Count()

@@ -11,22 +11,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from analysis_bags import RecordedRun, recorded_run, run_config
+from analysis_bags import FMA, JS, JT, RecordedRun, joint_state, multi_array, recorded_run, reference, run_config
+from analysis_procs import Cli
 
-from delay_control import configs
+from delay_control import cli as dc_cli
+from delay_control import configs, params
 from delay_control.analysis import replay, resim
 from delay_control.analysis.recording import load_recording
+from delay_control.bag import BagWriter
+from delay_control.core.controllers import Controller
 
 RAD2DEG = 180.0 / math.pi
 
 
-def _report_json(cli, bags: list[Path], out: Path, *extra: object) -> dict:  # type: ignore[no-untyped-def]
+def _report_json(cli: Cli, bags: list[Path], out: Path, *extra: object) -> dict:
     res = cli('report', *bags, '--out', out, '--format', 'json', *extra)
     assert res.code == 0, res.err
     return json.loads((out / 'report.json').read_text())
 
 
-def test_report_matches_the_simulation(cli, run_bag: RecordedRun, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_report_matches_the_simulation(cli: Cli, run_bag: RecordedRun, tmp_path: Path) -> None:
     body = _report_json(cli, [run_bag.path], tmp_path / 'rep')
     (d,) = body['bags']
     # independent check: the error from the very arrays written into the bag
@@ -57,7 +61,7 @@ def test_report_matches_the_simulation(cli, run_bag: RecordedRun, tmp_path: Path
     assert (tmp_path / 'rep' / 'error.png').stat().st_size > 0 and (tmp_path / 'rep' / 'torque.png').exists()
 
 
-def test_report_formats_and_side_by_side(cli, run_bag: RecordedRun, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_report_formats_and_side_by_side(cli: Cli, run_bag: RecordedRun, tmp_path: Path) -> None:
     cfg = configs.override(run_config(controller='pd', assumed_delay=0.01), 'delay_relay', delay=0.01)
     other = recorded_run(tmp_path / 'pd_10ms', cfg)
     out = tmp_path / 'md'
@@ -83,7 +87,7 @@ def test_report_formats_and_side_by_side(cli, run_bag: RecordedRun, tmp_path: Pa
     assert body['comparison']['delays'] == ['10', '50'] and body['comparison']['controllers'] == ['pd', 'pd_ctr']
 
 
-def test_formats_go_to_stdout_and_files_only_with_out(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_formats_go_to_stdout_and_files_only_with_out(cli: Cli, tmp_path: Path) -> None:
     run = recorded_run(tmp_path / 'short', run_config(duration=0.3))
     before = sorted(p.name for p in tmp_path.iterdir())
     res = cli('report', run.path, '--format', 'json')
@@ -99,7 +103,7 @@ def test_formats_go_to_stdout_and_files_only_with_out(cli, tmp_path: Path) -> No
     assert 'written: ' in res.err and 'written' not in res.out
 
 
-def test_replay_reproduces_the_recorded_commands(cli, run_bag: RecordedRun, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_replay_reproduces_the_recorded_commands(cli: Cli, run_bag: RecordedRun, tmp_path: Path) -> None:
     rec = load_recording(run_bag.path, need=('joint_states', 'reference', 'command'), want=())
     res = replay.replay(rec)
     assert not res.override and res.lockstep
@@ -123,7 +127,7 @@ def test_replay_reproduces_the_recorded_commands(cli, run_bag: RecordedRun, tmp_
     assert (tmp_path / 'pd.png').stat().st_size > 0
 
 
-def test_replay_with_gains_file(cli, run_bag: RecordedRun, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_replay_with_gains_file(cli: Cli, run_bag: RecordedRun, tmp_path: Path) -> None:
     gains = tmp_path / 'gains.yaml'
     gains.write_text('kb: [100.0, 5.0]\nalpha: [10.0, 10.0]\n')
     out = cli('replay', run_bag.path, '--gains', gains)
@@ -146,7 +150,7 @@ def test_replay_of_a_pid_ctr_run_uses_the_stamps(tmp_path: Path) -> None:
     assert res.spec.kind == 'pid_ctr' and res.max_abs_diff <= 1e-9
 
 
-def test_replay_reports_commands_that_differ(cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_replay_reports_commands_that_differ(cli: Cli, tmp_path: Path) -> None:
     cfg = run_config(duration=0.5)
     lie = configs.override(cfg, 'predictor_controller', **{'pd_ctr.kb': [400.0, 3.0]})
     run = recorded_run(tmp_path / 'lie', cfg, stored_config=lie)
@@ -155,7 +159,7 @@ def test_replay_reports_commands_that_differ(cli, tmp_path: Path) -> None:  # ty
     assert 'commands differ from the recording' in out.err and 'Traceback' not in out.err
 
 
-def test_resim_matches_the_recording(cli, run_bag: RecordedRun, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_resim_matches_the_recording(cli: Cli, run_bag: RecordedRun, tmp_path: Path) -> None:
     rec = load_recording(run_bag.path, need=('joint_states',), want=('reference',))
     res = resim.resimulate(rec)
     assert res.k.size == 2000 and res.left_out == 0
@@ -172,23 +176,15 @@ def test_resim_matches_the_recording(cli, run_bag: RecordedRun, tmp_path: Path) 
 
 
 def test_main_cli_has_the_bag_subcommands(run_bag: RecordedRun, capsys: pytest.CaptureFixture[str]) -> None:
-    from delay_control import cli
-
-    assert cli.main(['bag', 'info', str(run_bag.path)]) == 0
+    assert dc_cli.main(['bag', 'info', str(run_bag.path)]) == 0
     assert 'Topic information' in capsys.readouterr().out
-    assert cli.main(['report', str(run_bag.path / 'nope')]) == 2
+    assert dc_cli.main(['report', str(run_bag.path / 'nope')]) == 2
     assert 'delay-control report: error:' in capsys.readouterr().err
 
 
 def test_replay_of_a_timer_run_follows_the_node_rules(run_bag: RecordedRun, tmp_path: Path) -> None:
     """Wall-clock (timer) bag without step records: newest state and reference at each command, zeros before
     inputs, a fault (the zero enters the window, the laws restart from rest)."""
-    from analysis_bags import FMA, JS, JT, joint_state, multi_array, reference
-
-    from delay_control import params
-    from delay_control.bag import BagWriter
-    from delay_control.core.controllers import Controller
-
     cfg = configs.override(run_config(), 'experiment', clock='wall')
     cfg = configs.override(cfg, 'predictor_controller', trigger='timer', loop_delay=0.002)
     spec = params.controller_spec(cfg['predictor_controller'])  # the node's rule: tau_hat = 50 + 2 ms
