@@ -1,15 +1,9 @@
-"""rosbag2-compatible MCAP bags without ROS: write, read (also cut-short files), repair.
+"""rosbag2-compatible MCAP bags without ROS: write, read (also cut-short files), repair, summarise.
 
-Nothing here imports rclpy, so bags can be analysed on any laptop with numpy,
-``mcap`` and ``rosbags``.
-
-* :class:`BagWriter` writes what ``ros2 bag record -s mcap`` (Jazzy) writes,
-  crash-safe (at most ``flush_interval`` seconds lost on SIGKILL).
-* :func:`open_bag` reads bag directories or ``.mcap`` files, complete or
-  truncated, and decodes JointState / Float64MultiArray / JointTrajectory
-  topics to numpy arrays without one Python object per message.
-* :func:`recover_bag` rewrites a cut-short bag into a complete one.
-* :func:`bag_info` / :func:`format_info` summarise a bag.
+Nothing here imports rclpy, so bags can be analysed on any laptop with numpy, ``mcap`` and ``rosbags``
+(the ``bag`` extra). Two sub-packages: :mod:`.storage` (MCAP record I/O: files, records, writing,
+recovery, ``metadata.yaml`` and QoS) and :mod:`.messages` (CDR layouts, schemas and typestore,
+decoders to numpy arrays); :mod:`.reader` joins them in :class:`Bag`. ``__all__`` lists the API.
 """
 
 from __future__ import annotations
@@ -30,14 +24,8 @@ def _require_extras() -> None:
 
 _require_extras()
 
-from .results import (  # noqa: E402
-    DiagnosticsSample,
-    DiagnosticStatusRecord,
-    JointStateArrays,
-    JointTrajectoryArrays,
-    MultiArrayArrays,
-)
-from .errors import (  # noqa: E402
+# Every import below comes after the check (E402), so a missing extra is named, not a bare ImportError.
+from .errors import (  # noqa: E402 -- after the extras check
     BagError,
     BagWriteError,
     CorruptBagError,
@@ -49,14 +37,29 @@ from .errors import (  # noqa: E402
     UnknownTypeError,
     UnsupportedBagError,
 )
-from .info import bag_info, format_info  # noqa: E402
-from .mcapio import ScanReport  # noqa: E402
-from .qos import Qos  # noqa: E402
-from .raw import RawMessages  # noqa: E402
-from .reader import Bag, TopicInfo, open_bag  # noqa: E402
-from .recover import RecoverReport, recover_bag  # noqa: E402
-from .schemas import deserialize, jazzy_typestore, message_definition, new_message, serialize, type_hash  # noqa: E402
-from .writer import BagWriter  # noqa: E402
+from .messages.results import (  # noqa: E402 -- after the extras check
+    DiagnosticsSample,
+    DiagnosticStatusRecord,
+    JointStateArrays,
+    JointTrajectoryArrays,
+    MultiArrayArrays,
+)
+from .messages.schemas import (  # noqa: E402 -- after the extras check
+    deserialize,
+    jazzy_typestore,
+    message_definition,
+    new_message,
+    serialize,
+    type_hash,
+)
+from .reader import Bag, open_bag  # noqa: E402 -- after the extras check
+from .storage.info import bag_info, format_info  # noqa: E402 -- after the extras check
+from .storage.mcap_file import ScanReport  # noqa: E402 -- after the extras check
+from .storage.qos import Qos  # noqa: E402 -- after the extras check
+from .storage.raw_bag import TopicInfo  # noqa: E402 -- after the extras check
+from .storage.records import RawMessages  # noqa: E402 -- after the extras check
+from .storage.recover import RecoverReport, recover_bag  # noqa: E402 -- after the extras check
+from .storage.writer import BagWriter  # noqa: E402 -- after the extras check
 
 __all__ = [
     'Bag',

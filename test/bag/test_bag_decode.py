@@ -12,8 +12,8 @@ from bag_testdata import (
 )
 
 from delay_control.bag import BagWriter, open_bag
-from delay_control.bag.cdr import group_layouts
-from delay_control.bag.decoders import decode_joint_states, decode_multi_array
+from delay_control.bag.messages.cdr import group_layouts
+from delay_control.bag.messages.decoders import decode_joint_states, decode_multi_array
 
 
 class CountingStore:
@@ -172,7 +172,7 @@ def test_bags_of_the_earlier_schema_form_still_decode(tmp_path: Path) -> None:
     import re
 
     from delay_control.bag import jazzy_typestore, message_definition
-    from delay_control.bag.schemas import typestore_from_schemas
+    from delay_control.bag.messages.schemas import typestore_from_schemas
 
     js = 'sensor_msgs/msg/JointState'
     text = message_definition(js)

@@ -241,7 +241,7 @@ def test_damaged_chunk_in_complete_file(tmp_path: Path) -> None:
 def test_qos_conversions() -> None:
     from types import SimpleNamespace
 
-    from delay_control.bag.qos import INFINITE, qos_from_yaml, qos_to_yaml
+    from delay_control.bag.storage.qos import INFINITE, qos_from_yaml, qos_to_yaml
 
     v8 = '- history: 1\n  depth: 5\n  reliability: 2\n  durability: 1\n  deadline: {sec: 0, nsec: 0}\n' \
          '  lifespan: {sec: 1, nsec: 2}\n  liveliness: 1\n  liveliness_lease_duration: {sec: 0, nsec: 0}\n' \

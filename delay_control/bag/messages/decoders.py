@@ -1,13 +1,10 @@
 """Topic decoders: whole topics to numpy arrays.
 
-Each decoder turns a group of alike messages (see :mod:`delay_control.bag.cdr`)
-into a *part*; messages the vectorised path does not take are deserialised
-one by one with rosbags and turned into parts of one row by the same rules.
-The parts are then assembled, so both paths give identical results.
-
-Joint-indexed results are resolved **by name**: column ``j`` of ``position``
-is joint ``joints[j]`` whatever the order of names in each message; joints a
-message does not list, or lists without a value (short or empty arrays), are
+Each decoder turns a group of alike messages (see :mod:`.cdr`) into a *part*; messages the vectorised
+path does not take are deserialised one by one with rosbags and turned into parts of one row by the
+same rules. The parts are then assembled, so both paths give identical results. Joint-indexed results
+are resolved **by name**: column ``j`` of ``position`` is joint ``joints[j]`` whatever the order of names
+in each message; joints a message does not list, or lists without a value (short or empty arrays), are
 NaN; extra joints are ignored; of duplicate names the first counts.
 """
 
@@ -18,8 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..errors import DecodeError, UnknownTypeError
 from .cdr import Group, Layout, group_layouts
-from .errors import DecodeError, UnknownTypeError
 from .results import (
     DiagnosticsSample,
     DiagnosticStatusRecord,
@@ -33,7 +30,7 @@ if TYPE_CHECKING:
 
     from rosbags.typesys.store import Typestore
 
-    from .raw import RawMessages
+    from ..storage.records import RawMessages
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'

@@ -11,11 +11,15 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mcap.opcode import Opcode
 
-from .errors import CorruptBagError
+from ..errors import CorruptBagError
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator, Sequence
 
 REC = struct.Struct('<BQ')  # opcode, record length
 MSG_HEADER = 31  # opcode(1) length(8) channel(2) sequence(4) log_time(8) publish_time(8)
@@ -23,14 +27,17 @@ _HDR_COLS = np.arange(MSG_HEADER, dtype=np.int64)
 
 
 @dataclass
-class MessageBatch:
-    """Messages of one block, as arrays.
+class Payloads:
+    """Serialised messages as arrays; ``data[offsets[i]:offsets[i] + lengths[i]]`` is the CDR of message ``i``.
 
-    ``data[offsets[i]:offsets[i] + lengths[i]]`` is the CDR payload of message ``i``.
+    Attributes:
+        log_time: Receive times, int64 ns.
+        publish_time: Send times, int64 ns (equal to log time if the writer had none).
+        data: Concatenated payloads.
+        offsets: Start of each payload in ``data``.
+        lengths: Length of each payload.
     """
 
-    channel: np.ndarray
-    sequence: np.ndarray
     log_time: np.ndarray
     publish_time: np.ndarray
     data: np.ndarray
@@ -39,12 +46,54 @@ class MessageBatch:
 
     def __len__(self) -> int:
         """Number of messages."""
-        return int(self.channel.size)
+        return int(self.log_time.size)
 
     def payload(self, i: int) -> bytes:
         """CDR bytes of message ``i``."""
         start = int(self.offsets[i])
         return self.data[start : start + int(self.lengths[i])].tobytes()
+
+    def payloads(self) -> Iterator[bytes]:
+        """Iterate over the CDR bytes of all messages."""
+        for i in range(len(self)):
+            yield self.payload(i)
+
+
+@dataclass(kw_only=True)
+class MessageBatch(Payloads):
+    """Messages of one block (a chunk, or top-level records), channels interleaved as in the file."""
+
+    channel: np.ndarray
+    sequence: np.ndarray
+
+
+@dataclass(kw_only=True)
+class RawMessages(Payloads):
+    """All messages of one topic, sorted by log time (stable), not decoded."""
+
+    topic: str
+    msgtype: str
+
+    @classmethod
+    def concat(cls, topic: str, msgtype: str, batches: Sequence[Payloads]) -> RawMessages:
+        """Join per-block batches (already filtered to this topic) and sort by log time."""
+        if not batches:
+            empty = np.zeros(0, dtype=np.int64)
+            return cls(log_time=empty, publish_time=empty.copy(), data=np.zeros(0, dtype=np.uint8),
+                       offsets=empty.copy(), lengths=empty.copy(), topic=topic, msgtype=msgtype)
+        sizes = [b.data.size for b in batches]
+        bases = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        data = batches[0].data if len(batches) == 1 else np.concatenate([b.data for b in batches])
+        offsets = np.concatenate([b.offsets + base for b, base in zip(batches, bases)])
+        log_time = np.concatenate([b.log_time for b in batches])
+        publish_time = np.concatenate([b.publish_time for b in batches])
+        lengths = np.concatenate([b.lengths for b in batches])
+        if log_time.size > 1 and (np.diff(log_time) < 0).any():
+            order = np.argsort(log_time, kind='stable')
+            log_time, publish_time = log_time[order], publish_time[order]
+            offsets, lengths = offsets[order], lengths[order]
+        return cls(log_time=log_time, publish_time=publish_time, data=data, offsets=offsets, lengths=lengths,
+                   topic=topic, msgtype=msgtype)
 
 
 def scan_records(data: bytes | memoryview) -> tuple[list[int], list[tuple[int, int, int]], int]:
@@ -89,7 +138,8 @@ def extract(buf: np.ndarray, offs: np.ndarray) -> MessageBatch:
     if n == 0:
         empty = np.zeros(0, dtype=np.int64)
         nothing = np.zeros(0, dtype=np.uint8)
-        return MessageBatch(empty.astype(np.uint16), empty.astype(np.uint32), empty, empty, nothing, empty, empty)
+        return MessageBatch(log_time=empty, publish_time=empty, data=nothing, offsets=empty, lengths=empty,
+                            channel=empty.astype(np.uint16), sequence=empty.astype(np.uint32))
     if int(offs.max()) + MSG_HEADER > buf.size:
         msg = 'message record header runs past the end of its chunk'
         raise CorruptBagError(msg)

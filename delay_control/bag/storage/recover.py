@@ -1,16 +1,11 @@
 """Repair bags whose MCAP file was cut short (recorder killed, disk full).
 
-:func:`recover_bag` rewrites every truncated file of a bag as a complete
-MCAP file -- same header profile, schemas, channels (with their QoS
-metadata), metadata records and every message that reads back, then summary,
-indexes and footer -- and (re)writes ``metadata.yaml`` from the contents.
-
-File handling (chosen so no step can lose data): the repaired file is
-written to ``<name>.mcap.recovering`` and fsynced; then the original is
-renamed to ``<name>.mcap.orig`` (``.orig.1``, ... if taken) and the repaired
-file renamed to ``<name>.mcap``.  With ``keep_original=False`` the original
-is replaced directly (still atomically, by rename).  The repaired file also
-gets a metadata record ``delay_control.recovery`` saying what was recovered.
+:func:`recover_bag` rewrites each truncated file as a complete MCAP file (same profile, schemas, channels
+with their QoS, metadata records and every message that reads back, then summary, indexes and footer)
+and (re)writes ``metadata.yaml``. No step can lose data: the repaired file is written to
+``<name>.mcap.recovering`` and fsynced, the original renamed to ``<name>.mcap.orig`` (``.orig.1``, ...
+if taken; with ``keep_original=False`` replaced, still atomically), then the repaired file renamed to
+``<name>.mcap``. It also gets a metadata record ``delay_control.recovery`` saying what was recovered.
 """
 
 from __future__ import annotations
@@ -19,27 +14,30 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from .errors import RecoverError
-from .mcapio import McapFile
+from ..errors import RecoverError
+from .files import open_files
 from .metadata import (
-    ROSBAG2_RECORD,
-    record_distro,
-    rosbag2_record,
     CONFIG_KEY,
     RECOVERY_RECORD,
     ROS_DISTRO,
+    ROSBAG2_RECORD,
     FileEntry,
-    TopicEntry,
     build_metadata,
+    record_distro,
+    rosbag2_record,
     write_metadata_file,
 )
-from .reader import Bag, bag_files
+from .raw_bag import RawBag
 from .writer import LIBRARY, config_json
+
+if TYPE_CHECKING:
+    from .mcap_file import McapFile
+
 
 @dataclass
 class FileRecovery:
@@ -117,14 +115,14 @@ def _readable_counts(mf: McapFile) -> dict[int, int]:
     return {c: n for c, n in mf.counts.items() if c in mf.channels}
 
 
-def metadata_from_bag(bag: Bag, ros_distro: str | None = None) -> dict[str, Any]:
+def metadata_from_bag(bag: RawBag, ros_distro: str | None = None) -> dict[str, Any]:
     """Build the ``metadata.yaml`` mapping from a bag's contents."""
     files = []
     for mf in bag.files:
         count = sum(_readable_counts(mf).values())
         start, duration = (mf.start_ns, mf.end_ns - mf.start_ns) if count else (0, 0)
         files.append(FileEntry(mf.path.name, start, duration, count))
-    topics = [TopicEntry(t.name, t.msgtype, t.message_count, t.qos, t.type_hash, t.encoding) for t in bag.topics.values()]
+    topics = list(bag.topics.values())
     config = bag.config
     custom = dict((bag.metadata_yaml or {}).get('custom_data') or {})
     if config is not None:
@@ -210,9 +208,8 @@ def recover_bag(
         NotABagError: Not a bag.
         RecoverError: A file holds nothing readable (not even its channels).
     """
-    root, paths, meta = bag_files(path)
-    files = [McapFile.open(p) for p in paths]
-    bag = Bag(root, files, meta)
+    bag = RawBag(*open_files(path))
+    root, files = bag.path, bag.files
     info = metadata_from_bag(bag)
     report = RecoverReport(root)
     for mf in files:

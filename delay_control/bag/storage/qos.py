@@ -1,16 +1,10 @@
-"""QoS profiles as rosbag2 Jazzy stores them.
+"""QoS profiles as rosbag2 Jazzy stores them, so that ``ros2 bag play`` can offer compatible QoS again.
 
-rosbag2 keeps the QoS offered by each publisher of a topic, so that
-``ros2 bag play`` can offer compatible QoS again.  Version 9 metadata (Jazzy)
-writes enums as lower-case strings and durations as ``{sec, nsec}``:
-
-* in ``metadata.yaml`` as a YAML list under ``topic_metadata.offered_qos_profiles``;
-* in the MCAP channel metadata key ``offered_qos_profiles`` as the same list
-  serialised to a YAML string (``rosbag2_storage::serialize_rclcpp_qos_vector``).
-
-An infinite duration is written as ``sec: 9223372036, nsec: 854775807``
-(``RMW_DURATION_INFINITE``), which is what Jazzy records for publishers that
-set no deadline/lifespan/lease.
+Version 9 metadata (Jazzy) writes enums as lower-case strings and durations as ``{sec, nsec}``: in
+``metadata.yaml`` as a YAML list under ``topic_metadata.offered_qos_profiles``, and in the MCAP channel
+metadata key ``offered_qos_profiles`` as the same list serialised to a YAML string
+(``rosbag2_storage::serialize_rclcpp_qos_vector``). An infinite duration is ``sec: 9223372036, nsec:
+854775807`` (``RMW_DURATION_INFINITE``), what Jazzy records for publishers that set no deadline/lifespan/lease.
 """
 
 from __future__ import annotations
@@ -20,8 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-# libyaml's loader when available: parsing is several times faster.
-_Loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+#: libyaml's loader when available: parsing is several times faster.
+YAML_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -151,7 +145,7 @@ def qos_from_yaml(text: str | list[Any] | None) -> list[Qos]:
     if not text:
         return []
     try:
-        items = yaml.load(text, Loader=_Loader) if isinstance(text, str) else text
+        items = yaml.load(text, Loader=YAML_LOADER) if isinstance(text, str) else text
         return [Qos.from_dict(item) for item in items or [] if isinstance(item, dict)]
     except (yaml.YAMLError, TypeError, ValueError, AttributeError):
         return []

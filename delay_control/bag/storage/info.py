@@ -5,19 +5,18 @@ from __future__ import annotations
 import json
 import os
 from datetime import datetime, timezone
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from .files import open_files
 from .metadata import ROSBAG2_RECORD, record_distro
-
-if TYPE_CHECKING:
-    from .reader import Bag
+from .raw_bag import RawBag
 
 
-def bag_info(bag: Bag | str | os.PathLike[str]) -> dict[str, Any]:
+def bag_info(bag: RawBag | str | os.PathLike[str]) -> dict[str, Any]:
     """Summarise a bag.
 
     Args:
-        bag: An opened :class:`~delay_control.bag.reader.Bag` or a path to open.
+        bag: An opened bag (:class:`~delay_control.bag.reader.Bag` or its base :class:`RawBag`) or a path.
 
     Returns:
         Keys: ``path``, ``files`` (name, size, library, truncated...), ``storage``,
@@ -27,10 +26,8 @@ def bag_info(bag: Bag | str | os.PathLike[str]) -> dict[str, Any]:
         ``recovered`` (dict of what :func:`recover_bag` noted, or ``None``) and
         ``reports`` (per-file read accounts).
     """
-    from .reader import open_bag
-
-    if not hasattr(bag, 'files'):
-        bag = open_bag(bag)  # type: ignore[arg-type]
+    if not isinstance(bag, RawBag):
+        bag = RawBag(*open_files(bag))
     meta = bag.metadata_yaml or {}
     distros = [d for rec in bag.metadata_records(ROSBAG2_RECORD) if (d := record_distro(rec))]
     compressions = sorted({c or 'none' for mf in bag.files for c in mf.compressions})

@@ -1,31 +1,10 @@
-"""rosbag2 ``metadata.yaml`` (version 9, as ROS 2 Jazzy writes it).
+"""rosbag2 ``metadata.yaml`` (version 9, as ROS 2 Jazzy writes it) and the ``rosbag2`` MCAP metadata record.
 
-Layout (``rosbag2_storage/yaml.hpp`` of Jazzy)::
-
-    rosbag2_bagfile_information:
-      version: 9
-      storage_identifier: mcap
-      duration: {nanoseconds: ...}
-      starting_time: {nanoseconds_since_epoch: ...}
-      message_count: ...
-      topics_with_message_count:
-        - topic_metadata: {name, type, serialization_format,
-                           offered_qos_profiles: [...], type_description_hash}
-          message_count: ...
-      compression_format: ''      # '' and '': MCAP compresses its chunks itself
-      compression_mode: ''
-      relative_file_paths: [<dir>_0.mcap]
-      files: [{path, starting_time, duration, message_count}]
-      custom_data: {delay_control.config: '<JSON>'}
-      ros_distro: jazzy
-
-rosbag2 writes this file only when a recording closes; a killed recorder
-leaves none, which :func:`delay_control.bag.recover.recover_bag` rebuilds from
-the MCAP contents.  The MCAP file ends with a metadata record ``rosbag2`` as
-rosbag2_storage_mcap writes it (``MCAPStorage::update_metadata``): key
-``ROS_DISTRO``; and, as later rosbag2 releases add, ``serialized_metadata``
-(the same mapping without the top-level key), from which a reader restores
-``custom_data`` of a bag whose ``metadata.yaml`` was lost.
+rosbag2 writes ``metadata.yaml`` only when a recording closes; a killed recorder leaves none, which
+:func:`delay_control.bag.storage.recover.recover_bag` rebuilds from the MCAP contents. The MCAP file ends
+with a metadata record ``rosbag2`` as rosbag2_storage_mcap writes it (``MCAPStorage::update_metadata``):
+key ``ROS_DISTRO``; and, as later rosbag2 releases add, ``serialized_metadata`` (the same mapping without
+the top-level key), from which a reader restores ``custom_data`` of a bag whose ``metadata.yaml`` was lost.
 """
 
 from __future__ import annotations
@@ -36,11 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-# libyaml's loader when available: parsing is several times faster.
-_Loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
-
-from .errors import NotABagError, UnsupportedBagError
-from .qos import Qos, qos_from_yaml
+from ..errors import NotABagError, UnsupportedBagError
+from .qos import YAML_LOADER, Qos, qos_from_yaml
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -65,7 +41,7 @@ class TopicEntry:
     message_count: int = 0
     qos: list[Qos] = field(default_factory=list)
     type_hash: str = ''
-    serialization_format: str = 'cdr'
+    encoding: str = 'cdr'  # serialization_format in the file
 
 
 @dataclass
@@ -87,7 +63,24 @@ def build_metadata(
 ) -> dict[str, Any]:
     """Return the ``rosbag2_bagfile_information`` mapping for an MCAP bag.
 
-    Start and duration of the bag span all files; an empty bag has both 0.
+    Start and duration of the bag span all files; an empty bag has both 0. Layout
+    (``rosbag2_storage/yaml.hpp`` of Jazzy)::
+
+        version: 9
+        storage_identifier: mcap
+        duration: {nanoseconds: ...}
+        starting_time: {nanoseconds_since_epoch: ...}
+        message_count: ...
+        topics_with_message_count:
+          - topic_metadata: {name, type, serialization_format,
+                             offered_qos_profiles: [...], type_description_hash}
+            message_count: ...
+        compression_format: ''      # '' and '': MCAP compresses its chunks itself
+        compression_mode: ''
+        relative_file_paths: [<dir>_0.mcap]
+        files: [{path, starting_time, duration, message_count}]
+        custom_data: {delay_control.config: '<JSON>'}
+        ros_distro: jazzy
     """
     nonempty = [f for f in files if f.message_count]
     start = min((f.start_ns for f in nonempty), default=0)
@@ -103,7 +96,7 @@ def build_metadata(
                 'topic_metadata': {
                     'name': t.name,
                     'type': t.msgtype,
-                    'serialization_format': t.serialization_format,
+                    'serialization_format': t.encoding,
                     'offered_qos_profiles': [q.to_dict() for q in t.qos],
                     'type_description_hash': t.type_hash,
                 },
@@ -167,7 +160,7 @@ def read_metadata_file(bag_dir: Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        info = (yaml.load(path.read_text(encoding='utf-8'), Loader=_Loader) or {})['rosbag2_bagfile_information']
+        info = (yaml.load(path.read_text(encoding='utf-8'), Loader=YAML_LOADER) or {})['rosbag2_bagfile_information']
     except (yaml.YAMLError, KeyError, TypeError, UnicodeDecodeError) as exc:
         msg = f'{path} is not rosbag2 metadata (no rosbag2_bagfile_information mapping): {exc}'
         raise NotABagError(msg) from None
@@ -199,7 +192,7 @@ def topics_from_metadata(info: dict[str, Any]) -> list[TopicEntry]:
                 message_count=int(item.get('message_count', 0)),
                 qos=qos_from_yaml(meta.get('offered_qos_profiles')),
                 type_hash=str(meta.get('type_description_hash', '')),
-                serialization_format=str(meta.get('serialization_format', 'cdr')),
+                encoding=str(meta.get('serialization_format', 'cdr')),
             )
         )
     return out

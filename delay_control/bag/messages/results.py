@@ -7,29 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-@dataclass
-class JointStateArrays:
-    """A ``sensor_msgs/msg/JointState`` topic; arrays are ``(N, J)`` float64, rows in log-time order.
+class Rows:
+    """``len()`` of a decoded topic: its number of messages, one row each."""
 
-    Attributes:
-        topic: Topic name.
-        joints: Column names (the requested joints, or all in order of first appearance).
-        log_time: Receive times, int64 ns.
-        publish_time: Send times, int64 ns.
-        stamp: ``header.stamp`` in int64 ns.
-        position: Positions by joint (NaN where absent).
-        velocity: Velocities by joint.
-        effort: Efforts by joint.
-    """
-
-    topic: str
-    joints: list[str]
     log_time: np.ndarray
-    publish_time: np.ndarray
-    stamp: np.ndarray
-    position: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
 
     def __len__(self) -> int:
         """Number of messages."""
@@ -37,15 +18,44 @@ class JointStateArrays:
 
 
 @dataclass
-class JointTrajectoryArrays:
-    """A ``trajectory_msgs/msg/JointTrajectory`` topic, first point of each message.
+class JointArrays(Rows):
+    """What a topic of joint values shares; arrays are ``(N, J)`` float64, rows in log-time order.
 
     Attributes:
         topic: Topic name.
-        joints: Column names.
+        joints: Column names (the requested joints, or all in order of first appearance).
         log_time: Receive times, int64 ns.
         publish_time: Send times, int64 ns.
         stamp: ``header.stamp`` in int64 ns.
+    """
+
+    topic: str
+    joints: list[str]
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    stamp: np.ndarray
+
+
+@dataclass
+class JointStateArrays(JointArrays):
+    """A ``sensor_msgs/msg/JointState`` topic (NaN where a joint is absent).
+
+    Attributes:
+        position: Positions by joint.
+        velocity: Velocities by joint.
+        effort: Efforts by joint.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+@dataclass
+class JointTrajectoryArrays(JointArrays):
+    """A ``trajectory_msgs/msg/JointTrajectory`` topic, first point of each message.
+
+    Attributes:
         positions: ``points[0].positions`` by joint (NaN where absent or no point).
         velocities: ``points[0].velocities`` by joint.
         accelerations: ``points[0].accelerations`` by joint.
@@ -54,11 +64,6 @@ class JointTrajectoryArrays:
         n_points: Number of points in each message (only the first is decoded).
     """
 
-    topic: str
-    joints: list[str]
-    log_time: np.ndarray
-    publish_time: np.ndarray
-    stamp: np.ndarray
     positions: np.ndarray
     velocities: np.ndarray
     accelerations: np.ndarray
@@ -66,13 +71,9 @@ class JointTrajectoryArrays:
     time_from_start: np.ndarray
     n_points: np.ndarray
 
-    def __len__(self) -> int:
-        """Number of messages."""
-        return int(self.log_time.size)
-
 
 @dataclass
-class MultiArrayArrays:
+class MultiArrayArrays(Rows):
     """A ``std_msgs/msg/Float64MultiArray`` topic.
 
     Attributes:
@@ -92,10 +93,6 @@ class MultiArrayArrays:
     size: np.ndarray
     dims: list[tuple[str, int, int]] = field(default_factory=list)
     data_offset: int = 0
-
-    def __len__(self) -> int:
-        """Number of messages."""
-        return int(self.log_time.size)
 
 
 @dataclass

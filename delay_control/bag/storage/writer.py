@@ -1,34 +1,11 @@
-"""Crash-safe rosbag2-compatible MCAP writer (no rclpy).
+"""Crash-safe rosbag2-compatible MCAP writer (no rclpy), laid out as ``ros2 bag record -s mcap`` of Jazzy.
 
-On-disk layout, as ``ros2 bag record -s mcap`` of Jazzy writes it, so that
-``ros2 bag info/play/reindex``, Foxglove and PlotJuggler open the result:
-
-* a directory ``<dir>/`` holding ``<dir>_0.mcap`` (the name ``ros2 bag
-  reindex`` expects) and, once closed, ``metadata.yaml`` (version 9);
-* MCAP header profile ``ros2``; one schema per type, encoding ``ros2msg``
-  (see :mod:`delay_control.bag.schemas`); channels with message encoding
-  ``cdr`` and metadata ``offered_qos_profiles`` (YAML string) and
-  ``topic_type_hash`` (``RIHS01_...``), as the Jazzy storage plugin;
-* messages with log time = receive time, publish time = send time and a
-  per-topic sequence counter (as the MCAP spec asks of recorders);
-* on close, a metadata record ``rosbag2`` with ``ROS_DISTRO`` (as the MCAP
-  storage plugin) and ``serialized_metadata`` (the content of ``metadata.yaml``),
-  then summary and footer;
-* chunks compressed inside MCAP (zstd by default), hence ``compression_format``
-  and ``compression_mode`` are empty in ``metadata.yaml``, as rosbag2 does for
-  MCAP storage-level compression.
-
-Additions of this package: a metadata record ``delay_control`` written first
-(key ``delay_control.config``: the experiment configuration as JSON) and the
-same JSON in ``custom_data`` of ``metadata.yaml``, so a bag explains itself.
-
-Crash safety: the open chunk is closed and handed to the OS whenever it is
-``chunk_size`` bytes long and at the latest ``flush_interval`` seconds after
-its first message (a background thread covers idle periods).  A recorder
-killed with SIGKILL therefore loses at most the last ``flush_interval``
-seconds; the file has no summary, footer nor ``metadata.yaml`` then, and
-:func:`delay_control.bag.reader.open_bag` / :func:`delay_control.bag.recover.recover_bag`
-read or repair it.
+So ``ros2 bag info/play/reindex``, Foxglove and PlotJuggler open the result; :class:`BagWriter` lists the
+layout. Crash safety: the open chunk is closed and handed to the OS whenever it is ``chunk_size`` bytes
+long and at the latest ``flush_interval`` seconds after its first message (a background thread covers
+idle periods). A recorder killed with SIGKILL therefore loses at most the last ``flush_interval``
+seconds; the file then has no summary, footer nor ``metadata.yaml``, and
+:func:`delay_control.bag.open_bag` / :func:`delay_control.bag.recover_bag` read or repair it.
 """
 
 from __future__ import annotations
@@ -46,8 +23,9 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from mcap.writer import __version__ as mcap_version
 
-from .. import __version__
-from .errors import BagWriteError
+from ... import __version__
+from ..messages.schemas import jazzy_typestore, message_definition, type_hash
+from ..errors import BagWriteError
 from .metadata import (
     CONFIG_KEY,
     CONFIG_RECORD,
@@ -59,7 +37,6 @@ from .metadata import (
     write_metadata_file,
 )
 from .qos import Qos, normalize_qos, qos_to_yaml
-from .schemas import jazzy_typestore, message_definition, type_hash
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -81,7 +58,25 @@ def config_json(config: dict[str, Any] | None) -> str:
 class BagWriter:
     """Write a rosbag2 (MCAP) bag from already-serialised CDR messages.
 
-    Thread-safe; use as a context manager or call :meth:`close`.
+    Thread-safe; use as a context manager or call :meth:`close`. On disk:
+
+    * a directory ``<dir>/`` holding ``<dir>_0.mcap`` (the name ``ros2 bag
+      reindex`` expects) and, once closed, ``metadata.yaml`` (version 9);
+    * MCAP header profile ``ros2``; one schema per type, encoding ``ros2msg``
+      (see :mod:`delay_control.bag.messages.schemas`); channels with message encoding
+      ``cdr`` and metadata ``offered_qos_profiles`` (YAML string) and
+      ``topic_type_hash`` (``RIHS01_...``), as the Jazzy storage plugin;
+    * messages with log time = receive time, publish time = send time and a
+      per-topic sequence counter (as the MCAP spec asks of recorders);
+    * on close, a metadata record ``rosbag2`` with ``ROS_DISTRO`` (as the MCAP
+      storage plugin) and ``serialized_metadata`` (the content of ``metadata.yaml``),
+      then summary and footer;
+    * chunks compressed inside MCAP (zstd by default), hence ``compression_format``
+      and ``compression_mode`` are empty in ``metadata.yaml``, as rosbag2 does for
+      MCAP storage-level compression;
+    * additions of this package: a metadata record ``delay_control`` written first
+      (key ``delay_control.config``: the experiment configuration as JSON) and the
+      same JSON in ``custom_data`` of ``metadata.yaml``, so a bag explains itself.
 
     Example:
         >>> with BagWriter('run1', config={'delay': 0.1}) as bag:   # doctest: +SKIP

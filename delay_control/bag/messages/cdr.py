@@ -1,20 +1,13 @@
 """Vectorised CDR decoding: one layout per group of alike messages, numpy for the rest.
 
-ROS 2 messages in a bag are XCDR1 (``rmw_fastrtps``): a 4-byte encapsulation
-header (``00 01 00 00`` = little endian), then the fields in order, each
-primitive aligned to its own size *relative to the byte after the header*;
-strings are ``uint32`` length (including the NUL) + bytes + NUL; sequences are
-``uint32`` count + elements, and an empty sequence adds no padding.
-
-Messages of one topic that have the same length and the same "structural"
-bytes (string lengths and contents, sequence counts) have the same layout:
-every numeric field sits at the same offset.  :func:`walk` computes that
-layout once from a template message; :func:`group_layouts` splits a topic's
-messages into such groups with a few whole-array comparisons, and the numeric
-fields of a whole group are then read with one strided copy each.
-
-Anything the walker does not handle (big-endian data, ``wstring``, damaged
-bytes) is left to rosbags' deserialiser by the callers, with identical results.
+ROS 2 messages in a bag are XCDR1: a 4-byte encapsulation header (``00 01 00 00`` = little endian), then
+the fields in order, each primitive aligned to its size relative to the byte after the header; strings
+are ``uint32`` length (with the NUL) + bytes + NUL; sequences ``uint32`` count + elements (an empty one
+adds no padding). Messages of one topic with the same length and "structural" bytes (string lengths and
+contents, sequence counts) share a layout: every numeric field at the same offset. :func:`walk` computes
+it once from a template; :func:`group_layouts` splits a topic into such groups with whole-array
+comparisons, and each numeric field of a group is read with one strided copy. What the walker does not
+handle (big-endian data, ``wstring``, damaged bytes) the callers leave to rosbags, with identical results.
 """
 
 from __future__ import annotations
@@ -31,21 +24,11 @@ if TYPE_CHECKING:
 
     from rosbags.typesys.store import Typestore
 
-_PRIMITIVES: dict[str, tuple[str, int]] = {
-    'bool': ('?', 1),
-    'byte': ('u1', 1),
-    'char': ('u1', 1),
-    'int8': ('i1', 1),
-    'uint8': ('u1', 1),
-    'int16': ('<i2', 2),
-    'uint16': ('<u2', 2),
-    'int32': ('<i4', 4),
-    'uint32': ('<u4', 4),
-    'int64': ('<i8', 8),
-    'uint64': ('<u8', 8),
-    'float32': ('<f4', 4),
-    'float64': ('<f8', 8),
-}
+_CODES = {
+    'bool': '?', 'byte': 'u1', 'char': 'u1', 'int8': 'i1', 'uint8': 'u1', 'int16': '<i2', 'uint16': '<u2',
+    'int32': '<i4', 'uint32': '<u4', 'int64': '<i8', 'uint64': '<u8', 'float32': '<f4', 'float64': '<f8',
+}  # fmt: skip
+_PRIMITIVES: dict[str, tuple[str, int]] = {name: (code, np.dtype(code).itemsize) for name, code in _CODES.items()}
 _U32 = struct.Struct('<I')
 _MAX_TRAILING = 3  # rosbags accepts up to 3 bytes of end padding; so do we.
 

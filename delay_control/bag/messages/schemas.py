@@ -1,18 +1,11 @@
-"""Message types without ROS: typestore access, definitions, (de)serialisation.
+"""Message types without ROS: typestore access, definitions, (de)serialisation, from :mod:`rosbags` (Jazzy).
 
-The type information comes from :mod:`rosbags` (ternaris), which ships the
-message definitions of ROS 2 Jazzy, so nothing here needs a ROS install.
-
-Schema text follows rosbag2's ``ros2msg`` encoding: the top-level definition
-first, then every dependency preceded by a line of 80 ``=`` and a line
-``MSG: <type>``, where ``<type>`` is written exactly as the fields name it
-(``std_msgs/Header``), as rosbag2_cpp's ``LocalMessageDefinitionSource`` heads
-its sections.  Decoders (Foxglove's ``@foxglove/rosmsg``, ``mcap_ros2``) look a
-field's type up by that name, so ``MSG: std_msgs/msg/Header`` (the form of the
-example in rosbag2's ``docs/message_definition_encoding.md``) leaves them without
-a definition.  The text is exactly what rosbags' typestore generates for Jazzy
-(``generate_msgdef``): rosbag2 also copies the ``.msg`` files' comments and
-blank lines, which no decoder reads.
+Schema text follows rosbag2's ``ros2msg`` encoding: the top-level definition, then each dependency after
+a line of 80 ``=`` and a line ``MSG: <type>``, ``<type>`` written as the fields name it (``std_msgs/Header``),
+as rosbag2_cpp's ``LocalMessageDefinitionSource`` heads its sections: decoders (Foxglove's
+``@foxglove/rosmsg``, ``mcap_ros2``) look a field's type up by that name, so the form
+``MSG: std_msgs/msg/Header`` leaves them without a definition. The text is what rosbags generates for
+Jazzy (``generate_msgdef``): rosbag2 also copies the ``.msg`` files' comments, which no decoder reads.
 """
 
 from __future__ import annotations
@@ -22,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 
-from .errors import DecodeError, UnknownTypeError
+from ..errors import DecodeError, UnknownTypeError
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
