@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from delay_control.bag import BagWriter, jazzy_typestore, open_bag, serialize  # noqa: E402
-from delay_control.bag.decoders import decode_joint_states  # noqa: E402
+from delay_control.bag.messages.decoders import decode_joint_states  # noqa: E402
 
 
 def _make_bag(path: Path, seconds: float, rate: float) -> int:

@@ -30,7 +30,7 @@ import numpy as np
 
 from delay_control import params
 from delay_control.bag import Bag, EmptyBagError, RawMessages, open_bag
-from delay_control.bag.decoders import (
+from delay_control.bag.messages.decoders import (
     JOINT_STATE,
     MULTI_ARRAY,
     POSITIONAL,
