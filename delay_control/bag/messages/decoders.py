@@ -52,6 +52,22 @@ def _stamp(sec: np.ndarray, nanosec: np.ndarray) -> np.ndarray:
     return np.asarray(sec, dtype=np.int64) * _NS + np.asarray(nanosec, dtype=np.int64)
 
 
+def _layout_time(layout: Layout, matrix: np.ndarray, path: str) -> np.ndarray:
+    # A builtin_interfaces Time (or Duration) field of every message of a group, in int64 ns.
+    return _stamp(layout.values(matrix, f'{path}.sec'), layout.values(matrix, f'{path}.nanosec'))
+
+
+def _msg_time(t: Any) -> np.ndarray:
+    # The same for one deserialised message: a one-element array.
+    return _stamp(np.array([t.sec]), np.array([t.nanosec]))
+
+
+def _group(g: Group) -> tuple[Layout, np.ndarray]:
+    # The layout and byte matrix of a group that has a layout (the only ones the decoders get).
+    assert g.layout is not None and g.matrix is not None
+    return g.layout, g.matrix
+
+
 def _leaf(layout: Layout, matrix: np.ndarray, path: str) -> np.ndarray:
     # A sequence that is absent in this layout (e.g. no trajectory point) has no columns.
     if path in layout.fields:
@@ -159,22 +175,13 @@ def decode_joint_states(
     _check_type(raw, JOINT_STATE, typestore)
 
     def from_layout(g: Group) -> _Part:
-        lay, m = g.layout, g.matrix
-        assert lay is not None and m is not None
-        return _Part(
-            g.rows,
-            lay.string_seqs.get('name', []),
-            {a: _leaf(lay, m, a) for a in _JS_ARRAYS},
-            {'stamp': _stamp(lay.values(m, 'header.stamp.sec'), lay.values(m, 'header.stamp.nanosec'))},
-        )
+        lay, m = _group(g)
+        arrays = {a: _leaf(lay, m, a) for a in _JS_ARRAYS}
+        return _Part(g.rows, lay.string_seqs.get('name', []), arrays, {'stamp': _layout_time(lay, m, 'header.stamp')})
 
     def from_msg(msg: Any) -> _Part:
-        return _Part(
-            np.zeros(0, dtype=np.int64),
-            list(msg.name),
-            {a: np.asarray(getattr(msg, a), dtype=np.float64).reshape(1, -1) for a in _JS_ARRAYS},
-            {'stamp': _stamp(np.array([msg.header.stamp.sec]), np.array([msg.header.stamp.nanosec]))},
-        )
+        arrays = {a: np.asarray(getattr(msg, a), dtype=np.float64).reshape(1, -1) for a in _JS_ARRAYS}
+        return _Part(np.zeros(0, dtype=np.int64), list(msg.name), arrays, {'stamp': _msg_time(msg.header.stamp)})
 
     parts = _parts(raw, typestore, from_layout, from_msg)
     names = _joint_order(parts, joints)
@@ -207,25 +214,17 @@ def decode_joint_trajectory(
     _check_type(raw, TRAJECTORY, typestore)
 
     def from_layout(g: Group) -> _Part:
-        lay, m = g.layout, g.matrix
-        assert lay is not None and m is not None
+        lay, m = _group(g)
         rows = m.shape[0]
         npts = lay.seq_counts.get('points', 0)
-        tfs = (
-            _stamp(lay.values(m, 'points[0].time_from_start.sec'), lay.values(m, 'points[0].time_from_start.nanosec'))
-            if npts
-            else np.zeros(rows, dtype=np.int64)
-        )
-        return _Part(
-            g.rows,
-            lay.string_seqs.get('joint_names', []),
-            {a: _leaf(lay, m, f'points[0].{a}') for a in _JT_ARRAYS},
-            {
-                'stamp': _stamp(lay.values(m, 'header.stamp.sec'), lay.values(m, 'header.stamp.nanosec')),
-                'time_from_start': tfs,
-                'n_points': np.full(rows, npts, dtype=np.int64),
-            },
-        )
+        tfs = _layout_time(lay, m, 'points[0].time_from_start') if npts else np.zeros(rows, dtype=np.int64)
+        scalars = {
+            'stamp': _layout_time(lay, m, 'header.stamp'),
+            'time_from_start': tfs,
+            'n_points': np.full(rows, npts, dtype=np.int64),
+        }
+        arrays = {a: _leaf(lay, m, f'points[0].{a}') for a in _JT_ARRAYS}
+        return _Part(g.rows, lay.string_seqs.get('joint_names', []), arrays, scalars)
 
     def from_msg(msg: Any) -> _Part:
         point = msg.points[0] if msg.points else None
@@ -233,19 +232,12 @@ def decode_joint_trajectory(
             a: np.asarray(getattr(point, a) if point is not None else [], dtype=np.float64).reshape(1, -1)
             for a in _JT_ARRAYS
         }
-        tfs = np.zeros(1, dtype=np.int64)
-        if point is not None:
-            tfs = _stamp(np.array([point.time_from_start.sec]), np.array([point.time_from_start.nanosec]))
-        return _Part(
-            np.zeros(0, dtype=np.int64),
-            list(msg.joint_names),
-            arrays,
-            {
-                'stamp': _stamp(np.array([msg.header.stamp.sec]), np.array([msg.header.stamp.nanosec])),
-                'time_from_start': tfs,
-                'n_points': np.array([len(msg.points)], dtype=np.int64),
-            },
-        )
+        scalars = {
+            'stamp': _msg_time(msg.header.stamp),
+            'time_from_start': _msg_time(point.time_from_start) if point is not None else np.zeros(1, dtype=np.int64),
+            'n_points': np.array([len(msg.points)], dtype=np.int64),
+        }
+        return _Part(np.zeros(0, dtype=np.int64), list(msg.joint_names), arrays, scalars)
 
     parts = _parts(raw, typestore, from_layout, from_msg)
     for part in parts:  # no joint_names: keep the columns, named by position (see POSITIONAL)
@@ -280,8 +272,7 @@ def decode_multi_array(raw: RawMessages, typestore: Typestore) -> MultiArrayArra
     _check_type(raw, MULTI_ARRAY, typestore)
 
     def from_layout(g: Group) -> _Part:
-        lay, m = g.layout, g.matrix
-        assert lay is not None and m is not None
+        lay, m = _group(g)
         ndim = lay.seq_counts.get('layout.dim', 0)
         first = m[:1]
         dims = [
