@@ -48,7 +48,7 @@ def joint_state(
 def multi_array(data: Sequence[float], dims: Sequence[tuple[str, int, int]] = (), offset: int = 0) -> Any:
     """std_msgs/Float64MultiArray."""
     layout = T['std_msgs/msg/MultiArrayLayout'](
-        dim=[T['std_msgs/msg/MultiArrayDimension'](label=l, size=s, stride=st) for l, s, st in dims],
+        dim=[T['std_msgs/msg/MultiArrayDimension'](label=lab, size=s, stride=st) for lab, s, st in dims],
         data_offset=offset,
     )
     return T[FMA](layout=layout, data=np.asarray(data, dtype=np.float64))
@@ -62,7 +62,9 @@ def trajectory(stamp_ns: int, names: Sequence[str], points: Sequence[dict[str, A
             velocities=np.asarray(p.get('velocities', ()), dtype=np.float64),
             accelerations=np.asarray(p.get('accelerations', ()), dtype=np.float64),
             effort=np.asarray(p.get('effort', ()), dtype=np.float64),
-            time_from_start=T['builtin_interfaces/msg/Duration'](sec=p.get('tfs', 0) // 10**9, nanosec=p.get('tfs', 0) % 10**9),
+            time_from_start=T['builtin_interfaces/msg/Duration'](
+                sec=p.get('tfs', 0) // 10**9, nanosec=p.get('tfs', 0) % 10**9
+            ),
         )
         for p in points
     ]
@@ -123,7 +125,8 @@ def js_messages(n: int = 300) -> list[tuple[int, Any]]:
         if i % 7 == 3:
             msg = joint_state(t, ['joint2', 'joint1'], q[::-1], [0.2, 0.1], [2.0, 1.0])
         elif i % 11 == 5:
-            msg = joint_state(t, ['joint1', 'gripper', 'joint2'], [q[0], 0.5, q[1]], [0.1, 0.0, 0.2], [1.0, np.nan, 2.0])
+            names = ['joint1', 'gripper', 'joint2']
+            msg = joint_state(t, names, [q[0], 0.5, q[1]], [0.1, 0.0, 0.2], [1.0, np.nan, 2.0])
         elif i % 13 == 6:
             msg = joint_state(t, ['joint1', 'joint2'], q, frame_id='a_rather_long_frame_identifier/base_link')
         elif i % 17 == 8:
@@ -141,7 +144,8 @@ def write_sample_bag(
     path: Path, *, n: int = 300, compression: str | None = 'zstd', chunk_size: int = 1 << 20
 ) -> dict[str, list[tuple[int, int, Any]]]:
     """Write a bag with four topics; return topic -> [(log_ns, publish_ns, msg)]."""
-    written: dict[str, list[tuple[int, int, Any]]] = {t: [] for t in ('/joint_states', '/command', '/trajectory', '/diagnostics')}
+    topics = ('/joint_states', '/command', '/trajectory', '/diagnostics')
+    written: dict[str, list[tuple[int, int, Any]]] = {t: [] for t in topics}
     with BagWriter(path, config=CONFIG, compression=compression, chunk_size=chunk_size) as bag:
         bag.add_topic('/joint_states', JS)
         bag.add_topic('/command', FMA)
@@ -155,7 +159,8 @@ def write_sample_bag(
             bag.write('/command', t + 200_000, ser(FMA, cmd))
             written['/command'].append((t + 200_000, t + 200_000, cmd))
             if i % 3 == 0:
-                traj = trajectory(t, ['joint1', 'joint2'], [{'positions': [i, -i], 'velocities': [1.0, 2.0], 'tfs': 2_000_000}])
+                point = {'positions': [i, -i], 'velocities': [1.0, 2.0], 'tfs': 2_000_000}
+                traj = trajectory(t, ['joint1', 'joint2'], [point])
                 bag.write('/trajectory', t + 300_000, ser(JT, traj))
                 written['/trajectory'].append((t + 300_000, t + 300_000, traj))
             if i % 100 == 0:

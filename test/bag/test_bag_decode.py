@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from bag_testdata import (
-    DIAG, FMA, JS, JT, STORE, T0, by_name, diagnostics, joint_state, js_messages, multi_array, ser, stamp_ns, trajectory,
+    DIAG, FMA, JS, JT, STORE, T0, by_name, diagnostics, joint_state, js_messages, multi_array, ser, stamp_ns,
+    trajectory,
 )
 
-from delay_control.bag import BagWriter, open_bag
+from delay_control.bag import BagWriter, jazzy_typestore, message_definition, open_bag
 from delay_control.bag.messages.cdr import group_layouts
 from delay_control.bag.messages.decoders import decode_joint_states, decode_multi_array
+from delay_control.bag.messages.schemas import typestore_from_schemas
 
 
 class CountingStore:
@@ -167,13 +170,8 @@ def test_tiny_topics(tmp_path: Path, n: int) -> None:
     np.testing.assert_array_equal(js.position, [[1.0, 2.0]] * n)
 
 
-def test_bags_of_the_earlier_schema_form_still_decode(tmp_path: Path) -> None:
+def test_bags_of_the_earlier_schema_form_still_decode() -> None:
     """Bags written before the schema fix head sections 'MSG: std_msgs/msg/Header' after a blank line."""
-    import re
-
-    from delay_control.bag import jazzy_typestore, message_definition
-    from delay_control.bag.messages.schemas import typestore_from_schemas
-
     js = 'sensor_msgs/msg/JointState'
     text = message_definition(js)
     assert 'MSG: std_msgs/Header\n' in text

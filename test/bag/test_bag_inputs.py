@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +68,8 @@ def test_unknown_type_for_decoder(small_bag: Path) -> None:
     bag = open_bag(small_bag)
     with pytest.raises(UnknownTypeError, match='no array decoder for message type std_msgs/msg/String'):
         bag.decode('/chatter')
-    with pytest.raises(UnknownTypeError, match='has type std_msgs/msg/Float64MultiArray, not sensor_msgs/msg/JointState'):
+    wrong = 'has type std_msgs/msg/Float64MultiArray, not sensor_msgs/msg/JointState'
+    with pytest.raises(UnknownTypeError, match=wrong):
         bag.joint_states('/cmd')
     assert [m.data for _, _, _, m in bag.messages('/chatter')] == ['hi']
     with pytest.raises(UnknownTypeError, match='unknown to the typestore'):
@@ -155,16 +158,14 @@ sys.path.insert(0, sys.argv[1])
 from delay_control.bag import BagWriter, open_bag, recover_bag, serialize, new_message
 with BagWriter(sys.argv[2]) as bag:
     bag.add_topic('/s', 'std_msgs/msg/Float64MultiArray')
-    msg = new_message('std_msgs/msg/Float64MultiArray', layout=new_message('std_msgs/msg/MultiArrayLayout', dim=[], data_offset=0), data=__import__('numpy').ones(2))
+    layout = new_message('std_msgs/msg/MultiArrayLayout', dim=[], data_offset=0)
+    msg = new_message('std_msgs/msg/Float64MultiArray', layout=layout, data=__import__('numpy').ones(2))
     bag.write('/s', 1, serialize('std_msgs/msg/Float64MultiArray', msg))
 print(open_bag(sys.argv[2]).multi_array('/s').data.tolist())
 '''
 
 
 def test_no_ros_needed(tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
     repo = Path(__file__).resolve().parents[2]
     out = subprocess.run(
         [sys.executable, '-c', NO_ROS, str(repo), str(tmp_path / 'noros')], capture_output=True, text=True, timeout=120

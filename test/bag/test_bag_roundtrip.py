@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,7 +16,10 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 
-from delay_control.bag import BagWriteError, BagWriter, Qos, bag_info, format_info, message_definition, open_bag
+from delay_control.bag import (
+    BagWriteError, BagWriter, CorruptBagError, Qos, bag_info, format_info, message_definition, open_bag,
+)
+from delay_control.bag.storage.qos import INFINITE, qos_from_yaml, qos_to_yaml
 
 
 @pytest.fixture(scope='module')
@@ -56,7 +60,8 @@ def test_own_reader(sample: tuple[Path, dict]) -> None:
 
     traj = bag.joint_trajectory('/trajectory')
     assert traj.joints == ['joint1', 'joint2']
-    np.testing.assert_array_equal(traj.positions, np.stack([m.points[0].positions for _, _, m in written['/trajectory']]))
+    want = np.stack([m.points[0].positions for _, _, m in written['/trajectory']])
+    np.testing.assert_array_equal(traj.positions, want)
     assert (traj.time_from_start == 2_000_000).all() and (traj.n_points == 1).all()
 
     diags = bag.diagnostics('/diagnostics')
@@ -94,7 +99,7 @@ def test_metadata_yaml_agrees(sample: tuple[Path, dict]) -> None:
 def test_rosbags_readers(sample: tuple[Path, dict]) -> None:
     path, written = sample
     with AnyReader([path]) as reader:
-        assert reader.duration == max(l for v in written.values() for l, _, _ in v) - reader.start_time + 1
+        assert reader.duration == max(log for v in written.values() for log, _, _ in v) - reader.start_time + 1
         got: dict[str, list] = {}
         for conn, log, raw in reader.messages():
             got.setdefault(conn.topic, []).append((log, reader.deserialize(raw, conn.msgtype)))
@@ -224,8 +229,6 @@ def test_idle_topics_are_flushed(tmp_path: Path) -> None:
 
 
 def test_damaged_chunk_in_complete_file(tmp_path: Path) -> None:
-    from delay_control.bag import CorruptBagError
-
     write_sample_bag(tmp_path / 'raw', n=200, compression=None, chunk_size=4096)
     mcap = tmp_path / 'raw' / 'raw_0.mcap'
     with mcap.open('rb') as f:
@@ -239,15 +242,12 @@ def test_damaged_chunk_in_complete_file(tmp_path: Path) -> None:
 
 
 def test_qos_conversions() -> None:
-    from types import SimpleNamespace
-
-    from delay_control.bag.storage.qos import INFINITE, qos_from_yaml, qos_to_yaml
-
     v8 = '- history: 1\n  depth: 5\n  reliability: 2\n  durability: 1\n  deadline: {sec: 0, nsec: 0}\n' \
          '  lifespan: {sec: 1, nsec: 2}\n  liveliness: 1\n  liveliness_lease_duration: {sec: 0, nsec: 0}\n' \
          '  avoid_ros_namespace_conventions: false\n'
     (qos,) = qos_from_yaml(v8)
-    assert (qos.history, qos.depth, qos.reliability, qos.durability) == ('keep_last', 5, 'best_effort', 'transient_local')
+    want = ('keep_last', 5, 'best_effort', 'transient_local')
+    assert (qos.history, qos.depth, qos.reliability, qos.durability) == want
     assert qos.lifespan == (1, 2) and qos.liveliness == 'automatic'
     assert qos_from_yaml(qos_to_yaml([qos])) == [qos]
     assert qos_from_yaml('{not yaml: [') == []
