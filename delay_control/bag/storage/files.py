@@ -44,11 +44,9 @@ def open_mcap(path: str | os.PathLike[str], *, force_scan: bool = False, validat
             return StreamedMcap(path, validate_crcs=validate_crcs).cut_in_magic()
         if not force_scan:
             indexed = IndexedMcap(path, validate_crcs=validate_crcs)
-            indexed.read_header(f)
             if indexed.read(f):
                 return indexed
         streamed = StreamedMcap(path, validate_crcs=validate_crcs)
-        streamed.read_header(f)
         streamed.read(f)
         return streamed
 

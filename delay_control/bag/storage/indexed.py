@@ -29,7 +29,7 @@ class IndexedMcap(McapFile):
         """Only when asked: the summary vouches for the file."""
         return self.validate_crcs
 
-    def read(self, f: BinaryIO) -> bool:
+    def _read_structure(self, f: BinaryIO) -> bool:
         """Read the summary; ``False`` if there is none usable."""
         size = self.size
         if not has_footer(f, size):

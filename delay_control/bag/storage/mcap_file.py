@@ -134,9 +134,14 @@ class McapFile(ABC):
         self.compressions: set[str] = set()
         self.report: ScanReport | None = None
 
-    @abstractmethod
     def read(self, f: BinaryIO) -> bool:
-        """Read the structure from ``f`` (past the magic); ``False`` if this way cannot read the file."""
+        """Read the structure from ``f`` (its magic checked); ``False`` if this way cannot read the file."""
+        self._read_header(f)
+        return self._read_structure(f)
+
+    @abstractmethod
+    def _read_structure(self, f: BinaryIO) -> bool:
+        """Schemas, channels, metadata, blocks, counts and :attr:`report`, the way of the subclass."""
 
     @property
     @abstractmethod
@@ -148,8 +153,8 @@ class McapFile(ABC):
         """Messages in the readable part of the file."""
         return sum(self.counts.values())
 
-    def read_header(self, f: BinaryIO) -> None:
-        """Take profile and library from the Header record, if it is complete."""
+    def _read_header(self, f: BinaryIO) -> None:
+        # Profile and library from the Header record, if it is complete.
         f.seek(8)
         head = f.read(9)
         if len(head) == 9:

@@ -40,7 +40,7 @@ class StreamedMcap(McapFile):
         self.report = ScanReport(True, 'file ends inside the MCAP magic', 0, self.size, 0, None, 0, False)
         return self
 
-    def read(self, f: BinaryIO) -> bool:
+    def _read_structure(self, f: BinaryIO) -> bool:
         """Walk the data section up to its end or its first damaged record; always ``True``."""
         size, pos = self.size, 8
         reason, complete = '', False
