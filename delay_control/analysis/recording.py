@@ -21,7 +21,7 @@ import numpy as np
 
 from delay_control import params
 from delay_control.bag import Bag, open_bag
-from delay_control.bag.decoders import JOINT_STATE, MULTI_ARRAY, POSITIONAL, TRAJECTORY
+from delay_control.bag.messages.decoders import JOINT_STATE, MULTI_ARRAY, POSITIONAL, TRAJECTORY
 
 from .errors import AnalysisError, MissingTopicError, WrongTypeError
 from .series import CommandSeries, JointSeries, read_topics

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from delay_control.bag import Bag, EmptyBagError, RawMessages
-from delay_control.bag.decoders import (
+from delay_control.bag.messages.decoders import (
     JOINT_STATE,
     MULTI_ARRAY,
     TRAJECTORY,
