@@ -13,16 +13,20 @@ Two ways to install, both supported:
 Both build the core's C kernels (``delay_control/core/_kernels.c``) when a C
 compiler is at hand.  The extension is optional: without a compiler the install
 still succeeds and the core runs the same loops with numba or as plain Python.
-It uses no Python API (ctypes loads it), so Python headers are not needed.
+It uses no Python API (ctypes loads it), so Python headers are not needed.  Its
+constants (the packed rows, the law codes) come from a header that ``build_ext``
+generates from ``delay_control/core/laws.py`` and ``replay.py``, where they are declared.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 from glob import glob
 
 from setuptools import Extension, find_packages, setup
+from setuptools.command.build_ext import build_ext
 
 PACKAGE = 'delay_control'
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
@@ -67,10 +71,30 @@ if launchers:
 kernels = Extension(
     f'{PACKAGE}.core._kernels',
     sources=[f'{PACKAGE}/core/_kernels.c'],
+    depends=[f'{PACKAGE}/core/{name}.py' for name in ('laws', 'replay', 'layout_header')],  # the generated header's
     extra_compile_args=['-O2', '-std=c99', '-ffp-contract=off', '-fno-fast-math'],
     libraries=['m'],
     optional=True,
 )
+
+
+
+class BuildKernels(build_ext):
+    """``build_ext`` that first writes the kernels' generated header (``core/layout_header.py``)."""
+
+    def run(self) -> None:
+        """Generate the header into the build tree, put it on the include path, build."""
+        here = os.path.dirname(os.path.abspath(__file__))
+        spec = importlib.util.spec_from_file_location(
+            'dc_layout_header', os.path.join(here, PACKAGE, 'core', 'layout_header.py'))
+        gen = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(gen)  # standard library only: numpy is not there at build time
+        include = os.path.join(self.build_temp, 'dc_include')
+        gen.write(include)
+        for ext in self.extensions:
+            ext.include_dirs.append(include)
+        super().run()
+
 
 setup(
     name=PACKAGE,
@@ -78,6 +102,7 @@ setup(
     packages=find_packages(exclude=['test', 'test.*', 'bench']),
     package_data={PACKAGE: ['data/*.json']},
     ext_modules=[kernels],
+    cmdclass={'build_ext': BuildKernels},
     data_files=data_files,
     python_requires='>=3.10',
     # Only what apt provides too (python3-numpy, python3-yaml): colcon's

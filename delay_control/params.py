@@ -24,6 +24,7 @@ import yaml
 
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import GAIN_NAMES, KINDS, POLICIES, ControllerSpec
+from delay_control.core.laws import LAWS
 from delay_control.core import sensing as sensing_model
 from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment
@@ -145,20 +146,9 @@ REALTIME = (
           choices=('default', 'freeze', 'manual'), read_only=True),
 )
 
-#: Default gains (per link; link 2 needs about ten times less than link 1).
-#: Tuned by ``delay-control tune`` for the paper's trajectory at 50 ms delay; see config/.
+#: Default gains by law and name (per link), from the law table (delay_control/core/laws.py).
 DEFAULT_GAINS: dict[str, dict[str, list[float]]] = {
-    'pid': {'ka': [60.0, 6.0], 'alpha1': [10.0, 10.0], 'alpha2': [2.0, 2.0]},
-    'pid_ctr': {'ka': [60.0, 6.0], 'alpha1': [10.0, 10.0], 'alpha2': [2.0, 2.0]},
-    'pd': {'kb': [60.0, 6.0], 'alpha': [10.0, 10.0]},
-    'pd_ctr': {'kb': [60.0, 6.0], 'alpha': [10.0, 10.0]},
-}
-_GAIN_DOC = {
-    'ka': 'PID gain k_a of eq. (8), per link, N m s/rad',
-    'alpha1': 'alpha_1 of e2a = de1 + alpha_1 e1 (5), per link, 1/s',
-    'alpha2': 'alpha_2, the integral gain of eq. (8), per link, 1/s',
-    'kb': 'PD gain k_b of eq. (42), per link, N m s/rad',
-    'alpha': 'alpha of e2b = de1 + alpha e1 - B int u (37), per link, 1/s',
+    kind: {g.name: list(g.default) for g in law.gains} for kind, law in LAWS.items()
 }
 
 NODE_PARAMS: dict[str, tuple[Param, ...]] = {
@@ -219,9 +209,9 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         DIAG,
         Param('controller', 'pd_ctr', 'control law', choices=KINDS),
         *(
-            _pair(f'{kind}.{g}', DEFAULT_GAINS[kind][g], f'{kind}: {_GAIN_DOC[g]}', lo=1e-9, hi=1e6)
-            for kind in KINDS
-            for g in GAIN_NAMES[kind]
+            _pair(f'{kind}.{g.name}', list(g.default), f'{kind}: {g.description}', lo=g.lo, hi=g.hi)
+            for kind, law in LAWS.items()
+            for g in law.gains
         ),
         Param('assumed_delay', 0.05, 'tau_hat: the injected delay the predictor assumes, s', lo=0.0, hi=10.0),
         Param('loop_delay', 0.0, 'delay the ROS loop adds beyond the relay (added to assumed_delay), s', lo=0.0, hi=1.0),

@@ -17,6 +17,7 @@ import numpy as np
 
 from delay_control import configs, params
 from delay_control.core.controllers import GAIN_NAMES, KINDS
+from delay_control.core.laws import LABELS
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, robust_conditions, table_cells
 from delay_control.core.sensing import Sensing
@@ -28,7 +29,6 @@ TITLES = {
     2: 'Table 2: PD+CTR at 100 ms, B changed elementwise from M^-1; RMS error (deg); ours (paper)',
     3: 'Table 3: actual delay 100 ms, assumed delay off by a percentage; RMS error (deg); ours (paper)',
 }
-LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
 
 
 #: Which gains Tables 2 and 3 run with (``sweep --gains``).

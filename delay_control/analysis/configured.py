@@ -21,7 +21,7 @@ from delay_control.core.controllers import ControllerSpec
 
 from .recording import config_rate_hz, config_value
 
-LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
+from delay_control.core.laws import LABELS as LABELS  # the labels, from the law table
 
 
 @dataclass(frozen=True)

@@ -44,44 +44,21 @@ from typing import Any
 import numpy as np
 import yaml
 
-from delay_control import params, step_log
-from delay_control.core._jit import jit, kernel
-from delay_control.core.controllers import (
-    G_DHAT,
-    G_KIND,
-    GAIN_NAMES,
-    S_ABORTED,
-    S_COUNT,
-    S_E01,
-    S_E02,
-    S_G1,
-    S_G2,
-    S_I1,
-    S_I2,
-    S_STARTED,
-    S_TPREV,
-    S_W1,
-    S_W2,
-    Controller,
-    ControllerSpec,
-    law_step,
-)
-from delay_control.core.delay_line import ring_get, ring_push
+from delay_control import params
+from delay_control.core.controllers import Controller, ControllerSpec
 from delay_control.core.errors import ConfigError
+from delay_control.core.laws import GAIN_NAMES, LABELS
+from delay_control.core.replay import COMPUTED, FAULT_ZERO, NO_INPUT, NOT_REPRODUCED, replay_loop
 
-from .configured import LABELS, configured, controller_spec, section
+from .configured import configured, controller_spec, section
 from .errors import AnalysisError, MissingConfigError
 from .metrics import estimate_period_ns
 from delay_control.figures import Trace, plot_traces
 from .recording import Recording, config_rate_hz
+from .replay_plan import Plan, plan_inputs, step_records
 
-#: Status of each command.
-NO_INPUT, COMPUTED, FAULT_ZERO, NOT_REPRODUCED = 0, 1, 2, 3
-#: What the replay loop does for each command (its ``plan``).
-P_SKIP, P_ZERO, P_STEP, P_CHECK, P_RESET = -1, 0, 1, 2, 3
-#: The step records' topic in bags of ``run``.
-STEP_INFO = step_log.RUN_TOPIC
-
+__all__ = ['COMPUTED', 'FAULT_ZERO', 'NO_INPUT', 'NOT_REPRODUCED', 'ReplayResult', 'format_result', 'hint',
+           'load_gains', 'plot', 'replay', 'step_records']
 
 @dataclass
 class ReplayResult:
@@ -154,90 +131,6 @@ class ReplayResult:
         return int(idx[0]) if idx.size else None
 
 
-@jit
-def _hold(g, s, hist, periods, u1, u2):  # type: ignore[no-untyped-def]
-    """``Controller.hold``: ``(u1, u2)`` enters the window ``periods`` times (not when aborted)."""
-    if s[S_ABORTED] > 0.0:
-        return
-    dhat = int(g[G_DHAT])
-    for _ in range(periods):
-        ring_push(hist, s[S_COUNT:], u1, u2)
-        if int(g[G_KIND]) == 3 and dhat > 0:
-            a, c = ring_get(hist, s[S_COUNT:], dhat)
-            s[S_W1] += u1 - a
-            s[S_W2] += u2 - c
-
-
-@kernel
-def _replay_loop(  # type: ignore[no-untyped-def]
-    g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status,
-):
-    """Step the controller once per recorded command by its ``plan`` (see module doc); returns the rebuilds.
-
-    ``held[i]`` periods of the last command are held first.  ``P_ZERO``: the node sent
-    zero without stepping; ``P_STEP``: a step; ``P_CHECK``: a step, unless it commands
-    torque (the recording has zero there): then a ``P_ZERO``; ``P_RESET``: a step on a
-    rebuilt controller; ``P_SKIP``: not reproduced (NaN, the state is left as is).
-    The core's time is the stamp less the first stepped one's, as in the node.
-    """
-    resets = 0
-    faulted = False
-    never = np.int64(-(2**62))
-    last = never
-    tb = never
-    for i in range(stamps.size):
-        if held[i] > 0:
-            a, b = ring_get(hist, s[S_COUNT:], 0)
-            _hold(g, s, hist, held[i], a, b)
-        p = plan[i]
-        if p == -1:
-            out[i, 0] = np.nan
-            out[i, 1] = np.nan
-            status[i] = 3
-            continue
-        if p == 2:
-            s_bak[:] = s
-            hist_bak[:] = hist
-        was_resets = resets
-        if p != 0:
-            if p == 3 or stamps[i] < last:
-                s[:] = 0.0
-                hist[:] = 0.0
-                if last > never:
-                    resets += 1
-                faulted = False
-            if faulted:  # Controller.restart
-                s[S_I1] = 0.0
-                s[S_I2] = 0.0
-                s[S_E01] = 0.0
-                s[S_E02] = 0.0
-                s[S_G1] = 0.0
-                s[S_G2] = 0.0
-                s[S_TPREV] = 0.0
-                s[S_STARTED] = 0.0
-            t0 = stamps[i] if tb == never else tb
-            t = (stamps[i] - t0) * 1e-9
-            u1, u2 = law_step(g, s, hist, h, t, q[i, 0], q[i, 1], dq[i, 0], dq[i, 1], qr[i, 0], qr[i, 1],
-                              dqr[i, 0], dqr[i, 1])
-            if p != 2 or (u1 == 0.0 and u2 == 0.0):
-                out[i, 0] = u1
-                out[i, 1] = u2
-                status[i] = 1
-                faulted = False
-                last = stamps[i]
-                tb = t0
-                continue
-            s[:] = s_bak  # the node did not step: a zero (P_CHECK)
-            hist[:] = hist_bak
-            resets = was_resets
-        _hold(g, s, hist, 1, 0.0, 0.0)
-        out[i, 0] = 0.0
-        out[i, 1] = 0.0
-        status[i] = 0 if last == never else 2
-        faulted = True
-    return resets
-
-
 def _flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in tree.items():
@@ -286,124 +179,6 @@ def _spec(rec: Recording, controller: str | None, gains: Path | None) -> tuple[C
     return controller_spec(values, lockstep=conf.lockstep), conf.lockstep, controller is not None or gains is not None
 
 
-@dataclass
-class _Plan:
-    """Per command: the state and reference rows (-1: none), the loop's plan and held periods."""
-
-    s_idx: np.ndarray
-    r_idx: np.ndarray
-    plan: np.ndarray
-    held: np.ndarray
-    source: str
-    unreproduced: dict[str, int] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-
-    def skip(self, mask: np.ndarray, reason: str) -> None:
-        """Leave the commands of ``mask`` (not yet left out) out, for ``reason``."""
-        mask = mask & (self.plan != P_SKIP)
-        n = int(mask.sum())
-        if n:
-            self.plan[mask] = P_SKIP
-            self.unreproduced[reason] = self.unreproduced.get(reason, 0) + n
-
-
-def step_records(rec: Recording) -> np.ndarray | None:
-    """The controller's step records (:mod:`delay_control.step_log`), rows sorted by ``seq``; ``None``: none."""
-    bag = rec.bag
-    topic = next((t for t in (STEP_INFO, STEP_INFO.lstrip('/')) if t in bag.topics), None)
-    if topic is None or not bag.topics[topic].message_count:
-        return None
-    rows = [np.asarray(msg.data, dtype=np.int64) for _, _, _, msg in bag.messages(topic)]
-    flat = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
-    if flat.size % step_log.WIDTH:
-        raise AnalysisError(f'bag {rec.path}: {topic} rows are not of {step_log.WIDTH} fields')
-    table = flat.reshape(-1, step_log.WIDTH)
-    return table[np.argsort(table[:, step_log.SEQ], kind='stable')]
-
-
-def _by_stamp(stamps: np.ndarray, ok: np.ndarray, want: np.ndarray) -> np.ndarray:
-    """Row of ``stamps`` (among ``ok`` rows; the last of equal ones) equal to each of ``want``, -1 where none."""
-    rows = np.flatnonzero(ok)
-    order = rows[np.argsort(stamps[rows], kind='stable')]
-    sorted_st = stamps[order]
-    hit = np.searchsorted(sorted_st, want, side='right') - 1
-    found = (hit >= 0) & (sorted_st[np.clip(hit, 0, None)] == want) if order.size else np.zeros(want.size, bool)
-    return np.where(found, order[np.clip(hit, 0, None)] if order.size else -1, -1)
-
-
-def _finite(series: Any) -> np.ndarray:
-    return np.isfinite(series.position).all(axis=1) & np.isfinite(series.velocity).all(axis=1)
-
-
-def _plan(rec: Recording, lockstep: bool, use_records: bool = True) -> _Plan:
-    """Pair every command with its inputs by the rules of the module doc."""
-    assert rec.command is not None and rec.reference is not None
-    n = len(rec.command)
-    st, ref = rec.states, rec.reference
-    rec_zero = np.all(rec.command_columns(rec.command) == 0.0, axis=1)
-    records = step_records(rec) if use_records else None
-    if records is not None:
-        return _plan_from_records(rec, records, n)
-    s_ok, r_ok = _finite(st), _finite(ref)
-    if lockstep:
-        out = _Plan(np.full(n, -1), np.full(n, -1), np.full(n, P_STEP, dtype=np.int8), np.zeros(n, np.int64),
-                    'lockstep: the k-th command from the k-th joint state, with the reference of its stamp')
-        m = min(n, len(st))
-        out.s_idx[:m] = np.arange(m)
-        if len(st) != n:
-            out.notes.append(f'{len(st)} joint states and {n} commands: paired in order from the first')
-        out.skip(np.arange(n) >= m, 'no joint state recorded for it')
-        have_s = (out.s_idx >= 0) & s_ok[np.clip(out.s_idx, 0, None)]
-        out.r_idx = np.where(have_s, _by_stamp(ref.stamp, r_ok, st.stamp[np.clip(out.s_idx, 0, None)]), -1)
-    else:
-        c = rec.command.log_time
-        out = _Plan(np.full(n, -1), np.full(n, -1), np.full(n, P_STEP, dtype=np.int8), np.zeros(n, np.int64),
-                    'wall clock without step records: the newest state and reference logged before each command')
-        out.notes.append('the bag has no step records (/predictor_controller/step_info): which state and reference '
-                         'each command came from, and the late ticks, are guessed from log times')
-        for series, ok, idx in ((st, s_ok, out.s_idx), (ref, r_ok, out.r_idx)):
-            rows = np.flatnonzero(ok)
-            pos = np.searchsorted(series.log_time[rows], c, side='right') - 1
-            idx[:] = np.where(pos >= 0, rows[np.clip(pos, 0, None)], -1) if rows.size else -1
-    keep = out.plan != P_SKIP
-    out.plan[keep & ((out.s_idx < 0) | (out.r_idx < 0))] = P_ZERO
-    out.plan[keep & (out.plan == P_STEP) & rec_zero] = P_CHECK
-    return out
-
-
-def _plan_from_records(rec: Recording, records: np.ndarray, n: int) -> _Plan:
-    assert rec.reference is not None
-    st, ref = rec.states, rec.reference
-    m = min(n, records.shape[0])
-    seq = records[:m, step_log.SEQ]
-    out = _Plan(np.full(n, -1), np.full(n, -1), np.full(n, P_STEP, dtype=np.int8), np.zeros(n, np.int64),
-                'step records: the state and reference stamps, held periods and zeros the controller logged')
-    if records.shape[0] > n:
-        out.notes.append(f'{records.shape[0]} step records and {n} commands: the last records have no command')
-    out.skip(np.arange(n) >= m, 'no step record for it (the recording ended first)')
-    row = np.full(n, -1)
-    good = seq == np.arange(m)
-    if not good.all():
-        first = int(np.flatnonzero(~good)[0])
-        out.skip(np.arange(n) >= first, 'step records missing from the bag at and after it')
-    row[:m] = np.arange(m)
-    rec_rows = records[np.clip(row, 0, None)]
-    flags = rec_rows[:, step_log.FLAGS]
-    out.held[:m] = rec_rows[:m, step_log.HELD]
-    zero = (flags & step_log.ZERO) != 0
-    rebuilt = np.flatnonzero((flags & step_log.REBUILT) != 0)
-    if rebuilt.size:
-        out.skip(np.arange(n) >= rebuilt[0], 'the controller was rebuilt by a parameter change (new values not '
-                 'in the bag) at or before it')
-    out.plan[(out.plan != P_SKIP) & zero] = P_ZERO
-    stepped = out.plan == P_STEP
-    out.s_idx = np.where(stepped, _by_stamp(st.stamp, _finite(st), rec_rows[:, step_log.STATE_STAMP]), -1)
-    out.r_idx = np.where(stepped, _by_stamp(ref.stamp, _finite(ref), rec_rows[:, step_log.REF_STAMP]), -1)
-    out.skip(stepped & (out.s_idx < 0), 'its joint state is not in the bag')
-    out.skip(stepped & (out.r_idx < 0), 'its reference is not in the bag')
-    return out
-
-
 def _period(rec: Recording) -> float:
     rate = config_rate_hz(rec.config)
     if rate:
@@ -415,7 +190,7 @@ def _period(rec: Recording) -> float:
 
 
 def run_spec(
-    rec: Recording, spec: ControllerSpec, plan: _Plan,
+    rec: Recording, spec: ControllerSpec, plan: Plan,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
     """Replay ``spec`` by ``plan``: ``(recorded, replayed, status, resets, period)``."""
     if len(rec.joints) != 2:
@@ -438,7 +213,7 @@ def run_spec(
         stamps = np.ascontiguousarray(st.stamp[si])
         st_pos, st_vel = np.ascontiguousarray(st.position[si]), np.ascontiguousarray(st.velocity[si])
         r_pos, r_vel = np.ascontiguousarray(ref.position[ri]), np.ascontiguousarray(ref.velocity[ri])
-    resets = _replay_loop(
+    resets = replay_loop(
         ctrl.gains[0], ctrl.state[0], ctrl.history[0], np.zeros_like(ctrl.state[0]), np.zeros_like(ctrl.history[0]),
         period, stamps, st_pos, st_vel, r_pos, r_vel, np.ascontiguousarray(plan.plan),
         np.ascontiguousarray(plan.held), out, status,
@@ -458,7 +233,7 @@ def replay(rec: Recording, *, controller: str | None = None, gains: Path | None 
     if rec.command is None or rec.reference is None:
         raise AnalysisError(f'bag {rec.path}: replay needs the effort_command and reference topics')
     spec, lockstep, override = _spec(rec, controller, gains)
-    plan = _plan(rec, lockstep, use_records)
+    plan = plan_inputs(rec, lockstep, use_records)
     recorded, out, status, resets, period = run_spec(rec, spec, plan)
     return ReplayResult(spec, override, lockstep, rec.command.log_time, recorded, out, status, resets, period,
                         source=plan.source, held=int(plan.held.sum()), unreproduced=plan.unreproduced,
@@ -475,7 +250,7 @@ def hint(res: ReplayResult, rec: Recording) -> str:
         alt = ControllerSpec(**{**_spec_fields(res.spec), 'assumed_delay': other})
     except ConfigError:
         return ''
-    recorded, out, status, _, _ = run_spec(rec, alt, _plan(rec, res.lockstep))
+    recorded, out, status, _, _ = run_spec(rec, alt, plan_inputs(rec, res.lockstep))
     if np.all(np.abs(out - recorded)[status != NOT_REPRODUCED] <= 1e-9):
         return (f'; with tau_hat = {other * 1e3:g} ms (loop_delay {"added" if res.lockstep else "left out"}) they match: '
                 'the run did not follow the lockstep/wall rule for loop_delay')

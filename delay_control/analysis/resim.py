@@ -24,7 +24,7 @@ import numpy as np
 from delay_control import params
 from delay_control.core.simulate import RunResult, simulate
 
-from .configured import LABELS
+from delay_control.core.laws import LABELS
 from .errors import AnalysisError, MissingConfigError
 from .metrics import RAD2DEG, tracking_error
 from delay_control.figures import Trace, plot_traces

@@ -86,6 +86,9 @@ def kernel(func: F, *, parallel: bool = False) -> F:
     from delay_control.core import _native  # noqa: PLC0415
 
     if _WRAPPED is None:
+        from delay_control.core import laws  # noqa: PLC0415 -- laws imports this module
+
+        _native.check_layout(_LIB, laws.LAYOUT, laws.__name__, complete=True)
         _WRAPPED = _native.wrappers(_LIB)
     _native.check_layout(_LIB, func.__globals__, func.__module__)
     wrapped = _WRAPPED[func.__name__]

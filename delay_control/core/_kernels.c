@@ -2,8 +2,8 @@
  * The core's hot loops, compiled: a line-for-line transcription of the Python kernels
  *
  *   arm.accel, integrate._deriv / rk4_hold / advance, delay_line.ring_push / ring_get,
- *   controllers.law_step, sensing.quantise / lowpass / measure / actuate,
- *   simulate._run_one, analysis.replay._hold / _replay_loop
+ *   laws.law_command / law_pushed / law_sent, controllers.law_step / hold_periods,
+ *   sensing.quantise / lowpass / measure / actuate, simulate._run_one, replay.replay_loop
  *
  * with the same operations in the same order, so that the three ways of running them
  * (this file, numba, plain Python) give the same numbers to rounding; the tests check
@@ -19,39 +19,40 @@
 #include <math.h>
 #include <stdint.h>
 
-/* Packed gain row (controllers.G_*). */
-enum { G_KIND, G_K1, G_K2, G_A1, G_A2, G_C1, G_C2, G_B11, G_B12, G_B21, G_B22,
-       G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY, G_MP1, G_MP2, G_MP3, NG };
-/* Controller state row (controllers.S_*). */
-enum { S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED,
-       S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2, NS };
+/* The packed gain and state rows (G_*, S_*, NG, NS), the law codes (LAW_*) and the replay
+ * plan and status codes (P_*, ...), generated at build time from delay_control/core/laws.py
+ * and replay.py, where they are declared (setup.py, core/layout_header.py). */
+#include "dc_layout.h"
+
 /* Metrics row (simulate.M_*). */
 enum { M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N, NM };
 /* Sensing parameter and state rows (sensing.N_*). */
 enum { N_ON, N_LSB, N_FILT, N_NOISE, N_RA1, N_RA2, N_RN1, N_RN2, NN };
 enum { N_Q1, N_Q2, N_V1, N_V2, N_STARTED, NNS };
 
-#define DC_ABI 3
+#define DC_ABI 4
 
 typedef struct {
     double a, b;
 } dc_pair;
 
-/* The layout above, for the loader to compare with the Python constants. */
-int64_t dc_layout(int64_t *out, int64_t n)
-{
-    const int64_t v[] = {DC_ABI, NG, NS, NM, G_KIND, G_K1, G_K2, G_A1, G_A2, G_C1, G_C2,
-                         G_B11, G_B12, G_B21, G_B22, G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY,
-                         G_MP1, G_MP2, G_MP3, S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV,
-                         S_STARTED, S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2,
-                         M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N,
-                         NN, NNS, N_ON, N_LSB, N_FILT, N_NOISE, N_RA1, N_RA2, N_RN1, N_RN2,
-                         N_Q1, N_Q2, N_V1, N_V2, N_STARTED};
-    const int64_t len = (int64_t)(sizeof v / sizeof v[0]);
-    for (int64_t i = 0; i < n && i < len; ++i)
-        out[i] = v[i];
-    return len;
-}
+/* Every layout constant by name, for the loader to compare with the Python ones. */
+#define DC_ENTRY(name) {#name, name},
+static const struct {
+    const char *name;
+    int64_t value;
+} dc_consts[] = {
+    {"ABI", DC_ABI},
+    DC_LAYOUT(DC_ENTRY)
+    DC_ENTRY(NM) DC_ENTRY(M_SQ1) DC_ENTRY(M_SQ2) DC_ENTRY(M_MAX1) DC_ENTRY(M_MAX2) DC_ENTRY(M_PK1)
+    DC_ENTRY(M_PK2) DC_ENTRY(M_N) DC_ENTRY(NN) DC_ENTRY(NNS) DC_ENTRY(N_ON) DC_ENTRY(N_LSB) DC_ENTRY(N_FILT)
+    DC_ENTRY(N_NOISE) DC_ENTRY(N_RA1) DC_ENTRY(N_RA2) DC_ENTRY(N_RN1) DC_ENTRY(N_RN2) DC_ENTRY(N_Q1)
+    DC_ENTRY(N_Q2) DC_ENTRY(N_V1) DC_ENTRY(N_V2) DC_ENTRY(N_STARTED)
+};
+
+int64_t dc_layout_size(void) { return (int64_t)(sizeof dc_consts / sizeof dc_consts[0]); }
+const char *dc_layout_name(int64_t i) { return dc_consts[i].name; }
+int64_t dc_layout_value(int64_t i) { return dc_consts[i].value; }
 
 /* Python's max(a, b) and min(a, b): the first argument unless the second compares
  * greater (smaller); a NaN second argument is ignored, as there. */
@@ -159,27 +160,16 @@ static inline dc_pair ring_get(const double *hist, int64_t H, const double *coun
     return out;
 }
 
-/* --- controllers.law_step ------------------------------------------------------- */
+/* --- laws.law_command / law_pushed / law_sent, controllers.law_step / hold_periods --- */
 
-dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double h, double t,
-                    double q1, double q2, double dq1, double dq2, double qd1, double qd2,
-                    double dqd1, double dqd2)
+static inline dc_pair law_command(const double *g, double *s, const double *hist, int64_t H, double h, double t,
+                                  double e1, double e2, double de1, double de2)
 {
-    dc_pair u = {0.0, 0.0};
-    if (s[S_ABORTED] > 0.0)
-        return u;
-    const int kind = (int)g[G_KIND];
-    const double e1 = qd1 - q1;
-    const double e2 = qd2 - q2;
-    const double de1 = dqd1 - dq1;
-    const double de2 = dqd2 - dq2;
-    const int64_t dhat = (int64_t)g[G_DHAT];
-    const double fhat = g[G_FHAT];
-    double *count = s + S_COUNT;
-    double r1 = 0.0, r2 = 0.0;
-    if (kind <= 1) { /* pid, pid_ctr */
-        r1 = de1 + g[G_A1] * e1;
-        r2 = de2 + g[G_A2] * e2;
+    const int64_t code = (int64_t)g[G_KIND];
+    dc_pair u = {NAN, NAN};
+    if (code == LAW_PID || code == LAW_PID_CTR) {
+        const double r1 = de1 + g[G_A1] * e1;
+        const double r2 = de2 + g[G_A2] * e2;
         if (s[S_STARTED] == 0.0) {
             s[S_E01] = r1;
             s[S_E02] = r2;
@@ -190,16 +180,67 @@ dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double 
         }
         u.a = g[G_K1] * (r1 + s[S_I1]) - g[G_K1] * s[S_E01];
         u.b = g[G_K2] * (r2 + s[S_I2]) - g[G_K2] * s[S_E02];
-    } else { /* pd, pd_ctr */
+    } else if (code == LAW_PD || code == LAW_PD_CTR) {
         double w1 = 0.0, w2 = 0.0;
-        if (kind == 3) {
-            const dc_pair a = ring_get(hist, H, count, dhat);
-            w1 = h * (s[S_W1] + fhat * a.a);
-            w2 = h * (s[S_W2] + fhat * a.b);
+        if (code == LAW_PD_CTR) {
+            const dc_pair a = ring_get(hist, H, s + S_COUNT, (int64_t)g[G_DHAT]);
+            w1 = h * (s[S_W1] + g[G_FHAT] * a.a);
+            w2 = h * (s[S_W2] + g[G_FHAT] * a.b);
         }
         u.a = g[G_K1] * (de1 + g[G_A1] * e1 - (g[G_B11] * w1 + g[G_B12] * w2));
         u.b = g[G_K2] * (de2 + g[G_A2] * e2 - (g[G_B21] * w1 + g[G_B22] * w2));
     }
+    return u;
+}
+
+static inline void law_pushed(const double *g, double *s, const double *hist, int64_t H, double u1, double u2)
+{
+    const int64_t dhat = (int64_t)g[G_DHAT];
+    if ((int64_t)g[G_KIND] == LAW_PD_CTR && dhat > 0) {
+        const dc_pair a = ring_get(hist, H, s + S_COUNT, dhat);
+        s[S_W1] += u1 - a.a;
+        s[S_W2] += u2 - a.b;
+    }
+}
+
+static inline void law_sent(const double *g, double *s, const double *hist, int64_t H, double q2, double e1,
+                            double e2, double de1, double de2, double u1, double u2)
+{
+    const int64_t code = (int64_t)g[G_KIND];
+    if (code == LAW_PID || code == LAW_PID_CTR) {
+        s[S_G1] = g[G_C1] * (de1 + g[G_A1] * e1);
+        s[S_G2] = g[G_C2] * (de2 + g[G_A2] * e2);
+        if (code == LAW_PID_CTR) {
+            const int64_t dhat = (int64_t)g[G_DHAT];
+            const double fhat = g[G_FHAT];
+            const dc_pair a = ring_get(hist, H, s + S_COUNT, dhat);
+            const dc_pair c = ring_get(hist, H, s + S_COUNT, dhat + 1);
+            const double x1 = (1.0 - fhat) * a.a + fhat * c.a - u1;
+            const double x2 = (1.0 - fhat) * a.b + fhat * c.b - u2;
+            /* arm.inverse_inertia */
+            const double c2 = cos(q2);
+            const double m11 = g[G_MP1] + 2.0 * g[G_MP3] * c2;
+            const double m12 = g[G_MP2] + g[G_MP3] * c2;
+            const double det = m11 * g[G_MP2] - m12 * m12;
+            const double i11 = g[G_MP2] / det, i12 = -m12 / det, i22 = m11 / det;
+            s[S_G1] += i11 * x1 + i12 * x2;
+            s[S_G2] += i12 * x1 + i22 * x2;
+        }
+    }
+}
+
+dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double h, double t,
+                    double q1, double q2, double dq1, double dq2, double qd1, double qd2,
+                    double dqd1, double dqd2)
+{
+    dc_pair u = {0.0, 0.0};
+    if (s[S_ABORTED] > 0.0)
+        return u;
+    const double e1 = qd1 - q1;
+    const double e2 = qd2 - q2;
+    const double de1 = dqd1 - dq1;
+    const double de2 = dqd2 - dq2;
+    u = law_command(g, s, hist, H, h, t, e1, e2, de1, de2);
     const double lim1 = g[G_LIM1];
     const double lim2 = g[G_LIM2];
     const int finite = isfinite(u.a) && isfinite(u.b);
@@ -217,33 +258,22 @@ dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double 
         u.a = py_min(py_max(u.a, -lim1), lim1);
         u.b = py_min(py_max(u.b, -lim2), lim2);
     }
-    ring_push(hist, H, count, u.a, u.b);
-    if (kind == 3 && dhat > 0) {
-        const dc_pair a = ring_get(hist, H, count, dhat);
-        s[S_W1] += u.a - a.a;
-        s[S_W2] += u.b - a.b;
-    }
-    if (kind <= 1) {
-        s[S_G1] = g[G_C1] * r1;
-        s[S_G2] = g[G_C2] * r2;
-        if (kind == 1) {
-            const dc_pair a = ring_get(hist, H, count, dhat);
-            const dc_pair c = ring_get(hist, H, count, dhat + 1);
-            const double x1 = (1.0 - fhat) * a.a + fhat * c.a - u.a;
-            const double x2 = (1.0 - fhat) * a.b + fhat * c.b - u.b;
-            /* arm.inverse_inertia_py */
-            const double c2 = cos(q2);
-            const double m11 = g[G_MP1] + 2.0 * g[G_MP3] * c2;
-            const double m12 = g[G_MP2] + g[G_MP3] * c2;
-            const double det = m11 * g[G_MP2] - m12 * m12;
-            const double i11 = g[G_MP2] / det, i12 = -m12 / det, i22 = m11 / det;
-            s[S_G1] += i11 * x1 + i12 * x2;
-            s[S_G2] += i12 * x1 + i22 * x2;
-        }
-    }
+    ring_push(hist, H, s + S_COUNT, u.a, u.b);
+    law_pushed(g, s, hist, H, u.a, u.b);
+    law_sent(g, s, hist, H, q2, e1, e2, de1, de2, u.a, u.b);
     s[S_STARTED] = 1.0;
     s[S_TPREV] = t;
     return u;
+}
+
+static void hold_periods(const double *g, double *s, double *hist, int64_t H, int64_t periods, double u1, double u2)
+{
+    if (s[S_ABORTED] > 0.0)
+        return;
+    for (int64_t k = 0; k < periods; ++k) {
+        ring_push(hist, H, s + S_COUNT, u1, u2);
+        law_pushed(g, s, hist, H, u1, u2);
+    }
 }
 
 /* --- sensing ------------------------------------------------------------------------ */
@@ -359,23 +389,7 @@ void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, c
     }
 }
 
-/* --- analysis.replay._hold / _replay_loop ------------------------------------------- */
-
-static void replay_hold(const double *g, double *s, double *hist, int64_t H, int64_t periods, double u1, double u2)
-{
-    if (s[S_ABORTED] > 0.0)
-        return;
-    const int64_t dhat = (int64_t)g[G_DHAT];
-    double *count = s + S_COUNT;
-    for (int64_t k = 0; k < periods; ++k) {
-        ring_push(hist, H, count, u1, u2);
-        if ((int64_t)g[G_KIND] == 3 && dhat > 0) {
-            const dc_pair a = ring_get(hist, H, count, dhat);
-            s[S_W1] += u1 - a.a;
-            s[S_W2] += u2 - a.b;
-        }
-    }
-}
+/* --- replay.replay_loop ---------------------------------------------------------- */
 
 int64_t dc_replay_loop(const double *g, double *s, double *hist, double *s_bak, double *hist_bak, int64_t H,
                        double h, int64_t n, const int64_t *stamps, const double *q, const double *dq,
@@ -390,24 +404,24 @@ int64_t dc_replay_loop(const double *g, double *s, double *hist, double *s_bak, 
     for (int64_t i = 0; i < n; ++i) {
         if (held[i] > 0) {
             const dc_pair a = ring_get(hist, H, s + S_COUNT, 0);
-            replay_hold(g, s, hist, H, held[i], a.a, a.b);
+            hold_periods(g, s, hist, H, held[i], a.a, a.b);
         }
         const int8_t p = plan[i];
-        if (p == -1) {
+        if (p == P_SKIP) {
             out[2 * i] = NAN;
             out[2 * i + 1] = NAN;
-            status[i] = 3;
+            status[i] = NOT_REPRODUCED;
             continue;
         }
-        if (p == 2) {
+        if (p == P_CHECK) {
             for (int64_t j = 0; j < NS; ++j)
                 s_bak[j] = s[j];
             for (int64_t j = 0; j < 2 * H; ++j)
                 hist_bak[j] = hist[j];
         }
         const int64_t was_resets = resets;
-        if (p != 0) {
-            if (p == 3 || stamps[i] < last) {
+        if (p != P_ZERO) {
+            if (p == P_RESET || stamps[i] < last) {
                 for (int64_t j = 0; j < NS; ++j)
                     s[j] = 0.0;
                 for (int64_t j = 0; j < 2 * H; ++j)
@@ -430,10 +444,10 @@ int64_t dc_replay_loop(const double *g, double *s, double *hist, double *s_bak, 
             const double t = (double)(stamps[i] - t0) * 1e-9;
             const dc_pair u = dc_law_step(g, s, hist, H, h, t, q[2 * i], q[2 * i + 1], dq[2 * i], dq[2 * i + 1],
                                           qr[2 * i], qr[2 * i + 1], dqr[2 * i], dqr[2 * i + 1]);
-            if (p != 2 || (u.a == 0.0 && u.b == 0.0)) {
+            if (p != P_CHECK || (u.a == 0.0 && u.b == 0.0)) {
                 out[2 * i] = u.a;
                 out[2 * i + 1] = u.b;
-                status[i] = 1;
+                status[i] = COMPUTED;
                 faulted = 0;
                 last = stamps[i];
                 tb = t0;
@@ -445,10 +459,10 @@ int64_t dc_replay_loop(const double *g, double *s, double *hist, double *s_bak, 
                 hist[j] = hist_bak[j];
             resets = was_resets;
         }
-        replay_hold(g, s, hist, H, 1, 0.0, 0.0);
+        hold_periods(g, s, hist, H, 1, 0.0, 0.0);
         out[2 * i] = 0.0;
         out[2 * i + 1] = 0.0;
-        status[i] = last == never ? 0 : 2;
+        status[i] = last == never ? NO_INPUT : FAULT_ZERO;
         faulted = 1;
     }
     return resets;

@@ -27,17 +27,7 @@ import numpy as np
 
 from delay_control.core.errors import InputError
 
-ABI = 3
-#: Names of the layout constants, in the order ``dc_layout`` returns them.
-LAYOUT = (
-    'ABI', 'NG', 'NS', 'NM', 'G_KIND', 'G_K1', 'G_K2', 'G_A1', 'G_A2', 'G_C1', 'G_C2',
-    'G_B11', 'G_B12', 'G_B21', 'G_B22', 'G_DHAT', 'G_FHAT', 'G_LIM1', 'G_LIM2', 'G_POLICY',
-    'G_MP1', 'G_MP2', 'G_MP3', 'S_I1', 'S_I2', 'S_E01', 'S_E02', 'S_G1', 'S_G2', 'S_TPREV',
-    'S_STARTED', 'S_ABORTED', 'S_ABORT_T', 'S_HITS', 'S_COUNT', 'S_W1', 'S_W2',
-    'M_SQ1', 'M_SQ2', 'M_MAX1', 'M_MAX2', 'M_PK1', 'M_PK2', 'M_N',
-    'NN', 'NNS', 'N_ON', 'N_LSB', 'N_FILT', 'N_NOISE', 'N_RA1', 'N_RA2', 'N_RN1', 'N_RN2',
-    'N_Q1', 'N_Q2', 'N_V1', 'N_V2', 'N_STARTED',
-)  # fmt: skip
+ABI = 4
 
 _D = ctypes.c_double
 _I = ctypes.c_int64
@@ -71,8 +61,14 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     if path is None:
         return None
     lib = ctypes.CDLL(os.fspath(path))
-    lib.dc_layout.argtypes = [_P, _I]
-    lib.dc_layout.restype = _I
+    if not hasattr(lib, 'dc_layout_size'):
+        raise OSError(f'{path}: kernels of an older ABI (no dc_layout_size), this module expects {ABI}; rebuild the package')
+    lib.dc_layout_size.argtypes = []
+    lib.dc_layout_size.restype = _I
+    lib.dc_layout_name.argtypes = [_I]
+    lib.dc_layout_name.restype = ctypes.c_char_p
+    lib.dc_layout_value.argtypes = [_I]
+    lib.dc_layout_value.restype = _I
     lib.dc_rk4_hold.argtypes = [_P, _P, _P, _D, _D, _D, _D, _I]
     lib.dc_rk4_hold.restype = None
     lib.dc_advance.argtypes = [_P, _P, _P, _D, _D, _D, _D, _D, _D, _D, _I]
@@ -91,16 +87,16 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
 
 
 def layout(lib: ctypes.CDLL) -> dict[str, int]:
-    """Return the library's layout constants by name (see :data:`LAYOUT`)."""
-    buf = np.zeros(len(LAYOUT), dtype=np.int64)
-    n = lib.dc_layout(buf.ctypes.data, buf.size)
-    return dict(zip(LAYOUT[: min(n, len(LAYOUT))], (int(v) for v in buf)))
+    """Return the library's constants by name (the layout of the rows it reads, its codes, ``ABI``)."""
+    return {lib.dc_layout_name(i).decode(): int(lib.dc_layout_value(i)) for i in range(lib.dc_layout_size())}
 
 
-def check_layout(lib: ctypes.CDLL, names: Mapping[str, Any], where: str) -> None:
-    """Raise OSError when a layout constant in ``names`` differs from the library's."""
+def check_layout(lib: ctypes.CDLL, names: Mapping[str, Any], where: str, *, complete: bool = False) -> None:
+    """Raise OSError when a constant in ``names`` differs from the library's (``complete``: or is not in it)."""
     got = layout(lib)
-    bad = [k for k in LAYOUT if k in names and isinstance(names[k], int) and names[k] != got.get(k)]
+    bad = [k for k, v in names.items() if k in got and isinstance(v, int) and v != got[k]]
+    if complete:
+        bad += [k for k in names if k not in got]
     if bad:
         raise OSError(f'compiled kernels disagree with {where} on {", ".join(bad)}; rebuild the package')
 
@@ -198,7 +194,7 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
             _ptr(out, 'out', shape=(n, 2)), _ptr(status, 'status', np.int8, (n,)),
         ))  # fmt: skip
 
-    return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, '_replay_loop': replay_loop}
+    return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, 'replay_loop': replay_loop}
 
 
 def _count(n: Any) -> int:

@@ -1,49 +1,12 @@
-"""The four controllers of the paper behind one interface.
+"""The controllers of :mod:`delay_control.core.laws` behind one interface: a spec, and a batch stepped together.
 
-With ``e1 = q_d - q`` (4) and per-link gains (all products elementwise):
-
-``pid``      traditional PID, eq. (8) without its predictor term::
-
-                 e2a = de1 + alpha1 e1
-                 u   = ka (e2a + I) - ka e2a(0),     dI/dt = alpha2 e2a
-
-``pid_ctr``  eq. (8), with a known inertia model ``M``::
-
-                 dI/dt = alpha2 e2a + M^-1(q) (u(t - tau_hat) - u(t))
-
-``pd``       traditional PD: ``u = kb (de1 + alpha e1)``
-
-``pd_ctr``   eqs. (37)/(42), with a constant matrix ``B ~ M^-1``::
-
-                 u = kb e2b,   e2b = de1 + alpha e1 - B int_{t - tau_hat}^{t} u(theta) dtheta
-
-Discrete time, exactly as the plant sees it (see :mod:`delay_control.core.delay_line`):
-the command ``u_k`` issued at ``t_k`` is held for one period ``h``.
-
-* The predictor window of ``pd_ctr`` is the exact integral of that held signal over
-  ``[t_k - tau_hat, t_k)``: ``h (u_{k-1} + ... + u_{k-d}) + f h u_{k-d-1}`` for
-  ``tau_hat = (d + f) h``.  It holds only commands already issued, so the ``u(t)``
-  that appears on both sides of (42) is resolved by causality: ``u_k`` itself is
-  held over ``[t_k, t_k + h)``, outside the window.  (An implicit rule that also
-  counted part of ``u_k`` would need ``(I + kb B h/2) u_k = ...`` solved each step;
-  it is not needed for the exact ZOH integral.)  The window is built from the
-  commands actually sent (after the torque limit), starting from zero, so it lines
-  up sample for sample with the delay the plant applies.
-* The integral ``I`` of the PID laws advances by the left-point rule with the
-  elapsed time passed in: at step ``k`` it first adds ``(t_k - t_{k-1}) g_{k-1}``,
-  where ``g`` is the integrand evaluated at the previous step with the command then
-  sent (held constant over the period, so the ``u`` terms are exact).
-  ``u(t - tau_hat)`` over that period is ``(1 - f) u_{k-d} + f u_{k-d-1}``.
-* ``ka`` multiplies ``I`` from outside, as in (8), so a gain change does not rescale
-  the stored integral.
-
-Torque limits: the paper aborts a trial when a command reaches a motor limit
-(``policy='abort'``: the controller then commands zero from that step on and says
-when); ``policy='clamp'`` saturates instead and counts the samples that hit the limit.
-
-Every controller object is batched: it runs ``batch`` independent controllers
-(one row of gains each) in one call.  The per-step law is one compiled function,
-:func:`law_step`, which the offline simulator calls too.
+Discrete time, exactly as the plant sees it (:mod:`delay_control.core.delay_line`): the
+command ``u_k`` issued at ``t_k`` is held for one period ``h``, and the laws' history is
+the commands actually sent (after the torque limit), so a predictor window lines up sample
+for sample with the delay the plant applies.  Torque limits: the paper aborts a trial when
+a command reaches a motor limit (``'abort'``: zero from that step on, and when); ``'clamp'``
+saturates and counts.  The per-step law is one compiled function, :func:`law_step`, which
+the offline simulator and the replay loop call too.
 """
 
 from __future__ import annotations
@@ -55,37 +18,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from delay_control.core._jit import kernel
-from delay_control.core.arm import ArmParams, inverse_inertia, inverse_inertia_py
+from delay_control.core._jit import jit, kernel
+from delay_control.core.arm import ArmParams, inverse_inertia_py
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError, InputError
+from delay_control.core.laws import G_B11, G_B12, G_B21, G_B22, G_DHAT, G_FHAT, G_KIND, G_LIM1, G_LIM2, G_MP1
+from delay_control.core.laws import G_MP2, G_MP3, G_POLICY, LAWS, NG, S_ABORTED, S_COUNT, S_E01, S_E02, S_G1, S_G2
+from delay_control.core.laws import S_I1, S_I2, S_STARTED, S_TPREV, law_command, law_pushed, law_sent
+from delay_control.core.laws import GAIN_NAMES as GAIN_NAMES, KINDS as KINDS  # this module's API too
+from delay_control.core.laws import NS as NS, S_ABORT_T as S_ABORT_T, S_HITS as S_HITS
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
 
-#: Controller names, in the code order the kernels use.
-KINDS = ('pid', 'pid_ctr', 'pd', 'pd_ctr')
-#: Gain names each controller takes (per link, two values each).
-GAIN_NAMES: dict[str, tuple[str, ...]] = {
-    'pid': ('ka', 'alpha1', 'alpha2'),
-    'pid_ctr': ('ka', 'alpha1', 'alpha2'),
-    'pd': ('kb', 'alpha'),
-    'pd_ctr': ('kb', 'alpha'),
-}
 POLICIES = ('clamp', 'abort')
 #: The configuration at which the default ``B = M^-1(q)`` of ``pd_ctr`` is taken:
 #: ``q2 = 0``, the middle of the paper's trajectory (q2 stays within +-20 deg).
 B_CONFIG_Q2 = 0.0
-
-# Layout of one row of the packed gain array (see ControllerSpec.pack).
-G_KIND, G_K1, G_K2, G_A1, G_A2, G_C1, G_C2 = range(7)
-G_B11, G_B12, G_B21, G_B22 = range(7, 11)
-G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY, G_MP1, G_MP2, G_MP3 = range(11, 19)
-NG = 19
-# Layout of one row of the state array.
-S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED = range(8)
-S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2 = range(8, 14)
-NS = 14
 
 
 def _pair(name: str, value: object) -> tuple[float, float]:
@@ -110,8 +59,8 @@ class ControllerSpec:
     """Everything that defines one controller.
 
     Attributes:
-        kind: One of :data:`KINDS`.
-        gains: Per-link gains by name (:data:`GAIN_NAMES`), each a pair of floats.
+        kind: One of :data:`~delay_control.core.laws.KINDS`.
+        gains: Per-link gains by name (the law's, :data:`~delay_control.core.laws.LAWS`), each a pair of floats.
         assumed_delay: ``tau_hat``, s (ignored by ``pid`` and ``pd``).
         b_matrix: Base ``B`` of ``pd_ctr`` (2x2); ``None``: :func:`default_b_matrix`.
             The ``B`` used (:attr:`b_effective`, symmetric positive definite) is this
@@ -176,7 +125,7 @@ class ControllerSpec:
     @property
     def compensated(self) -> bool:
         """Whether the controller has the predictor (CTR) term."""
-        return self.kind.endswith('_ctr')
+        return LAWS[self.kind].compensated
 
     def window_samples(self, period: float) -> int:
         """History the law needs, in samples."""
@@ -186,12 +135,10 @@ class ControllerSpec:
     def pack(self, period: float) -> NDArray[np.float64]:
         """Return the row of gains the compiled law reads (layout ``G_*``)."""
         row = np.zeros(NG)
-        row[G_KIND] = KINDS.index(self.kind)
-        names = GAIN_NAMES[self.kind]
-        row[G_K1], row[G_K2] = self.gains[names[0]]
-        row[G_A1], row[G_A2] = self.gains[names[1]]
-        if len(names) > 2:
-            row[G_C1], row[G_C2] = self.gains[names[2]]
+        law = LAWS[self.kind]
+        row[G_KIND] = law.code
+        for gain in law.gains:
+            row[gain.slot], row[gain.slot + 1] = self.gains[gain.name]
         (row[G_B11], row[G_B12]), (row[G_B21], row[G_B22]) = self.b_effective.tolist()
         d, f = split_delay(self.assumed_delay if self.compensated else 0.0, period, name='assumed_delay')
         row[G_DHAT], row[G_FHAT] = d, f
@@ -223,34 +170,11 @@ def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type:
     """
     if s[S_ABORTED] > 0.0:
         return 0.0, 0.0
-    kind = int(g[G_KIND])
     e1 = qd1 - q1
     e2 = qd2 - q2
     de1 = dqd1 - dq1
     de2 = dqd2 - dq2
-    dhat = int(g[G_DHAT])
-    fhat = g[G_FHAT]
-    if kind <= 1:  # pid, pid_ctr
-        r1 = de1 + g[G_A1] * e1
-        r2 = de2 + g[G_A2] * e2
-        if s[S_STARTED] == 0.0:
-            s[S_E01], s[S_E02] = r1, r2
-        else:
-            dt = t - s[S_TPREV]
-            s[S_I1] += dt * s[S_G1]
-            s[S_I2] += dt * s[S_G2]
-        u1 = g[G_K1] * (r1 + s[S_I1]) - g[G_K1] * s[S_E01]
-        u2 = g[G_K2] * (r2 + s[S_I2]) - g[G_K2] * s[S_E02]
-    else:  # pd, pd_ctr
-        w1 = 0.0
-        w2 = 0.0
-        if kind == 3:
-            # s[S_W*] = u_{k-1} + ... + u_{k-d}, kept as a running sum (O(1) per step)
-            a, b = ring_get(hist, s[S_COUNT:], dhat)
-            w1 = h * (s[S_W1] + fhat * a)
-            w2 = h * (s[S_W2] + fhat * b)
-        u1 = g[G_K1] * (de1 + g[G_A1] * e1 - (g[G_B11] * w1 + g[G_B12] * w2))
-        u2 = g[G_K2] * (de2 + g[G_A2] * e2 - (g[G_B21] * w1 + g[G_B22] * w2))
+    u1, u2 = law_command(g, s, hist, h, t, e1, e2, de1, de2)
     # torque limit
     lim1 = g[G_LIM1]
     lim2 = g[G_LIM2]
@@ -265,26 +189,21 @@ def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type:
         u1 = min(max(u1, -lim1), lim1)
         u2 = min(max(u2, -lim2), lim2)
     ring_push(hist, s[S_COUNT:], u1, u2)
-    if kind == 3 and dhat > 0:
-        # u_k enters the window of step k + 1, u_{k-d} leaves it
-        a, b = ring_get(hist, s[S_COUNT:], dhat)
-        s[S_W1] += u1 - a
-        s[S_W2] += u2 - b
-    if kind <= 1:
-        s[S_G1] = g[G_C1] * r1
-        s[S_G2] = g[G_C2] * r2
-        if kind == 1:
-            # u(t - tau_hat) over [t_k, t_k + h): (1 - f) u_{k-d} + f u_{k-d-1}
-            a, b = ring_get(hist, s[S_COUNT:], dhat)
-            c, d = ring_get(hist, s[S_COUNT:], dhat + 1)
-            x1 = (1.0 - fhat) * a + fhat * c - u1
-            x2 = (1.0 - fhat) * b + fhat * d - u2
-            m11, m12, m22 = inverse_inertia(g[G_MP1], g[G_MP2], g[G_MP3], q2)
-            s[S_G1] += m11 * x1 + m12 * x2
-            s[S_G2] += m12 * x1 + m22 * x2
+    law_pushed(g, s, hist, u1, u2)
+    law_sent(g, s, hist, q2, e1, e2, de1, de2, u1, u2)
     s[S_STARTED] = 1.0
     s[S_TPREV] = t
     return u1, u2
+
+
+@jit
+def hold_periods(g, s, hist, periods, u1, u2):  # type: ignore[no-untyped-def]
+    """``(u1, u2)`` enters the command history ``periods`` times without a step (not when aborted)."""
+    if s[S_ABORTED] > 0.0:
+        return
+    for _ in range(periods):
+        ring_push(hist, s[S_COUNT:], u1, u2)
+        law_pushed(g, s, hist, u1, u2)
 
 
 def _batch_pairs(name: str, value: ArrayLike, batch: int) -> NDArray[np.float64]:
@@ -375,19 +294,9 @@ class Controller:
             raise InputError(f'periods must be a non-negative whole number, got {periods!r}')
         given = None if command is None else _batch_pairs('command', command, self.batch)
         for b in range(self.batch):
-            s, hist, g = self.state[b], self.history[b], self.gains[b]
-            if s[S_ABORTED] > 0.0:
-                continue
-            count = s[S_COUNT:]
-            u1, u2 = ring_get(hist, count, 0) if given is None else given[b]
-            dhat = int(g[G_DHAT])
-            for _ in range(int(periods)):
-                ring_push(hist, count, u1, u2)
-                if int(g[G_KIND]) == 3 and dhat > 0:
-                    # the same running-sum update as law_step's: u enters, u_{k-d} leaves
-                    a, c = ring_get(hist, count, dhat)
-                    s[S_W1] += u1 - a
-                    s[S_W2] += u2 - c
+            s, hist = self.state[b], self.history[b]
+            u1, u2 = ring_get(hist, s[S_COUNT:], 0) if given is None else given[b]
+            hold_periods(self.gains[b], s, hist, int(periods), float(u1), float(u2))
 
     def step_one(self, t: float, q1: float, q2: float, dq1: float, dq2: float, qd1: float, qd2: float,
                  dqd1: float, dqd2: float) -> tuple[float, float]:

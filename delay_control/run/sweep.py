@@ -29,7 +29,7 @@ from delay_control.core.simulate import Experiment, simulate
 from delay_control.progress import Progress
 from delay_control.run.plan import RunPlan, make_plan
 
-LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
+from delay_control.core.laws import LABELS
 
 
 def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, clock: str, single_process: bool,

@@ -15,10 +15,10 @@ import sys
 import numpy as np
 import pytest
 
-from delay_control.analysis import replay
 from delay_control.core import _jit, _native
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import KINDS, NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
+from delay_control.core import replay
 from delay_control.core.errors import InputError
 from delay_control.core.integrate import advance, rk4_hold
 
@@ -210,7 +210,7 @@ def test_replay_loop_in_c_equals_python() -> None:
         plan[:3] = replay.P_ZERO
         held = np.where(rng.random(n) > 0.95, rng.integers(1, 4, n), 0).astype(np.int64)
         outs = []
-        for fn in (replay._replay_loop, replay._replay_loop.__wrapped__):
+        for fn in (replay.replay_loop, replay.replay_loop.__wrapped__):
             s, hist = np.zeros(NS), np.zeros((spec.window_samples(h), 2))
             out, status = np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
             resets = fn(g, s, hist, np.zeros_like(s), np.zeros_like(hist), h, stamps, q, dq, qr, dqr, plan, held,
@@ -248,9 +248,9 @@ def test_layout_mismatch_is_caught() -> None:
     lib = _native.load()
     assert lib is not None
     lay = _native.layout(lib)
-    from delay_control.core import controllers, sensing, simulate  # noqa: PLC0415
+    from delay_control.core import laws, sensing, simulate  # noqa: PLC0415
 
-    python = {**vars(controllers), **vars(simulate), **vars(sensing), 'ABI': _native.ABI}
+    python = {**vars(laws), **vars(simulate), **vars(sensing), **vars(replay), 'ABI': _native.ABI}
     assert {name: python.get(name) for name in lay} == lay
     with pytest.raises(OSError, match='S_COUNT'):
         _native.check_layout(lib, {'S_COUNT': lay['S_COUNT'] + 1}, 'a test')
