@@ -175,7 +175,8 @@ def _spec(rec: Recording, controller: str | None, gains: Path | None) -> tuple[C
     if controller is not None:
         values['controller'] = controller
     if gains is not None:
-        values.update(load_gains(gains, values.get('controller', params.defaults('predictor_controller')['controller'])))
+        kind = values.get('controller', params.defaults('predictor_controller')['controller'])
+        values.update(load_gains(gains, kind))
     return controller_spec(values, lockstep=conf.lockstep), conf.lockstep, controller is not None or gains is not None
 
 
@@ -252,7 +253,8 @@ def hint(res: ReplayResult, rec: Recording) -> str:
         return ''
     recorded, out, status, _, _ = run_spec(rec, alt, plan_inputs(rec, res.lockstep))
     if np.all(np.abs(out - recorded)[status != NOT_REPRODUCED] <= 1e-9):
-        return (f'; with tau_hat = {other * 1e3:g} ms (loop_delay {"added" if res.lockstep else "left out"}) they match: '
+        how = 'added' if res.lockstep else 'left out'
+        return (f'; with tau_hat = {other * 1e3:g} ms (loop_delay {how}) they match: '
                 'the run did not follow the lockstep/wall rule for loop_delay')
     return ''
 

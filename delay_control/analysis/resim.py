@@ -114,7 +114,8 @@ def resimulate(rec: Recording) -> ResimResult:
     if rec.config is None:
         raise MissingConfigError(f'bag {rec.path} stores no configuration: nothing to re-simulate')
     if len(rec.joints) != 2:
-        raise AnalysisError(f'the simulator has two links; {len(rec.joints)} joints selected: pick two with --joint-names')
+        raise AnalysisError(f'the simulator has two links; {len(rec.joints)} joints selected: '
+                            'pick two with --joint-names')
     exp = params.experiment(rec.config)
     sim = simulate(exp, record=True)[0]
     tr = sim.trace
@@ -149,9 +150,11 @@ def format_result(res: ResimResult) -> str:
     exp = res.sim.experiment
     (rr, rm), (sr, sm) = res.recorded_stats, res.sim_stats
     diff, when = res.max_position_diff
-    status = 'completed' if res.sim.ok else ('ABORTED at a torque limit' if res.sim.aborted else 'touched a torque limit')
+    limit = 'ABORTED at a torque limit' if res.sim.aborted else 'touched a torque limit'
+    status = 'completed' if res.sim.ok else limit
     lines = [
-        f'resim: {LABELS.get(spec.kind, spec.kind)}, delay {exp.delay * 1e3:g} ms, tau_hat {spec.assumed_delay * 1e3:g} ms, '
+        f'resim: {LABELS.get(spec.kind, spec.kind)}, delay {exp.delay * 1e3:g} ms, '
+        f'tau_hat {spec.assumed_delay * 1e3:g} ms, '
         f'{exp.duration:g} s at {exp.rate_hz:g} Hz ({status})',
         f'  {res.k.size} recorded states matched to simulation samples ({res.left_out} left out); '
         f'recorded error from the {res.reference_source}',

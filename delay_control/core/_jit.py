@@ -29,14 +29,14 @@ BACKENDS = ('native', 'numba', 'python')
 
 def _numba() -> Any:
     try:
-        import numba  # noqa: PLC0415 - imported only when chosen: it costs 0.2-0.3 s
+        import numba  # noqa: PLC0415 -- imported only when chosen: it costs 0.2-0.3 s
     except ImportError:
         return None
     return None if numba.config.DISABLE_JIT else numba
 
 
 def _select() -> tuple[str, Any, Any]:
-    from delay_control.core import _native  # noqa: PLC0415
+    from delay_control.core import _native  # noqa: PLC0415 -- it loads numpy, only when a kernel is chosen
 
     want = os.environ.get(ENV, '').strip().lower()
     if want and want not in BACKENDS:
@@ -52,7 +52,8 @@ def _select() -> tuple[str, Any, Any]:
         if nb is not None:
             return 'numba', None, nb
         if want:
-            raise ConfigError(f'{ENV}=numba, but numba is not installed (pip install .[fast]) or NUMBA_DISABLE_JIT is set')
+            raise ConfigError(f'{ENV}=numba, but numba is not installed (pip install .[fast]) '
+                              'or NUMBA_DISABLE_JIT is set')
     return 'python', None, None
 
 
@@ -83,12 +84,9 @@ def kernel(func: F, *, parallel: bool = False) -> F:
     global _WRAPPED
     if _LIB is None:
         return jit_parallel(func) if parallel else jit(func)
-    from delay_control.core import _native  # noqa: PLC0415
+    from delay_control.core import _native  # noqa: PLC0415 -- as in _select
 
     if _WRAPPED is None:
-        from delay_control.core import laws  # noqa: PLC0415 -- laws imports this module
-
-        _native.check_layout(_LIB, laws.LAYOUT, laws.__name__, complete=True)
         _WRAPPED = _native.wrappers(_LIB)
     _native.check_layout(_LIB, func.__globals__, func.__module__)
     wrapped = _WRAPPED[func.__name__]

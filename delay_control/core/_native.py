@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from delay_control.core import layout_header
 from delay_control.core.errors import InputError
 
 ABI = 4
@@ -62,7 +63,8 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
         return None
     lib = ctypes.CDLL(os.fspath(path))
     if not hasattr(lib, 'dc_layout_size'):
-        raise OSError(f'{path}: kernels of an older ABI (no dc_layout_size), this module expects {ABI}; rebuild the package')
+        raise OSError(f'{path}: kernels of an older ABI (no dc_layout_size), this module expects {ABI}; '
+                      'rebuild the package')
     lib.dc_layout_size.argtypes = []
     lib.dc_layout_size.restype = _I
     lib.dc_layout_name.argtypes = [_I]
@@ -83,6 +85,8 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     got = layout(lib)
     if got.get('ABI') != ABI:
         raise OSError(f'{path}: kernel ABI {got.get("ABI")}, this module expects {ABI}; rebuild the package')
+    # the constants the library was compiled with must be the core's (laws.py, replay.py)
+    check_layout(lib, layout_header.layout(), f'{path} and delay_control/core', complete=True)
     return lib
 
 
@@ -107,7 +111,8 @@ def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int 
         raise InputError(f'{name} must be a C-contiguous {np.dtype(dtype).name} array, got {got}')
     if not arr.flags.writeable and name in _WRITTEN:
         raise InputError(f'{name} must be writeable')
-    if shape is not None and (arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape))):
+    if shape is not None and (arr.ndim != len(shape)
+                              or any(s is not None and s != n for s, n in zip(shape, arr.shape))):
         raise InputError(f'{name} must have shape {shape} (None: any), got {arr.shape}')
     return int(arr.ctypes.data)
 
@@ -128,26 +133,39 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
     """Return the wrapped kernels by the name of the Python function each replaces."""
     lay = layout(lib)
     ng, ns, nm, nn, nns = lay['NG'], lay['NS'], lay['NM'], lay['NN'], lay['NNS']
-    c_rk4, c_adv, c_law, c_run, c_replay = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step, lib.dc_run_one, lib.dc_replay_loop
+    c_rk4, c_adv, c_law = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step
+    c_run, c_replay = lib.dc_run_one, lib.dc_replay_loop
 
-    def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-untyped-def]
+    def rk4_hold(  # type: ignore[no-untyped-def]
+        p: np.ndarray, dist: np.ndarray, x: np.ndarray, t: float, duration: float, u1: float, u2: float, substeps: int,
+    ) -> None:
         c_rk4(_ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,)),
               t, duration, u1, u2, _count(substeps))  # fmt: skip
 
-    def advance(p, dist, x, t, h, frac, u_early1, u_early2, u_late1, u_late2, substeps):  # type: ignore[no-untyped-def]
+    def advance(  # type: ignore[no-untyped-def]
+        p: np.ndarray, dist: np.ndarray, x: np.ndarray, t: float, h: float, frac: float, u_early1: float,
+        u_early2: float, u_late1: float, u_late2: float, substeps: int,
+    ) -> None:
         c_adv(_ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,)),
               t, h, frac, u_early1, u_early2, u_late1, u_late2, _count(substeps))  # fmt: skip
 
-    def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
+    def law_step(  # type: ignore[no-untyped-def]
+        g: np.ndarray, s: np.ndarray, hist: np.ndarray, h: float, t: float, q1: float, q2: float, dq1: float,
+        dq2: float, qd1: float, qd2: float, dqd1: float, dqd2: float,
+    ) -> tuple[float, float]:
         r = c_law(_ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
                   hist.shape[0], h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)  # fmt: skip
         return r.a, r.b
 
-    def bind_law_step(g, s, hist):  # type: ignore[no-untyped-def]
+    def bind_law_step(g: np.ndarray, s: np.ndarray, hist: np.ndarray) -> Callable[..., tuple[float, float]]:  # type: ignore[no-untyped-def]
         # law_step on fixed arrays, checked once: a node steps one controller 1000 times a second
-        pg, ps, ph, n = _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)), hist.shape[0]
+        pg, ps, ph = _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2))
+        n = hist.shape[0]
 
-        def step(h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
+        def step(  # type: ignore[no-untyped-def]
+            h: float, t: float, q1: float, q2: float, dq1: float, dq2: float, qd1: float, qd2: float, dqd1: float,
+            dqd2: float,
+        ) -> tuple[float, float]:
             r = c_law(pg, ps, ph, n, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)
             return r.a, r.b
 
@@ -156,8 +174,12 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
 
     law_step.bind = bind_law_step  # type: ignore[attr-defined]
 
-    def loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics,  # type: ignore[no-untyped-def]
-             sense, sstate, noise):
+    def loop(  # type: ignore[no-untyped-def]
+        ref: np.ndarray, p: np.ndarray, dist: np.ndarray, plim: np.ndarray, x: np.ndarray, gains: np.ndarray,
+        cstate: np.ndarray, chist: np.ndarray, dstate: np.ndarray, dhist: np.ndarray, dd: np.ndarray, df: np.ndarray,
+        h: float, substeps: int, rec_every: int, rec: np.ndarray, metrics: np.ndarray, sense: np.ndarray,
+        sstate: np.ndarray, noise: np.ndarray,
+    ) -> None:
         nb = x.shape[0]
         nrec = rec.shape[1]
         if rec_every > 0 and (ref.shape[0] - 1) // rec_every >= nrec:
@@ -182,8 +204,10 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
             list(_pool().map(lambda b: c_run(b, *args), range(nb)))
 
     def replay_loop(  # type: ignore[no-untyped-def]
-        g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status,
-    ):
+        g: np.ndarray, s: np.ndarray, hist: np.ndarray, s_bak: np.ndarray, hist_bak: np.ndarray, h: float,
+        stamps: np.ndarray, q: np.ndarray, dq: np.ndarray, qr: np.ndarray, dqr: np.ndarray, plan: np.ndarray,
+        held: np.ndarray, out: np.ndarray, status: np.ndarray,
+    ) -> int:
         n = stamps.shape[0]
         return int(c_replay(
             _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),

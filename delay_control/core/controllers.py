@@ -161,7 +161,10 @@ class ControllerSpec:
 
 
 @kernel
-def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
+def law_step(  # type: ignore[no-untyped-def]
+    g: np.ndarray, s: np.ndarray, hist: np.ndarray, h: float, t: float, q1: float, q2: float, dq1: float, dq2: float,
+    qd1: float, qd2: float, dqd1: float, dqd2: float,
+):
     """One step of one controller: returns the command sent ``(u1, u2)``.
 
     ``g`` is a packed gain row, ``s`` the state row (updated in place), ``hist`` the
@@ -197,7 +200,9 @@ def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type:
 
 
 @jit
-def hold_periods(g, s, hist, periods, u1, u2):  # type: ignore[no-untyped-def]
+def hold_periods(  # type: ignore[no-untyped-def]
+    g: np.ndarray, s: np.ndarray, hist: np.ndarray, periods: int, u1: float, u2: float,
+):
     """``(u1, u2)`` enters the command history ``periods`` times without a step (not when aborted)."""
     if s[S_ABORTED] > 0.0:
         return

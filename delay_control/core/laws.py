@@ -12,10 +12,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from delay_control.core._jit import jit
 from delay_control.core.arm import inverse_inertia
 from delay_control.core.delay_line import ring_get
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
 
 # One packed gain row (ControllerSpec.pack): kind code, three gain pairs, B, tau_hat, limits, inertia model.
 G_KIND, G_K1, G_K2, G_A1, G_A2, G_C1, G_C2 = range(7)
@@ -74,7 +78,9 @@ LAYOUT = {k: v for k, v in dict(globals()).items() if k.startswith(('G_', 'S_', 
 
 
 @jit
-def law_command(g, s, hist, h, t, e1, e2, de1, de2):  # type: ignore[no-untyped-def]
+def law_command(  # type: ignore[no-untyped-def]
+    g: NDArray, s: NDArray, hist: NDArray, h: float, t: float, e1: float, e2: float, de1: float, de2: float,
+):
     """The command law ``g[G_KIND]`` computes from ``e1 = q_d - q`` and ``de1`` (before the limit); NaN: unknown.
 
     ``pid``: ``e2a = de1 + alpha1 e1``, ``u = ka (e2a + I) - ka e2a(0)``, ``dI/dt = alpha2 e2a``
@@ -111,7 +117,7 @@ def law_command(g, s, hist, h, t, e1, e2, de1, de2):  # type: ignore[no-untyped-
 
 
 @jit
-def law_pushed(g, s, hist, u1, u2):  # type: ignore[no-untyped-def]
+def law_pushed(g: NDArray, s: NDArray, hist: NDArray, u1: float, u2: float):  # type: ignore[no-untyped-def]
     """``(u1, u2)`` has just entered the command history (sent, or held for a period): follow it."""
     dhat = int(g[G_DHAT])
     if int(g[G_KIND]) == LAW_PD_CTR and dhat > 0:
@@ -122,7 +128,10 @@ def law_pushed(g, s, hist, u1, u2):  # type: ignore[no-untyped-def]
 
 
 @jit
-def law_sent(g, s, hist, q2, e1, e2, de1, de2, u1, u2):  # type: ignore[no-untyped-def]
+def law_sent(  # type: ignore[no-untyped-def]
+    g: NDArray, s: NDArray, hist: NDArray, q2: float, e1: float, e2: float, de1: float, de2: float, u1: float,
+    u2: float,
+):
     """After a step sent ``(u1, u2)``: the PID integrand over the coming period."""
     code = int(g[G_KIND])
     if code == LAW_PID or code == LAW_PID_CTR:

@@ -25,7 +25,9 @@ NO_INPUT, COMPUTED, FAULT_ZERO, NOT_REPRODUCED = range(4)
 
 @kernel
 def replay_loop(  # type: ignore[no-untyped-def]
-    g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status,
+    g: np.ndarray, s: np.ndarray, hist: np.ndarray, s_bak: np.ndarray, hist_bak: np.ndarray, h: float,
+    stamps: np.ndarray, q: np.ndarray, dq: np.ndarray, qr: np.ndarray, dqr: np.ndarray, plan: np.ndarray,
+    held: np.ndarray, out: np.ndarray, status: np.ndarray,
 ):
     """Step the controller once per recorded command by its ``plan``; returns the rebuilds.
 

@@ -158,7 +158,11 @@ NM = 7
 
 
 @jit
-def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substeps, rec_every, rec, m, sp, ss, noise):  # type: ignore[no-untyped-def]
+def _run_one(  # type: ignore[no-untyped-def]
+    ref: np.ndarray, p: np.ndarray, dist: np.ndarray, plim: np.ndarray, x: np.ndarray, g: np.ndarray, s: np.ndarray,
+    chist: np.ndarray, dstate: np.ndarray, dhist: np.ndarray, d: int, f: float, h: float, substeps: int, rec_every: int,
+    rec: np.ndarray, m: np.ndarray, sp: np.ndarray, ss: np.ndarray, noise: np.ndarray,
+) -> None:
     """Run one experiment to the end (or to its abort)."""
     for k in range(ref.shape[0]):
         t = k * h
@@ -201,7 +205,12 @@ def _run_one(ref, p, dist, plim, x, g, s, chist, dstate, dhist, d, f, h, substep
 
 
 @partial(kernel, parallel=True)
-def _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics, sense, sstate, noise):  # type: ignore[no-untyped-def]
+def _loop(  # type: ignore[no-untyped-def]
+    ref: np.ndarray, p: np.ndarray, dist: np.ndarray, plim: np.ndarray, x: np.ndarray, gains: np.ndarray,
+    cstate: np.ndarray, chist: np.ndarray, dstate: np.ndarray, dhist: np.ndarray, dd: np.ndarray, df: np.ndarray,
+    h: float, substeps: int, rec_every: int, rec: np.ndarray, metrics: np.ndarray, sense: np.ndarray,
+    sstate: np.ndarray, noise: np.ndarray,
+) -> None:
     # Runs are independent: one per thread at a time, each to its end.
     for b in prange(x.shape[0]):
         _run_one(
@@ -263,8 +272,8 @@ def _simulate_group(exps: list[Experiment], rec_every: int) -> list[RunResult]:
     sstate = np.zeros((nb, NNS))
     noisy = any(e.sensing.noisy for e in exps)
     noise = np.stack([e.sensing.noise(nsteps) for e in exps]) if noisy else np.zeros((nb, 1, 2))
-    _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, first.substeps, rec_every, rec, metrics,
-          sense, sstate, noise)  # fmt: skip
+    _loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, first.substeps, rec_every, rec,
+          metrics, sense, sstate, noise)  # fmt: skip
     out = []
     for b, exp in enumerate(exps):
         m = metrics[b]

@@ -93,8 +93,10 @@ def loop_conditions(spread: float = LOOP_SPREAD, duration: float = 40.0) -> dict
     ``duration``: a loop that is only slightly unstable grows slowly, and 20 s would not show it.
     """
     return {
-        f'delay -{spread:.0%} for {duration:g} s': lambda e: replace(e, delay=e.delay * (1.0 - spread), duration=duration),
-        f'delay +{spread:.0%} for {duration:g} s': lambda e: replace(e, delay=e.delay * (1.0 + spread), duration=duration),
+        f'delay -{spread:.0%} for {duration:g} s':
+            lambda e: replace(e, delay=e.delay * (1.0 - spread), duration=duration),
+        f'delay +{spread:.0%} for {duration:g} s':
+            lambda e: replace(e, delay=e.delay * (1.0 + spread), duration=duration),
     }
 
 
@@ -171,7 +173,9 @@ def tune(
     what = f'{kind} at {base.delay * 1e3:g} ms'
     overall = [np.inf]  # the best score of any search so far (for progress)
 
-    def search(candidates: list[dict[str, list[float]]], best: tuple[float, dict[str, list[float]]]) -> tuple[float, dict[str, list[float]]]:
+    Scored = tuple[float, dict[str, list[float]]]
+
+    def search(candidates: list[dict[str, list[float]]], best: Scored) -> Scored:
         """Run every candidate under every condition; return the best admissible (or ``best``)."""
         nonlocal evaluated
         exps: list[Experiment] = []

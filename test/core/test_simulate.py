@@ -46,7 +46,8 @@ def _step_by_step(exp: Experiment) -> np.ndarray:
         Experiment(ControllerSpec('pd_ctr', PD, assumed_delay=0.02), delay=0.02, duration=1.0),
         Experiment(ControllerSpec('pid_ctr', PID, assumed_delay=0.0125), delay=0.0135, duration=1.0, substeps=3),
         Experiment(ControllerSpec('pid', PID), delay=0.0, duration=0.5,
-                   disturbance=Disturbance(amplitude=(2.0, 0.5), frequency=(3.0, 1.0)), initial_state=(0.1, -0.1, 0.0, 0.5)),
+                   disturbance=Disturbance(amplitude=(2.0, 0.5), frequency=(3.0, 1.0)),
+                   initial_state=(0.1, -0.1, 0.0, 0.5)),
     ],
     ids=['pd_ctr', 'pid_ctr-fractional-mismatch', 'pid-disturbance'],
 )
@@ -78,11 +79,13 @@ def test_every_controller_tracks_at_1ms() -> None:
 
 def test_compensation_halves_the_error_at_100ms() -> None:
     """The paper's central claim, with each controller's own tuned gains."""
-    res = {r.experiment.controller.kind: r for r in simulate([_table1(k, 100) for k in ('pid', 'pid_ctr', 'pd', 'pd_ctr')])}
+    runs = simulate([_table1(k, 100) for k in ('pid', 'pid_ctr', 'pd', 'pd_ctr')])
+    res = {r.experiment.controller.kind: r for r in runs}
     assert all(r.ok for r in res.values()), {k: r.to_row() for k, r in res.items()}
     for ctr, plain in (('pid_ctr', 'pid'), ('pd_ctr', 'pd')):
         for link in (0, 1):
-            assert res[ctr].rms_deg[link] <= 0.5 * res[plain].rms_deg[link], (ctr, link, res[ctr].rms_deg, res[plain].rms_deg)
+            assert res[ctr].rms_deg[link] <= 0.5 * res[plain].rms_deg[link], \
+                (ctr, link, res[ctr].rms_deg, res[plain].rms_deg)
 
 
 def test_torque_limit_abort_is_reported() -> None:
@@ -113,6 +116,7 @@ def test_bad_experiments_are_refused() -> None:
 def test_run_result_row_is_the_documented_json() -> None:
     res = simulate(replace(_table1('pd_ctr', 50), duration=1.0))[0]
     row = res.to_row()
-    for key in ('controller', 'delay_ms', 'assumed_delay_ms', 'b_scale_percent', 'rms_deg', 'max_deg', 'peak_torque', 'aborted', 'aborted_at', 'gains'):
+    for key in ('controller', 'delay_ms', 'assumed_delay_ms', 'b_scale_percent', 'rms_deg', 'max_deg', 'peak_torque',
+                'aborted', 'aborted_at', 'gains'):
         assert key in row
     assert row['controller'] == 'pd_ctr' and row['delay_ms'] == 50 and len(row['rms_deg']) == 2

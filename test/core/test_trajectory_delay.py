@@ -23,7 +23,10 @@ def test_paper_trajectory_closed_form() -> None:
     assert ref.q[0, 0] == ref.dq[0, 0] == ref.ddq[0, 0] == 0.0
 
 
-@pytest.mark.parametrize('profile', [SineProfile.paper(), SineProfile(amplitude=(0.5, -0.2), omega=(2.0, 0.7), ramp=(0.3, 0.0), offset=(0.1, 1.0), phase=(0.4, -1.0))])
+@pytest.mark.parametrize('profile', [
+    SineProfile.paper(),
+    SineProfile(amplitude=(0.5, -0.2), omega=(2.0, 0.7), ramp=(0.3, 0.0), offset=(0.1, 1.0), phase=(0.4, -1.0)),
+])
 def test_derivatives_match_finite_differences(profile: SineProfile) -> None:
     t = np.linspace(0.05, 12.0, 200)
     eps = 1e-5
@@ -34,7 +37,8 @@ def test_derivatives_match_finite_differences(profile: SineProfile) -> None:
 
 
 def test_zero_ramp_starts_at_full_amplitude() -> None:
-    ref = SineProfile(amplitude=(0.5, 0.5), omega=(2.0, 2.0), ramp=(0.0, 0.0), phase=(np.pi / 2, 0.0)).evaluate(np.array([0.0, 1.0]))
+    profile = SineProfile(amplitude=(0.5, 0.5), omega=(2.0, 2.0), ramp=(0.0, 0.0), phase=(np.pi / 2, 0.0))
+    ref = profile.evaluate(np.array([0.0, 1.0]))
     np.testing.assert_allclose(ref.q[:, 0], 0.5 * np.cos([0.0, 2.0]), atol=1e-15)
     np.testing.assert_allclose(ref.dq[:, 1], 1.0 * np.cos([0.0, 2.0]), atol=1e-15)
 
