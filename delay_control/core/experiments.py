@@ -24,7 +24,6 @@ from dataclasses import dataclass, replace
 from importlib import resources
 from typing import Any
 
-from delay_control.core.controllers import KINDS
 from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment
 
@@ -90,7 +89,7 @@ def table_cells(table: int, base: Callable[[str, float], Experiment], *, variant
     cells: list[Cell] = []
     if table == 1:
         t1 = paper['table1']
-        for kind in KINDS:
+        for kind in t1['rms']:  # the paper's columns
             for i, ms in enumerate(t1['delays_ms']):
                 exp = base(kind, ms / 1000.0)
                 exp = replace(exp, delay=ms / 1000.0).with_controller(assumed_delay=ms / 1000.0)

@@ -21,12 +21,11 @@ from delay_control.core.controllers import KINDS, NS, S_ABORT_T, S_ABORTED, S_HI
 from delay_control.core import replay
 from delay_control.core.errors import InputError
 from delay_control.core.integrate import advance, rk4_hold
+from delay_control.core.laws import LAWS
 
 native = pytest.mark.skipif(_jit.BACKEND != 'native', reason='the C kernels are not built here')
-GAINS = {
-    'pid': {'ka': (60.0, 6.0), 'alpha1': (10.0, 10.0), 'alpha2': (2.0, 2.0)},
-    'pd': {'kb': (60.0, 6.0), 'alpha': (10.0, 10.0)},
-}
+#: Every law's default gains, from the table (pid: ka 60/6, alpha1 10, alpha2 2; pd: kb 60/6, alpha 10).
+GAINS = {kind: {g.name: g.default for g in law.gains} for kind, law in LAWS.items()}
 
 
 def _backend_env(name: str) -> dict[str, str]:
@@ -62,8 +61,8 @@ SIM = (
 
 
 def test_every_backend_runs_the_same_closed_loops() -> None:
-    """Four controllers (one driven into its limit), fractional delays, disturbance: all backends agree."""
-    cases = [[k, GAINS[k[:3].rstrip('_')], 'abort'] for k in KINDS]
+    """Every law (and one driven into its limit), fractional delays, disturbance: all backends agree."""
+    cases = [[k, GAINS[k], 'abort'] for k in KINDS]
     cases.append(['pd_ctr', {'kb': (4000.0, 400.0), 'alpha': (10.0, 10.0)}, 'abort'])  # aborts
     cases.append(['pid', {'ka': (400.0, 40.0), 'alpha1': (10.0, 10.0), 'alpha2': (2.0, 2.0)}, 'clamp'])
     runs = {}
@@ -73,7 +72,8 @@ def test_every_backend_runs_the_same_closed_loops() -> None:
         runs[name] = json.loads(out.stdout)
         assert runs[name]['backend'] == name
     ref = runs['python']
-    assert ref['aborted'][4] is not None and all(a is None for a in ref['aborted'][:4])
+    n = len(KINDS)
+    assert ref['aborted'][n] is not None and all(a is None for a in ref['aborted'][:n])
     for name, got in runs.items():
         for key in ('q', 'u', 'rms'):
             for a, b in zip(got[key], ref[key]):
@@ -97,7 +97,7 @@ SIM_SENSING = SIM.replace(
 def test_every_backend_runs_the_same_sensing_model() -> None:
     """Quantisation, backward difference and filter, ripple and noise: all backends agree; C equals numba."""
     assert SIM_SENSING != SIM
-    cases = [[k, GAINS[k[:3].rstrip('_')], 'abort'] for k in KINDS]
+    cases = [[k, GAINS[k], 'abort'] for k in KINDS]
     runs = {}
     for name in _available():
         out = subprocess.run([sys.executable, '-c', SIM_SENSING, json.dumps(cases)], env=_backend_env(name),
@@ -149,7 +149,7 @@ def test_law_step_in_c_equals_the_python_law(kind: str, policy: str) -> None:
     """
     rng = np.random.default_rng(7)
     h = 0.001
-    gains = GAINS[kind[:3].rstrip('_')]
+    gains = GAINS[kind]
     limit = (60.0, 8.0) if policy == 'clamp' else (2000.0, 200.0)
     spec = ControllerSpec(kind, gains, assumed_delay=0.0043, torque_policy=policy, torque_limit=limit,
                           b_scale_percent=-30.0)  # fmt: skip
@@ -200,7 +200,7 @@ def test_replay_loop_in_c_equals_python() -> None:
     rng = np.random.default_rng(11)
     n, h = 600, 0.001
     for kind in ('pd_ctr', 'pid_ctr'):
-        spec = ControllerSpec(kind, GAINS['pd' if kind == 'pd_ctr' else 'pid'], assumed_delay=0.01)
+        spec = ControllerSpec(kind, GAINS[kind], assumed_delay=0.01)
         g = spec.pack(h)
         stamps = (np.arange(n, dtype=np.int64) * 1_000_000) + 5_000_000_000
         stamps[300:] -= 50_000_000  # a restart

@@ -9,6 +9,7 @@ import pytest
 from delay_control import configs, params
 from delay_control.cli import main
 from delay_control.core.controllers import KINDS
+from delay_control.core.experiments import paper_tables
 from delay_control.core.simulate import simulate
 from delay_control.core.tune import Grid, loop_conditions, margin_conditions, tune
 
@@ -39,7 +40,7 @@ def test_table1_gains_pass_their_margins() -> None:
     base = configs.table_base(1)
     exps = []
     for ms in configs.table1_delays_ms():
-        for kind in KINDS:
+        for kind in paper_tables()['table1']['rms']:  # the paper's laws, with Table 1's gains
             e = base(kind, ms / 1000.0).with_controller(torque_policy='abort')
             exps += [e] + [c(e) for c in margin_conditions(e.period).values()]
     bad = [(r.experiment.controller.kind, r.experiment.delay) for r in simulate(exps) if not r.ok]
