@@ -85,8 +85,12 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     got = layout(lib)
     if got.get('ABI') != ABI:
         raise OSError(f'{path}: kernel ABI {got.get("ABI")}, this module expects {ABI}; rebuild the package')
-    # the constants the library was compiled with must be the core's (laws.py, replay.py)
-    check_layout(lib, layout_header.layout(), f'{path} and delay_control/core', complete=True)
+    # the constants the library was compiled with must be the core's (laws.py, replay.py), no more, no less
+    want, built = layout_header.layout(), {k: v for k, v in got.items() if layout_header.generated(k)}
+    if built != want:
+        bad = sorted(k for k in want.keys() | built.keys() if want.get(k) != built.get(k))
+        raise OSError(f'compiled kernels {path} disagree with delay_control/core on {", ".join(bad)}; '
+                      'rebuild the package')
     return lib
 
 

@@ -47,6 +47,11 @@ def read_layout(source: str, wanted: tuple[str, ...]) -> dict[str, int]:
     return out
 
 
+def generated(name: str) -> bool:
+    """Whether ``name`` is one of the constants this module reads (by its prefix)."""
+    return any(name.startswith(wanted) for wanted in SOURCES.values())
+
+
 def header(layout: dict[str, int]) -> str:
     """The C text: an enum constant per name and ``DC_LAYOUT(X)``, which applies ``X`` to every name."""
     lines = ['/* Generated from delay_control/core/{laws,replay}.py by core/layout_header.py: do not edit. */',

@@ -144,26 +144,32 @@ def test_a_bad_or_unavailable_backend_is_refused_by_name(env: dict[str, str], wa
 def test_law_step_in_c_equals_the_python_law(kind: str, policy: str) -> None:
     """Random measurements and irregular times, long enough to fill and wrap the window.
 
-    ``clamp`` keeps hitting a low limit; ``abort`` runs under a high one until a large
-    error at step 300 ends it.
+    ``clamp`` keeps hitting a limit at the law's median command; ``abort`` runs under one
+    twice its largest until a large error at step 300 ends it.  (The limits come from a
+    run without them, so any law of the table is driven into both.)
     """
     rng = np.random.default_rng(7)
     h = 0.001
-    gains = GAINS[kind]
-    limit = (60.0, 8.0) if policy == 'clamp' else (2000.0, 200.0)
-    spec = ControllerSpec(kind, gains, assumed_delay=0.0043, torque_policy=policy, torque_limit=limit,
-                          b_scale_percent=-30.0)  # fmt: skip
-    g, s_c, hist_c = spec.pack(h), np.zeros(NS), np.zeros((spec.window_samples(h) + 2, 2))
+    times = np.cumsum(h * rng.uniform(0.5, 1.5, 400))
+    meas = rng.normal(0.0, 0.3, (400, 8))
+    big = 300
+
+    def spec(limit: tuple[float, float]) -> ControllerSpec:
+        return ControllerSpec(kind, GAINS[kind], assumed_delay=0.0043, torque_policy=policy, torque_limit=limit,
+                              b_scale_percent=-30.0)  # fmt: skip
+
+    free = spec((1e12, 1e12))
+    g, s, hist = free.pack(h), np.zeros(NS), np.zeros((free.window_samples(h) + 2, 2))
+    u = np.abs([law_step.__wrapped__(g, s, hist, h, t, *m) for t, m in zip(times, meas)])
+    limit = np.median(u[1:], axis=0) if policy == 'clamp' else 2.0 * u.max(axis=0)
+    meas[big] *= 1e4
+    lim = spec((float(limit[0]), float(limit[1])))
+    g, s_c, hist_c = lim.pack(h), np.zeros(NS), np.zeros((lim.window_samples(h) + 2, 2))
     s_py, hist_py = s_c.copy(), hist_c.copy()
-    t = t_big = 0.0
     moved = 0
-    for k in range(400):
-        t += h * rng.uniform(0.5, 1.5)
-        meas = rng.normal(0.0, 0.3, 8) * (100.0 if k == 300 else 1.0)
-        if k == 300:
-            t_big = t
-        a = law_step(g, s_c, hist_c, h, t, *meas)
-        b = law_step.__wrapped__(g, s_py, hist_py, h, t, *meas)
+    for k, (t, m) in enumerate(zip(times, meas)):
+        a = law_step(g, s_c, hist_c, h, t, *m)
+        b = law_step.__wrapped__(g, s_py, hist_py, h, t, *m)
         moved += k > 0 and a != (0.0, 0.0)  # the PID laws start from zero by construction
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(s_c, s_py, rtol=1e-12, atol=1e-12)
@@ -172,7 +178,7 @@ def test_law_step_in_c_equals_the_python_law(kind: str, policy: str) -> None:
     if policy == 'clamp':
         assert hits > 20 and not aborted and moved == 399
     else:
-        assert aborted and moved == 299 and s_c[S_ABORT_T] == t_big
+        assert aborted and moved == big - 1 and s_c[S_ABORT_T] == times[big]
 
 
 @native

@@ -50,20 +50,28 @@ def test_pack_puts_each_gain_in_its_slot_by_name() -> None:
             assert (row[g.slot], row[g.slot + 1]) == values[g.name]
 
 
+def _build(directory: Path, layout: dict[str, int]) -> Path:
+    """Compile ``_kernels.c`` with the header of ``layout`` into ``directory``."""
+    directory.mkdir()
+    (directory / layout_header.HEADER).write_text(layout_header.header(layout), encoding='utf-8')
+    lib_path = directory / '_kernels.so'
+    subprocess.run(['cc', '-O0', '-std=c99', '-shared', '-fPIC', '-I', str(directory), str(C_SOURCE), '-o',
+                    str(lib_path), '-lm'], check=True, capture_output=True, timeout=120)  # fmt: skip
+    return lib_path
+
+
 @pytest.mark.skipif(_jit.BACKEND != 'native', reason='the C kernels are not built here')
 @pytest.mark.skipif(shutil.which('cc') is None, reason='no C compiler')
 def test_a_library_built_with_another_layout_is_refused(tmp_path: Path) -> None:
-    """Kernels compiled from a layout that is not the table's (two state slots swapped) do not load."""
-    lay = layout_header.layout()
-    lay['S_W1'], lay['S_W2'] = lay['S_W2'], lay['S_W1']
-    (tmp_path / layout_header.HEADER).write_text(layout_header.header(lay), encoding='utf-8')
-    lib_path = tmp_path / '_kernels.so'
-    subprocess.run(['cc', '-O0', '-std=c99', '-shared', '-fPIC', '-I', str(tmp_path), str(C_SOURCE), '-o',
-                    str(lib_path), '-lm'], check=True, capture_output=True, timeout=120)  # fmt: skip
-    with pytest.raises(OSError, match='disagree with .* on S_W1, S_W2; rebuild'):
-        _native.load(lib_path)
-    # and the library that runs here is the table's, by name
-    lib = _native.load()
+    """Kernels compiled from a layout that is not the table's do not load: two state slots swapped, an extra law."""
+    swapped = layout_header.layout()
+    swapped['S_W1'], swapped['S_W2'] = swapped['S_W2'], swapped['S_W1']
+    with pytest.raises(OSError, match='disagree with delay_control/core on S_W1, S_W2; rebuild'):
+        _native.load(_build(tmp_path / 'swapped', swapped))
+    with pytest.raises(OSError, match='on LAW_EXTRA; rebuild'):
+        _native.load(_build(tmp_path / 'extra', {**layout_header.layout(), 'LAW_EXTRA': 99}))
+    # the library the table's layout builds loads, and reports the table's constants by name
+    lib = _native.load(_build(tmp_path / 'same', layout_header.layout()))
     assert lib is not None and {k: v for k, v in _native.layout(lib).items() if k in laws.LAYOUT} == laws.LAYOUT
 
 
