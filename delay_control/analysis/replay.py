@@ -1,36 +1,12 @@
 """``delay-control replay``: the recorded inputs through a core controller, against the recorded commands.
 
-Every recorded ``effort_command`` message is one control step of the node; the
-replay computes it again from what the node had then, by the node's rules
-(:mod:`delay_control.nodes.predictor_controller`):
-
-* **Step records** (``/predictor_controller/step_info``, :mod:`delay_control.step_log`;
-  in every bag ``run`` records): command ``k`` was computed from the state and the
-  reference with the recorded stamps, after the recorded number of held periods
-  (a late tick: the previous command entered the predictor window again,
-  ``Controller.hold``), or was a zero sent without a step (stale, missing or bad
-  input: it enters the window as zero, and the laws restart from rest at the next
-  step, ``Controller.restart``).  This holds on the wall clock too.
-* **Lockstep bags without them**: the node steps once per joint_states message, in
-  order, with the reference stamped like the state: command ``k`` is the ``k``-th
-  state's.  (Log times do not pair them: the recorder logs each message when it
-  gets it, and a command may arrive a sample after the next state.)  A state that
-  cannot be used or has no reference gave zero; a recorded zero where the law
-  would command torque is such a fault (the node could not step).
-* **Wall-clock bags without them**: the newest state and reference logged before
-  each command; an approximation (the node and the recorder receive in different
-  orders, and held periods are unknown), said so in the notes.
-
-The time handed to the core is the state's stamp less the first stepped one's, in
-s (as the node does); a state stamp going backwards rebuilds the controller (as the
-node does).  A command that cannot be recomputed (its state not in the bag, no step
-record for it, gains changed during the run) is left out of the comparison and
-counted with its reason.
-
-With the recorded controller and gains the replay reproduces the recorded
-commands to floating-point precision; another controller (``--controller``,
-``--gains``) answers what it would have commanded on the same inputs (open
-loop: the states stay the recorded ones).
+Every recorded ``effort_command`` is one control step of the node; the replay computes it
+again from what the node had then, by the node's rules (held periods, zeros sent without a
+step, the restart after them, a rebuild when a stamp goes back), with the core's replay loop
+(:mod:`delay_control.core.replay`).  Which inputs each command came from is
+:mod:`.replay_plan`'s.  With the recorded controller and gains it reproduces the recorded
+commands to floating-point precision; another (``--controller``, ``--gains``) answers what
+it would have commanded on the same inputs (open loop: the states stay the recorded ones).
 """
 
 from __future__ import annotations
@@ -224,7 +200,7 @@ def run_spec(
 
 def replay(rec: Recording, *, controller: str | None = None, gains: Path | None = None,
            use_records: bool = True) -> ReplayResult:
-    """Replay the recording (see module doc); ``use_records=False`` ignores the step records.
+    """Replay the recording (pairing: :func:`.replay_plan.plan_inputs`); ``use_records=False`` ignores step records.
 
     Raises:
         MissingConfigError: No stored configuration and no override.

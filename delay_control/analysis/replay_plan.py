@@ -1,8 +1,7 @@
 """Which recorded inputs each recorded command came from, and what the node did for it (the replay's plan).
 
-The rules are :mod:`delay_control.analysis.replay`'s (its module doc): step records when
-the bag has them, else the lockstep or the wall-clock pairing.  The plan codes are the
-core replay loop's (:mod:`delay_control.core.replay`).
+Step records when the bag has them, else the lockstep or the wall-clock pairing
+(:func:`plan_inputs`); the plan codes are the core replay loop's (:mod:`delay_control.core.replay`).
 """
 
 from __future__ import annotations
@@ -72,7 +71,23 @@ def _finite(series: Any) -> np.ndarray:
 
 
 def plan_inputs(rec: Recording, lockstep: bool, use_records: bool = True) -> Plan:
-    """Pair every command with its inputs by the rules of :mod:`delay_control.analysis.replay`."""
+    """Pair every command with its inputs and say what the node did for it.
+
+    * Step records (``/predictor_controller/step_info``, :mod:`delay_control.step_log`, in
+      every bag ``run`` records): command ``k`` was computed from the state and reference
+      with the recorded stamps, after the recorded held periods (a late tick: the previous
+      command entered the predictor window again), or was a zero sent without a step (it
+      enters the window as zero, and the laws restart from rest at the next step).
+    * Lockstep bags without them: the node steps once per joint_states message, in order,
+      with the reference stamped like the state: command ``k`` is the ``k``-th state's (log
+      times do not pair them).  A state that cannot be used or has no reference gave zero; a
+      recorded zero where the law would command torque is such a fault (``P_CHECK``).
+    * Wall-clock bags without them: the newest state and reference logged before each
+      command; an approximation, said so in the notes.
+
+    A command that cannot be recomputed (its state not in the bag, no step record for it,
+    gains changed during the run) is left out (``P_SKIP``) and counted with its reason.
+    """
     assert rec.command is not None and rec.reference is not None
     n = len(rec.command)
     st, ref = rec.states, rec.reference

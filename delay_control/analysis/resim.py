@@ -1,15 +1,11 @@
 """``delay-control resim``: the bag's stored configuration re-simulated offline, beside the recording.
 
-The core runs ``params.experiment(config)`` closed loop (``simulate(record=True)``).
-Recorded states are put on the simulation's time grid by their stamp, counted
-from the first state's stamp (lockstep bags start at sim time 0, so that is
-sample 0); stamps off the grid by more than a quarter period, or beyond the
-simulated duration, are left out.  Both results are then given over the same
-samples: RMS and maximum error per link, and the largest position difference
-between recording and simulation (with its time).
-
-The recorded error uses the reference topic when the bag has one, else the
-configuration's trajectory at the state times (said so in the output).
+The core runs ``params.experiment(config)`` closed loop.  Recorded states are put on the
+simulation's time grid by their stamp, counted from the first state's (lockstep bags start at
+sim time 0); stamps off the grid by more than a quarter period, or beyond the simulated
+duration, are left out.  Both are then given over the same samples: RMS and maximum error
+per link, and the largest position difference (with its time).  The recorded error uses the
+reference topic when the bag has one, else the configuration's trajectory (said so).
 """
 
 from __future__ import annotations

@@ -1,17 +1,12 @@
 """Which implementation of the hot loops runs: compiled C, numba, or plain Python.
 
-Every kernel in the core is plain Python over floats and numpy arrays, written in
-the subset numba compiles; the Python function is the reference.  Three ways run it:
-
-``native``  the same loops transcribed to C (``_kernels.c``), built by ``setup.py``
-            when a compiler is at hand and loaded with ctypes: no compile step at run
-            time, so a fresh process starts fast (:mod:`delay_control.core._native`);
-``numba``   the Python source compiled by numba (the ``fast`` extra), cached on disk;
-``python``  the Python source as it is: slow, but needs nothing.
-
-The default is the first available in that order; ``DELAY_CONTROL_KERNELS=native|numba|python``
-chooses one (and fails loudly when it is not available).  ``NUMBA_DISABLE_JIT=1``
-still turns numba off.  All three give the same numbers to rounding (tested).
+Every kernel in the core is plain Python in the subset numba compiles; the Python function
+is the reference.  ``native``: the same loops transcribed to C (``_kernels.c``), built by
+``setup.py`` and loaded with ctypes, so a fresh process starts fast (:mod:`._native`);
+``numba``: the Python source compiled by numba (the ``fast`` extra), cached on disk;
+``python``: the source as it is.  The default is the first available in that order;
+``DELAY_CONTROL_KERNELS=native|numba|python`` chooses one (and fails loudly when it is not
+available); ``NUMBA_DISABLE_JIT=1`` still turns numba off.  All three agree to rounding (tested).
 """
 
 from __future__ import annotations

@@ -1,16 +1,12 @@
 """The compiled kernels (``_kernels.c``), loaded with ctypes, behind the Python signatures.
 
-``setup.py`` builds ``_kernels.c`` into a shared library beside this file when a C
-compiler is at hand (it is an optional extension: without one the install still
-succeeds and the core runs its kernels with numba or as plain Python).  The library
-has no Python API; this module declares its functions and wraps each in a function
-with exactly the signature of the Python kernel it replaces, so callers never know
-which one runs.
-
-The wrappers check what ctypes cannot: every array must be C-contiguous float64 (or
-int64 / uint8 / int8 where the kernel says so) and of the shape the kernel indexes,
-else :class:`~delay_control.core.errors.InputError` -- a wrong array must never
-become a wild pointer.
+``setup.py`` builds the library beside this file when a C compiler is at hand (optional:
+without one the core runs its kernels with numba or as plain Python).  It has no Python
+API: this module declares its functions, refuses a library built with other constants than
+the core's, and wraps each function in one with the exact signature of the Python kernel it
+replaces.  The wrappers check what ctypes cannot (C-contiguous arrays of the right dtype and
+shape, else :class:`~delay_control.core.errors.InputError`): a wrong array must never become
+a wild pointer.
 """
 
 from __future__ import annotations

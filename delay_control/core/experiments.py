@@ -1,19 +1,12 @@
 """The paper's Tables 1-3 as experiment matrices, and the paper's numbers.
 
-* Table 1: the four controllers at seven delays (1-200 ms), assumed delay = actual.
-* Table 2: PD+CTR at 100 ms, every element of ``B`` changed by a percentage.
-* Table 3: PD+CTR and PID+CTR at an actual delay of 100 ms, the assumed delay
-  off by a percentage.  Its -100 % row ("no prediction") is, as the paper's numbers
-  show (they equal Table 1's traditional PID and PD at 100 ms), the traditional
-  controller with its own Table 1 gains; the other reading, the compensated
-  controller with ``tau_hat = 0``, is an optional extra row (``variant``).
-
-The paper's procedure for Tables 2 and 3: one set of gains per controller, fixed
-for the whole table; only what the table varies changes from cell to cell.
-
-Each table's gains come from a base experiment per cell (built by the caller
-from the configuration files); this module only says which runs make a table
-and where the paper's number for each run is.
+Table 1: the four controllers at seven delays (1-200 ms), assumed delay = actual.  Table 2:
+PD+CTR at 100 ms, every element of ``B`` changed by a percentage.  Table 3: PD+CTR and PID+CTR
+at 100 ms, the assumed delay off by a percentage; its -100 % row ("no prediction") is, as the
+paper's numbers show, the traditional controller with its Table 1 gains (the compensated law
+at ``tau_hat = 0`` is an optional extra row, ``variant``).  As in the paper, one gain set per
+controller is fixed for a whole table.  Gains come from a base experiment per cell (built by
+the caller from the configuration files); this module says which runs make a table.
 """
 
 from __future__ import annotations

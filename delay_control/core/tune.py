@@ -3,32 +3,7 @@
 The paper tuned by hand: best tracking without reaching a torque limit, and
 traditional PID/PD gains lowered where the compensated controllers' gains would
 saturate.  Gains that merely minimise the error sit on a stability edge, so
-this procedure also demands margin.  For one controller at one delay:
-
-1. A tied search for a start: link 2's ``k`` tied to link 1's by a fixed ratio
-   (:attr:`Grid.ratios`), both links sharing ``alpha`` (PID: ``alpha2`` at the middle
-   of its grid), over the grid of link 1.  Where no tied point is admissible, start from the lowest gains.
-2. From that start, and again from the lowest gains (coordinate descent can stop
-   in a local optimum; the better of the two ends wins): for link 1, then link 2
-   (the other link's gains held), run every grid point of that link's
-   ``(k, alpha)``, then (PID) of its ``alpha2``, under every *check* condition:
-
-   * nominal;
-   * the actual delay 10 % longer, and one sample longer, than assumed;
-   * twice the gain ``k`` (a 6 dB gain margin);
-   * any extra conditions (Tables 2 and 3: every ``B`` scaling or assumed-delay
-     error of the table, so those gains survive what the table varies; the default
-     configuration, for loops through ROS: :func:`loop_conditions`).
-
-   A grid point is *admissible* when no run of it touches a torque limit
-   (runs use the ``abort`` policy, so an inadmissible one stops early).  Among
-   admissible points keep the one with the lowest score: ``rms_link1 + rms_link2``
-   of the nominal run, in degrees (averaged with any extra *scored* conditions).
-   The same admissibility and score pick the start in step 1.
-3. Repeat step 2 for ``rounds`` rounds.
-
-Every run of a step is one batched :func:`~delay_control.core.simulate.simulate`
-call.  The result is deterministic: same inputs, same gains.
+:func:`tune` also demands margin (its docstring gives the procedure).
 """
 
 from __future__ import annotations
@@ -140,7 +115,32 @@ def tune(
     rounds: int = 2,
     progress: Callable[[int, str, float], None] | None = None,
 ) -> TuneResult:
-    """Tune ``base.controller``'s gains at ``base.delay`` (see the module doc).
+    """Tune ``base.controller``'s gains at ``base.delay``.  For one controller at one delay:
+
+    1. A tied search for a start: link 2's ``k`` tied to link 1's by a fixed ratio
+       (:attr:`Grid.ratios`), both links sharing ``alpha`` (PID: ``alpha2`` at the middle
+       of its grid), over the grid of link 1.  Where no tied point is admissible, start from the lowest gains.
+    2. From that start, and again from the lowest gains (coordinate descent can stop
+       in a local optimum; the better of the two ends wins): for link 1, then link 2
+       (the other link's gains held), run every grid point of that link's
+       ``(k, alpha)``, then (PID) of its ``alpha2``, under every *check* condition:
+
+       * nominal;
+       * the actual delay 10 % longer, and one sample longer, than assumed;
+       * twice the gain ``k`` (a 6 dB gain margin);
+       * any extra conditions (Tables 2 and 3: every ``B`` scaling or assumed-delay
+         error of the table, so those gains survive what the table varies; the default
+         configuration, for loops through ROS: :func:`loop_conditions`).
+
+       A grid point is *admissible* when no run of it touches a torque limit
+       (runs use the ``abort`` policy, so an inadmissible one stops early).  Among
+       admissible points keep the one with the lowest score: ``rms_link1 + rms_link2``
+       of the nominal run, in degrees (averaged with any extra *scored* conditions).
+       The same admissibility and score pick the start in step 1.
+    3. Repeat step 2 for ``rounds`` rounds.
+
+    Every run of a step is one batched :func:`~delay_control.core.simulate.simulate`
+    call.  The result is deterministic: same inputs, same gains.
 
     Args:
         base: The experiment; its controller's kind and assumed delay are kept.
