@@ -23,10 +23,10 @@ from delay_control.core.arm import ArmParams, inverse_inertia_py
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError, InputError
 from delay_control.core.laws import G_B11, G_B12, G_B21, G_B22, G_DHAT, G_FHAT, G_KIND, G_LIM1, G_LIM2, G_MP1
-from delay_control.core.laws import G_MP2, G_MP3, G_POLICY, LAWS, NG, S_ABORTED, S_COUNT, S_E01, S_E02, S_G1, S_G2
-from delay_control.core.laws import S_I1, S_I2, S_STARTED, S_TPREV, law_command, law_pushed, law_sent
+from delay_control.core.laws import G_MP2, G_MP3, G_POLICY, LAWS, NG, RESTART_SLOTS, S_COUNT, S_STARTED, S_TPREV
+from delay_control.core.laws import law_command, law_pushed, law_sent
 from delay_control.core.laws import GAIN_NAMES as GAIN_NAMES, KINDS as KINDS  # this module's API too
-from delay_control.core.laws import NS as NS, S_ABORT_T as S_ABORT_T, S_HITS as S_HITS
+from delay_control.core.laws import NS as NS, S_ABORT_T as S_ABORT_T, S_ABORTED as S_ABORTED, S_HITS as S_HITS
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
@@ -277,7 +277,7 @@ class Controller:
         predictor stays right through the restart (an empty window would mispredict
         for ``tau_hat`` after it).  PD and PD+CTR have no other state.
         """
-        for i in (S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED):
+        for i in RESTART_SLOTS:
             self.state[:, i] = 0.0
 
     def hold(self, periods: int = 1, command: ArrayLike | None = None) -> None:

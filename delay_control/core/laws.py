@@ -30,6 +30,8 @@ NG = 19
 S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED = range(8)
 S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2 = range(8, 14)
 NS = 14
+#: The state the laws start from rest with again (Controller.restart): PID integral, e2a(0), integrand, time.
+RESTART_SLOTS = (S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED)
 # The kernels' code of each law (Law.code).
 LAW_PID, LAW_PID_CTR, LAW_PD, LAW_PD_CTR = range(4)
 

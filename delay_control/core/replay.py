@@ -15,7 +15,7 @@ import numpy as np
 from delay_control.core._jit import kernel
 from delay_control.core.controllers import hold_periods, law_step
 from delay_control.core.delay_line import ring_get
-from delay_control.core.laws import S_COUNT, S_E01, S_E02, S_G1, S_G2, S_I1, S_I2, S_STARTED, S_TPREV
+from delay_control.core.laws import RESTART_SLOTS, S_COUNT
 
 #: What the loop does for each command (its ``plan``).
 P_SKIP, P_ZERO, P_STEP, P_CHECK, P_RESET = range(-1, 4)
@@ -66,14 +66,8 @@ def replay_loop(  # type: ignore[no-untyped-def]
                     resets += 1
                 faulted = False
             if faulted:  # Controller.restart
-                s[S_I1] = 0.0
-                s[S_I2] = 0.0
-                s[S_E01] = 0.0
-                s[S_E02] = 0.0
-                s[S_G1] = 0.0
-                s[S_G2] = 0.0
-                s[S_TPREV] = 0.0
-                s[S_STARTED] = 0.0
+                for j in RESTART_SLOTS:
+                    s[j] = 0.0
             t0 = stamps[i] if tb == never else tb
             t = (stamps[i] - t0) * 1e-9
             u1, u2 = law_step(g, s, hist, h, t, q[i, 0], q[i, 1], dq[i, 0], dq[i, 1], qr[i, 0], qr[i, 1],
