@@ -95,12 +95,10 @@ def layout(lib: ctypes.CDLL) -> dict[str, int]:
     return {lib.dc_layout_name(i).decode(): int(lib.dc_layout_value(i)) for i in range(lib.dc_layout_size())}
 
 
-def check_layout(lib: ctypes.CDLL, names: Mapping[str, Any], where: str, *, complete: bool = False) -> None:
-    """Raise OSError when a constant in ``names`` differs from the library's (``complete``: or is not in it)."""
+def check_layout(lib: ctypes.CDLL, names: Mapping[str, Any], where: str) -> None:
+    """Raise OSError when a constant in ``names`` differs from the library's (a kernel module's, at decoration)."""
     got = layout(lib)
     bad = [k for k, v in names.items() if k in got and isinstance(v, int) and v != got[k]]
-    if complete:
-        bad += [k for k in names if k not in got]
     if bad:
         raise OSError(f'compiled kernels disagree with {where} on {", ".join(bad)}; rebuild the package')
 
