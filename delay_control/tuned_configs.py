@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from delay_control import configs, params
-from delay_control.core.controllers import KINDS
+from delay_control.core.laws import KINDS
 from delay_control.core.experiments import robust_conditions
 from delay_control.core.simulate import Experiment
 from delay_control.core.tune import LOOP_SPREAD, TuneResult, loop_conditions, tune, tuned_row

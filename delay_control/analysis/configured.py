@@ -21,7 +21,6 @@ from delay_control.core.controllers import ControllerSpec
 
 from .recording import config_rate_hz
 
-LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,11 @@ from typing import Any
 
 import numpy as np
 
+from delay_control.core.laws import LABELS
 from delay_control.figures import Trace, plot_traces
 
 from . import metrics
-from .configured import LABELS, configured
+from .configured import configured
 from .errors import AnalysisError
 from .recording import Recording
 from .report_formats import FORMATS

@@ -15,9 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from delay_control.core.controllers import KINDS
+from delay_control.core.laws import KINDS, LABELS
 
-from .configured import LABELS
 
 if TYPE_CHECKING:
     from .report import BagReport

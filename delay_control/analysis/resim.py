@@ -1,15 +1,11 @@
 """``delay-control resim``: the bag's stored configuration re-simulated offline, beside the recording.
 
-The core runs ``params.experiment(config)`` closed loop (``simulate(record=True)``).
-Recorded states are put on the simulation's time grid by their stamp, counted
-from the first state's stamp (lockstep bags start at sim time 0, so that is
-sample 0); stamps off the grid by more than a quarter period, or beyond the
-simulated duration, are left out.  Both results are then given over the same
-samples: RMS and maximum error per link, and the largest position difference
-between recording and simulation (with its time).
-
-The recorded error uses the reference topic when the bag has one, else the
-configuration's trajectory at the state times (said so in the output).
+The core runs ``params.experiment(config)`` closed loop.  Recorded states are put on the
+simulation's time grid by their stamp, counted from the first state's (lockstep bags start at
+sim time 0); stamps off the grid by more than a quarter period, or beyond the simulated
+duration, are left out.  Both are then given over the same samples: RMS and maximum error
+per link, and the largest position difference (with its time).  The recorded error uses the
+reference topic when the bag has one, else the configuration's trajectory (said so).
 """
 
 from __future__ import annotations
@@ -24,7 +20,7 @@ import numpy as np
 from delay_control import params
 from delay_control.core.simulate import RunResult, simulate
 
-from .configured import LABELS
+from delay_control.core.laws import LABELS
 from .errors import AnalysisError, MissingConfigError
 from .metrics import RAD2DEG, tracking_error
 from delay_control.figures import Trace, plot_traces
@@ -114,7 +110,8 @@ def resimulate(rec: Recording) -> ResimResult:
     if rec.config is None:
         raise MissingConfigError(f'bag {rec.path} stores no configuration: nothing to re-simulate')
     if len(rec.joints) != 2:
-        raise AnalysisError(f'the simulator has two links; {len(rec.joints)} joints selected: pick two with --joint-names')
+        raise AnalysisError(f'the simulator has two links; {len(rec.joints)} joints selected: '
+                            'pick two with --joint-names')
     exp = params.experiment(rec.config)
     sim = simulate(exp, record=True)[0]
     tr = sim.trace
@@ -149,9 +146,11 @@ def format_result(res: ResimResult) -> str:
     exp = res.sim.experiment
     (rr, rm), (sr, sm) = res.recorded_stats, res.sim_stats
     diff, when = res.max_position_diff
-    status = 'completed' if res.sim.ok else ('ABORTED at a torque limit' if res.sim.aborted else 'touched a torque limit')
+    limit = 'ABORTED at a torque limit' if res.sim.aborted else 'touched a torque limit'
+    status = 'completed' if res.sim.ok else limit
     lines = [
-        f'resim: {LABELS.get(spec.kind, spec.kind)}, delay {exp.delay * 1e3:g} ms, tau_hat {spec.assumed_delay * 1e3:g} ms, '
+        f'resim: {LABELS.get(spec.kind, spec.kind)}, delay {exp.delay * 1e3:g} ms, '
+        f'tau_hat {spec.assumed_delay * 1e3:g} ms, '
         f'{exp.duration:g} s at {exp.rate_hz:g} Hz ({status})',
         f'  {res.k.size} recorded states matched to simulation samples ({res.left_out} left out); '
         f'recorded error from the {res.reference_source}',

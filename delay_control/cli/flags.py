@@ -10,7 +10,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from delay_control.core.controllers import KINDS, POLICIES
+from delay_control.core.controllers import POLICIES
+from delay_control.core.laws import KINDS
 
 #: name -> (option strings, add_argument keywords)
 FLAGS: dict[str, tuple[tuple[str, ...], dict[str, Any]]] = {

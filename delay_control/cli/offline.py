@@ -14,7 +14,7 @@ from delay_control import configs, shape, table_formats, table_runs, tuned_confi
 from delay_control.cli import flags
 from delay_control.cli import run as ros
 from delay_control.core import _jit
-from delay_control.core.controllers import KINDS
+from delay_control.core.laws import KINDS
 from delay_control.core.errors import DelayControlError
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, RunResult, simulate

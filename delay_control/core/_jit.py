@@ -1,17 +1,12 @@
 """Which implementation of the hot loops runs: compiled C, numba, or plain Python.
 
-Every kernel in the core is plain Python over floats and numpy arrays, written in
-the subset numba compiles; the Python function is the reference.  Three ways run it:
-
-``native``  the same loops transcribed to C (``_kernels.c``), built by ``setup.py``
-            when a compiler is at hand and loaded with ctypes: no compile step at run
-            time, so a fresh process starts fast (:mod:`delay_control.core._native`);
-``numba``   the Python source compiled by numba (the ``fast`` extra), cached on disk;
-``python``  the Python source as it is: slow, but needs nothing.
-
-The default is the first available in that order; ``DELAY_CONTROL_KERNELS=native|numba|python``
-chooses one (and fails loudly when it is not available).  ``NUMBA_DISABLE_JIT=1``
-still turns numba off.  All three give the same numbers to rounding (tested).
+Every kernel in the core is plain Python in the subset numba compiles; the Python function
+is the reference.  ``native``: the same loops transcribed to C (``_kernels.c``), built by
+``setup.py`` and loaded with ctypes, so a fresh process starts fast (:mod:`._native`);
+``numba``: the Python source compiled by numba (the ``fast`` extra), cached on disk;
+``python``: the source as it is.  The default is the first available in that order;
+``DELAY_CONTROL_KERNELS=native|numba|python`` chooses one (and fails loudly when it is not
+available); ``NUMBA_DISABLE_JIT=1`` still turns numba off.  All three agree to rounding (tested).
 """
 
 from __future__ import annotations
@@ -29,14 +24,14 @@ BACKENDS = ('native', 'numba', 'python')
 
 def _numba() -> Any:
     try:
-        import numba  # noqa: PLC0415 - imported only when chosen: it costs 0.2-0.3 s
+        import numba  # noqa: PLC0415 -- imported only when chosen: it costs 0.2-0.3 s
     except ImportError:
         return None
     return None if numba.config.DISABLE_JIT else numba
 
 
 def _select() -> tuple[str, Any, Any]:
-    from delay_control.core import _native  # noqa: PLC0415
+    from delay_control.core import _native  # noqa: PLC0415 -- it loads numpy, only when a kernel is chosen
 
     want = os.environ.get(ENV, '').strip().lower()
     if want and want not in BACKENDS:
@@ -52,7 +47,8 @@ def _select() -> tuple[str, Any, Any]:
         if nb is not None:
             return 'numba', None, nb
         if want:
-            raise ConfigError(f'{ENV}=numba, but numba is not installed (pip install .[fast]) or NUMBA_DISABLE_JIT is set')
+            raise ConfigError(f'{ENV}=numba, but numba is not installed (pip install .[fast]) '
+                              'or NUMBA_DISABLE_JIT is set')
     return 'python', None, None
 
 
@@ -83,7 +79,7 @@ def kernel(func: F, *, parallel: bool = False) -> F:
     global _WRAPPED
     if _LIB is None:
         return jit_parallel(func) if parallel else jit(func)
-    from delay_control.core import _native  # noqa: PLC0415
+    from delay_control.core import _native  # noqa: PLC0415 -- as in _select
 
     if _WRAPPED is None:
         _WRAPPED = _native.wrappers(_LIB)

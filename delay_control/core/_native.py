@@ -1,16 +1,12 @@
 """The compiled kernels (``_kernels.c``), loaded with ctypes, behind the Python signatures.
 
-``setup.py`` builds ``_kernels.c`` into a shared library beside this file when a C
-compiler is at hand (it is an optional extension: without one the install still
-succeeds and the core runs its kernels with numba or as plain Python).  The library
-has no Python API; this module declares its functions and wraps each in a function
-with exactly the signature of the Python kernel it replaces, so callers never know
-which one runs.
-
-The wrappers check what ctypes cannot: every array must be C-contiguous float64 (or
-int64 / uint8 / int8 where the kernel says so) and of the shape the kernel indexes,
-else :class:`~delay_control.core.errors.InputError` -- a wrong array must never
-become a wild pointer.
+``setup.py`` builds the library beside this file when a C compiler is at hand (optional:
+without one the core runs its kernels with numba or as plain Python).  It has no Python
+API: this module declares its functions, refuses a library built with other constants than
+the core's, and wraps each function in one with the exact signature of the Python kernel it
+replaces.  The wrappers check what ctypes cannot (C-contiguous arrays of the right dtype and
+shape, else :class:`~delay_control.core.errors.InputError`): a wrong array must never become
+a wild pointer.
 """
 
 from __future__ import annotations
@@ -25,19 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from delay_control.core import layout_header
 from delay_control.core.errors import InputError
 
-ABI = 3
-#: Names of the layout constants, in the order ``dc_layout`` returns them.
-LAYOUT = (
-    'ABI', 'NG', 'NS', 'NM', 'G_KIND', 'G_K1', 'G_K2', 'G_A1', 'G_A2', 'G_C1', 'G_C2',
-    'G_B11', 'G_B12', 'G_B21', 'G_B22', 'G_DHAT', 'G_FHAT', 'G_LIM1', 'G_LIM2', 'G_POLICY',
-    'G_MP1', 'G_MP2', 'G_MP3', 'S_I1', 'S_I2', 'S_E01', 'S_E02', 'S_G1', 'S_G2', 'S_TPREV',
-    'S_STARTED', 'S_ABORTED', 'S_ABORT_T', 'S_HITS', 'S_COUNT', 'S_W1', 'S_W2',
-    'M_SQ1', 'M_SQ2', 'M_MAX1', 'M_MAX2', 'M_PK1', 'M_PK2', 'M_N',
-    'NN', 'NNS', 'N_ON', 'N_LSB', 'N_FILT', 'N_NOISE', 'N_RA1', 'N_RA2', 'N_RN1', 'N_RN2',
-    'N_Q1', 'N_Q2', 'N_V1', 'N_V2', 'N_STARTED',
-)  # fmt: skip
+ABI = 4
 
 _D = ctypes.c_double
 _I = ctypes.c_int64
@@ -71,8 +58,15 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     if path is None:
         return None
     lib = ctypes.CDLL(os.fspath(path))
-    lib.dc_layout.argtypes = [_P, _I]
-    lib.dc_layout.restype = _I
+    if not hasattr(lib, 'dc_layout_size'):
+        raise OSError(f'{path}: kernels of an older ABI (no dc_layout_size), this module expects {ABI}; '
+                      'rebuild the package')
+    lib.dc_layout_size.argtypes = []
+    lib.dc_layout_size.restype = _I
+    lib.dc_layout_name.argtypes = [_I]
+    lib.dc_layout_name.restype = ctypes.c_char_p
+    lib.dc_layout_value.argtypes = [_I]
+    lib.dc_layout_value.restype = _I
     lib.dc_rk4_hold.argtypes = [_P, _P, _P, _D, _D, _D, _D, _I]
     lib.dc_rk4_hold.restype = None
     lib.dc_advance.argtypes = [_P, _P, _P, _D, _D, _D, _D, _D, _D, _D, _I]
@@ -87,20 +81,24 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     got = layout(lib)
     if got.get('ABI') != ABI:
         raise OSError(f'{path}: kernel ABI {got.get("ABI")}, this module expects {ABI}; rebuild the package')
+    # the constants the library was compiled with must be the core's (laws.py, replay.py), no more, no less
+    want, built = layout_header.layout(), {k: v for k, v in got.items() if layout_header.generated(k)}
+    if built != want:
+        bad = sorted(k for k in want.keys() | built.keys() if want.get(k) != built.get(k))
+        raise OSError(f'compiled kernels {path} disagree with delay_control/core on {", ".join(bad)}; '
+                      'rebuild the package')
     return lib
 
 
 def layout(lib: ctypes.CDLL) -> dict[str, int]:
-    """Return the library's layout constants by name (see :data:`LAYOUT`)."""
-    buf = np.zeros(len(LAYOUT), dtype=np.int64)
-    n = lib.dc_layout(buf.ctypes.data, buf.size)
-    return dict(zip(LAYOUT[: min(n, len(LAYOUT))], (int(v) for v in buf)))
+    """Return the library's constants by name (the layout of the rows it reads, its codes, ``ABI``)."""
+    return {lib.dc_layout_name(i).decode(): int(lib.dc_layout_value(i)) for i in range(lib.dc_layout_size())}
 
 
 def check_layout(lib: ctypes.CDLL, names: Mapping[str, Any], where: str) -> None:
-    """Raise OSError when a layout constant in ``names`` differs from the library's."""
+    """Raise OSError when a constant in ``names`` differs from the library's (a kernel module's, at decoration)."""
     got = layout(lib)
-    bad = [k for k in LAYOUT if k in names and isinstance(names[k], int) and names[k] != got.get(k)]
+    bad = [k for k, v in names.items() if k in got and isinstance(v, int) and v != got[k]]
     if bad:
         raise OSError(f'compiled kernels disagree with {where} on {", ".join(bad)}; rebuild the package')
 
@@ -111,7 +109,8 @@ def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int 
         raise InputError(f'{name} must be a C-contiguous {np.dtype(dtype).name} array, got {got}')
     if not arr.flags.writeable and name in _WRITTEN:
         raise InputError(f'{name} must be writeable')
-    if shape is not None and (arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape))):
+    if shape is not None and (arr.ndim != len(shape)
+                              or any(s is not None and s != n for s, n in zip(shape, arr.shape))):
         raise InputError(f'{name} must have shape {shape} (None: any), got {arr.shape}')
     return int(arr.ctypes.data)
 
@@ -132,26 +131,39 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
     """Return the wrapped kernels by the name of the Python function each replaces."""
     lay = layout(lib)
     ng, ns, nm, nn, nns = lay['NG'], lay['NS'], lay['NM'], lay['NN'], lay['NNS']
-    c_rk4, c_adv, c_law, c_run, c_replay = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step, lib.dc_run_one, lib.dc_replay_loop
+    c_rk4, c_adv, c_law = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step
+    c_run, c_replay = lib.dc_run_one, lib.dc_replay_loop
 
-    def rk4_hold(p, dist, x, t, duration, u1, u2, substeps):  # type: ignore[no-untyped-def]
+    def rk4_hold(  # type: ignore[no-untyped-def]
+        p: np.ndarray, dist: np.ndarray, x: np.ndarray, t: float, duration: float, u1: float, u2: float, substeps: int,
+    ) -> None:
         c_rk4(_ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,)),
               t, duration, u1, u2, _count(substeps))  # fmt: skip
 
-    def advance(p, dist, x, t, h, frac, u_early1, u_early2, u_late1, u_late2, substeps):  # type: ignore[no-untyped-def]
+    def advance(  # type: ignore[no-untyped-def]
+        p: np.ndarray, dist: np.ndarray, x: np.ndarray, t: float, h: float, frac: float, u_early1: float,
+        u_early2: float, u_late1: float, u_late2: float, substeps: int,
+    ) -> None:
         c_adv(_ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,)),
               t, h, frac, u_early1, u_early2, u_late1, u_late2, _count(substeps))  # fmt: skip
 
-    def law_step(g, s, hist, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
+    def law_step(  # type: ignore[no-untyped-def]
+        g: np.ndarray, s: np.ndarray, hist: np.ndarray, h: float, t: float, q1: float, q2: float, dq1: float,
+        dq2: float, qd1: float, qd2: float, dqd1: float, dqd2: float,
+    ) -> tuple[float, float]:
         r = c_law(_ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
                   hist.shape[0], h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)  # fmt: skip
         return r.a, r.b
 
-    def bind_law_step(g, s, hist):  # type: ignore[no-untyped-def]
+    def bind_law_step(g: np.ndarray, s: np.ndarray, hist: np.ndarray) -> Callable[..., tuple[float, float]]:  # type: ignore[no-untyped-def]
         # law_step on fixed arrays, checked once: a node steps one controller 1000 times a second
-        pg, ps, ph, n = _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)), hist.shape[0]
+        pg, ps, ph = _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2))
+        n = hist.shape[0]
 
-        def step(h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2):  # type: ignore[no-untyped-def]
+        def step(  # type: ignore[no-untyped-def]
+            h: float, t: float, q1: float, q2: float, dq1: float, dq2: float, qd1: float, qd2: float, dqd1: float,
+            dqd2: float,
+        ) -> tuple[float, float]:
             r = c_law(pg, ps, ph, n, h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)
             return r.a, r.b
 
@@ -160,8 +172,12 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
 
     law_step.bind = bind_law_step  # type: ignore[attr-defined]
 
-    def loop(ref, p, dist, plim, x, gains, cstate, chist, dstate, dhist, dd, df, h, substeps, rec_every, rec, metrics,  # type: ignore[no-untyped-def]
-             sense, sstate, noise):
+    def loop(  # type: ignore[no-untyped-def]
+        ref: np.ndarray, p: np.ndarray, dist: np.ndarray, plim: np.ndarray, x: np.ndarray, gains: np.ndarray,
+        cstate: np.ndarray, chist: np.ndarray, dstate: np.ndarray, dhist: np.ndarray, dd: np.ndarray, df: np.ndarray,
+        h: float, substeps: int, rec_every: int, rec: np.ndarray, metrics: np.ndarray, sense: np.ndarray,
+        sstate: np.ndarray, noise: np.ndarray,
+    ) -> None:
         nb = x.shape[0]
         nrec = rec.shape[1]
         if rec_every > 0 and (ref.shape[0] - 1) // rec_every >= nrec:
@@ -186,8 +202,10 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
             list(_pool().map(lambda b: c_run(b, *args), range(nb)))
 
     def replay_loop(  # type: ignore[no-untyped-def]
-        g, s, hist, s_bak, hist_bak, h, stamps, q, dq, qr, dqr, plan, held, out, status,
-    ):
+        g: np.ndarray, s: np.ndarray, hist: np.ndarray, s_bak: np.ndarray, hist_bak: np.ndarray, h: float,
+        stamps: np.ndarray, q: np.ndarray, dq: np.ndarray, qr: np.ndarray, dqr: np.ndarray, plan: np.ndarray,
+        held: np.ndarray, out: np.ndarray, status: np.ndarray,
+    ) -> int:
         n = stamps.shape[0]
         return int(c_replay(
             _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
@@ -198,7 +216,7 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
             _ptr(out, 'out', shape=(n, 2)), _ptr(status, 'status', np.int8, (n,)),
         ))  # fmt: skip
 
-    return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, '_replay_loop': replay_loop}
+    return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, 'replay_loop': replay_loop}
 
 
 def _count(n: Any) -> int:

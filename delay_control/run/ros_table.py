@@ -17,12 +17,11 @@ from typing import Any
 from delay_control import configs, params
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, table_cells
+from delay_control.core.laws import LABELS
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, simulate
 from delay_control.progress import Progress
 from delay_control.run.plan import RunPlan, make_plan
-
-LABELS = {'pid': 'PID', 'pid_ctr': 'PID+CTR', 'pd': 'PD', 'pd_ctr': 'PD+CTR'}
 
 
 def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, clock: str, single_process: bool,

@@ -15,18 +15,17 @@ import sys
 import numpy as np
 import pytest
 
-from delay_control.analysis import replay
 from delay_control.core import _jit, _native
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import KINDS, NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
+from delay_control.core import replay
 from delay_control.core.errors import InputError
 from delay_control.core.integrate import advance, rk4_hold
+from delay_control.core.laws import LAWS
 
 native = pytest.mark.skipif(_jit.BACKEND != 'native', reason='the C kernels are not built here')
-GAINS = {
-    'pid': {'ka': (60.0, 6.0), 'alpha1': (10.0, 10.0), 'alpha2': (2.0, 2.0)},
-    'pd': {'kb': (60.0, 6.0), 'alpha': (10.0, 10.0)},
-}
+#: Every law's default gains, from the table (pid: ka 60/6, alpha1 10, alpha2 2; pd: kb 60/6, alpha 10).
+GAINS = {kind: {g.name: g.default for g in law.gains} for kind, law in LAWS.items()}
 
 
 def _backend_env(name: str) -> dict[str, str]:
@@ -62,8 +61,8 @@ SIM = (
 
 
 def test_every_backend_runs_the_same_closed_loops() -> None:
-    """Four controllers (one driven into its limit), fractional delays, disturbance: all backends agree."""
-    cases = [[k, GAINS[k[:3].rstrip('_')], 'abort'] for k in KINDS]
+    """Every law (and one driven into its limit), fractional delays, disturbance: all backends agree."""
+    cases = [[k, GAINS[k], 'abort'] for k in KINDS]
     cases.append(['pd_ctr', {'kb': (4000.0, 400.0), 'alpha': (10.0, 10.0)}, 'abort'])  # aborts
     cases.append(['pid', {'ka': (400.0, 40.0), 'alpha1': (10.0, 10.0), 'alpha2': (2.0, 2.0)}, 'clamp'])
     runs = {}
@@ -73,7 +72,8 @@ def test_every_backend_runs_the_same_closed_loops() -> None:
         runs[name] = json.loads(out.stdout)
         assert runs[name]['backend'] == name
     ref = runs['python']
-    assert ref['aborted'][4] is not None and all(a is None for a in ref['aborted'][:4])
+    n = len(KINDS)
+    assert ref['aborted'][n] is not None and all(a is None for a in ref['aborted'][:n])
     for name, got in runs.items():
         for key in ('q', 'u', 'rms'):
             for a, b in zip(got[key], ref[key]):
@@ -97,7 +97,7 @@ SIM_SENSING = SIM.replace(
 def test_every_backend_runs_the_same_sensing_model() -> None:
     """Quantisation, backward difference and filter, ripple and noise: all backends agree; C equals numba."""
     assert SIM_SENSING != SIM
-    cases = [[k, GAINS[k[:3].rstrip('_')], 'abort'] for k in KINDS]
+    cases = [[k, GAINS[k], 'abort'] for k in KINDS]
     runs = {}
     for name in _available():
         out = subprocess.run([sys.executable, '-c', SIM_SENSING, json.dumps(cases)], env=_backend_env(name),
@@ -144,26 +144,32 @@ def test_a_bad_or_unavailable_backend_is_refused_by_name(env: dict[str, str], wa
 def test_law_step_in_c_equals_the_python_law(kind: str, policy: str) -> None:
     """Random measurements and irregular times, long enough to fill and wrap the window.
 
-    ``clamp`` keeps hitting a low limit; ``abort`` runs under a high one until a large
-    error at step 300 ends it.
+    ``clamp`` keeps hitting a limit at the law's median command; ``abort`` runs under one
+    twice its largest until a large error at step 300 ends it.  (The limits come from a
+    run without them, so any law of the table is driven into both.)
     """
     rng = np.random.default_rng(7)
     h = 0.001
-    gains = GAINS[kind[:3].rstrip('_')]
-    limit = (60.0, 8.0) if policy == 'clamp' else (2000.0, 200.0)
-    spec = ControllerSpec(kind, gains, assumed_delay=0.0043, torque_policy=policy, torque_limit=limit,
-                          b_scale_percent=-30.0)  # fmt: skip
-    g, s_c, hist_c = spec.pack(h), np.zeros(NS), np.zeros((spec.window_samples(h) + 2, 2))
+    times = np.cumsum(h * rng.uniform(0.5, 1.5, 400))
+    meas = rng.normal(0.0, 0.3, (400, 8))
+    big = 300
+
+    def spec(limit: tuple[float, float]) -> ControllerSpec:
+        return ControllerSpec(kind, GAINS[kind], assumed_delay=0.0043, torque_policy=policy, torque_limit=limit,
+                              b_scale_percent=-30.0)  # fmt: skip
+
+    free = spec((1e12, 1e12))
+    g, s, hist = free.pack(h), np.zeros(NS), np.zeros((free.window_samples(h) + 2, 2))
+    u = np.abs([law_step.__wrapped__(g, s, hist, h, t, *m) for t, m in zip(times, meas)])
+    limit = np.median(u[1:], axis=0) if policy == 'clamp' else 2.0 * u.max(axis=0)
+    meas[big] *= 1e4
+    lim = spec((float(limit[0]), float(limit[1])))
+    g, s_c, hist_c = lim.pack(h), np.zeros(NS), np.zeros((lim.window_samples(h) + 2, 2))
     s_py, hist_py = s_c.copy(), hist_c.copy()
-    t = t_big = 0.0
     moved = 0
-    for k in range(400):
-        t += h * rng.uniform(0.5, 1.5)
-        meas = rng.normal(0.0, 0.3, 8) * (100.0 if k == 300 else 1.0)
-        if k == 300:
-            t_big = t
-        a = law_step(g, s_c, hist_c, h, t, *meas)
-        b = law_step.__wrapped__(g, s_py, hist_py, h, t, *meas)
+    for k, (t, m) in enumerate(zip(times, meas)):
+        a = law_step(g, s_c, hist_c, h, t, *m)
+        b = law_step.__wrapped__(g, s_py, hist_py, h, t, *m)
         moved += k > 0 and a != (0.0, 0.0)  # the PID laws start from zero by construction
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(s_c, s_py, rtol=1e-12, atol=1e-12)
@@ -172,7 +178,7 @@ def test_law_step_in_c_equals_the_python_law(kind: str, policy: str) -> None:
     if policy == 'clamp':
         assert hits > 20 and not aborted and moved == 399
     else:
-        assert aborted and moved == 299 and s_c[S_ABORT_T] == t_big
+        assert aborted and moved == big - 1 and s_c[S_ABORT_T] == times[big]
 
 
 @native
@@ -200,7 +206,7 @@ def test_replay_loop_in_c_equals_python() -> None:
     rng = np.random.default_rng(11)
     n, h = 600, 0.001
     for kind in ('pd_ctr', 'pid_ctr'):
-        spec = ControllerSpec(kind, GAINS['pd' if kind == 'pd_ctr' else 'pid'], assumed_delay=0.01)
+        spec = ControllerSpec(kind, GAINS[kind], assumed_delay=0.01)
         g = spec.pack(h)
         stamps = (np.arange(n, dtype=np.int64) * 1_000_000) + 5_000_000_000
         stamps[300:] -= 50_000_000  # a restart
@@ -210,7 +216,7 @@ def test_replay_loop_in_c_equals_python() -> None:
         plan[:3] = replay.P_ZERO
         held = np.where(rng.random(n) > 0.95, rng.integers(1, 4, n), 0).astype(np.int64)
         outs = []
-        for fn in (replay._replay_loop, replay._replay_loop.__wrapped__):
+        for fn in (replay.replay_loop, replay.replay_loop.__wrapped__):
             s, hist = np.zeros(NS), np.zeros((spec.window_samples(h), 2))
             out, status = np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
             resets = fn(g, s, hist, np.zeros_like(s), np.zeros_like(hist), h, stamps, q, dq, qr, dqr, plan, held,
@@ -248,9 +254,9 @@ def test_layout_mismatch_is_caught() -> None:
     lib = _native.load()
     assert lib is not None
     lay = _native.layout(lib)
-    from delay_control.core import controllers, sensing, simulate  # noqa: PLC0415
+    from delay_control.core import laws, sensing, simulate  # noqa: PLC0415
 
-    python = {**vars(controllers), **vars(simulate), **vars(sensing), 'ABI': _native.ABI}
+    python = {**vars(laws), **vars(simulate), **vars(sensing), **vars(replay), 'ABI': _native.ABI}
     assert {name: python.get(name) for name in lay} == lay
     with pytest.raises(OSError, match='S_COUNT'):
         _native.check_layout(lib, {'S_COUNT': lay['S_COUNT'] + 1}, 'a test')
