@@ -80,7 +80,8 @@ def _start_and_interrupt(cmd: list[str], env: dict[str, str], cwd: Path) -> tupl
 def test_colcon_build_installs_like_a_ros_package(tmp_path: Path) -> None:
     colcon = shutil.which('colcon', path=str(PREFIX / 'bin')) or shutil.which('colcon')
     if colcon is None:
-        pytest.fail('colcon is not installed (it is in the test extra: colcon-core, colcon-ros, colcon-python-setup-py)')
+        pytest.fail('colcon is not installed '
+                    '(it is in the test extra: colcon-core, colcon-ros, colcon-python-setup-py)')
     src = tmp_path / 'ws' / 'src' / 'delay_control'
     files = subprocess.run(['git', 'ls-files'], cwd=TOP, capture_output=True, text=True, check=True).stdout.split()
     for f in files:
@@ -88,7 +89,8 @@ def test_colcon_build_installs_like_a_ros_package(tmp_path: Path) -> None:
         shutil.copy2(TOP / f, src / f)
     ws = tmp_path / 'ws'
     env = {k: v for k, v in os.environ.items() if k != 'AMENT_PREFIX_PATH'}
-    build = subprocess.run([colcon, 'build', '--base-paths', 'src'], cwd=ws, env=env, capture_output=True, text=True, timeout=300)
+    build = subprocess.run([colcon, 'build', '--base-paths', 'src'], cwd=ws, env=env, capture_output=True, text=True,
+                           timeout=300)
     assert build.returncode == 0, build.stdout + build.stderr
     inst = ws / 'install' / 'delay_control'
     assert (inst / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'delay_control').is_file()

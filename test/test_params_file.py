@@ -98,7 +98,7 @@ def _rclpy_values(path: Path, node: str, namespace: str) -> dict:
     try:
         n = Node(node, namespace=namespace, context=context, automatically_declare_parameters_from_overrides=True)
         try:
-            got = {p.name: p.value for p in n._parameters.values() if p.name not in BUILTIN}  # noqa: SLF001 -- every declared one
+            got = {p.name: p.value for p in n._parameters.values() if p.name not in BUILTIN}
         finally:
             n.destroy_node()
     finally:

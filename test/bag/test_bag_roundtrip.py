@@ -157,7 +157,7 @@ def test_mcap_library_view(sample: tuple[Path, dict]) -> None:
     assert cmds == [list(m.data) for _, _, m in written['/command']]
 
 
-def schemas_by_id(summary) -> dict[int, str]:  # noqa: ANN001
+def schemas_by_id(summary) -> dict[int, str]:
     return {sid: s.name for sid, s in summary.schemas.items()}
 
 

@@ -197,7 +197,7 @@ def test_batch_rows_are_independent() -> None:
 
 
 def test_b_scaling_is_applied_once_however_often_a_spec_is_copied() -> None:
-    from dataclasses import replace  # noqa: PLC0415 -- the one test that copies specs
+    from dataclasses import replace
 
     spec = ControllerSpec('pd_ctr', PD, assumed_delay=0.1, b_scale_percent=-75.0)
     np.testing.assert_allclose(spec.b_effective, 0.25 * default_b_matrix(), rtol=1e-15)

@@ -37,7 +37,7 @@ def _available() -> list[str]:
     if _native.library_path() is not None:
         out.append('native')
     try:
-        import numba  # noqa: F401, PLC0415
+        import numba  # noqa: F401
     except ImportError:
         pass
     else:
@@ -254,7 +254,7 @@ def test_layout_mismatch_is_caught() -> None:
     lib = _native.load()
     assert lib is not None
     lay = _native.layout(lib)
-    from delay_control.core import laws, sensing, simulate  # noqa: PLC0415
+    from delay_control.core import laws, sensing, simulate
 
     python = {**vars(laws), **vars(simulate), **vars(sensing), **vars(replay), 'ABI': _native.ABI}
     assert {name: python.get(name) for name in lay} == lay

@@ -77,7 +77,7 @@ def test_a_library_built_with_another_layout_is_refused(tmp_path: Path) -> None:
 
 def test_an_unknown_code_aborts_rather_than_commanding() -> None:
     spec = ControllerSpec('pd', {'kb': (60.0, 6.0), 'alpha': (10.0, 10.0)})
-    from delay_control.core.controllers import Controller  # noqa: PLC0415 -- beside its use
+    from delay_control.core.controllers import Controller
 
     c = Controller(spec, 0.001)
     c.gains[0, laws.G_KIND] = len(laws.LAWS)

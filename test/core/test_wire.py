@@ -22,7 +22,7 @@ def _header(ns: int, frame: str = ''):  # noqa: ANN202
     return TS.types['std_msgs/msg/Header'](stamp=_stamp(ns), frame_id=frame)
 
 
-def _joint_state(ns, names, pos, vel, eff, frame=''):  # noqa: ANN001, ANN202
+def _joint_state(ns, names, pos, vel, eff, frame=''):  # noqa: ANN202
     return TS.types[JS](header=_header(ns, frame), name=list(names), position=np.array(pos, dtype=np.float64),
                         velocity=np.array(vel, dtype=np.float64), effort=np.array(eff, dtype=np.float64))
 
