@@ -27,6 +27,8 @@ from __future__ import annotations
 from array import array
 from typing import Any
 
+from delay_control import topics
+
 FIELDS = ('seq', 'state_stamp_ns', 'reference_stamp_ns', 'held_periods', 'flags')
 WIDTH = len(FIELDS)
 SEQ, STATE_STAMP, REF_STAMP, HELD, FLAGS = range(WIDTH)
@@ -34,9 +36,9 @@ SEQ, STATE_STAMP, REF_STAMP, HELD, FLAGS = range(WIDTH)
 ZERO, REBUILT = 1, 2
 #: Rows per published message.
 BATCH = 100
-#: The topic, relative to the controller node, and as ``run`` records it.
-TOPIC = '~/step_info'
-RUN_TOPIC = '/predictor_controller/step_info'
+#: The topic, relative to the controller node, and as ``run`` records it (:data:`delay_control.topics.STEP_INFO`).
+TOPIC = topics.STEP_INFO.name
+RUN_TOPIC = topics.STEP_INFO.resolved
 
 
 class StepLog:

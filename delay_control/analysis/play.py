@@ -40,13 +40,14 @@ from typing import Any
 
 import numpy as np
 
+from delay_control import topics
 from delay_control.bag import Bag, Qos, open_bag
 from delay_control.progress import Progress
 
 from .errors import PlayError
 
 NODE_NAME = 'delay_control_player'
-CLOCK_TOPIC = '/clock'
+CLOCK_TOPIC = topics.CLOCK.name
 TIMINGS = ('auto', 'log', 'stamp')
 #: Chunks decoded ahead of the publishing loop.
 READ_AHEAD = 4

@@ -1,26 +1,6 @@
 """One run through the ROS stack: start, connect, start the experiment, stop, drain, close.
 
-The sequence (:meth:`Orchestrator.run`):
-
-1. ``<out>/params.yaml`` and the recorder's spec are written; the recorder and the nodes
-   are started (each its own process, or the four nodes in one), every one paused
-   (``start_paused``), with stdout/stderr in ``<out>/logs/<name>.log``.
-2. *Connected* is read from the ROS graph, never from a fixed sleep: every node name is
-   there (once), every edge has its publishers and subscribers, every node's publishers
-   have matched every subscriber the graph shows (``~/status``), and the recorder has
-   matched every publisher of every topic it records.
-3. *Start*: ``~/start`` in order.  Wall clock: plant, relay, controller, then the
-   generator; the generator's first sample is the trajectory's ``t = 0``, and the run's
-   duration counts from it.  The few milliseconds before it hold the arm at rest (the
-   controller commands zero without a reference) and are in the bag; the metrics match
-   states to references by stamp, so they start at ``t = 0``.  Lockstep: generator,
-   controller, relay, then the plant, which steps exactly ``duration * rate`` times.
-4. *Stop* after the duration (wall time from the start; lockstep: when the plant reports
-   ``finished``), or at once when a node dies, aborts (torque limit), or the user presses
-   Ctrl-C: ``~/stop`` on every node (each replies with the exact count of what it
-   published, after its subscribers acknowledged it), the recorder is drained until it
-   holds those counts, then every process gets SIGINT (SIGTERM, SIGKILL after timeouts)
-   and the recorder closes the bag.
+The sequence and its rules are in doc/run.md (:meth:`Orchestrator.run`).
 """
 
 from __future__ import annotations
@@ -31,82 +11,25 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import delay_control
-from delay_control import realtime, step_log
+from delay_control import realtime, topics
 from delay_control.progress import Progress
-from delay_control.nodes._common import QOS_LOCKSTEP, QOS_PUB
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
-from delay_control.run import procs
+from delay_control.run import connect, procs
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
-from delay_control.run.plan import RunPlan, recorder_realtime, write_params
+from delay_control.run.outcome import Outcome, cpu_seconds
+from delay_control.run.plan import RunPlan, realtime_asked, realtime_text, recorder_realtime, write_params
 from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
 
-#: Relay remaps that close the loop (as nodes/compose.py).
-RELAY_REMAPS = ['-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands']
-JOINT_STATE, TRAJECTORY = 'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory'
-#: What each command was computed from (delay_control.step_log), for replay.
-STEP_INFO, INT64_ARRAY = step_log.RUN_TOPIC, 'std_msgs/msg/Int64MultiArray'
-MULTI_ARRAY, DIAGNOSTICS, CLOCK = 'std_msgs/msg/Float64MultiArray', 'diagnostic_msgs/msg/DiagnosticArray', 'rosgraph_msgs/msg/Clock'
+__all__ = ['Orchestrator', 'Outcome', 'cpu_seconds', 'domain']
+
 #: (SIGINT, SIGTERM) timeouts when stopping processes, s: after a completed run, after a failure.
 STOP_TIMEOUTS = (3.0, 2.0)
 FAIL_TIMEOUTS = (0.7, 0.3)
 _TICK = 0.02
-
-
-@dataclass
-class Outcome:
-    """What a run did (the summary adds the bag's numbers).
-
-    Attributes:
-        status: ``completed``, ``failed`` or ``interrupted``.
-        error: Why it did not complete.
-        domain_id: The ROS domain it ran on.
-        connect_s: Wall time from the first process start to *connected*.
-        run_s: Wall time from the start of the experiment to its stop.
-        published: Exact messages published per topic (from the nodes' stop replies).
-        recorded: Messages in the bag per topic.
-        node_reports: Every node's stop reply (counters).
-        diagnostics: The newest diagnostics values per node.
-        cpu_s: CPU seconds per process, read just before stopping.
-        cpu_run_s: CPU seconds per process from the start of the experiment to its stop.
-        stopped_by: How each process ended (SIGINT, ...).
-        realtime: Per process, what it asked for and what it got (``asked``, ``applied``).
-
-    """
-
-    status: str = 'failed'
-    error: RunError | None = None
-    domain_id: int = 0
-    connect_s: float = 0.0
-    run_s: float = 0.0
-    published: dict[str, int] = field(default_factory=dict)
-    recorded: dict[str, int] = field(default_factory=dict)
-    node_reports: dict[str, dict[str, Any]] = field(default_factory=dict)
-    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
-    cpu_s: dict[str, float] = field(default_factory=dict)
-    cpu_run_s: dict[str, float] = field(default_factory=dict)
-    stopped_by: dict[str, str] = field(default_factory=dict)
-    recorder_ok: bool = True
-    realtime: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    @property
-    def exit_code(self) -> int:
-        """0 completed, 130 interrupted, 1 failed."""
-        return {'completed': 0, 'interrupted': 130}.get(self.status, 1)
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """utime + stime of ``pid`` from /proc, s (``None`` if it is gone)."""
-    try:
-        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
-            fields = f.read().rsplit(')', 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def domain() -> int:
@@ -172,32 +95,7 @@ class Orchestrator:
 
     def _topics(self) -> list[dict[str, Any]]:
         lock = self.plan.lockstep
-        depth = (QOS_LOCKSTEP if lock else QOS_PUB).depth  # what the publishers offer
-        topics = [topic_spec('/joint_states', JOINT_STATE, transient_local=lock, depth=depth),
-                  topic_spec('/reference', TRAJECTORY, transient_local=lock, depth=depth),
-                  topic_spec('/effort_command', MULTI_ARRAY, transient_local=lock, depth=depth),
-                  topic_spec('/effort_controller/commands', MULTI_ARRAY, transient_local=lock, depth=depth),
-                  topic_spec('/diagnostics', DIAGNOSTICS),
-                  topic_spec(STEP_INFO, INT64_ARRAY, transient_local=True, depth=QOS_LOCKSTEP.depth)]
-        if lock:
-            topics.append(topic_spec('/clock', CLOCK, transient_local=True, depth=depth))
-        return topics
-
-    def edges(self) -> dict[str, tuple[list[str], list[str]]]:
-        """``topic: (publishing nodes, subscribing nodes)`` this run needs (names, for the messages)."""
-        ext = self.plan.plant == 'external'
-        plant = 'the external drive' if ext else 'plant_sim'
-        edges = {
-            '/joint_states': ([plant], ['predictor_controller', RECORDER]),
-            '/reference': (['trajectory_generator'], ['predictor_controller', RECORDER]),
-            '/effort_command': (['predictor_controller'], ['delay_relay', RECORDER]),
-            '/effort_controller/commands': (['delay_relay'], [plant, RECORDER]),
-            '/diagnostics': (list(self.plan.nodes), [RECORDER]),
-            STEP_INFO: (['predictor_controller'], [RECORDER]),
-        }
-        if self.plan.lockstep:
-            edges['/clock'] = (['plant_sim'], ['trajectory_generator', RECORDER])
-        return edges
+        return [topic_spec(t.resolved, t.type, t.qos(lock)) for t in topics.of_run(lock)]
 
     def _prepare(self) -> dict[str, str]:
         plan = self.plan
@@ -241,7 +139,7 @@ class Orchestrator:
                 self._owner[n] = child
             return
         for n in plan.nodes:
-            remaps = RELAY_REMAPS if n == 'delay_relay' else []
+            remaps = list(topics.RELAY_REMAPS) if n == 'delay_relay' else []
             child = procs.start(n, procs.python_module(f'delay_control.nodes.{n}', *common, *remaps), env,
                                 logs / f'{n}.log')
             self.children.append(child)
@@ -251,22 +149,6 @@ class Orchestrator:
         # so that whoever runs us (a test, a user) can find and stop every process of the run
         pids = {c.name: c.pid for c in self.children}
         (self.plan.out / 'pids.json').write_text(json.dumps(pids), encoding='utf-8')
-
-    def realtime_asked(self) -> dict[str, dict[str, Any]]:
-        """What each process was told to ask for (node parameters; the recorder's spec)."""
-        out = {n: {k.split('.', 1)[1]: v for k, v in self.plan.config[n].items() if k.startswith('realtime.')}
-               for n in self.plan.nodes}
-        out[RECORDER] = recorder_realtime(self.plan)
-        return out
-
-    def realtime_text(self) -> str:
-        """One line: what each process asked for (the orchestrator itself stays on the default scheduler)."""
-        parts = []
-        for n, v in self.realtime_asked().items():
-            pol = v.get('policy', 'other')
-            parts.append(f'{n} ' + (f'SCHED_{pol.upper()} {v.get("priority", 50)}' if pol != 'other' else 'default'))
-        locked = any(v.get('lock_memory') for v in self.realtime_asked().values())
-        return ', '.join(parts) + (', memory locked' if locked else '') + '; orchestrator not real-time'
 
     # --- watching ---------------------------------------------------------------------
 
@@ -284,56 +166,13 @@ class Orchestrator:
         if self._signals.count:
             raise RunInterrupted
 
-    def _missing(self) -> list[str]:
-        """What keeps the run from being connected, in words (empty: connected)."""
-        sup = self.sup
-        names = sup.node_names()
-        out: list[str] = []
-        for n in (*self.plan.nodes, RECORDER):
-            k = names.count(n)
-            if k == 0:
-                out.append(f'node {n} is not in the graph')
-            elif k > 1:
-                out.append(f'{k} nodes are called {n}: another run is on ROS domain {self.outcome.domain_id}')
-        for topic, (pubs, subs) in self.edges().items():
-            np_, ns = sup.count_publishers(topic), sup.count_subscribers(topic)
-            if np_ < len(pubs):
-                out.append(f'{topic} has {np_} of {len(pubs)} publishers ({", ".join(pubs)})')
-            if ns < len(subs):
-                out.append(f'{topic} has {ns} of {len(subs)} subscribers ({", ".join(subs)})')
-        if out:
-            return out
-        # every service the run will call is discovered now: no call waits for discovery later
-        for service in [f'/{n}/{what}' for n in self.plan.nodes for what in ('status', 'start', 'stop')]:
-            if not sup.ready(service):
-                out.append(f'service {service} is not available yet')
-        if out:
-            return out
-        for n in self.plan.nodes:
-            reply = sup.call(f'/{n}/status', 1.0, self._owner[n].alive)
-            if reply is None:
-                out.append(f'node {n} does not answer /{n}/status')
-                continue
-            for topic, matched in reply.get('matched', {}).items():
-                seen = sup.count_subscribers(topic)
-                if matched < seen:
-                    out.append(f'{n}: its {topic} publisher has matched {matched} of the {seen} subscribers')
-        reply = sup.call(f'/{RECORDER}/status', 1.0, self._owner[RECORDER].alive)
-        if reply is None:
-            out.append(f'{RECORDER} does not answer')
-        else:
-            for topic, matched in reply.get('matched', {}).items():
-                seen = sup.count_publishers(topic)
-                if matched < seen:
-                    out.append(f'recorder: {topic} has matched {matched} of the {seen} publishers')
-        return out
-
     def _wait_connected(self) -> None:
         t0 = time.monotonic()
         missing: list[str] = ['nothing checked yet']
         while True:
             self._check()
-            missing = self._missing()
+            missing = connect.missing(self.sup, self.plan, {n: c.alive for n, c in self._owner.items()},
+                                      self.outcome.domain_id)
             if not missing:
                 self.outcome.connect_s = time.monotonic() - t0
                 return
@@ -438,7 +277,7 @@ class Orchestrator:
     def _realtime_outcome(self) -> None:
         """What each process got: the nodes say it in their diagnostics, the recorder in its status."""
         out = self.outcome
-        asked = self.realtime_asked()
+        asked = realtime_asked(self.plan, RECORDER)
         for n, want in asked.items():
             got: dict[str, Any] | None = None
             d = out.diagnostics.get(n)
@@ -496,7 +335,7 @@ class Orchestrator:
 
     def run(self) -> Outcome:
         """Run the plan; the outcome says how it went (processes are always stopped)."""
-        from delay_control.run.supervisor import Supervisor  # rclpy: only when a run starts
+        from delay_control.run.supervisor import Supervisor  # noqa: PLC0415 -- rclpy: only when a run starts
 
         plan = self.plan
         out = self.outcome
@@ -513,9 +352,9 @@ class Orchestrator:
                 finally:
                     self._write_pids()
                 self._wait_connected()
-                self.log(f'run: real time: {self.realtime_text()}')
-                self.log(f'run: connected after {out.connect_s:.2f} s; starting '
-                         f'{f"{plan.steps} lockstep steps" if plan.lockstep else f"{plan.duration:g} s on the wall clock"}')
+                self.log(f'run: real time: {realtime_text(realtime_asked(self.plan, RECORDER))}')
+                what = f'{plan.steps} lockstep steps' if plan.lockstep else f'{plan.duration:g} s on the wall clock'
+                self.log(f'run: connected after {out.connect_s:.2f} s; starting {what}')
                 self._start_nodes()
                 t_start = time.monotonic()
                 cpu0 = {c.name: cpu_seconds(c.pid) for c in self.children}

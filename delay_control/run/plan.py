@@ -175,7 +175,8 @@ def make_plan(
     _check(cfg, mode)
     if out is None:
         c = cfg['predictor_controller']
-        out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{cfg["delay_relay"]["delay"] * 1e3:g}ms_{mode}')
+        delay_ms = cfg['delay_relay']['delay'] * 1e3
+        out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{delay_ms:g}ms_{mode}')
     return RunPlan(cfg, mode, plant, single_process, Path(out), path, flags, discovery)
 
 
@@ -222,6 +223,24 @@ def recorder_realtime(plan: RunPlan) -> dict[str, Any]:
     return {'policy': 'fifo', 'priority': RECORDER_PRIORITY, 'lock_memory': True, 'gc': 'freeze'}
 
 
+def realtime_asked(plan: RunPlan, recorder: str) -> dict[str, dict[str, Any]]:
+    """What each process is told to ask for: the nodes' ``realtime.*`` parameters, the recorder's spec."""
+    out = {n: {k.split('.', 1)[1]: v for k, v in plan.config[n].items() if k.startswith('realtime.')}
+           for n in plan.nodes}
+    out[recorder] = recorder_realtime(plan)
+    return out
+
+
+def realtime_text(asked: Mapping[str, Mapping[str, Any]]) -> str:
+    """One line: what each process asked for (the orchestrator itself stays on the default scheduler)."""
+    parts = []
+    for n, v in asked.items():
+        pol = v.get('policy', 'other')
+        parts.append(f'{n} ' + (f'SCHED_{pol.upper()} {v.get("priority", 50)}' if pol != 'other' else 'default'))
+    locked = any(v.get('lock_memory') for v in asked.values())
+    return ', '.join(parts) + (', memory locked' if locked else '') + '; orchestrator not real-time'
+
+
 def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
     """The cross-node checks a single node cannot make; and the core objects build."""
     errors: list[str] = []
@@ -234,7 +253,8 @@ def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
     rate = rates['plant_sim']
     steps = cfg['experiment']['duration'] * rate
     if steps < 1:
-        errors.append(f'experiment.duration {cfg["experiment"]["duration"]} s is shorter than one sample at {rate:g} Hz')
+        errors.append(f'experiment.duration {cfg["experiment"]["duration"]} s is shorter than one sample '
+                      f'at {rate:g} Hz')
     relay = cfg['delay_relay']
     if mode == 'lockstep':
         try:
@@ -249,7 +269,8 @@ def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
             errors.append(f'experiment.duration {cfg["experiment"]["duration"]} s is not a whole number of samples '
                           f'at {rate:g} Hz')
     for what, build in (('predictor_controller', lambda: params.controller_spec(cfg['predictor_controller'])),
-                        ('plant_sim', lambda: (params.arm_params(cfg['plant_sim']), params.disturbance(cfg['plant_sim']))),
+                        ('plant_sim', lambda: (params.arm_params(cfg['plant_sim']),
+                                               params.disturbance(cfg['plant_sim']))),
                         ('trajectory_generator', lambda: params.trajectory(cfg['trajectory_generator']))):
         try:
             build()

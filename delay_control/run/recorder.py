@@ -1,30 +1,10 @@
 """The recorder: every topic of a run into a rosbag2 MCAP bag, in a process of its own.
 
-``python -m delay_control.run.recorder --spec SPEC.json [--ros-args ...]``
-
-``SPEC.json`` (written by the orchestrator)::
-
-    {"bag": "<out>/bag", "compression": "zstd", "config": {...},
-     "topics": [{"name": "/joint_states", "type": "sensor_msgs/msg/JointState",
-                 "reliable": true, "transient_local": true, "depth": 100}, ...]}
-
-* Subscriptions are ``raw=True``: the serialized bytes go straight into
-  :class:`~delay_control.bag.BagWriter`, nothing is deserialized on the hot path.
-* QoS: reliable with a deep queue (:data:`DEPTH` per topic), so a recorder that falls
-  behind for a few seconds loses nothing; transient local where the publishers are
-  (lockstep topics), so the publishers' history reaches it too.
-* Offered QoS, as rosbag2 records it: one profile per publisher, as rmw reports it
-  (``get_publishers_info_by_topic``).  A topic's channel is registered once the
-  recorder has matched every publisher the graph shows (checked every
-  :data:`REGISTER_PERIOD` s and at each ``~/status``; the orchestrator starts the run
-  only then); messages that arrive earlier wait in memory and go in first, in order.
-  At the end, a topic never matched is registered with the publishers known then.
-* Log time = this node's clock (``use_sim_time`` in lockstep runs: the sim time).
-* The run's configuration (``config``) is stored in the bag.
-* Crash-safe: the writer flushes at least every second, so a SIGKILL loses at most the
-  last second and :func:`delay_control.bag.recover_bag` repairs the file.
-* ``~/status`` (std_srvs/Trigger) replies with JSON ``{"counts": {topic: recorded},
-  "matched": {topic: matched publishers}}``; SIGINT/SIGTERM close the bag and exit 0.
+``python -m delay_control.run.recorder --spec SPEC.json [--ros-args ...]``: the spec (written by
+the orchestrator) names the bag, the topics with their publishers' QoS, the configuration and
+the recorder's real-time settings.  Subscriptions are raw, reliable and deep (:data:`DEPTH`);
+a topic's channel is registered, with the QoS its publishers offer, once all are matched.
+Its behaviour (crash safety, ``~/status``, log times) is in doc/run.md.
 """
 
 from __future__ import annotations
@@ -42,12 +22,12 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
+from delay_control import realtime, topics
 from delay_control.bag import BagWriter, Qos
-from delay_control import realtime
+from delay_control.nodes.qos import profile
 from delay_control.nodes._common import APPLIED, go_realtime, make_executor, message_class, spin, stop_on_signals
 
 #: Subscription queue per topic: 10 s at 1 kHz of slack before anything is lost.
@@ -59,9 +39,10 @@ SHUTDOWN_GRACE = 1.5
 REGISTER_PERIOD = 0.1
 
 
-def topic_spec(name: str, msgtype: str, *, transient_local: bool = False, depth: int = 10) -> dict[str, Any]:
+def topic_spec(name: str, msgtype: str, qos: topics.Qos) -> dict[str, Any]:
     """One entry of the spec's ``topics``: the topic and the QoS its publishers offer."""
-    return {'name': name, 'type': msgtype, 'reliable': True, 'transient_local': transient_local, 'depth': depth}
+    return {'name': name, 'type': msgtype, 'reliable': qos.reliable, 'transient_local': qos.transient_local,
+            'depth': qos.depth}
 
 
 class Recorder(Node):
@@ -80,10 +61,7 @@ class Recorder(Node):
         for t in spec['topics']:
             self._types[t['name']] = t['type']
             self._pending[t['name']] = []
-            qos = QoSProfile(
-                depth=DEPTH, history=HistoryPolicy.KEEP_LAST,
-                reliability=ReliabilityPolicy.RELIABLE if t['reliable'] else ReliabilityPolicy.BEST_EFFORT,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL if t['transient_local'] else DurabilityPolicy.VOLATILE)
+            qos = profile(topics.Qos(t['reliable'], t['transient_local']), depth=DEPTH)
             self._subs[t['name']] = self.create_subscription(
                 message_class(t['type']), t['name'], self._writer(t['name'], clock), qos, raw=True)
         self.create_service(Trigger, '~/status', self._on_status)

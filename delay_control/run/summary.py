@@ -17,11 +17,15 @@ from typing import Any
 
 import numpy as np
 
+from delay_control import topics
+from delay_control.analysis.metrics import reference_at
 from delay_control.diagnostic_names import node_of
-from delay_control.run.orchestrator import Outcome
+from delay_control.run.outcome import Outcome
 from delay_control.run.plan import RunPlan
 
-RAD2DEG = 180.0 / math.pi
+#: The recorded names of the topics the summary reads.
+STATES, REFERENCE, COMMAND, APPLIED, DIAGNOSTICS = (t.resolved for t in (
+    topics.JOINT_STATES, topics.REFERENCE, topics.COMMAND, topics.APPLIED, topics.DIAGNOSTICS))
 #: Diagnostics keys reported per node (loop timing).
 _TIMING = ('loop_rate_hz', 'period_p50_ms', 'period_p99_ms', 'period_max_ms')
 #: Counters that mean a message was dropped, refused or replaced, per node.
@@ -47,25 +51,20 @@ def _finite(values: list[float]) -> list[float]:
 
 def series(bag: Any, joints: list[str]) -> dict[str, np.ndarray]:
     """States, reference at their stamps, commands held at their stamps; ``t`` from the first reference."""
-    states = bag.joint_states('/joint_states', joints)
-    ref = bag.joint_trajectory('/reference', joints)
+    states = bag.joint_states(STATES, joints)
+    ref = bag.joint_trajectory(REFERENCE, joints)
     order = np.argsort(states.stamp, kind='stable')
     stamp = states.stamp[order]
     q = states.position[order]
-    r_order = np.argsort(ref.stamp, kind='stable')
-    r_stamp, r_pos = ref.stamp[r_order], ref.positions[r_order]
-    inside = (stamp >= r_stamp[0]) & (stamp <= r_stamp[-1]) if r_stamp.size else np.zeros(stamp.size, bool)
-    q_ref = np.full_like(q, np.nan)
-    for j in range(len(joints)):
-        q_ref[inside, j] = np.interp(stamp[inside].astype(np.float64), r_stamp.astype(np.float64), r_pos[:, j])
+    q_ref, _, inside = reference_at(ref.stamp, ref.positions, stamp)
     u = np.full_like(q, np.nan)
-    if '/effort_command' in bag.topics and bag.topics['/effort_command'].message_count:
-        cmd = bag.multi_array('/effort_command')
+    if COMMAND in bag.topics and bag.topics[COMMAND].message_count:
+        cmd = bag.multi_array(COMMAND)
         idx = np.searchsorted(cmd.log_time, stamp, side='right') - 1
         ok = idx >= 0
         k = min(cmd.data.shape[1], len(joints))
         u[ok, :k] = cmd.data[idx[ok], :k]
-    t0 = r_stamp[0] if r_stamp.size else (stamp[0] if stamp.size else 0)
+    t0 = ref.stamp.min() if ref.stamp.size else (stamp[0] if stamp.size else 0)
     keep = inside
     return {'t': (stamp[keep] - t0) * 1e-9, 'q': q[keep], 'q_ref': q_ref[keep], 'u': np.nan_to_num(u[keep]),
             'effort': states.effort[order][keep]}
@@ -87,10 +86,10 @@ def lockstep_shift(bag: Any, rate_hz: float, max_samples: int = 10000) -> dict[s
     here: the recorder's sim clock lags its messages.)  ``effort_matches`` checks that
     the plant applied exactly that: the effort of state ``k + 1`` is output ``k``.
     """
-    if not all(t in bag.topics and bag.topics[t].message_count for t in ('/effort_command', '/effort_controller/commands')):
+    if not all(t in bag.topics and bag.topics[t].message_count for t in (COMMAND, APPLIED)):
         return None
-    cmd = bag.multi_array('/effort_command').data
-    out = bag.multi_array('/effort_controller/commands').data
+    cmd = bag.multi_array(COMMAND).data
+    out = bag.multi_array(APPLIED).data
     n = min(len(cmd), len(out))
     if n == 0 or cmd.shape[1] != out.shape[1]:
         return None
@@ -101,8 +100,8 @@ def lockstep_shift(bag: Any, rate_hz: float, max_samples: int = 10000) -> dict[s
         return {'samples': None, 'ms': None, 'method': 'no exact shift found'}
     res: dict[str, Any] = {'samples': d, 'ms': d * 1e3 / rate_hz,
                            'method': 'exact sample shift from effort_command to the relay output'}
-    if '/joint_states' in bag.topics:
-        eff = bag.joint_states('/joint_states').effort
+    if STATES in bag.topics:
+        eff = bag.joint_states(STATES).effort
         m = min(len(eff) - 1, n)
         # the plant clamps at its torque limit; compare where the command was within it
         ok = np.isfinite(out[:m]).all(axis=1)
@@ -116,9 +115,9 @@ def lockstep_shift(bag: Any, rate_hz: float, max_samples: int = 10000) -> dict[s
 def diagnostics_by_node(bag: Any) -> dict[str, list[dict[str, str]]]:
     """Every recorded diagnostics status, by node name (no leading /; old and new naming), in order."""
     out: dict[str, list[dict[str, str]]] = {}
-    if '/diagnostics' not in bag.topics or not bag.topics['/diagnostics'].message_count:
+    if DIAGNOSTICS not in bag.topics or not bag.topics[DIAGNOSTICS].message_count:
         return out
-    for sample in bag.diagnostics('/diagnostics'):
+    for sample in bag.diagnostics(DIAGNOSTICS):
         for st in sample.status:
             out.setdefault(node_of(st.name), []).append({**st.values, 'level': str(st.level), 'message': st.message})
     return out

@@ -28,6 +28,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
+from delay_control import topics
 from delay_control.diagnostic_names import node_of
 
 NODE_NAME = '_delay_control_run'
@@ -60,7 +61,7 @@ class Supervisor:
         self.aborts: list[tuple[str, str]] = []
         self._clients: dict[str, Any] = {}
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, qos)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, self._on_diagnostics, qos)
 
     # --- diagnostics -------------------------------------------------------------------
 

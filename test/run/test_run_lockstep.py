@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from delay_control import params
+from delay_control import params, topics
 from delay_control.analysis import replay
 from delay_control.analysis.recording import load_recording
 from delay_control.bag import open_bag
@@ -104,6 +104,21 @@ def test_bag_reads_back_with_rosbags_and_mcap_ros2(lockstep) -> None:
     assert seen2 == seen
     assert list(last['/joint_states'].name) == ['joint1', 'joint2']
     assert len(last['/effort_command'].data) == 2
+
+
+def test_topics_types_and_offered_qos_are_the_registry_s(lockstep) -> None:
+    _, out, _ = lockstep
+    bag = open_bag(out / 'bag')
+    expected = {t.resolved: t for t in topics.of_run(lockstep=True)}
+    assert set(bag.topics) == set(expected)
+    for name, t in expected.items():
+        info = bag.topics[name]
+        assert info.msgtype == t.type, name
+        assert info.qos, name  # as rmw reported the publishers' profiles
+        want = t.qos(lockstep=True)
+        for q in info.qos:  # (rmw does not learn a remote publisher's depth)
+            assert (q.reliability, q.durability) == (
+                'reliable' if want.reliable else 'best_effort', 'transient_local' if want.transient_local else 'volatile'), name
 
 
 def test_metadata_yaml_agrees_with_the_contents(lockstep) -> None:

@@ -1,0 +1,61 @@
+"""What a run did (:class:`Outcome`: the summary adds the bag's numbers), and a process's CPU time."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+from delay_control.run.errors import RunError
+
+
+@dataclass
+class Outcome:
+    """What a run did.
+
+    Attributes:
+        status: ``completed``, ``failed`` or ``interrupted``.
+        error: Why it did not complete.
+        domain_id: The ROS domain it ran on.
+        connect_s: Wall time from the first process start to *connected*.
+        run_s: Wall time from the start of the experiment to its stop.
+        published: Exact messages published per topic (from the nodes' stop replies).
+        recorded: Messages in the bag per topic.
+        node_reports: Every node's stop reply (counters).
+        diagnostics: The newest diagnostics values per node.
+        cpu_s: CPU seconds per process, read just before stopping.
+        cpu_run_s: CPU seconds per process from the start of the experiment to its stop.
+        stopped_by: How each process ended (SIGINT, ...).
+        realtime: Per process, what it asked for and what it got (``asked``, ``applied``).
+
+    """
+
+    status: str = 'failed'
+    error: RunError | None = None
+    domain_id: int = 0
+    connect_s: float = 0.0
+    run_s: float = 0.0
+    published: dict[str, int] = field(default_factory=dict)
+    recorded: dict[str, int] = field(default_factory=dict)
+    node_reports: dict[str, dict[str, Any]] = field(default_factory=dict)
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    cpu_run_s: dict[str, float] = field(default_factory=dict)
+    stopped_by: dict[str, str] = field(default_factory=dict)
+    recorder_ok: bool = True
+    realtime: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        """0 completed, 130 interrupted, 1 failed."""
+        return {'completed': 0, 'interrupted': 130}.get(self.status, 1)
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """utime + stime of ``pid`` from /proc, s (``None`` if it is gone)."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
