@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from delay_control.nodes._common import LoopStats  # noqa: E402
+from delay_control.nodes.pacing import LoopStats  # noqa: E402
 
 
 def per_tick(ticks: int, with_done: bool, repeat: int = 20) -> float:

@@ -127,7 +127,7 @@ def main() -> int:
 
     from rclpy.executors import SingleThreadedExecutor
 
-    from delay_control.nodes._common import message_class
+    from delay_control.nodes.messages import message_class
 
     ctx = Context()
     rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)

@@ -31,7 +31,9 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 from delay_control import realtime  # noqa: E402
-from delay_control.nodes._common import QOS_PUB, QOS_SUB, go_realtime, make_executor, spin, stop_on_signals  # noqa: E402
+from delay_control.nodes.process import make_executor, spin, stop_on_signals  # noqa: E402
+from delay_control.nodes.qos import QOS_PUB, QOS_SUB  # noqa: E402
+from delay_control.nodes.scheduling import go_realtime  # noqa: E402
 from delay_control.run.recorder import DEPTH  # noqa: E402
 
 NAMES = ['joint1', 'joint2']

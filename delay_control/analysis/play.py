@@ -1,32 +1,15 @@
 """``delay-control play``: publish a bag's serialised messages back into ROS with their timing.
 
-What ``ros2 bag play`` does (not available in a pip-only install): every
-message of the chosen topics is published as recorded (its CDR bytes, through
-an rclpy publisher of its type, ``publisher.publish(raw_bytes)``), at the
-monotonic time ``start + (t - t_first) / rate``.  Times are absolute deadlines,
-so sleeping never accumulates error; a late message is published at once and
-the next deadlines are unchanged.  The bag is read and decompressed by a thread
-a few chunks ahead of the publishing loop, so that decoding a chunk never
-stalls it (it did, by up to 200 ms).
-
-``t`` is the log time (``--timing log``) or, for messages that begin with a
-header or a time (``--timing stamp``), their stamp.  The default (``auto``)
-takes the stamps for a lockstep bag of ``run``: there the log time is the
-recorder's reading of the simulated clock when a message arrived, which lags the
-step by up to hundreds of ms in bursts, while the stamps are the steps' times
-(1 kHz exactly); other bags play by log time.  ``--clock`` publishes ``/clock``
-(``rosgraph_msgs/Clock``) with the playback time at a fixed rate (ros2 bag's
-``--clock`` default: 40 Hz), and leaves out a ``/clock`` topic recorded in the
-bag (it would contradict the generated one).  Each topic's publisher uses the
-QoS profile recorded for it.
-
-The bag is read chunk by chunk as it plays: memory stays at one chunk.
-This is the only module of the package that imports rclpy (lazily, inside :func:`play`).
+What ``ros2 bag play`` does (not in a pip-only install): each message's CDR bytes are published at
+the monotonic deadline ``start + (t - t_first) / rate`` (absolute: sleeping never accumulates
+error), ``t`` being the log time or the stamp (``--timing``; ``auto``: stamps for a lockstep bag of
+``run``, whose log times lag the steps).  A thread reads and decompresses chunks ahead of the loop;
+``--clock`` publishes ``/clock`` (leaving out a recorded one).  Each topic's publisher uses the QoS
+recorded for it.  The only module of the package that imports rclpy (lazily, inside :func:`play`).
 """
 
 from __future__ import annotations
 
-import importlib
 import os
 import queue
 import signal
@@ -42,6 +25,8 @@ import numpy as np
 
 from delay_control import topics
 from delay_control.bag import Bag, Qos, open_bag
+from delay_control.core.errors import ConfigError
+from delay_control.nodes import messages
 from delay_control.progress import Progress
 
 from .errors import PlayError
@@ -63,21 +48,15 @@ def message_class(msgtype: str, topic: str = '') -> type:
     Raises:
         PlayError: Malformed name, or the type is not installed.
     """
-    parts = msgtype.split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    where = f' of topic {topic}' if topic else ''
-    if len(parts) != 3 or not all(parts):
-        raise PlayError(f'message type {msgtype!r}{where} is not of the form pkg/msg/Name')
     try:
-        return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])  # type: ignore[no-any-return]
-    except (ImportError, AttributeError) as err:
-        raise PlayError(f'message type {msgtype}{where} is not installed ({err}); '
-                        'leave the topic out with --topics') from None
+        return messages.message_class(msgtype)
+    except ConfigError as err:
+        where = f' (topic {topic})' if topic else ''
+        raise PlayError(f'{err}{where}; leave the topic out with --topics') from None
 
 
 def _qos(profiles: Sequence[Qos]) -> Any:
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: PLC0415 -- rclpy is loaded only when playing
 
     q = profiles[0] if profiles else Qos()
     return QoSProfile(
@@ -129,7 +108,7 @@ def resolve_timing(bag: Bag, timing: str) -> str:
         raise PlayError(f'--timing must be one of {", ".join(TIMINGS)}, got {timing!r}')
     if timing != 'auto':
         return timing
-    from .configured import configured
+    from .configured import configured  # noqa: PLC0415 -- only --timing auto needs the configuration
 
     return 'stamp' if configured(bag.config).clock == 'lockstep' else 'log'
 
@@ -276,8 +255,8 @@ def play(
     by_stamp = stamped_topics(bag, chosen) if timing == 'stamp' else set()
     classes = {t: message_class(bag.topics[t].msgtype, t) for t in chosen}
     try:
-        import rclpy
-        from rclpy.signals import SignalHandlerOptions
+        import rclpy  # noqa: PLC0415 -- rclpy is optional: a clear error without it
+        from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415 -- rclpy is optional: a clear error without it
     except ImportError as err:
         raise PlayError(f'play needs rclpy (ROS 2 Python): {err}') from None
 
@@ -294,7 +273,7 @@ def play(
         clock_pub = None
         clock_msg: Any = None
         if clock_hz is not None:
-            from rosgraph_msgs.msg import Clock
+            from rosgraph_msgs.msg import Clock  # noqa: PLC0415 -- a ROS message: loaded only when playing
 
             clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10)
             clock_msg = Clock()
@@ -346,7 +325,7 @@ def _drain(pubs: Sequence[Any], timeout_s: float = 0.5) -> None:
     Usually done in milliseconds; a writer may also learn of the acks only at its next
     heartbeat (seconds), hence the short overall bound.
     """
-    from rclpy.duration import Duration
+    from rclpy.duration import Duration  # noqa: PLC0415 -- rclpy is loaded only when playing
 
     end = time.monotonic() + timeout_s
     for pub in pubs:

@@ -1,7 +1,8 @@
-"""The ROS 2 nodes: thin adapters over :mod:`delay_control.core`.
+"""The ROS 2 nodes: thin adapters over :mod:`delay_control.core` (one doc/<node>.md each).
 
-``plant_sim`` (the arm), ``delay_relay`` (the injected input delay),
-``predictor_controller`` (PID, PD, PID+CTR, PD+CTR) and ``trajectory_generator``; each
-module has a ``main()``.  ``compose`` runs several in one process on one executor.
-Parameters are exactly :data:`delay_control.params.NODE_PARAMS`.
+The nodes: ``plant_sim``, ``delay_relay``, ``predictor_controller``, ``trajectory_generator``
+(:class:`~delay_control.nodes.base.LoopNode` each); ``compose`` runs them in one process.
+What they share, public for ``run``, ``analysis.play``, tests and benchmarks: ``stamps``,
+``messages``, ``qos``, ``parameters``, ``pacing``, ``diagnostics``, ``gate``, ``scheduling``,
+``process`` (the one ``main()`` path).
 """

@@ -1,40 +1,8 @@
 """The paper's injected input delay: a timestamped buffer between ``input`` and ``output``.
 
-Messages are relayed serialized (a ``raw=True`` subscription, bytes published), so any
-``message_type`` works; the type only has to be installed.
-
-Wall mode
-    Each message is stamped on arrival with the node clock and given a delay ``delay_i``
-    from ``delay_model``: ``constant`` (``delay``), ``uniform`` (``delay`` +- ``jitter``),
-    ``gaussian`` (``delay`` + N(0, ``jitter``), clipped at 0) or ``trace`` (``delay_trace``
-    replayed cyclically; ``delay`` is then not used).  It is released once the clock
-    reaches ``max(stamp + delay_i, previous release)``, so nothing is reordered.
-    ``drop_probability`` drops messages; the draws come from a numpy Generator seeded
-    with ``seed`` (one drop draw, then one delay draw, per message), so a run is
-    reproducible.  A release thread sleeps to each absolute release time (a timer, even
-    at a high rate, quantises the delay by its period), and every arrival also releases
-    what is due (a zero-delay message goes out at once from the subscription callback).
-    The buffer holds ``(max delay) * max_rate_hz * 1.5 + 100`` messages; a message that
-    would overflow it is refused (counted, warned) - the buffered ones keep their times.
-    Changing ``delay`` (or the model) at run time applies to messages arriving from then
-    on; messages already buffered keep their release times.
-lockstep: true
-    A pure sample shift, independent of any clock: input ``i`` is due as the output for
-    input ``i + d_i`` (``d_i = round(delay_i * rate_hz)``, never earlier than the one
-    before).  Every input produces exactly one output: the newest due message (older ones
-    due at the same input are superseded and counted), or while nothing is due - the
-    first ``d`` inputs, or a dropped message - the previous output (a zero-initialised
-    ``message_type`` before any; see :func:`placeholder`).
-
-Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
-no diagnostics are published before ``~/start`` (the relay only ever outputs what comes
-in); ``~/stop`` ends publishing - what is still buffered is not released - and replies
-with the exact counts.
-
-Diagnostics add the applied-delay error (actual hold time minus ``delay_i``, i.e. minus
-``delay`` for the constant model; in lockstep zero by construction) and the applied
-delay itself: mean, p99 and max, in ms.  ``missed_deadlines`` counts messages released
-more than ``1 / rate_hz`` late.
+Messages are relayed serialized, so any ``message_type`` works.  Wall clock: a release thread
+publishes each message at its arrival plus its drawn delay, never reordered; lockstep: a pure
+sample shift, one output per input.  Delay models, parameters and faults: doc/delay_relay.md.
 """
 
 from __future__ import annotations
@@ -46,26 +14,15 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 
-from delay_control.diagnostic_names import TASKS
-from delay_control.nodes._common import (
-    OK,
-    QOS_LOCKSTEP,
-    QOS_PUB,
-    QOS_SUB,
-    THROTTLE,
-    WARN,
-    Diagnostics,
-    LoopStats,
-    RunGate,
-    SchemaParams,
-    message_class,
-    now_ns,
-    percentiles_ms,
-    run,
-)
+from delay_control import topics
+from delay_control.nodes.base import THROTTLE, LoopNode
+from delay_control.nodes.diagnostics import OK, WARN
+from delay_control.nodes.messages import message_class
+from delay_control.nodes.pacing import percentiles_ms
+from delay_control.nodes.process import run
+from delay_control.nodes.qos import profile
 
 _MARGIN = 100
 #: Python's GIL switch interval in a wall-clock relay, s.
@@ -96,16 +53,16 @@ def placeholder(msg_type: type) -> bytes:
     return best
 
 
-class DelayRelay(Node):
+class DelayRelay(LoopNode):
     """Relays ``input`` to ``output`` after the injected delay."""
+
+    kind = 'delay_relay'
 
     def __init__(self, node_name: str = 'delay_relay', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        self.params = SchemaParams(self, 'delay_relay', on_change=self._on_params)
         v = self.params.values
         self.msg_type = message_class(v['message_type'])
         self.lockstep = bool(v['lockstep'])
-        self.rate_hz = float(v['rate_hz'])
         self._rng = np.random.default_rng(v['seed'])
         self.counters = {'received': 0, 'relayed': 0, 'dropped': 0, 'overflow': 0, 'superseded': 0}
         self._index = 0  # inputs seen
@@ -116,13 +73,11 @@ class DelayRelay(Node):
         self._lock = threading.Condition()
         self._queue: deque[tuple[int, int, int, bytes]] = deque()  # (release, arrival, delay_i, data)
         self.capacity = self._capacity()
-        self.stats = LoopStats()
-        self._now = now_ns(self)
-        qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
-        self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: dict(self.counters), lock=self._lock)
-        self._pub = self.gate.publisher(
-            self.create_publisher(self.msg_type, 'output', QOS_LOCKSTEP if self.lockstep else QOS_PUB))
-        self._sub = self.create_subscription(self.msg_type, 'input', self._on_input, qos, raw=True)
+        self.hold(lambda: dict(self.counters), lock=self._lock)
+        # the relay's own topics take the QoS of the loop's (topics.COMMAND in, topics.APPLIED out)
+        self._pub = self.publisher(self.msg_type, topics.RELAY_OUTPUT, topics.APPLIED.qos(self.lockstep))
+        self._sub = self.create_subscription(self.msg_type, topics.RELAY_INPUT, self._on_input,
+                                             profile(topics.COMMAND.sub_qos(self.lockstep)), raw=True)
         self._stop = False
         self._thread: threading.Thread | None = None
         if self.lockstep:
@@ -133,8 +88,7 @@ class DelayRelay(Node):
             sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
             self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
             self._thread.start()
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
-                                task=TASKS['delay_relay'])
+        self.start_diagnostics()
 
     # --- model ---------------------------------------------------------------------------
 
@@ -174,8 +128,6 @@ class DelayRelay(Node):
                 self.capacity = self._capacity()
         if 'seed' in changed:
             self._rng = np.random.default_rng(self.params['seed'])
-        if 'diagnostics_period' in changed:
-            self.diag.set_period(self.params['diagnostics_period'])
 
     # --- input ---------------------------------------------------------------------------
 

@@ -1,50 +1,8 @@
-"""The simulated two-link arm as a ROS node.
+"""The simulated two-link arm as a ROS node: ``joint_states`` out, ``effort_controller/commands`` in.
 
-Publishes ``joint_states`` (sensor_msgs/JointState: ``name`` = ``joint_names``; position
-rad, velocity rad/s; effort = the torque actually applied over the period that ended at
-this sample, N m; ``header.stamp`` = the time of the sample) and takes
-``effort_controller/commands`` (std_msgs/Float64MultiArray in ``joint_names`` order, the
-topic of ros2_control's effort forward_command_controller).  The arm is integrated by the
-core's ``rk4_hold`` with the command held over each period (zero-order hold).
-
-clock_mode=wall
-    A timer paced by :class:`~delay_control.nodes._common.Pacer`: at the tick for sample
-    ``j`` the arm is integrated over ``[t_{j-1}, t_j)`` with the torque latched at
-    ``t_{j-1}``, ``x(t_j)`` is published, and the newest command that had arrived by
-    ``t_j`` is latched for the next period (sample and hold).  A command older than
-    ``command_timeout`` gives zero torque.
-    The command subscription is best effort, which matches reliable and best-effort
-    publishers alike.
-clock_mode=lockstep
-    No timer steps the arm.  The node publishes ``/clock`` (rosgraph_msgs/Clock) and
-    ``joint_states`` for ``t_k``, then waits for exactly one command message (from the
-    lockstep relay); its arrival integrates ``[t_k, t_k + h)``, advances ``k`` and
-    publishes the next sample.  Stepping starts once ``joint_states`` has a subscriber,
-    the command topic a publisher and ``/clock`` a subscriber, and then a short settle
-    (0.5 s); every lockstep topic is reliable, transient local, keep_last 1000, so no first
-    message is lost even by a node that joins later.  An empty command (the relay's
-    zero-initialised placeholder before the first real command) means zero torque; any
-    other bad command is counted, warned about, and also gives zero torque for that step
-    (the step is not skipped, so the loop never stalls).
-
-Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
-nothing is published before ``~/start`` (wall: the first tick after it is sample 0;
-lockstep: stepping also waits for it); ``~/stop`` ends publishing and replies with the
-exact counts.  ``max_steps`` (lockstep) ends stepping after that many samples: samples
-``0 .. max_steps - 1`` are published, the command for the last one is taken and
-stepping stops (``finished`` in the diagnostics, published at once).
-
-Torque beyond ``torque_limit``: clamped, or with ``torque_policy=abort`` the arm gets zero
-torque from then on (error logged, diagnostics ERROR; setting ``torque_policy`` again
-re-arms it) and the node keeps publishing its state.
-
-Diagnostics (about every ``diagnostics_period``): loop rate, period percentiles (wall),
-missed deadlines, counts of bad/stale commands, and ``command_latency_*``: the time from
-a command's arrival to the tick that latches it (wall mode) - the plant's share of the
-input delay; in lockstep ``command_wait_*``, the wall time from publishing a sample to
-the command's return.  The total delay from a command's issue to its
-application adds the controller-to-plant transport and the relay's delay (the relay
-reports its own); the node tests measure the total end to end through ``effort``.
+The core's ``rk4_hold`` integrates the arm with each command held over its period.  Wall clock:
+a paced timer samples and holds; lockstep: one step per command, ``/clock`` published.
+Topics, parameters, modes and faults: doc/plant_sim.md.
 """
 
 from __future__ import annotations
@@ -55,35 +13,20 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from delay_control import params as schema
-from delay_control.core.errors import ConfigError
+from delay_control import topics
 from delay_control.core.integrate import rk4_hold
 from delay_control.core.sensing import PlantSensing, from_params
-from delay_control.diagnostic_names import TASKS
-from delay_control.nodes._common import (
-    ERROR,
-    OK,
-    QOS_LOCKSTEP,
-    QOS_PUB,
-    QOS_SUB,
-    THROTTLE,
-    WARN,
-    Diagnostics,
-    LoopStats,
-    Pacer,
-    RunGate,
-    SchemaParams,
-    now_ns,
-    percentiles_ms,
-    run,
-    set_stamp,
-    steady_clock,
-)
+from delay_control.nodes.base import THROTTLE, LoopNode
+from delay_control.nodes.diagnostics import ERROR, OK, WARN
+from delay_control.nodes.pacing import percentiles_ms
+from delay_control.nodes.process import run
+from delay_control.nodes.qos import profile
+from delay_control.nodes.stamps import set_stamp, steady_clock
 from delay_control.wire import JointStateEncoder, WireError, decode_float64_array
 
 #: Lockstep: wall time the graph must stay connected before stepping starts, s.
@@ -92,24 +35,15 @@ _MODEL_PARAMS = {'fd', 'fs', 'torque_limit', 'torque_policy', 'disturbance_ampli
                  'disturbance_phase'}
 
 
-def _validate(values: dict[str, Any]) -> str | None:
-    try:
-        schema.arm_params(values)
-        schema.disturbance(values)
-    except ConfigError as err:
-        return f'plant_sim: {err}'
-    return None
-
-
-class PlantSim(Node):
+class PlantSim(LoopNode):
     """The arm: state out on ``joint_states``, torque in on ``effort_controller/commands``."""
 
+    kind = 'plant_sim'
+
     def __init__(self, node_name: str = 'plant_sim', **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        self.params = SchemaParams(self, 'plant_sim', validate=_validate, on_change=self._on_params)
+        super().__init__(node_name, schema.arm_params, schema.disturbance, **kwargs)
         v = self.params.values
         self.joint_names = list(v['joint_names'])
-        self.rate_hz = float(v['rate_hz'])
         self.period = 1.0 / self.rate_hz
         self.lockstep = v['clock_mode'] == 'lockstep'
         self.substeps = int(v['substeps'])
@@ -130,32 +64,27 @@ class PlantSim(Node):
         self._last_latched = -1
         self._latency: list[int] = []
         self._new_problems = 0
-        self.stats = LoopStats()
         self._encoder = JointStateEncoder(self.joint_names)  # serialized: no message objects per tick
-        self._now = now_ns(self)
         self.max_steps = int(v['max_steps'])
         self.finished = False
-        self.gate = RunGate(self, bool(v['start_paused']), counters=self._final_counters)
+        self.hold(self._final_counters)
 
-        sub_qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
-        self._state_pub = self.gate.publisher(
-            self.create_publisher(JointState, 'joint_states', QOS_LOCKSTEP if self.lockstep else QOS_PUB))
-        self._cmd_sub = self.create_subscription(
-            Float64MultiArray, 'effort_controller/commands', self._on_command, sub_qos, raw=True)
+        lock = self.lockstep
+        self._state_pub = self.publisher(JointState, topics.JOINT_STATES.name, topics.JOINT_STATES.qos(lock))
+        self._cmd_sub = self.create_subscription(Float64MultiArray, topics.APPLIED.name, self._on_command,
+                                                 profile(topics.APPLIED.sub_qos(lock)), raw=True)
         if self.lockstep:
             self.running = False
             self._ready_since: float | None = None
             self._published_mono = time.monotonic()
             self._waits: list[int] = []
             self._clock_msg = Clock()
-            self._clock_pub = self.gate.publisher(self.create_publisher(Clock, '/clock', QOS_LOCKSTEP))
+            self._clock_pub = self.publisher(Clock, topics.CLOCK.name, topics.CLOCK.qos(lock))
             self._start_timer = self.create_timer(0.02, self._try_start, clock=steady_clock())
         else:
             self.running = True
-            self.pacer = Pacer(self.rate_hz)
-            self._timer = self.create_timer(self.period, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
-                                task=TASKS['plant_sim'])
+            self.pace(self._on_timer)
+        self.start_diagnostics()
 
     # --- parameters ------------------------------------------------------------------
 
@@ -172,8 +101,6 @@ class PlantSim(Node):
         if 'torque_policy' in changed and self.aborted:
             self.aborted = False
             self.get_logger().info('torque_policy set: torque abort re-armed')
-        if 'diagnostics_period' in changed:
-            self.diag.set_period(self.params['diagnostics_period'])
 
     # --- commands --------------------------------------------------------------------
 
@@ -237,8 +164,7 @@ class PlantSim(Node):
         if not self.gate.running:
             return
         now = self._now()
-        self.stats.tick()
-        due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
+        due = self.due(now)
         for j in due:
             if j > 0:
                 self._integrate((j - 1) * self.period)
@@ -358,8 +284,7 @@ class PlantSim(Node):
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'clock_mode': 'lockstep' if self.lockstep else 'wall', 'sample': self.k,
                                   'sim_time_s': self.k * self.period, 'finished': self.finished}
-        values.update(self.stats.report())
-        values['missed_deadlines'] = 0 if self.lockstep else self.pacer.missed
+        values.update(self.loop_values(self.lockstep))
         values.update(self.counters)
         level, message = OK, 'running'
         if self.lockstep:

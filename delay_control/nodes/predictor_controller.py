@@ -1,53 +1,10 @@
 """The paper's controllers (PID, PD, PID+CTR, PD+CTR) as a ROS node.
 
-Inputs, joints matched by name (any order, other joints ignored):
-
-* ``joint_states`` (sensor_msgs/JointState): position and velocity are used; effort and
-  other joints are ignored, NaN there included.  A joint of ``joint_names`` missing from
-  the message is an error naming it, and gives a zero command.  A NaN position or
-  velocity of one of our joints drops the message (warned, counted): it never reaches
-  the output.
-* ``reference`` (trajectory_msgs/JointTrajectory, one point: positions, velocities,
-  accelerations; ``header.stamp`` = the time the setpoint is for).  Same rules.
-
-Output: ``effort_command`` (std_msgs/Float64MultiArray in ``joint_names`` order), exactly
-one per control step.  ``~/step_info`` (std_msgs/Int64MultiArray, batched) says what each one
-was computed from - state and reference stamps, held periods, zeros sent without a step -
-so that ``replay`` can recompute it (:mod:`delay_control.step_log`).  The time handed to
-the core is the joint state's stamp, counted from the first state's stamp (the core uses
-differences only; an absolute ROS time in seconds would lose sub-microsecond resolution in
-a float).  An abort time in the log is on that scale.
-
-trigger=timer
-    Steps at ``rate_hz`` (a paced timer) on the newest state and reference, one command
-    per tick.  A tick that comes late does not send a burst: commands computed together
-    on one state would reach the plant together, and it would apply only the newest.
-    The periods it missed are periods in which the previous command stayed in effect,
-    and they enter the predictor window as such (``Controller.hold``), so the window
-    stays the integral of what the plant receives.  No state yet, a state older than
-    ``state_timeout``, no reference or one older than ``reference_timeout``, or a
-    missing joint: zero command, warned (throttled), diagnostics WARN; that zero enters
-    the window too.  Subscriptions are best effort (they match any publisher).
-trigger=joint_states (lockstep)
-    Steps once per joint_states message, with the reference whose stamp equals the
-    state's (a few are buffered; if it has not come yet, the step waits for it).  If a
-    newer reference arrives first, the matching one is lost: zero command for that state.
-    A state that cannot be used (missing joint, NaN) also gives a zero command, so every
-    state gets exactly one command and a lockstep loop never stalls.  Timeouts do not
-    apply: the state is the clock.  All topics reliable, keep_last 1000.
-
-Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
-the timer publishes nothing before ``~/start`` (the inputs are still taken); ``~/stop``
-ends publishing and replies with the exact counts.  An abort publishes the diagnostics
-at once, so that an orchestrator learns of it without waiting a period.
-
-A change of any parameter the core controller is built from (``controller``, gains,
-``assumed_delay``, ``loop_delay``, ``b_matrix``, ``b_scale_percent``, ``model.*``,
-``torque_limit``, ``torque_policy``) rebuilds it: its state resets (integral and
-predictor window empty, abort cleared).  So does a state stamp going backwards (a
-restarted plant).  Resuming after a fault that commanded zero restarts the laws from
-rest (``Controller.restart``: PID from a zero command) but keeps the window: the
-commands still on their way to the plant - the zeros included - are what it predicts.
+``joint_states`` and ``reference`` in (joints matched by name), ``effort_command`` out, one per
+step, and ``~/step_info`` (what each step was computed from, for ``replay``).  Wall clock: a paced
+timer on the newest inputs; lockstep: one step per state.  Topics, parameters, modes and the
+fault handling (zero commands, the predictor window, zero torque on shutdown):
+doc/predictor_controller.md.
 """
 
 from __future__ import annotations
@@ -57,47 +14,24 @@ from collections import OrderedDict, deque
 from typing import Any
 
 from rclpy.duration import Duration
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
-from delay_control import step_log
+from delay_control import step_log, topics
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
-from delay_control.core.errors import ConfigError
-from delay_control.diagnostic_names import TASKS
-from delay_control.nodes._common import (
-    ERROR,
-    OK,
-    QOS_LOCKSTEP,
-    QOS_PUB,
-    QOS_SUB,
-    THROTTLE,
-    WARN,
-    Diagnostics,
-    LoopStats,
-    Pacer,
-    RunGate,
-    SchemaParams,
-    now_ns,
-    percentiles_ms,
-    run,
-)
+from delay_control.nodes.base import THROTTLE, LoopNode
+from delay_control.nodes.diagnostics import ERROR, OK, WARN
+from delay_control.nodes.pacing import percentiles_ms
+from delay_control.nodes.process import run
+from delay_control.nodes.qos import profile
 from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, WireError, decode_trajectory
 
 _SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
                 'model.p3', 'torque_limit', 'torque_policy'} | {f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
 #: References kept while waiting for the matching state (lockstep).
 _REF_BUFFER = 100
-
-
-def _validate(values: dict[str, Any]) -> str | None:
-    try:
-        schema.controller_spec(values)
-    except ConfigError as err:
-        return f'predictor_controller: {err}'
-    return None
 
 
 class _Bad:
@@ -118,15 +52,15 @@ class _Sample:
         self.q, self.dq, self.stamp = q, dq, stamp
 
 
-class PredictorController(Node):
+class PredictorController(LoopNode):
     """Tracks ``reference`` with the configured law, publishing ``effort_command``."""
 
+    kind = 'predictor_controller'
+
     def __init__(self, node_name: str = 'predictor_controller', **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        self.params = SchemaParams(self, 'predictor_controller', validate=_validate, on_change=self._on_params)
+        super().__init__(node_name, schema.controller_spec, **kwargs)
         v = self.params.values
         self.joint_names = list(v['joint_names'])
-        self.rate_hz = float(v['rate_hz'])
         self.lockstep = v['trigger'] == 'joint_states'
         self.counters = {'steps': 0, 'zero_commands': 0, 'bad_states': 0, 'bad_references': 0, 'stale_states': 0,
                          'stale_references': 0, 'missing_references': 0, 'rebuilds': 0,
@@ -149,35 +83,30 @@ class PredictorController(Node):
         self._abort_logged = False
         self._problem: str | None = None
         self._new_problems = 0
-        self.stats = LoopStats()
         self._encoder = Float64ArrayEncoder(len(self.joint_names))  # serialized: no message objects per tick
         self._states = JointStateDecoder()
         self._src = (-1, -1)  # stamps of the state and reference of the step being published
         self._held = 0  # periods held before it
         self._flags = 0  # step_log flags
-        self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {
-            **self.counters, 'aborted': bool(self.controller.aborted[0]),
-            'limit_hits': int(self.controller.limit_hits[0])}, on_stop=lambda: self.step_log.flush())
+        self.hold(lambda: {**self.counters, 'aborted': bool(self.controller.aborted[0]),
+                           'limit_hits': int(self.controller.limit_hits[0])}, on_stop=lambda: self.step_log.flush())
 
-        qos = QOS_LOCKSTEP if self.lockstep else QOS_SUB
-        pub_qos = QOS_LOCKSTEP if self.lockstep else QOS_PUB
-        self._pub = self.gate.publisher(self.create_publisher(Float64MultiArray, 'effort_command', pub_qos))
+        lock = self.lockstep
+        self._pub = self.publisher(Float64MultiArray, topics.COMMAND.name, topics.COMMAND.qos(lock))
         # what each command was computed from, for replay (delay_control.step_log: batched, ~0 per step)
-        self.step_log = step_log.StepLog(
-            self.gate.publisher(self.create_publisher(Int64MultiArray, step_log.TOPIC, QOS_LOCKSTEP)),
-            Int64MultiArray(), MultiArrayDimension)
-        self._state_sub = self.create_subscription(JointState, 'joint_states', self._on_state, qos, raw=True)
-        self._ref_sub = self.create_subscription(JointTrajectory, 'reference', self._on_reference, qos, raw=True)
+        self.step_log = step_log.StepLog(self.publisher(Int64MultiArray, step_log.TOPIC, topics.STEP_INFO.qos(lock)),
+                                         Int64MultiArray(), MultiArrayDimension)
+        self._state_sub = self.create_subscription(JointState, topics.JOINT_STATES.name, self._on_state,
+                                                   profile(topics.JOINT_STATES.sub_qos(lock)), raw=True)
+        self._ref_sub = self.create_subscription(JointTrajectory, topics.REFERENCE.name, self._on_reference,
+                                                 profile(topics.REFERENCE.sub_qos(lock)), raw=True)
         if self.lockstep:
             self._pending: deque[_Sample | None] = deque()
             self._refs: OrderedDict[int, _Sample] = OrderedDict()
             self._newest_ref = -(2**62)
         else:
-            self.pacer = Pacer(self.rate_hz)
-            self._now = now_ns(self)
-            self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
-                                task=TASKS['predictor_controller'])
+            self.pace(self._on_timer)
+        self.start_diagnostics()
 
     # --- core controller ---------------------------------------------------------------
 
@@ -192,8 +121,6 @@ class PredictorController(Node):
             self.counters['rebuilds'] += 1
             self._flags |= step_log.REBUILT
             self.get_logger().info(f'controller rebuilt ({", ".join(sorted(changed))} changed): state reset')
-        if 'diagnostics_period' in changed:
-            self.diag.set_period(self.params['diagnostics_period'])
 
     # --- parsing ------------------------------------------------------------------------
 
@@ -363,8 +290,7 @@ class PredictorController(Node):
         if not self.gate.running:
             return
         now = self._now()
-        self.stats.tick()
-        due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
+        due = self.due(now)
         if not due:
             self.stats.done()
             return
@@ -407,8 +333,7 @@ class PredictorController(Node):
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'controller': self.spec.kind, 'trigger': self.params['trigger'],
                                   'tau_hat_s': self.spec.assumed_delay}
-        values.update(self.stats.report())
-        values['missed_deadlines'] = 0 if self.lockstep else self.pacer.missed
+        values.update(self.loop_values(self.lockstep))
         values.update(self.counters)
         values['limit_hits'] = int(self.controller.limit_hits[0])
         values['velocity_source'] = self.velocity_source
@@ -426,7 +351,6 @@ class PredictorController(Node):
             level = ERROR
             message = f'aborted at t = {float(self.controller.abort_time[0]):.4f} s: torque limit reached'
         return level, message, values
-
 
     def destroy_node(self) -> None:
         """Leave the drive at zero torque when stopped by a signal (no ``~/stop``: e.g. the orchestrator died)."""

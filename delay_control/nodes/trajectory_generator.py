@@ -1,24 +1,7 @@
-"""The desired trajectory as a ROS node: ``reference`` (trajectory_msgs/JointTrajectory).
+"""The desired trajectory as a ROS node: ``reference`` (trajectory_msgs/JointTrajectory), one point each.
 
-Each message has one point (positions, velocities, accelerations from the core's
-``SineProfile``, the paper's by default) for ``joint_names``; ``effort`` is zeros (no
-feed-forward; an empty array would be serialized with a padding rosbags cannot read);
-``header.stamp`` is the time the point is for, ``time_from_start`` is zero.
-
-clock_mode=wall
-    A paced timer at ``rate_hz`` (exact long-run rate): sample ``k`` is stamped
-    ``t0 + k / rate_hz`` - at most one period before the time it is published - and
-    evaluated at ``k / rate_hz``; ``t = 0`` is the first tick.
-clock_mode=lockstep
-    One reference per ``/clock`` message, stamped with that clock time and evaluated at
-    ``t = clock - first clock`` (the first /clock message is ``t = 0``).  Reliable,
-    keep_last 1000, so none is lost.
-
-Orchestrated runs (:class:`~delay_control.nodes._common.RunGate`): with ``start_paused``
-nothing is published before ``~/start`` (wall: the first tick after it is ``t = 0``);
-``~/stop`` ends publishing and replies with the exact counts.
-
-A change of the profile parameters applies from the next sample (time is not reset).
+Wall clock: a paced timer, ``t = 0`` at the first tick; lockstep: one reference per ``/clock``.
+Topics, parameters and modes: doc/trajectory_generator.md.
 """
 
 from __future__ import annotations
@@ -26,27 +9,16 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
-from delay_control.core.errors import ConfigError
-from delay_control.diagnostic_names import TASKS
-from delay_control.nodes._common import (
-    OK,
-    QOS_LOCKSTEP,
-    QOS_PUB,
-    WARN,
-    Diagnostics,
-    LoopStats,
-    Pacer,
-    RunGate,
-    SchemaParams,
-    now_ns,
-    run,
-    stamp_ns,
-)
+from delay_control import topics
+from delay_control.nodes.base import LoopNode
+from delay_control.nodes.diagnostics import OK, WARN
+from delay_control.nodes.process import run
+from delay_control.nodes.qos import profile
+from delay_control.nodes.stamps import stamp_ns
 from delay_control.wire import TrajectoryEncoder
 
 _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
@@ -54,23 +26,15 @@ _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
 CHUNK = 1000
 
 
-def _validate(values: dict[str, Any]) -> str | None:
-    try:
-        schema.trajectory(values)
-    except ConfigError as err:
-        return f'trajectory_generator: {err}'
-    return None
-
-
-class TrajectoryGenerator(Node):
+class TrajectoryGenerator(LoopNode):
     """Publishes the reference trajectory."""
 
+    kind = 'trajectory_generator'
+
     def __init__(self, node_name: str = 'trajectory_generator', **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        self.params = SchemaParams(self, 'trajectory_generator', validate=_validate, on_change=self._on_params)
+        super().__init__(node_name, schema.trajectory, **kwargs)
         v = self.params.values
         self.joint_names = list(v['joint_names'])
-        self.rate_hz = float(v['rate_hz'])
         self.lockstep = v['clock_mode'] == 'lockstep'
         self.profile = schema.trajectory(v)
         self.t0_ns: int | None = None
@@ -78,25 +42,19 @@ class TrajectoryGenerator(Node):
         self._encoder = TrajectoryEncoder(self.joint_names)  # serialized: no message objects per tick
         self._chunk_start = -1
         self._chunk: list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = []
-        self.stats = LoopStats()
-        self.gate = RunGate(self, bool(v['start_paused']), counters=lambda: {'published': self.published})
-        self._pub = self.gate.publisher(
-            self.create_publisher(JointTrajectory, 'reference', QOS_LOCKSTEP if self.lockstep else QOS_PUB))
+        self.hold(lambda: {'published': self.published})
+        self._pub = self.publisher(JointTrajectory, topics.REFERENCE.name, topics.REFERENCE.qos(self.lockstep))
         if self.lockstep:
-            self._clock_sub = self.create_subscription(Clock, '/clock', self._on_clock, QOS_LOCKSTEP)
+            self._clock_sub = self.create_subscription(Clock, topics.CLOCK.name, self._on_clock,
+                                                       profile(topics.CLOCK.sub_qos(True)))
         else:
-            self.pacer = Pacer(self.rate_hz)
-            self._now = now_ns(self)
-            self._timer = self.create_timer(1.0 / self.rate_hz, self._on_timer)
-        self.diag = Diagnostics(self, v['diagnostics_period'], self._status, gate=self.gate,
-                                task=TASKS['trajectory_generator'])
+            self.pace(self._on_timer)
+        self.start_diagnostics()
 
     def _on_params(self, changed: set[str]) -> None:
         if changed & _PROFILE:
             self.profile = schema.trajectory(self.params.values)
             self._chunk_start = -1
-        if 'diagnostics_period' in changed:
-            self.diag.set_period(self.params['diagnostics_period'])
 
     def _send(self, stamp: int, t: float) -> None:
         ref = self.profile.evaluate(t)
@@ -116,9 +74,7 @@ class TrajectoryGenerator(Node):
     def _on_timer(self) -> None:
         if not self.gate.running:
             return
-        now = self._now()
-        self.stats.tick()
-        due = self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
+        due = self.due(self._now())
         if self.t0_ns is None:
             self.t0_ns = self.pacer.t0_ns
         for k in due:
@@ -142,8 +98,7 @@ class TrajectoryGenerator(Node):
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'clock_mode': self.params['clock_mode'], 'profile': self.params['profile'],
                                   'published': self.published}
-        values.update(self.stats.report())
-        values['missed_deadlines'] = 0 if self.lockstep else self.pacer.missed
+        values.update(self.loop_values(self.lockstep))
         if self.lockstep and self.t0_ns is None:
             return WARN, 'lockstep: waiting for /clock', values
         return OK, 'publishing', values

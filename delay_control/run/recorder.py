@@ -28,7 +28,9 @@ from std_srvs.srv import Trigger
 from delay_control import realtime, topics
 from delay_control.bag import BagWriter, Qos
 from delay_control.nodes.qos import profile
-from delay_control.nodes._common import APPLIED, go_realtime, make_executor, message_class, spin, stop_on_signals
+from delay_control.nodes.messages import message_class
+from delay_control.nodes.process import make_executor, spin, stop_on_signals
+from delay_control.nodes.scheduling import APPLIED, go_realtime
 
 #: Subscription queue per topic: 10 s at 1 kHz of slack before anything is lost.
 DEPTH = 10000

@@ -1,14 +1,10 @@
 """The orchestrator's own ROS node: the graph, the nodes' services, their diagnostics.
 
-A hidden node (``_delay_control_run``) on a context of its own, spun by a
-``SingleThreadedExecutor`` in the calling thread only (never in the background; it is
-shut down explicitly).  It
-
-* reads the ROS graph: node names, publishers and subscribers per topic;
-* calls the nodes' ``~/status``, ``~/start``, ``~/stop`` and the recorder's ``~/status``
-  (std_srvs/Trigger, JSON replies; see :class:`delay_control.nodes._common.RunGate`);
-* watches ``/diagnostics``: the newest status of every node, and an ERROR that says a
-  node aborted (a torque limit under ``torque_policy=abort``).
+A hidden node (``_delay_control_run``) on a context of its own, spun in the calling thread only
+and shut down explicitly.  It reads the ROS graph, calls the nodes' ``~/status``, ``~/start``,
+``~/stop`` (std_srvs/Trigger, JSON replies: :class:`delay_control.nodes.gate.RunGate`) and the
+recorder's ``~/status``, and watches ``/diagnostics`` (the newest status of every node; an ERROR
+says a node aborted).
 """
 
 from __future__ import annotations

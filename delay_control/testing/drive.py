@@ -223,8 +223,9 @@ def _ros_main(cfg: DriveConfig, ros_args: list[str]) -> int:
     from sensor_msgs.msg import JointState  # noqa: PLC0415
     from std_msgs.msg import Float64MultiArray  # noqa: PLC0415
 
-    from delay_control.nodes._common import Pacer, make_executor, set_stamp, shutdown_executor, spin, \
-        stop_on_signals  # noqa: PLC0415
+    from delay_control.nodes.pacing import Pacer  # noqa: PLC0415
+    from delay_control.nodes.process import make_executor, shutdown_executor, spin, stop_on_signals  # noqa: PLC0415
+    from delay_control.nodes.stamps import set_stamp  # noqa: PLC0415
 
     qos_states, qos_commands = _qos()
     rclpy.init(args=['drive', '--ros-args', *ros_args] if ros_args else None,

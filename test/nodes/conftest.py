@@ -24,7 +24,8 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from delay_control.nodes._common import make_executor, overrides
+from delay_control.nodes.parameters import overrides
+from delay_control.nodes.process import make_executor
 from delay_control.ros_env import ros_environ
 
 ROOT = Path(__file__).resolve().parents[2]

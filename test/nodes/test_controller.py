@@ -15,7 +15,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from delay_control import params as schema
 from delay_control import step_log
 from delay_control.core.controllers import Controller
-from delay_control.nodes._common import QOS_LOCKSTEP, WARN, set_stamp
+from delay_control.nodes.diagnostics import WARN
+from delay_control.nodes.qos import QOS_LOCKSTEP
+from delay_control.nodes.stamps import set_stamp
 from delay_control.nodes.predictor_controller import PredictorController
 
 NAN = math.nan

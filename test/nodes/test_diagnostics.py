@@ -9,7 +9,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
 from delay_control.diagnostic_names import node_of
-from delay_control.nodes._common import LoopStats
+from delay_control.nodes.pacing import LoopStats
 from delay_control.nodes.plant_sim import PlantSim
 from delay_control.nodes.trajectory_generator import TrajectoryGenerator
 

@@ -15,7 +15,7 @@ from std_msgs.msg import Float64MultiArray
 
 from delay_control.core.arm import ArmParams
 from delay_control.core.integrate import integrate_hold
-from delay_control.nodes._common import stamp_ns
+from delay_control.nodes.stamps import stamp_ns
 from delay_control.testing.drive import Drive, DriveConfig
 
 from conftest import ROOT

@@ -8,7 +8,8 @@ from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from delay_control.core.trajectory import SineProfile
-from delay_control.nodes._common import QOS_LOCKSTEP, set_stamp, stamp_ns
+from delay_control.nodes.qos import QOS_LOCKSTEP
+from delay_control.nodes.stamps import set_stamp, stamp_ns
 from delay_control.nodes.trajectory_generator import TrajectoryGenerator
 
 

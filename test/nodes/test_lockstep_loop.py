@@ -12,7 +12,8 @@ from sensor_msgs.msg import JointState
 from delay_control import params as schema
 from delay_control.core.simulate import simulate
 from delay_control.diagnostic_names import TASKS
-from delay_control.nodes._common import QOS_LOCKSTEP, stamp_ns
+from delay_control.nodes.qos import QOS_LOCKSTEP
+from delay_control.nodes.stamps import stamp_ns
 from delay_control.nodes.compose import add_nodes, loop_specs
 
 from conftest import Ros  # noqa: E402 - the node tests' fixtures

@@ -45,7 +45,7 @@ def test_declared_parameters_are_the_schema(ros, kind) -> None:
 
 
 def test_bad_start_values_are_refused_naming_them(ros) -> None:
-    from delay_control.nodes._common import overrides
+    from delay_control.nodes.parameters import overrides
 
     with pytest.raises(ConfigError, match='torque_limit'):
         PlantSim(context=ros.context, namespace=ros.namespace,

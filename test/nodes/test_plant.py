@@ -13,7 +13,8 @@ from std_msgs.msg import Float64MultiArray
 
 from delay_control.core.arm import ArmParams
 from delay_control.core.integrate import integrate_hold
-from delay_control.nodes._common import QOS_LOCKSTEP, stamp_ns
+from delay_control.nodes.qos import QOS_LOCKSTEP
+from delay_control.nodes.stamps import stamp_ns
 from delay_control.nodes.plant_sim import PlantSim
 
 H = 1e-3

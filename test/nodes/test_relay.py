@@ -11,7 +11,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from delay_control.core.errors import ConfigError
-from delay_control.nodes._common import QOS_LOCKSTEP
+from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.delay_relay import DelayRelay
 
 

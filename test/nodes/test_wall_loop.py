@@ -9,7 +9,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
 from delay_control.core.simulate import simulate
-from delay_control.nodes._common import stamp_ns
+from delay_control.nodes.stamps import stamp_ns
 from delay_control.nodes.compose import add_nodes, loop_specs
 from delay_control.nodes.delay_relay import DelayRelay
 from delay_control.nodes.plant_sim import PlantSim

@@ -258,7 +258,7 @@ def test_offered_qos_profiles_are_what_rclpy_reports_one_per_publisher(recorded:
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
-    from delay_control.nodes._common import QOS_LOCKSTEP
+    from delay_control.nodes.qos import QOS_LOCKSTEP
     from delay_control.run.plan import NODES
     from diagnostic_msgs.msg import DiagnosticArray
 

@@ -1,0 +1,81 @@
+"""What the four loop nodes share: schema parameters, the run gate, the paced timer, diagnostics."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from rclpy.node import Node
+
+from delay_control import topics
+from delay_control.diagnostic_names import TASKS
+from delay_control.nodes.diagnostics import Diagnostics
+from delay_control.nodes.gate import CountedPublisher, RunGate
+from delay_control.nodes.pacing import LoopStats, Pacer
+from delay_control.nodes.parameters import SchemaParams, accepted_by
+from delay_control.nodes.qos import profile
+from delay_control.nodes.stamps import now_ns
+
+#: How often the same warning may be logged, s.
+THROTTLE = 2.0
+
+
+class LoopNode(Node):
+    """A node of the loop (its parameters are ``NODE_PARAMS[kind]``, its diagnostic task ``TASKS[kind]``).
+
+    A subclass sets :attr:`kind`, builds :attr:`gate` (:meth:`hold`) before its publishers and
+    calls :meth:`start_diagnostics` last; ``_on_params`` gets the accepted changes.
+    """
+
+    kind = ''
+
+    def __init__(self, node_name: str, *builders: Callable[[dict[str, Any]], Any], **kwargs: Any) -> None:
+        """``builders``: what must accept the parameter values together (e.g. ``params.controller_spec``)."""
+        super().__init__(node_name, **kwargs)
+        validate = accepted_by(self.kind, *builders) if builders else None
+        self.params = SchemaParams(self, self.kind, validate=validate, on_change=self._changed)
+        self.rate_hz = float(self.params['rate_hz'])
+        self.stats = LoopStats()
+        self._now = now_ns(self)
+
+    def hold(self, counters: Callable[[], Mapping[str, Any]], **kwargs: Any) -> RunGate:
+        """Make :attr:`gate`, paused as ``start_paused`` says (``kwargs``: :class:`RunGate`'s)."""
+        self.gate = RunGate(self, bool(self.params['start_paused']), counters=counters, **kwargs)
+        return self.gate
+
+    def publisher(self, msg_type: Any, name: str, qos: topics.Qos) -> CountedPublisher:
+        """A publisher whose messages the gate counts."""
+        return self.gate.publisher(self.create_publisher(msg_type, name, profile(qos)))
+
+    def pace(self, callback: Callable[[], None]) -> None:
+        """Run ``callback`` on a timer at ``rate_hz``, paced by :attr:`pacer` (see :meth:`due`)."""
+        self.pacer = Pacer(self.rate_hz)
+        self._timer = self.create_timer(1.0 / self.rate_hz, callback)
+
+    def due(self, now: int) -> range:
+        """At the start of a paced tick at ``now`` (ns): count the tick, return the samples due."""
+        self.stats.tick()
+        return self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
+
+    def loop_values(self, lockstep: bool) -> dict[str, Any]:
+        """The loop statistics of the diagnostics window and the missed deadlines (none in lockstep)."""
+        values = self.stats.report()
+        values['missed_deadlines'] = 0 if lockstep else self.pacer.missed
+        return values
+
+    def start_diagnostics(self) -> None:
+        """Publish ``_status()`` on ``/diagnostics`` every ``diagnostics_period``."""
+        self.diag = Diagnostics(self, self.params['diagnostics_period'], self._status, gate=self.gate,
+                                task=TASKS[self.kind])
+
+    def _status(self) -> tuple[int, str, dict[str, Any]]:
+        """``(level, message, values)`` of the diagnostics."""
+        raise NotImplementedError
+
+    def _on_params(self, changed: set[str]) -> None:
+        """Accepted parameter changes (``diagnostics_period`` is handled in the base)."""
+
+    def _changed(self, changed: set[str]) -> None:
+        self._on_params(changed)
+        if 'diagnostics_period' in changed:
+            self.diag.set_period(self.params['diagnostics_period'])

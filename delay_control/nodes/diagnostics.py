@@ -1,0 +1,78 @@
+"""A node's ``/diagnostics`` status, named as diagnostic_updater names it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+from delay_control import diagnostic_names as diag_names
+from delay_control import realtime, topics
+from delay_control.nodes.qos import profile
+from delay_control.nodes.scheduling import APPLIED
+from delay_control.nodes.stamps import steady_clock
+
+if TYPE_CHECKING:
+    from delay_control.nodes.gate import RunGate
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)
+
+
+class Diagnostics:
+    """Publishes one ``diagnostic_msgs/DiagnosticStatus`` on ``/diagnostics`` every period.
+
+    ``build()`` returns ``(level, message, values)``; it runs on a steady-clock timer, so
+    diagnostics keep coming under sim time and while a lockstep loop waits.  The status is
+    named as diagnostic_updater names it (``"<node>: <task>"``, the node's hardware_id; see
+    :mod:`delay_control.diagnostic_names`).
+    """
+
+    def __init__(self, node: Node, period: float, build: Callable[[], tuple[int, str, Mapping[str, Any]]],
+                 gate: RunGate | None = None, task: str = '') -> None:
+        self._node = node
+        fqn = node.get_fully_qualified_name()
+        self.name = diag_names.status_name(fqn, task or 'status')
+        self.hardware_id = diag_names.hardware_id(fqn)
+        self._build = build
+        self._gate = gate
+        pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, profile(topics.DIAGNOSTICS.wall))
+        self._pub = gate.publisher(pub) if gate is not None else pub
+        self._clock = steady_clock()
+        self._timer = node.create_timer(period, self.publish, clock=self._clock)
+        self.last: DiagnosticStatus | None = None
+
+    def set_period(self, period: float) -> None:
+        """Change the publishing period."""
+        self._node.destroy_timer(self._timer)
+        self._timer = self._node.create_timer(period, self.publish, clock=self._clock)
+
+    def publish(self) -> None:
+        """Build and publish the status now (nothing while a :class:`RunGate` holds the node)."""
+        if self._gate is not None and not self._gate.running:
+            return
+        if APPLIED.get('gc') == 'manual':
+            realtime.collect_young()  # just after a tick, once a period: the collector's only turn
+        level, message, values = self._build()
+        if APPLIED:
+            values = {**values, 'sched_policy': APPLIED['policy'], 'sched_priority': APPLIED['priority'],
+                      'memory_locked': APPLIED['memory_locked'], 'gc': APPLIED['gc']}
+        st = DiagnosticStatus(
+            level=bytes([level]) if isinstance(level, int) else level,
+            name=self.name,
+            message=message,
+            hardware_id=self.hardware_id,
+            values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()],
+        )
+        self.last = st
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self._node.get_clock().now().to_msg()
+        self._pub.publish(arr)
+

@@ -1,0 +1,140 @@
+"""A node's loop: exact-rate pacing of a timer that fires late, and the loop's statistics."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+
+class Pacer:
+    """Exact-rate sampling driven by a timer that may fire late.
+
+    Sample ``k`` is due at ``t0 + k / rate``.  :meth:`due` returns the samples whose time
+    has come since the last call; a sample run more than one period after its time is a
+    missed deadline.  After a stall longer than ``max_burst`` periods the pacer skips
+    ahead (those samples are counted as missed and never run).
+    """
+
+    def __init__(self, rate_hz: float, max_burst: int = 20) -> None:
+        self.rate_hz = float(rate_hz)
+        self.period_ns = 1e9 / self.rate_hz
+        self.max_burst = max_burst
+        self.t0_ns: int | None = None
+        self.next_k = 0
+        self.missed = 0
+        self.skipped = 0
+
+    def start(self, now_ns: int) -> None:
+        """Make ``now_ns`` the time of sample 0."""
+        self.t0_ns = int(now_ns)
+        self.next_k = 0
+
+    def time_ns(self, k: int) -> int:
+        """Time of sample ``k``."""
+        assert self.t0_ns is not None
+        return self.t0_ns + round(k * self.period_ns)
+
+    def due(self, now_ns: int, until_next_ns: int | None = None) -> range:
+        """Return the samples to run now.
+
+        The first call starts the pacer.  Given the time to the timer's next tick, sample
+        times are put on the timer's schedule (sample 0 = the tick being run), so each tick
+        - never early, a little late - runs the one sample that just became due.
+        """
+        if self.t0_ns is None:
+            if until_next_ns is not None and 0 < until_next_ns <= self.period_ns:
+                self.start(round(now_ns + until_next_ns - self.period_ns))
+            else:
+                self.start(now_ns)
+        last = math.floor((now_ns - self.t0_ns) / self.period_ns)
+        if last < self.next_k:
+            return range(0)
+        if last - self.next_k + 1 > self.max_burst:
+            skip = last - self.next_k + 1 - self.max_burst
+            self.skipped += skip
+            self.missed += skip
+            self.next_k += skip
+        first = self.next_k
+        for k in range(first, last + 1):
+            if now_ns - self.time_ns(k) > self.period_ns:
+                self.missed += 1
+        self.next_k = last + 1
+        return range(first, last + 1)
+
+
+class LoopStats:
+    """Loop rate, period and execution time (wall, monotonic) over one diagnostics window.
+
+    Two clock reads per tick: :meth:`tick` at the start of a loop callback, :meth:`done`
+    at its end; the statistics are computed in :meth:`report` only (once a period).
+    """
+
+    def __init__(self) -> None:
+        self._ticks: list[int] = []
+        self._exec: list[int] = []
+        self._last_tick: int | None = None
+        self._started: int | None = None
+        self._steps = 0
+        self.total_steps = 0
+        self._window_start = time.monotonic_ns()
+
+    def tick(self) -> None:
+        """Record the start of one run of the loop (a timer callback, or a lockstep step)."""
+        now = time.monotonic_ns()
+        if self._last_tick is not None:
+            self._ticks.append(now - self._last_tick)
+        self._last_tick = self._started = now
+
+    def done(self) -> None:
+        """Record the end of the run :meth:`tick` started (its execution time); no tick, nothing."""
+        if self._started is not None:
+            self._exec.append(time.monotonic_ns() - self._started)
+            self._started = None
+
+    def steps(self, n: int = 1) -> None:
+        """Record ``n`` samples done."""
+        self._steps += n
+        self.total_steps += n
+
+    def report(self) -> dict[str, Any]:
+        """Return the window's numbers and start a new window.
+
+        Besides this project's keys (``loop_rate_hz``, ``period_*_ms``), controller_manager's
+        (``periodicity.*`` in Hz, one per period; ``execution_time.*`` in us).
+        """
+        now = time.monotonic_ns()
+        elapsed = max(now - self._window_start, 1) * 1e-9
+        out: dict[str, Any] = {'loop_rate_hz': self._steps / elapsed, 'steps': self.total_steps}
+        if self._ticks:
+            d = np.asarray(self._ticks, dtype=np.float64) * 1e-6
+            out.update(period_p50_ms=float(np.percentile(d, 50)), period_p99_ms=float(np.percentile(d, 99)),
+                       period_max_ms=float(d.max()))
+        else:
+            out.update(period_p50_ms=math.nan, period_p99_ms=math.nan, period_max_ms=math.nan)
+        ticks = np.asarray(self._ticks, dtype=np.float64)
+        out.update(_stats('periodicity', 1e9 / ticks[ticks > 0]))
+        out.update(_stats('execution_time', np.asarray(self._exec, dtype=np.float64) * 1e-3))
+        self._ticks = []
+        self._exec = []
+        self._steps = 0
+        self._window_start = now
+        return out
+
+
+def _stats(name: str, values: np.ndarray) -> dict[str, float]:
+    # controller_manager's statistics keys: <name>.average, .standard_deviation, .min, .max
+    if not values.size:
+        return {f'{name}.{k}': math.nan for k in ('average', 'standard_deviation', 'min', 'max')}
+    return {f'{name}.average': float(values.mean()), f'{name}.standard_deviation': float(values.std()),
+            f'{name}.min': float(values.min()), f'{name}.max': float(values.max())}
+
+
+def percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float]:
+    """Return mean, p99 and max of a list of nanosecond values, in ms (NaN when empty)."""
+    if not values_ns:
+        return {'mean_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan}
+    d = np.asarray(values_ns, dtype=np.float64) * 1e-6
+    return {'mean_ms': float(d.mean()), 'p99_ms': float(np.percentile(d, 99)), 'max_ms': float(d.max())}
