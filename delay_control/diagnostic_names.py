@@ -1,17 +1,9 @@
 """How a node's ``/diagnostics`` status is named, and how a reader maps a status back to its node.
 
-The naming follows ``diagnostic_updater`` (ros/diagnostics), which rqt_robot_monitor and
-diagnostic_aggregator's analyzers (grouping by name prefix) expect:
-
-* ``name`` is ``"<node>: <task>"``, the node's fully qualified name without the leading
-  slash (``updater.hpp``: ``node_name_.substr(1) + ": " + task name``), e.g.
-  ``plant_sim: arm simulation`` or ``arm1/plant_sim: arm simulation`` in a namespace;
-* ``hardware_id`` names the device the status is about (``Updater::setHardwareID``): here
-  one per node, ``delay_control/<node>`` - the simulated arm, the network channel, the
-  controller, the reference source each are a device of their own.
-
-Bags recorded before this used the node's fully qualified name (``/plant_sim``) as the
-status name: :func:`node_of` reads both, and every reader goes through it.
+As ``diagnostic_updater`` names it (what rqt_robot_monitor and diagnostic_aggregator expect):
+``name`` is ``"<node>: <task>"`` (the fully qualified node name without the leading slash), and
+``hardware_id`` is ``delay_control/<node>``, one device per node.  Bags recorded before used the
+node name (``/plant_sim``): :func:`node_of` reads both, and every reader goes through it.
 """
 
 from __future__ import annotations

@@ -1,25 +1,11 @@
 """What each control step of the controller node was computed from: the record ``replay`` needs.
 
-A wall-clock bag alone does not tell which state and which reference a command
-was computed from (the node's and the recorder's receive orders differ), how
-many periods a late tick held the previous command, or which zeros were sent
-without a step.  The node therefore logs, per published command, one row of
-:data:`FIELDS`:
-
-``seq``                 index of the command among those the node published (0, 1, ...)
-``state_stamp_ns``      ``header.stamp`` of the joint state stepped on (-1: none, a zero)
-``reference_stamp_ns``  ``header.stamp`` of the reference stepped on (-1: none)
-``held_periods``        periods before this command in which the previous one stayed in effect
-                        (``Controller.hold``: a late tick)
-``flags``               :data:`ZERO` the node sent zero without stepping (stale, missing or bad
-                        input: it enters the predictor window as zero); :data:`REBUILT` the
-                        controller was rebuilt by a parameter change before this command
-
-Cost per step: four integers written into a preallocated buffer.  The rows go out
-in batches of :data:`BATCH` as one ``std_msgs/Int64MultiArray`` on ``~/step_info``
-(row-major, ``layout.dim`` names the fields), and the rest when the node is
-stopped (``flush``): one publish per 100 ms at 1 kHz instead of one per step.
-This module imports no ROS: the node hands in its publisher and message.
+A wall-clock bag alone does not tell which state and reference a command was computed from, how
+many periods a late tick held, or which zeros were sent without a step.  The node logs one row of
+:data:`FIELDS` per command (:data:`ZERO`: sent without stepping; :data:`REBUILT`: the controller
+was rebuilt before it) into a preallocated buffer, published every :data:`BATCH` rows as one
+``std_msgs/Int64MultiArray`` on ``~/step_info`` (``layout.dim`` names the fields), the rest on
+``flush``.  No ROS import: the node hands in its publisher and message.
 """
 
 from __future__ import annotations

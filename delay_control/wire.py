@@ -1,16 +1,10 @@
 """The loop's messages as CDR bytes, without rclpy message objects (no rclpy import).
 
-At 1 kHz, building and converting rclpy message objects costs more than the law itself;
-the nodes subscribe and publish serialized (``raw=True``, ``publish(bytes)``) and use these
-codecs instead.  The encoding is XCDR1 little endian as rmw_fastrtps writes it: a 4-byte
-encapsulation header, primitives aligned to their size relative to the byte after it,
-strings as ``uint32`` length (with the NUL) + bytes + NUL, sequences as ``uint32`` count +
-elements (an empty sequence adds no padding).  Padding is written as zeros.
-
-Encoders precompute every byte that does not change (names, counts, layout) and write the
-numbers in place; decoders check every length against the buffer and raise
-:class:`WireError` for anything malformed or not little endian (the node then falls back
-or treats the message as bad input).
+At 1 kHz, building and converting rclpy message objects costs more than the law itself, so the
+nodes publish and subscribe serialized.  XCDR1 little endian as rmw_fastrtps writes it (a 4-byte
+encapsulation header, primitives aligned to their size, ``uint32``-counted strings and sequences,
+zero padding).  Encoders precompute every byte that does not change and write the numbers in
+place; decoders check every length and raise :class:`WireError` for anything malformed.
 """
 
 from __future__ import annotations

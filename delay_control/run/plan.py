@@ -1,23 +1,11 @@
 """What one run will do: the merged, checked configuration and the mode's settings.
 
-:func:`make_plan` turns a parameter file plus command-line overrides into a
-:class:`RunPlan` - every value checked before anything starts - and
-:func:`write_params` writes the file every node is started with
-(``--ros-args --params-file <out>/params.yaml``).
-
-Rules (see :mod:`delay_control.run`):
-
-* a new ``--delay`` without ``--assumed-delay`` makes the predictor assume the new delay;
-* wall clock: the controller assumes ``assumed_delay + loop_delay`` (the node adds the
-  configured ``loop_delay``, one sample of read-compute-write by default);
-* lockstep: ``loop_delay = 0`` (the loop's total delay is exactly the relay's), plant
-  ``clock_mode=lockstep`` with ``max_steps = duration * rate``, relay ``lockstep=true``,
-  controller ``trigger=joint_states``, generator ``clock_mode=lockstep``, and
-  ``use_sim_time=true`` for every node but the plant;
-* every node starts paused (``start_paused``): the orchestrator starts it;
-* discovery (``--discovery``, :mod:`delay_control.ros_env`): ``user`` with ``--plant external``
-  (the user's ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE, ROS_STATIC_PEERS: a drive on another
-  computer), else ``local`` (localhost, a private domain).
+:func:`make_plan` turns a parameter file plus command-line overrides into a :class:`RunPlan`, every
+value checked before anything starts; :func:`write_params` writes the file every node is started
+with.  Wall clock: the predictor assumes ``assumed_delay + loop_delay``; lockstep: ``loop_delay = 0``,
+each node in its lockstep mode, ``max_steps = duration * rate``, sim time for all but the plant.
+Every node starts paused; discovery is the user's with ``--plant external``, else localhost and a
+private domain (doc/run.md).
 """
 
 from __future__ import annotations
