@@ -97,6 +97,7 @@ RELAY_REMAPS = ('-r', f'{RELAY_INPUT}:={COMMAND.name}', '-r', f'{RELAY_OUTPUT}:=
 #: (what ``analysis.recording.TopicNames`` defaults to and ``ROLE_TYPES`` holds).
 ROLE_NAMES = {t.role: t.name for t in TOPICS if t.role}
 ROLE_TYPES = {t.role: t.type for t in TOPICS if t.role}
+ROLES = tuple(ROLE_NAMES)
 
 
 def of_run(lockstep: bool) -> tuple[Topic, ...]:

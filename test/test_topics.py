@@ -11,6 +11,7 @@ def test_roles_are_the_analysis_defaults() -> None:
     assert topics.ROLE_TYPES == ROLE_TYPES
     names = TopicNames()
     assert topics.ROLE_NAMES == {role: names.name(role) for role in ROLE_TYPES}
+    assert topics.ROLES == ('joint_states', 'reference', 'command', 'applied')
 
 
 def test_recorded_names_are_the_documented_ones() -> None:
