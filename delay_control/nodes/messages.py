@@ -1,7 +1,7 @@
 """Message classes by type name (``pkg/msg/Name``), for what is typed at run time (relay, recorder, play).
 
-No rclpy import: the generated message modules are imported directly, as the PyPI wheels
-have no ``rosidl_runtime_py``.
+No rclpy import: ``rosidl_runtime_py`` where ROS is installed, else (the PyPI wheels have
+none) the generated message module itself.
 """
 
 from __future__ import annotations
@@ -18,6 +18,15 @@ def message_class(name: str) -> type:
         ConfigError: The string is malformed or the type is not installed.
 
     """
+    try:
+        from rosidl_runtime_py.utilities import get_message  # noqa: PLC0415 -- not in the PyPI wheels
+    except ImportError:
+        get_message = None
+    if get_message is not None:
+        try:
+            return get_message(name)  # type: ignore[no-any-return]
+        except (AttributeError, ImportError, ValueError) as err:
+            raise ConfigError(f'message_type {name!r}: {err}') from err
     parts = name.split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
