@@ -47,7 +47,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from delay_control.analysis.play import resolve_timing
 from delay_control.bag import open_bag
-from delay_control.nodes._common import message_class
+from delay_control.nodes.messages import message_class
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ
 
 ROOT = Path(__file__).resolve().parent.parent

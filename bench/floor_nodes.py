@@ -31,7 +31,9 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from delay_control import realtime
-from delay_control.nodes._common import QOS_PUB, QOS_SUB, go_realtime, make_executor, spin, stop_on_signals
+from delay_control.nodes.process import make_executor, spin, stop_on_signals
+from delay_control.nodes.qos import QOS_PUB, QOS_SUB
+from delay_control.nodes.scheduling import go_realtime
 from delay_control.run.recorder import DEPTH
 
 NAMES = ['joint1', 'joint2']

@@ -35,7 +35,7 @@ JOINTS = Param('joint_names', ['joint1', 'joint2'], 'joint names, in the order o
                read_only=True)
 RATE = Param('rate_hz', 1000.0, 'loop rate, Hz', lo=1.0, hi=10000.0, read_only=True)
 DIAG = Param('diagnostics_period', 1.0, 'period of /diagnostics messages, s', lo=0.05, hi=60.0)
-#: Orchestrated runs: publish nothing until ~/start (see nodes._common.RunGate).
+#: Orchestrated runs: publish nothing until ~/start (see nodes.gate.RunGate).
 PAUSED = Param('start_paused', False, 'publish nothing (no timer output, no diagnostics) until a ~/start request',
                read_only=True)
 
