@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from delay_control import params
+from delay_control import params, topics
 from delay_control.bag import Bag, open_bag
-from delay_control.bag.messages.decoders import JOINT_STATE, MULTI_ARRAY, POSITIONAL, TRAJECTORY
+from delay_control.bag.messages.decoders import JOINT_STATE, POSITIONAL, TRAJECTORY
 
 from .errors import AnalysisError, MissingTopicError, WrongTypeError
 from .series import CommandSeries, JointSeries, read_topics
@@ -42,10 +42,10 @@ class TopicNames:
         explicit: Roles whose name was given on the command line (no fallback by type then).
     """
 
-    joint_states: str = 'joint_states'
-    reference: str = 'reference'
-    command: str = 'effort_command'
-    applied: str = 'effort_controller/commands'
+    joint_states: str = topics.ROLE_NAMES['joint_states']
+    reference: str = topics.ROLE_NAMES['reference']
+    command: str = topics.ROLE_NAMES['command']
+    applied: str = topics.ROLE_NAMES['applied']
     explicit: frozenset[str] = frozenset()
 
     def name(self, role: str) -> str:
@@ -53,8 +53,8 @@ class TopicNames:
         return str(getattr(self, role))
 
 
-#: Message type of each role.
-ROLE_TYPES = {'joint_states': JOINT_STATE, 'reference': TRAJECTORY, 'command': MULTI_ARRAY, 'applied': MULTI_ARRAY}
+#: Message type of each role (the registry's).
+ROLE_TYPES = topics.ROLE_TYPES
 _FLAGS = {'joint_states': '--joint-states-topic', 'reference': '--reference-topic', 'command': '--command-topic',
           'applied': '--applied-topic'}
 

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from delay_control import layouts
+from delay_control import layouts, topics
 from delay_control.analysis.errors import AnalysisError
 from delay_control.cli import flags
 from delay_control.figures import FigureError
@@ -36,7 +36,7 @@ def _topic_flags(p: argparse.ArgumentParser) -> None:
 def _topics(args: argparse.Namespace) -> Any:
     from delay_control.analysis.recording import TopicNames  # noqa: PLC0415 -- the bag extra is optional
 
-    given = {role: getattr(args, f'{role}_topic') for role in ('joint_states', 'reference', 'command', 'applied')}
+    given = {role: getattr(args, f'{role}_topic') for role in topics.ROLES}
     explicit = frozenset(role for role, name in given.items() if name)
     return TopicNames(**{role: name for role, name in given.items() if name}, explicit=explicit)
 
