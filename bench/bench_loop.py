@@ -36,13 +36,13 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
+import numpy as np  # noqa: E402 -- after sys.path is set
 
-from delay_control.bag import open_bag  # noqa: E402
-from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402
-from delay_control.run.orchestrator import cpu_seconds  # noqa: E402
-from delay_control.run.plan import RECORDER_PRIORITY, ROLE_PRIORITY  # noqa: E402
-from delay_control.run.summary import diagnostics_by_node  # noqa: E402
+from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
+from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
+from delay_control.run.orchestrator import cpu_seconds  # noqa: E402 -- after sys.path is set
+from delay_control.run.plan import RECORDER_PRIORITY, ROLE_PRIORITY  # noqa: E402 -- after sys.path is set
+from delay_control.run.summary import diagnostics_by_node  # noqa: E402 -- after sys.path is set
 
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
 FLOOR_ROLE = {'plant_sim': 'plant', 'delay_relay': 'relay', 'predictor_controller': 'controller',
@@ -247,7 +247,7 @@ def main() -> int:
 
 def gc_config(out: Path, mode: str) -> Path:
     """The default configuration with SCHED_FIFO by role and ``realtime.gc: mode`` for every node."""
-    from delay_control import configs  # noqa: PLC0415
+    from delay_control import configs  # noqa: PLC0415 -- only the gc mode of the bench needs the configs
 
     cfg = configs.load(configs.default_config())
     for node, prio in ROLE_PRIORITY.items():

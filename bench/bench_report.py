@@ -34,8 +34,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # benchmark the checkout this script lives in
 
-from delay_control import configs  # noqa: E402
-from delay_control.bag import BagWriter, jazzy_typestore, serialize  # noqa: E402
+from delay_control import configs  # noqa: E402 -- after sys.path is set
+from delay_control.bag import BagWriter, jazzy_typestore, serialize  # noqa: E402 -- after sys.path is set
 
 JS, JT, FMA = 'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory', 'std_msgs/msg/Float64MultiArray'
 SEC, NSEC = 0x31323334, 0x35363738  # sentinels that locate the stamp in a template

@@ -55,7 +55,7 @@ def share_dir(name: str) -> Path:
 
         return Path(get_package_share_directory(PACKAGE)) / name
     except Exception:  # noqa: BLE001 - ament index absent or package not registered
-        import sys  # noqa: PLC0415
+        import sys  # noqa: PLC0415 -- only the fallback needs it
 
         return Path(sys.prefix) / 'share' / PACKAGE / name
 

@@ -26,7 +26,8 @@ t.start()  # a thread that exists before: it must get the policy too
 s = realtime.Settings(**json.loads(sys.argv[2]))
 applied, problems = realtime.apply(s)
 tids = [int(x) for x in os.listdir('/proc/self/task')]
-print(json.dumps({'applied': applied, 'problems': problems, 'gc_enabled': gc.isenabled(), 'frozen': gc.get_freeze_count(),
+print(json.dumps({'applied': applied, 'problems': problems, 'gc_enabled': gc.isenabled(),
+                  'frozen': gc.get_freeze_count(),
                   'policies': sorted({os.sched_getscheduler(tid) for tid in tids}),
                   'prio': sorted({os.sched_getparam(tid).sched_priority for tid in tids}),
                   'affinity': sorted(os.sched_getaffinity(0)),

@@ -1,13 +1,9 @@
 """What a stored configuration says about a run: controller, delays, rate, clock.
 
-The stored configuration is ``{node: {param: value}}`` with only the values the
-run's parameter files set; the nodes ran with the schema's defaults for the
-rest (:func:`delay_control.params.merged`), and so do these readings.
-
-``tau_hat`` (the delay the predictor assumes) is ``assumed_delay + loop_delay``
-in wall-clock runs, as the controller node computes it, and ``assumed_delay``
-alone in lockstep runs, whose loop adds no delay (the offline simulator's rule,
-:func:`delay_control.params.experiment`).
+The stored configuration holds only the values the run's parameter files set; the nodes ran with the schema's
+defaults for the rest (:func:`delay_control.params.merged`), and so do these readings.  ``tau_hat`` is
+``assumed_delay + loop_delay`` in wall-clock runs, as the controller computes it, and ``assumed_delay`` alone
+in lockstep, whose loop adds no delay (:func:`delay_control.params.experiment`).
 """
 
 from __future__ import annotations

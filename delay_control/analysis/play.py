@@ -56,7 +56,8 @@ def message_class(msgtype: str, topic: str = '') -> type:
 
 
 def _qos(profiles: Sequence[Qos]) -> Any:
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: PLC0415 -- rclpy is loaded only when playing
+    # rclpy is loaded only when playing
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: PLC0415 -- see above
 
     q = profiles[0] if profiles else Qos()
     return QoSProfile(
@@ -213,7 +214,7 @@ def _sleep_until(deadline: float) -> None:
         time.sleep(remaining)
 
 
-def _raise_interrupt(signum: int, frame: FrameType | None) -> None:  # noqa: ARG001
+def _raise_interrupt(signum: int, frame: FrameType | None) -> None:  # noqa: ARG001 -- the signature signal.signal calls
     raise KeyboardInterrupt
 
 

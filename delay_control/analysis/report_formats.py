@@ -30,7 +30,10 @@ def _f(v: Any, digits: int = 4) -> str:
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-    line = lambda r: '| ' + ' | '.join(str(v).ljust(w) for v, w in zip(r, widths)) + ' |'  # noqa: E731
+
+    def line(r: Sequence[Any]) -> str:
+        return '| ' + ' | '.join(str(v).ljust(w) for v, w in zip(r, widths)) + ' |'
+
     return [line(header), '|' + '|'.join('-' * (w + 2) for w in widths) + '|', *[line(r) for r in rows]]
 
 

@@ -155,7 +155,7 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
                   hist.shape[0], h, t, q1, q2, dq1, dq2, qd1, qd2, dqd1, dqd2)  # fmt: skip
         return r.a, r.b
 
-    def bind_law_step(g: np.ndarray, s: np.ndarray, hist: np.ndarray) -> Callable[..., tuple[float, float]]:  # type: ignore[no-untyped-def]
+    def bind_law_step(g: np.ndarray, s: np.ndarray, hist: np.ndarray) -> Callable[..., tuple[float, float]]:
         # law_step on fixed arrays, checked once: a node steps one controller 1000 times a second
         pg, ps, ph = _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2))
         n = hist.shape[0]

@@ -83,13 +83,13 @@ class RunGate:
             out[p.topic_name] = out.get(p.topic_name, 0) + p.count
         return out
 
-    def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002
+    def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002 -- rclpy's service callback signature
         body = {'node': self._node.get_fully_qualified_name(), 'running': self.running, 'published': self.counts(),
                 'matched': {p.topic_name: p.get_subscription_count() for p in self._pubs}}
         response.success, response.message = True, json.dumps(body)
         return response
 
-    def _on_start(self, request: Any, response: Any) -> Any:  # noqa: ARG002
+    def _on_start(self, request: Any, response: Any) -> Any:  # noqa: ARG002 -- rclpy's service callback signature
         if self.stopped:
             response.success, response.message = False, 'stopped: a node is not restarted'
             return response
@@ -97,7 +97,7 @@ class RunGate:
         response.success, response.message = True, 'started'
         return response
 
-    def _on_stop(self, request: Any, response: Any) -> Any:  # noqa: ARG002
+    def _on_stop(self, request: Any, response: Any) -> Any:  # noqa: ARG002 -- rclpy's service callback signature
         if self._lock is not None:
             with self._lock:
                 self.stopped = True

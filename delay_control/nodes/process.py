@@ -28,7 +28,7 @@ NodeSpec = tuple[Callable[..., Node], dict[str, Any]]
 def make_executor(context: Any = None) -> Any:
     """Return an ``EventsExecutor`` where rclpy has one, else a ``SingleThreadedExecutor``."""
     try:
-        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+        from rclpy.experimental import EventsExecutor  # noqa: PLC0415 -- experimental, absent from older rclpy
     except ImportError:  # pragma: no cover - older rclpy
         return SingleThreadedExecutor(context=context)
     return EventsExecutor(context=context)
@@ -46,12 +46,12 @@ def stop_on_signals() -> threading.Event:
     """
     stop = threading.Event()
 
-    def handler(signum: int, frame: Any) -> None:  # noqa: ARG001
+    def handler(signum: int, frame: Any) -> None:  # noqa: ARG001 -- the signature signal.signal calls
         if stop.is_set():
             raise KeyboardInterrupt
         stop.set()
 
-    def orphaned(signum: int, frame: Any) -> None:  # noqa: ARG001
+    def orphaned(signum: int, frame: Any) -> None:  # noqa: ARG001 -- the signature signal.signal calls
         # the orchestrator died: stop in order, but within realtime.ORPHAN_GRACE whatever hangs
         # (the kernel sends this once per exiting thread of the parent: repeats change nothing)
         if not stop.is_set():

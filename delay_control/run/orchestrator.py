@@ -58,7 +58,7 @@ class _Signals:
                 break
         return self
 
-    def _handler(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+    def _handler(self, signum: int, frame: Any) -> None:  # noqa: ARG002 -- the signature signal.signal calls
         self.count += 1
 
     def __exit__(self, *exc: object) -> None:

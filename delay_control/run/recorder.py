@@ -133,7 +133,7 @@ class Recorder(Node):
                 'matched': {t: s.get_publisher_count() for t, s in self._subs.items()},
                 'realtime': dict(APPLIED) or None}
 
-    def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002
+    def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002 -- rclpy's service callback signature
         response.success, response.message = True, json.dumps(self.status())
         return response
 

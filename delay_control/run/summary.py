@@ -72,8 +72,8 @@ def series(bag: Any, joints: list[str]) -> dict[str, np.ndarray]:
 
 def _analysis(bag_path: Path) -> tuple[dict[str, Any], str]:
     """The analysis package's report of the bag, and where it came from."""
-    from delay_control.analysis.recording import load_recording  # noqa: PLC0415
-    from delay_control.analysis.report import analyse  # noqa: PLC0415
+    from delay_control.analysis.recording import load_recording  # noqa: PLC0415 -- the 'bag' extra
+    from delay_control.analysis.report import analyse  # noqa: PLC0415 -- the 'bag' extra
 
     return analyse(load_recording(bag_path)).data, 'delay_control.analysis.report.analyse'
 
@@ -188,7 +188,7 @@ def messages(outcome: Outcome) -> dict[str, dict[str, Any]]:
 
 def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
     """The summary of a run (``summary.json``)."""
-    from delay_control.bag import bag_info, open_bag  # noqa: PLC0415
+    from delay_control.bag import bag_info, open_bag  # noqa: PLC0415 -- the 'bag' extra
 
     ctrl, relay = plan.config['predictor_controller'], plan.config['delay_relay']
     tau_hat = ctrl['assumed_delay'] + (0.0 if plan.lockstep else ctrl['loop_delay'])
@@ -366,8 +366,8 @@ def _json_default(value: Any) -> Any:
 
 def figures(plan: RunPlan) -> list[Path]:
     """Tracking error and torque per link (figures.plot_runs) beside the bag."""
-    from delay_control import figures as figs  # noqa: PLC0415
-    from delay_control.bag import open_bag  # noqa: PLC0415
+    from delay_control import figures as figs  # noqa: PLC0415 -- the 'bag' extra
+    from delay_control.bag import open_bag  # noqa: PLC0415 -- the 'bag' extra
 
     s = series(open_bag(plan.bag), list(plan.config['plant_sim']['joint_names']))
     c = plan.config['predictor_controller']['controller']

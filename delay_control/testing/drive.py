@@ -179,7 +179,7 @@ class Drive:
 
 
 def _qos() -> tuple[Any, Any]:
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: PLC0415
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     states = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -189,15 +189,15 @@ def _qos() -> tuple[Any, Any]:
 
 
 def _ros_main(cfg: DriveConfig, ros_args: list[str]) -> int:
-    import rclpy  # noqa: PLC0415
-    from rclpy.node import Node  # noqa: PLC0415
-    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
-    from sensor_msgs.msg import JointState  # noqa: PLC0415
-    from std_msgs.msg import Float64MultiArray  # noqa: PLC0415
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
-    from delay_control.nodes.pacing import Pacer  # noqa: PLC0415
-    from delay_control.nodes.process import make_executor, shutdown_executor, spin, stop_on_signals  # noqa: PLC0415
-    from delay_control.nodes.stamps import set_stamp  # noqa: PLC0415
+    from delay_control.nodes.pacing import Pacer
+    from delay_control.nodes.process import make_executor, shutdown_executor, spin, stop_on_signals
+    from delay_control.nodes.stamps import set_stamp
 
     qos_states, qos_commands = _qos()
     rclpy.init(args=['drive', '--ros-args', *ros_args] if ros_args else None,

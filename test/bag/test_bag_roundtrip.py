@@ -252,8 +252,8 @@ def test_qos_conversions() -> None:
     assert qos_from_yaml(qos_to_yaml([qos])) == [qos]
     assert qos_from_yaml('{not yaml: [') == []
 
-    enum = lambda name: SimpleNamespace(name=name)  # noqa: E731
-    dur = lambda ns: SimpleNamespace(nanoseconds=ns)  # noqa: E731
+    enum = lambda name: SimpleNamespace(name=name)  # noqa: E731 -- a one-line stand-in for rclpy's objects
+    dur = lambda ns: SimpleNamespace(nanoseconds=ns)  # noqa: E731 -- a one-line stand-in for rclpy's objects
     profile = SimpleNamespace(
         history=enum('KEEP_LAST'), depth=3, reliability=enum('BEST_EFFORT'), durability=enum('VOLATILE'),
         deadline=dur(0), lifespan=dur(1_500_000_000), liveliness=enum('AUTOMATIC'),

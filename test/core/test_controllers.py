@@ -33,7 +33,7 @@ def _run(spec: ControllerSpec, n: int = 300, seed: int = 0) -> np.ndarray:
 def _window(us: list[np.ndarray], k: int, tau: float) -> np.ndarray:
     """h * (u_{k-1} + ... + u_{k-d}) + f h u_{k-d-1}: the ZOH integral over [t_k - tau, t_k)."""
     d, f = split_delay(tau, H)
-    past = lambda j: us[k - j] if k - j >= 0 else np.zeros(2)  # noqa: E731
+    past = lambda j: us[k - j] if k - j >= 0 else np.zeros(2)  # noqa: E731 -- a one-line closure
     return H * sum((past(j) for j in range(1, d + 1)), np.zeros(2)) + f * H * past(d + 1)
 
 
@@ -69,7 +69,7 @@ def test_pid_ctr_is_eq_8(tau: float) -> None:
         integral = integral + H * integrand
         u = ka * (e2a + integral) - ka * e2a0
         us.append(u)
-        past = lambda j: us[k - j] if k - j >= 0 else np.zeros(2)  # noqa: E731
+        past = lambda j: us[k - j] if k - j >= 0 else np.zeros(2)  # noqa: E731 -- a one-line closure
         u_hat_delayed = (1 - f) * past(d) + f * past(d + 1)
         integrand = a2 * e2a + inverse_mass_matrix(arm, q[k]) @ (u_hat_delayed - u)
     np.testing.assert_allclose(got, np.array(us), rtol=1e-11, atol=1e-8)

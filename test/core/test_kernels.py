@@ -37,7 +37,7 @@ def _available() -> list[str]:
     if _native.library_path() is not None:
         out.append('native')
     try:
-        import numba  # noqa: F401
+        import numba  # noqa: F401 -- imported only to learn whether numba is installed
     except ImportError:
         pass
     else:

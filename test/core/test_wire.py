@@ -14,15 +14,15 @@ TS = get_typestore(Stores.ROS2_JAZZY)
 JS, JT, FA = 'sensor_msgs/msg/JointState', 'trajectory_msgs/msg/JointTrajectory', 'std_msgs/msg/Float64MultiArray'
 
 
-def _stamp(ns: int):  # noqa: ANN202
+def _stamp(ns: int):
     return TS.types['builtin_interfaces/msg/Time'](sec=ns // 10**9, nanosec=ns % 10**9)
 
 
-def _header(ns: int, frame: str = ''):  # noqa: ANN202
+def _header(ns: int, frame: str = ''):
     return TS.types['std_msgs/msg/Header'](stamp=_stamp(ns), frame_id=frame)
 
 
-def _joint_state(ns, names, pos, vel, eff, frame=''):  # noqa: ANN202
+def _joint_state(ns, names, pos, vel, eff, frame=''):
     return TS.types[JS](header=_header(ns, frame), name=list(names), position=np.array(pos, dtype=np.float64),
                         velocity=np.array(vel, dtype=np.float64), effort=np.array(eff, dtype=np.float64))
 

@@ -195,7 +195,10 @@ def test_parameter_changes_refused_and_accepted(ros) -> None:
 
 
 def test_positions_only_drive_gets_backward_difference_velocities(ros) -> None:
-    """A drive without a velocity state interface: dq is (q_k - q_{k-1}) / (t_k - t_{k-1}), said once, in diagnostics."""
+    """A drive without a velocity state interface: dq is (q_k - q_{k-1}) / (t_k - t_{k-1}).
+
+    It is said once, and shown in diagnostics.
+    """
     values = {'trigger': 'joint_states', 'controller': 'pd', 'diagnostics_period': 0.05}
     cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
     ctl = ros.node(PredictorController, values)

@@ -35,7 +35,7 @@ def test_loop_stats_periodicity_in_hz_and_execution_time_in_us(monkeypatch) -> N
     assert out['period_max_ms'] == pytest.approx(2.0) and out['loop_rate_hz'] == pytest.approx(750.0)
 
 
-def test_loop_stats_without_ticks_gives_nan_and_done_without_tick_records_nothing(monkeypatch) -> None:
+def test_loop_stats_without_ticks_gives_nan_and_done_without_tick_records_nothing() -> None:
     stats = LoopStats()
     stats.done()
     out = stats.report()
@@ -49,7 +49,10 @@ def test_a_node_names_its_status_as_diagnostic_updater_does(ros, cls, node, task
     ros.probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 100)
     ros.node(cls, {'diagnostics_period': 0.2})
     ns = ros.namespace.lstrip('/')
-    mine = lambda: [s for a in diags for s in a.status if s.name.startswith(f'{ns}/')]  # noqa: E731
+
+    def mine() -> list:
+        return [s for a in diags for s in a.status if s.name.startswith(f'{ns}/')]
+
     assert ros.spin_until(lambda: len(mine()) >= 3, 10.0)
     st = mine()[-1]
     # "<node fully qualified, no leading slash>: <task>", one hardware_id for the device

@@ -13,7 +13,7 @@ from delay_control.nodes.stamps import set_stamp, stamp_ns
 from delay_control.nodes.trajectory_generator import TrajectoryGenerator
 
 
-def _check(msgs, profile, t0_ns):
+def _check(msgs, profile, t0_ns) -> None:
     for m in msgs:
         assert list(m.joint_names) == ['joint1', 'joint2'] and len(m.points) == 1
         t = (stamp_ns(m.header.stamp) - t0_ns) * 1e-9

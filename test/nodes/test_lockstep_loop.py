@@ -16,7 +16,7 @@ from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.stamps import stamp_ns
 from delay_control.nodes.compose import add_nodes, loop_specs
 
-from conftest import Ros  # noqa: E402 - the node tests' fixtures
+from conftest import Ros
 
 STEPS = 2000
 CONFIG = {

@@ -34,7 +34,7 @@ def test_wall_shift_by_delay_in_order_none_lost(ros) -> None:
     assert _connected(ros, relay, pub)
     sent = []
 
-    def tick():
+    def tick() -> None:
         if len(sent) < 300:
             sent.append(time.monotonic())
             pub.publish(Float64MultiArray(data=[float(len(sent) - 1)]))

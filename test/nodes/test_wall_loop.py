@@ -25,8 +25,8 @@ def test_total_input_delay_from_issue_to_application(ros) -> None:
     states = []
     ros.probe.create_subscription(JointState, 'joint_states', states.append, 1000)
     pub = ros.probe.create_publisher(Float64MultiArray, 'effort_command', 10)
-    relay = ros.node(DelayRelay, {'delay': delay}, cli_args=['--ros-args', '-r', 'input:=effort_command',
-                                                              '-r', 'output:=effort_controller/commands'])
+    ros.node(DelayRelay, {'delay': delay}, cli_args=['--ros-args', '-r', 'input:=effort_command',
+                                                     '-r', 'output:=effort_controller/commands'])
     plant = ros.node(PlantSim, {'command_timeout': 1.0})
     assert ros.spin_until(lambda: pub.get_subscription_count() >= 1
                           and plant.count_publishers(plant._cmd_sub.topic_name) >= 1, 5.0)
@@ -34,7 +34,7 @@ def test_total_input_delay_from_issue_to_application(ros) -> None:
     issued = []
     value = [0.0]
 
-    def tick():
+    def tick() -> None:
         pub.publish(Float64MultiArray(data=[value[0], 0.0]))
 
     ros.probe.create_timer(0.001, tick)

@@ -11,13 +11,14 @@ from delay_control import params
 from delay_control.core.errors import ConfigError
 from delay_control.cli import main as cli_main
 
+from delay_control.run.plan import make_plan, write_params
+
+from run_procs import write_config
+
 
 def main(argv: list[str]) -> int:
     """``delay-control run ARGV``, in process."""
     return cli_main(['run', *argv])
-from delay_control.run.plan import make_plan, write_params
-
-from run_procs import write_config
 
 
 def _children() -> set[int]:

@@ -98,7 +98,8 @@ def test_bag_reads_back_with_rosbags_and_mcap_ros2(lockstep) -> None:
     with open(mcap_file, 'rb') as f:
         seen2 = Counter()
         last = {}
-        for _, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        mcap_reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in mcap_reader.iter_decoded_messages():
             seen2[channel.topic] += 1
             last[channel.topic] = decoded
     assert seen2 == seen
@@ -118,7 +119,8 @@ def test_topics_types_and_offered_qos_are_the_registry_s(lockstep) -> None:
         want = t.qos(lockstep=True)
         for q in info.qos:  # (rmw does not learn a remote publisher's depth)
             assert (q.reliability, q.durability) == (
-                'reliable' if want.reliable else 'best_effort', 'transient_local' if want.transient_local else 'volatile'), name
+                'reliable' if want.reliable else 'best_effort',
+                'transient_local' if want.transient_local else 'volatile'), name
 
 
 def test_metadata_yaml_agrees_with_the_contents(lockstep) -> None:
@@ -131,7 +133,8 @@ def test_metadata_yaml_agrees_with_the_contents(lockstep) -> None:
         for _, channel, message in reader.iter_messages():
             counts[channel.topic] += 1
             times.append(message.log_time)
-        types = {c.topic: reader.get_summary().schemas[c.schema_id].name for c in reader.get_summary().channels.values()}
+        summary = reader.get_summary()
+        types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert meta['version'] == 9 and meta['storage_identifier'] == 'mcap'
     assert meta['relative_file_paths'] == ['bag_0.mcap']
     assert meta['message_count'] == sum(counts.values())

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -86,7 +87,8 @@ def test_a_killed_node_ends_the_run_within_2_s_naming_it(orchestrate, clamp_conf
     # stamps its samples on the sample grid, which then lags the wall clock)
     assert js.log_time.max() >= killed_at - 200_000_000
     for pid in o.pids().values():
-        assert not os.path.exists(f'/proc/{pid}') or 'Z' in open(f'/proc/{pid}/stat').read().split()[2]
+        stat = Path(f'/proc/{pid}/stat')
+        assert not stat.exists() or 'Z' in stat.read_text().split()[2]
 
 
 def test_a_killed_recorder_leaves_a_bag_recover_bag_restores(orchestrate, clamp_config) -> None:

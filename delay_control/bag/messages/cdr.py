@@ -1,13 +1,10 @@
 """Vectorised CDR decoding: one layout per group of alike messages, numpy for the rest.
 
-ROS 2 messages in a bag are XCDR1: a 4-byte encapsulation header (``00 01 00 00`` = little endian), then
-the fields in order, each primitive aligned to its size relative to the byte after the header; strings
-are ``uint32`` length (with the NUL) + bytes + NUL; sequences ``uint32`` count + elements (an empty one
-adds no padding). Messages of one topic with the same length and "structural" bytes (string lengths and
-contents, sequence counts) share a layout: every numeric field at the same offset. :func:`walk` computes
-it once from a template; :func:`group_layouts` splits a topic into such groups with whole-array
-comparisons, and each numeric field of a group is read with one strided copy. What the walker does not
-handle (big-endian data, ``wstring``, damaged bytes) the callers leave to rosbags, with identical results.
+Messages of one topic (XCDR1, little endian) with the same length and structural bytes (string lengths and
+contents, sequence counts) share a layout: every numeric field at the same offset.  :func:`walk` computes it
+once from a template; :func:`group_layouts` splits a topic into such groups with whole-array comparisons, and
+each numeric field of a group is read with one strided copy.  What the walker does not handle (big-endian
+data, ``wstring``, damaged bytes) the callers leave to rosbags, with identical results.
 """
 
 from __future__ import annotations
