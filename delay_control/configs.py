@@ -5,7 +5,7 @@
 * ``table2.yaml``, ``table3.yaml``: the compensated controllers at 100 ms, one gain set for the table.
 
 Every file loads unchanged with ``--ros-args --params-file``; the gains come from ``delay-control
-tune --write`` (:mod:`delay_control.tuned_configs`).
+tune --write`` (:mod:`delay_control.tables.tuning`).
 """
 
 from __future__ import annotations

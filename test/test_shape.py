@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from delay_control import shape, table_runs as sweep
+from delay_control.tables import runs as sweep
+from delay_control.tables import shape
 
 
 def _row(key: float, ours: list[float], paper: list[float], ok: bool = True, column: str = 'pd_ctr', table: int = 2,

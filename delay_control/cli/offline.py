@@ -10,7 +10,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from delay_control import configs, shape, table_formats, table_runs, tuned_configs
+from delay_control import configs
+from delay_control.core.laws import LABELS
+from delay_control.tables import formats, shape, tuning
+from delay_control.tables import runs as table_runs
 from delay_control.cli import flags
 from delay_control.cli import run as ros
 from delay_control.core import _jit
@@ -89,19 +92,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     gains, cells, results = runs[0]
     rows = table_runs.rows(cells, results, table, gains)
     if args.json:
-        Path(args.json).write_text(table_formats.to_json(rows), encoding='utf-8')
+        Path(args.json).write_text(formats.to_json(rows), encoding='utf-8')
     if args.csv:
-        Path(args.csv).write_text(table_formats.to_csv(rows), encoding='utf-8')
+        Path(args.csv).write_text(formats.to_csv(rows), encoding='utf-8')
     for i, ((g, c, r), ref) in enumerate(zip(runs, ideal)):
         title = table_runs.TITLES[table]
         if table != 1:
             title += f'\ngains fixed for the whole table: {table_runs.GAIN_SETS[g]}'
         if sensing:
             title += f'\nsensing model on (ours with it / the ideal plant (paper)): {sensing.to_row()}'
-        print(('\n' if i else '') + table_formats.format_table(table, c, r, title=title, ideal=ref))
-        print(shape.format_shape(table_runs.rows(c, r, table, g), table_runs.LABELS))
+        print(('\n' if i else '') + formats.format_table(table, c, r, title=title, ideal=ref))
+        print(shape.format_shape(table_runs.rows(c, r, table, g), LABELS))
         if args.margins:
-            print(table_formats.format_margins(c, table_runs.gain_margins(c)))
+            print(formats.format_margins(c, table_runs.gain_margins(c)))
     if args.figures:
         for path in table_runs.figures(args.figures, table, rows):
             if not args.quiet:
@@ -118,10 +121,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
         if args.default:
             if args.delays:
                 raise DelayControlError('tune --default is at 50 ms; --delays is for --table 1')
-            out = tuned_configs.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write,
+            out = tuning.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write,
                                              progress=progress)
         else:
-            out = tuned_configs.tune_table(args.table, controllers=args.controllers, delays_ms=args.delays,
+            out = tuning.tune_table(args.table, controllers=args.controllers, delays_ms=args.delays,
                                            rounds=args.rounds, write=args.write, progress=progress)
     text = json.dumps({'rows': out}, indent=2)
     if args.json:

@@ -1,6 +1,6 @@
 """The paper's tables run offline: every cell batched, our rows beside the paper's, gain margins, figures.
 
-The ``sweep`` command prints them (:mod:`delay_control.table_formats` lays them out).
+The ``sweep`` command prints them (:mod:`delay_control.tables.formats` lays them out).
 """
 
 from __future__ import annotations

@@ -9,11 +9,11 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from delay_control import shape
 from delay_control.core.experiments import Cell
 from delay_control.core.simulate import RunResult
 from delay_control.core.laws import KINDS, LABELS
-from delay_control.table_runs import TITLES
+from delay_control.tables import shape
+from delay_control.tables.runs import TITLES
 
 
 def _fmt(ours: Sequence[float], paper: Sequence[float] | None, res: RunResult,
