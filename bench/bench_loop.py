@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402 -- after sys.path is set
 
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
-from delay_control.run.orchestrator import cpu_seconds  # noqa: E402 -- after sys.path is set
+from delay_control.run.outcome import cpu_seconds  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import RECORDER_PRIORITY, ROLE_PRIORITY  # noqa: E402 -- after sys.path is set
 from delay_control.run.summary import diagnostics_by_node  # noqa: E402 -- after sys.path is set
 
