@@ -21,7 +21,7 @@ import sys
 import time
 
 from delay_control import configs
-from delay_control.core import _jit
+from delay_control.core import backend
 from delay_control.core.experiments import table_cells
 from delay_control.core.simulate import simulate
 
@@ -42,8 +42,8 @@ def main() -> None:
 
     cmd = [sys.executable, '-m', 'delay_control.cli', 'sweep', '--table', '1']
     t_cmd = {}
-    for backend in ('native', 'numba'):
-        env = {**os.environ, _jit.ENV: backend}
+    for name in ('native', 'numba'):
+        env = {**os.environ, backend.ENV: name}
         if subprocess.run(cmd, env=env, capture_output=True).returncode != 0:  # also warms numba's cache
             continue
         times = []
@@ -51,14 +51,14 @@ def main() -> None:
             t0 = time.perf_counter()
             subprocess.run(cmd, env=env, check=True, capture_output=True)
             times.append(time.perf_counter() - t0)
-        t_cmd[backend] = times
+        t_cmd[name] = times
 
     code = (
         'import time; from delay_control import configs; from delay_control.core.simulate import simulate; '
         'e = configs.table_base(1)("pd_ctr", 0.05); t = time.perf_counter(); simulate(e); '
         'print(time.perf_counter() - t)'
     )
-    out = subprocess.run([sys.executable, '-c', code], env={**os.environ, _jit.ENV: 'python'},
+    out = subprocess.run([sys.executable, '-c', code], env={**os.environ, backend.ENV: 'python'},
                          check=True, capture_output=True, text=True)
     t_plain = float(out.stdout.strip())
 
@@ -66,9 +66,9 @@ def main() -> None:
     print(f'Table 1 sweep: {len(exps)} runs x {exps[0].duration:g} s at {exps[0].rate_hz:g} Hz = {steps:,} steps')
     print(f'  batched, one call        {t_batch:8.3f} s   ({steps / t_batch / 1e6:.2f} M run-steps/s)')
     print(f'  one call per run         {t_single:8.3f} s   (batched is {t_single / t_batch:.2f}x faster)')
-    print(f'  kernels in this process: {_jit.BACKEND}')
-    for backend, times in t_cmd.items():
-        print(f'  `delay-control sweep --table 1`, start to finish, {backend + " kernels":15s}: '
+    print(f'  kernels in this process: {backend.BACKEND}')
+    for name, times in t_cmd.items():
+        print(f'  `delay-control sweep --table 1`, start to finish, {name + " kernels":15s}: '
               f'median {statistics.median(times):.3f} s, worst {max(times):.3f} s of {len(times)}')
     print(f'  one 20 s run, plain Python: {t_plain:.3f} s '
           f'(the whole batched sweep is {t_plain / t_batch:.0f}x faster than this one run)')

@@ -52,7 +52,7 @@ def test_ament_index_finds_the_venv_install(venv_install: Path) -> None:
 
 def _backend(python: str, env: dict[str, str], cwd: Path, prelude: str = '') -> str:
     """Return the kernel backend a fresh interpreter picks when it imports the package from ``cwd``."""
-    code = 'from delay_control.core import _jit, _native; print(_jit.BACKEND, _native.library_path())'
+    code = 'from delay_control.core import _native, backend; print(backend.BACKEND, _native.library_path())'
     env = {k: v for k, v in env.items() if k != 'DELAY_CONTROL_KERNELS'}
     out = subprocess.run(['bash', '-c', f'{prelude}exec {python} -c "{code}"'], env=env, cwd=cwd,
                          capture_output=True, text=True, check=True, timeout=60)  # fmt: skip

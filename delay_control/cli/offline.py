@@ -16,7 +16,7 @@ from delay_control.tables import formats, shape, tuning
 from delay_control.tables import runs as table_runs
 from delay_control.cli import flags
 from delay_control.cli import run as ros
-from delay_control.core import _jit
+from delay_control.core import backend
 from delay_control.core.laws import KINDS
 from delay_control.core.errors import DelayControlError
 from delay_control.core.sensing import Sensing
@@ -87,7 +87,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     ideal = [done[(g, False)][1] for g in sets] if sensing else [None] * len(sets)
     n = sum(len(c) for c, _ in done.values())
     if not args.quiet:
-        print(f'table {table}: {n} runs in {time.perf_counter() - t0:.2f} s ({_jit.BACKEND} kernels)',
+        print(f'table {table}: {n} runs in {time.perf_counter() - t0:.2f} s ({backend.BACKEND} kernels)',
               file=sys.stderr)
     gains, cells, results = runs[0]
     rows = table_runs.rows(cells, results, table, gains)

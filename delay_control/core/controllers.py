@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from delay_control.core._jit import jit, kernel
+from delay_control.core.backend import jit, kernel
 from delay_control.core.arm import ArmParams, inverse_inertia_py
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError, InputError

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from delay_control.core._jit import jit, kernel
+from delay_control.core.backend import jit, kernel
 from delay_control.core.arm import ArmParams, Disturbance, accel
 
 if TYPE_CHECKING:

@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from delay_control.core._jit import jit
+from delay_control.core.backend import jit
 from delay_control.core.arm import inverse_inertia
 from delay_control.core.delay_line import ring_get
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from delay_control.core._jit import kernel
+from delay_control.core.backend import kernel
 from delay_control.core.controllers import hold_periods, law_step
 from delay_control.core.delay_line import ring_get
 from delay_control.core.laws import RESTART_SLOTS, S_COUNT

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from delay_control.core._jit import jit
+from delay_control.core.backend import jit
 from delay_control.core.errors import ConfigError
 
 if TYPE_CHECKING:

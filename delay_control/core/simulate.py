@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from delay_control.core._jit import jit, kernel, prange
+from delay_control.core.backend import jit, kernel, prange
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
 from delay_control.core.delay_line import ring_get, ring_push, split_delay

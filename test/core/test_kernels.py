@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from delay_control.core import _jit, _native
+from delay_control.core import _native, backend
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import KINDS, NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
 from delay_control.core import replay
@@ -23,13 +23,13 @@ from delay_control.core.errors import InputError
 from delay_control.core.integrate import advance, rk4_hold
 from delay_control.core.laws import LAWS
 
-native = pytest.mark.skipif(_jit.BACKEND != 'native', reason='the C kernels are not built here')
+native = pytest.mark.skipif(backend.BACKEND != 'native', reason='the C kernels are not built here')
 #: Every law's default gains, from the table (pid: ka 60/6, alpha1 10, alpha2 2; pd: kb 60/6, alpha 10).
 GAINS = {kind: {g.name: g.default for g in law.gains} for kind, law in LAWS.items()}
 
 
 def _backend_env(name: str) -> dict[str, str]:
-    return {**os.environ, _jit.ENV: name}
+    return {**os.environ, backend.ENV: name}
 
 
 def _available() -> list[str]:
@@ -46,7 +46,7 @@ def _available() -> list[str]:
 
 
 SIM = (
-    'import json, sys; from delay_control.core import _jit; '
+    'import json, sys; from delay_control.core import backend; '
     'from delay_control.core.arm import Disturbance; '
     'from delay_control.core.controllers import ControllerSpec; '
     'from delay_control.core.simulate import Experiment, simulate; '
@@ -54,7 +54,7 @@ SIM = (
     '        substeps=3, disturbance=Disturbance(amplitude=(3.0, 0.4), frequency=(2.0, 5.0))) '
     '        for k, g, p in json.loads(sys.argv[1])]; '
     'res = simulate(exps, record=True); '
-    'print(json.dumps({"backend": _jit.BACKEND, "numba": "numba" in sys.modules, '
+    'print(json.dumps({"backend": backend.BACKEND, "numba": "numba" in sys.modules, '
     '  "q": [r.trace["q"].tolist() for r in res], "u": [r.trace["u"].tolist() for r in res], '
     '  "rms": [r.rms_deg for r in res], "aborted": [r.aborted_at for r in res]}))'
 )
@@ -118,7 +118,7 @@ def test_native_start_does_not_import_numba() -> None:
     if 'native' not in _available():
         pytest.skip('the C kernels are not built here')
     out = subprocess.run([sys.executable, '-c', SIM, json.dumps([['pd', GAINS['pd'], 'abort']])],
-                         env={k: v for k, v in os.environ.items() if k != _jit.ENV},
+                         env={k: v for k, v in os.environ.items() if k != backend.ENV},
                          capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
     got = json.loads(out.stdout)
     assert got['backend'] == 'native' and not got['numba']
@@ -127,8 +127,8 @@ def test_native_start_does_not_import_numba() -> None:
 @pytest.mark.parametrize(
     ('env', 'want'),
     [
-        ({_jit.ENV: 'fortran'}, "DELAY_CONTROL_KERNELS='fortran': choose one of native, numba, python"),
-        ({_jit.ENV: ' NUMBA ', 'NUMBA_DISABLE_JIT': '1'}, 'NUMBA_DISABLE_JIT is set'),
+        ({backend.ENV: 'fortran'}, "DELAY_CONTROL_KERNELS='fortran': choose one of native, numba, python"),
+        ({backend.ENV: ' NUMBA ', 'NUMBA_DISABLE_JIT': '1'}, 'NUMBA_DISABLE_JIT is set'),
     ],
     ids=['unknown', 'numba-disabled'],
 )

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from delay_control import params
-from delay_control.core import _jit, _native, laws, layout_header, replay
+from delay_control.core import _native, backend, laws, layout_header, replay
 from delay_control.core.controllers import ControllerSpec
 
 C_SOURCE = Path(_native.__file__).with_name('_kernels.c')
@@ -60,7 +60,7 @@ def _build(directory: Path, layout: dict[str, int]) -> Path:
     return lib_path
 
 
-@pytest.mark.skipif(_jit.BACKEND != 'native', reason='the C kernels are not built here')
+@pytest.mark.skipif(backend.BACKEND != 'native', reason='the C kernels are not built here')
 @pytest.mark.skipif(shutil.which('cc') is None, reason='no C compiler')
 def test_a_library_built_with_another_layout_is_refused(tmp_path: Path) -> None:
     """Kernels compiled from a layout that is not the table's do not load: two state slots swapped, an extra law."""
