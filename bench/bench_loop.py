@@ -63,17 +63,20 @@ def _real_node(node: str) -> list[str]:
     return [sys.executable, '-m', f'delay_control.nodes.{node}', '--ros-args', *rt, *remap]
 
 
-def floor(api: str, seconds: float, rt: bool, real: str | None = None) -> dict[str, float]:
+def floor(api: str, seconds: float, rt: bool, real: str | None = None,
+          timing: dict[str, dict[str, float]] | None = None) -> dict[str, float]:
     """CPU us per tick of each floor role, the five running together as the loop does.
 
     With ``real``, that role is the project's node instead (fed by the floor's others): its cost
-    in the same topology, beside the floor role's.
+    in the same topology, beside the floor role's.  ``timing`` gets each timer role's lateness.
     """
     env = _env()
     procs = {}
+    reports = {}
     for node, role in FLOOR_ROLE.items():
+        reports[node] = Path(tempfile.mkstemp(prefix=f'floor_{role}_', suffix='.json')[1])
         argv = [sys.executable, str(ROOT / 'bench' / 'floor_nodes.py'), role, '--api', api,
-                '--realtime', str(PRIO[node] if rt else 0)]
+                '--realtime', str(PRIO[node] if rt else 0), '--report', str(reports[node])]
         if node == real:
             argv = _real_node(node)
         procs[node] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -94,6 +97,11 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None) -> dict[s
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+    for node, path in reports.items():
+        text = path.read_text()
+        path.unlink()
+        if timing is not None and text:
+            timing[node] = json.loads(text)
     return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in procs if c0[n] is not None and c1[n] is not None}
 
 
@@ -191,12 +199,19 @@ def main() -> int:
     print(f'# bench_loop: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, output in {out}')
     floors: dict[str, dict[str, float]] = {}
     if 'floor' in only:
+        timing: dict[str, dict[str, dict[str, float]]] = {}
         for api in ('plain', 'raw'):
-            floors[api] = floor(api, args.floor_duration, rt=True)
+            floors[api] = floor(api, args.floor_duration, rt=True, timing=timing.setdefault(api, {}))
         print('\n### rclpy floor (minimal nodes, same topology, EventsExecutor, SCHED_FIFO by role), us per tick')
         for api, f in floors.items():
             per_node = ', '.join(f'{n} {v:.0f}' for n, v in f.items())
             print(f'  {api}: {per_node}; all {sum(f.values()) / 1000:.2f} cores')
+        print('\n### the floor\'s own deadlines (timer roles; missed: run more than a period late), '
+              f'{args.floor_duration:g} s less 4 s of discovery')
+        for api, roles in timing.items():
+            per_role = ', '.join(f'{n} {t["missed"] / t["samples"] * 100:.3f} % (p99 {t["lateness_p99_ms"]:.2f} ms, '
+                                 f'max {t["lateness_max_ms"]:.1f} ms)' for n, t in roles.items() if t.get('samples'))
+            print(f'  {api}: {per_role}')
         print('\n### each node in the floor topology (the other four roles minimal, raw), us per tick')
         print('| node | the node | the minimal role, same run of the others | ratio |')
         print('|---|---|---|---|')

@@ -6,14 +6,16 @@ bookkeeping: what it costs per tick is what rclpy and DDS cost.  ``--api plain``
 message objects (as a minimal example node would); ``--api raw`` publishes and takes
 serialized bytes (as the project's nodes do).
 
-    python bench/floor_nodes.py ROLE [--api plain|raw] [--realtime PRIO]
+    python bench/floor_nodes.py ROLE [--api plain|raw] [--realtime PRIO] [--report FILE]
 
-ROLE: plant, relay, controller, generator, recorder.  Runs until SIGINT/SIGTERM.
+ROLE: plant, relay, controller, generator, recorder.  Runs until SIGINT/SIGTERM; with ``--report``, a
+timer role then writes how late its ticks ran (the nodes' Pacer rule: late by more than a period is missed).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import struct
 import sys
 import time
@@ -30,8 +32,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+import numpy as np
+
 from delay_control import realtime
 from delay_control.nodes.process import make_executor, spin, stop_on_signals
+from delay_control.nodes.pacing import Pacer
 from delay_control.nodes.qos import QOS_PUB, QOS_SUB
 from delay_control.nodes.scheduling import go_realtime
 from delay_control.run.recorder import DEPTH
@@ -67,7 +72,10 @@ class Floor(Node):
             self._make = make
             self._bytes = bytearray(serialize_message(make()))
             self._stamped = hasattr(make(), 'header')
-            self.create_timer(0.001, self._tick)
+            self._timer = self.create_timer(0.001, self._tick)
+        self.pacer = Pacer(1000.0)
+        self.lateness_ns = np.zeros(1 << 20, dtype=np.int64)  # 17 min of ticks; later ones are not kept
+        self.ticks = 0
         for topic in subs.get(role, []):
             self.create_subscription(TOPICS[topic], topic, self._take, QOS_SUB, raw=raw)
         if role == 'relay':
@@ -80,6 +88,12 @@ class Floor(Node):
                 self.create_subscription(cls, topic, self._take, qos, raw=True)
 
     def _tick(self) -> None:
+        # as the nodes pace (nodes/base.py): the timer's clock, sample 0 on the timer's schedule
+        now = time.time_ns()
+        for k in self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None):
+            if self.ticks < self.lateness_ns.size:
+                self.lateness_ns[self.ticks] = now - self.pacer.time_ns(k)
+            self.ticks += 1
         # stamped now, as the real nodes stamp theirs (a consumer checks their age)
         sec, nsec = divmod(time.time_ns(), 1_000_000_000)
         if self.raw:
@@ -98,6 +112,14 @@ class Floor(Node):
     def _forward(self, data: bytes) -> None:
         self._pub.publish(data)
 
+    def timing(self, warmup_s: float) -> dict[str, float]:
+        """Samples after the first ``warmup_s`` (discovery): how many, missed, and lateness p99 / max."""
+        late = self.lateness_ns[int(warmup_s * 1000):min(self.ticks, self.lateness_ns.size)]
+        if not late.size:
+            return {'samples': 0}
+        return {'samples': int(late.size), 'missed': int((late > self.pacer.period_ns).sum()),
+                'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6}
+
 
 def main() -> int:
     """Run one role until a signal."""
@@ -105,6 +127,8 @@ def main() -> int:
     p.add_argument('role', choices=('plant', 'relay', 'controller', 'generator', 'recorder'))
     p.add_argument('--api', choices=('plain', 'raw'), default='plain')
     p.add_argument('--realtime', type=int, default=0, metavar='PRIO', help='SCHED_FIFO priority (0: none)')
+    p.add_argument('--report', type=Path, help='on exit, write the timer\'s lateness here (JSON)')
+    p.add_argument('--warmup', type=float, default=4.0, help='seconds of ticks the report leaves out')
     args = p.parse_args()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
@@ -117,6 +141,8 @@ def main() -> int:
     go_realtime(settings, node.get_logger())
     try:
         spin(executor, stop=stop)
+        if args.report and node.ticks:
+            args.report.write_text(json.dumps(node.timing(args.warmup)))
     finally:
         executor.shutdown()
         node.destroy_node()
