@@ -154,3 +154,28 @@ def test_the_installed_console_script_and_python_m_run_the_same_command(tmp_path
     bad = subprocess.run([str(script), 'sim', '--delay', '-1'], cwd=tmp_path, capture_output=True, text=True,
                          timeout=120, check=False)
     assert bad.returncode == 2 and bad.stderr.startswith('delay-control sim: error: ') and 'Traceback' not in bad.stderr
+
+
+def _without(module: str, *argv: str) -> subprocess.CompletedProcess[str]:
+    """``delay-control ARGV`` in a Python where importing ``module`` fails, as on a machine without it."""
+    code = (f'import sys; sys.modules[{module!r}] = None; from delay_control.cli import main; '
+            f'sys.exit(main({list(argv)!r}))')
+    return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120, check=False)
+
+
+@pytest.mark.parametrize(('module', 'argv', 'hint'), [
+    ('mcap', ('bag', 'info', 'no_such_bag'), "the 'bag' extra"),
+    ('rosbags', ('report', 'no_such_bag'), "the 'bag' extra"),
+    ('rclpy', ('run', '--duration', '1'), 'ROS 2 Jazzy'),
+])
+def test_a_missing_optional_dependency_is_one_line_and_exit_2(module: str, argv: tuple[str, ...], hint: str) -> None:
+    proc = _without(module, *argv)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f'{module} is not installed' in lines[0] and hint in lines[0], proc.stderr
+    assert lines[0].startswith(f'delay-control {argv[0]}: error: ')
+
+
+def test_a_missing_module_of_our_own_is_a_bug_and_keeps_its_traceback() -> None:
+    proc = _without('delay_control.analysis.report', 'report', 'no_such_bag')
+    assert proc.returncode == 1 and 'Traceback' in proc.stderr, proc.stderr
