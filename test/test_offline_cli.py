@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -179,3 +181,25 @@ def test_a_missing_optional_dependency_is_one_line_and_exit_2(module: str, argv:
 def test_a_missing_module_of_our_own_is_a_bug_and_keeps_its_traceback() -> None:
     proc = _without('delay_control.analysis.report', 'report', 'no_such_bag')
     assert proc.returncode == 1 and 'Traceback' in proc.stderr, proc.stderr
+
+
+def test_ctrl_c_stops_a_long_command_cleanly_even_when_the_parent_ignored_sigint(tmp_path: Path) -> None:
+    # A shell starts a background job with SIGINT ignored, and Python keeps that; the CLI must not.
+    # tune runs its batches on the kernels' thread pool: the interrupt must wait for the runs in flight
+    # (they write into arrays the interrupt frees), not crash.
+    err = tmp_path / 'err.txt'
+    with open(err, 'wb') as out:
+        proc = subprocess.Popen([sys.executable, '-m', 'delay_control.cli', 'tune', '--default'],
+                                stdout=subprocess.DEVNULL, stderr=out, stdin=subprocess.DEVNULL,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        time.sleep(3.0)  # well into the batches
+        assert proc.poll() is None, err.read_text()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130, err.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = err.read_text()
+    assert 'delay-control tune: interrupted' in text and 'Traceback' not in text, text

@@ -8,6 +8,7 @@ optional dependency (an extra of setup.py, or ROS itself).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -37,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``delay-control``."""
     args = build_parser().parse_args(argv)
+    # Ctrl-C (or kill -INT) is a KeyboardInterrupt even if our parent left SIGINT ignored, as a shell
+    # does for a background job; Python would keep it ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return int(args.func(args))
     except DelayControlError as err:

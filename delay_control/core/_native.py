@@ -15,7 +15,7 @@ import ctypes
 import importlib.machinery
 import os
 from collections.abc import Callable, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +127,23 @@ def _pool() -> ThreadPoolExecutor:
     return _POOL
 
 
+def _run_all(c_run: Callable[..., None], nb: int, args: tuple[Any, ...]) -> None:
+    """``c_run(b, *args)`` for every run ``b`` on the pool.
+
+    On an exception here (Ctrl-C), the runs already going still write into the caller's arrays
+    through raw pointers: they are waited for before the arrays can be freed (else: a segfault).
+    """
+    futures = [_pool().submit(c_run, b, *args) for b in range(nb)]
+    try:
+        for f in futures:
+            f.result()
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        wait(futures)
+        raise
+
+
 def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
     """Return the wrapped kernels by the name of the Python function each replaces."""
     lay = layout(lib)
@@ -199,7 +216,7 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
             for b in range(nb):
                 c_run(b, *args)
         else:
-            list(_pool().map(lambda b: c_run(b, *args), range(nb)))
+            _run_all(c_run, nb, args)
 
     def replay_loop(  # type: ignore[no-untyped-def]
         g: np.ndarray, s: np.ndarray, hist: np.ndarray, s_bak: np.ndarray, hist_bak: np.ndarray, h: float,
