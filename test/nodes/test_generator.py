@@ -34,7 +34,10 @@ def test_wall_reference_equals_core_trajectory_at_stamps(ros) -> None:
     profile = SineProfile(amplitude=(0.2, -0.1), omega=(3.0, 5.0), ramp=(50.0, 20.0), offset=(0.05, 0.0),
                           phase=(0.3, 0.0))
     stamps = [stamp_ns(m.header.stamp) for m in got]
-    assert all(b - a == 1_000_000 for a, b in zip(stamps, stamps[1:]))  # exact rate, none lost
+    steps = np.diff(stamps)
+    assert (steps > 0).all() and (steps % 1_000_000 == 0).all(), steps  # on the 1 kHz grid, in order
+    # none lost unsaid: a gap is only a stall longer than the pacer's burst, which it counts as skipped
+    assert int((steps // 1_000_000 - 1).sum()) <= gen.pacer.skipped, (steps.max(), gen.pacer.skipped)
     assert (stamps[0] - gen.t0_ns) % 1_000_000 == 0
     _check(got, profile, gen.t0_ns)
     assert np.ptp([m.points[0].positions[0] for m in got]) > 0.01  # it moves
