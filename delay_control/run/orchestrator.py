@@ -95,7 +95,9 @@ class Orchestrator:
 
     def _topics(self) -> list[dict[str, Any]]:
         lock = self.plan.lockstep
-        return [topic_spec(t.resolved, t.type, t.qos(lock)) for t in topics.of_run(lock)]
+        every = len(self.plan.nodes)  # '*': every node of the run publishes it
+        return [topic_spec(t.resolved, t.type, t.qos(lock), publishers=every if t.publisher == '*' else 1)
+                for t in topics.of_run(lock)]
 
     def _prepare(self) -> dict[str, str]:
         plan = self.plan

@@ -41,10 +41,10 @@ SHUTDOWN_GRACE = 1.5
 REGISTER_PERIOD = 0.1
 
 
-def topic_spec(name: str, msgtype: str, qos: topics.Qos) -> dict[str, Any]:
-    """One entry of the spec's ``topics``: the topic and the QoS its publishers offer."""
+def topic_spec(name: str, msgtype: str, qos: topics.Qos, publishers: int = 1) -> dict[str, Any]:
+    """One entry of the spec's ``topics``: the topic, the QoS its publishers offer, and how many the run has."""
     return {'name': name, 'type': msgtype, 'reliable': qos.reliable, 'transient_local': qos.transient_local,
-            'depth': qos.depth}
+            'depth': qos.depth, 'publishers': publishers}
 
 
 class Recorder(Node):
@@ -56,12 +56,14 @@ class Recorder(Node):
                              config=spec.get('config'))
         self._subs: dict[str, Any] = {}
         self._types: dict[str, str] = {}
+        self._expected: dict[str, int] = {}
         self._cids: dict[str, int] = {}
         self._pending: dict[str, list[tuple[int, bytes]]] = {}
         self._lock = threading.Lock()
         clock = self.get_clock()
         for t in spec['topics']:
             self._types[t['name']] = t['type']
+            self._expected[t['name']] = int(t.get('publishers', 1))
             self._pending[t['name']] = []
             qos = profile(topics.Qos(t['reliable'], t['transient_local']), depth=DEPTH)
             self._subs[t['name']] = self.create_subscription(
@@ -94,11 +96,15 @@ class Recorder(Node):
             self._cids[topic] = cid
 
     def register_matched(self) -> None:
-        """Register every topic whose publishers (all that the graph shows, at least one) are all matched."""
+        """Register every topic whose publishers (all the graph shows, and as many as the run has) are matched.
+
+        Waiting for the run's count matters for ``/diagnostics``, which every node publishes: the graph may
+        show three of four for a while, and the bag would keep three offered profiles.
+        """
         for topic, sub in self._subs.items():
             if topic not in self._cids:
                 matched = sub.get_publisher_count()
-                if matched and matched >= self.count_publishers(topic):
+                if matched and matched >= max(self.count_publishers(topic), self._expected[topic]):
                     self.register(topic)
         if len(self._cids) == len(self._subs):
             self._timer.cancel()
