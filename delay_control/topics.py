@@ -98,6 +98,8 @@ RELAY_REMAPS = ('-r', f'{RELAY_INPUT}:={COMMAND.name}', '-r', f'{RELAY_OUTPUT}:=
 ROLE_NAMES = {t.role: t.name for t in TOPICS if t.role}
 ROLE_TYPES = {t.role: t.type for t in TOPICS if t.role}
 ROLES = tuple(ROLE_NAMES)
+#: The command-line option naming each role's topic (the bag commands take it; analysis's errors name it).
+ROLE_FLAGS = {role: f'--{role.replace("_", "-")}-topic' for role in ROLES}
 
 
 def of_run(lockstep: bool) -> tuple[Topic, ...]:

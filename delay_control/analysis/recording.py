@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from delay_control import params, topics
+from delay_control.topics import ROLE_FLAGS
 from delay_control.bag import Bag, open_bag
 from delay_control.bag.messages.decoders import JOINT_STATE, POSITIONAL, TRAJECTORY
 
@@ -55,8 +56,6 @@ class TopicNames:
 
 #: Message type of each role (the registry's).
 ROLE_TYPES = topics.ROLE_TYPES
-_FLAGS = {'joint_states': '--joint-states-topic', 'reference': '--reference-topic', 'command': '--command-topic',
-          'applied': '--applied-topic'}
 
 
 @dataclass
@@ -187,13 +186,13 @@ def _resolve(bag: Bag, topics: TopicNames, role: str, required: bool) -> str | N
     if found is None:
         if required:
             msg = (f'bag {bag.path} has no {role.replace("_", " ")} topic {name!r} ({msgtype}); '
-                   f'topics: {_listing(bag)}; name it with {_FLAGS[role]}')
+                   f'topics: {_listing(bag)}; name it with {ROLE_FLAGS[role]}')
             raise MissingTopicError(msg)
         return None
     info = bag.topics[found]
     if info.msgtype != msgtype:
         msg = (f'topic {found} of bag {bag.path} has type {info.msgtype or "unknown"}, not {msgtype} '
-               f'(needed as the {role.replace("_", " ")} topic; name another with {_FLAGS[role]})')
+               f'(needed as the {role.replace("_", " ")} topic; name another with {ROLE_FLAGS[role]})')
         if required:
             raise WrongTypeError(msg)
         return None

@@ -21,14 +21,15 @@ from delay_control.progress import Progress
 REPLAY_TOLERANCE = 1e-9
 
 
+_ROLE_HELP = {'joint_states': 'sensor_msgs/JointState', 'reference': 'trajectory_msgs/JointTrajectory',
+              'command': "the controller's Float64MultiArray", 'applied': 'what the plant receives, Float64MultiArray'}
+
+
 def _topic_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group('topics (relative or absolute; a namespaced /ns/NAME is found too)')
-    g.add_argument('--joint-states-topic', metavar='NAME', help='sensor_msgs/JointState (default joint_states)')
-    g.add_argument('--reference-topic', metavar='NAME', help='trajectory_msgs/JointTrajectory (default reference)')
-    g.add_argument('--command-topic', metavar='NAME',
-                   help="the controller's Float64MultiArray (default effort_command)")
-    g.add_argument('--applied-topic', metavar='NAME',
-                   help='what the plant receives, Float64MultiArray (default effort_controller/commands)')
+    for role in topics.ROLES:
+        g.add_argument(topics.ROLE_FLAGS[role], metavar='NAME',
+                       help=f'{_ROLE_HELP[role]} (default {topics.ROLE_NAMES[role]})')
     p.add_argument('--joint-names', nargs='+', metavar='NAME',
                    help='joints to analyse (default: joint_names of the stored config, else from the messages)')
 
