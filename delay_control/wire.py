@@ -94,6 +94,16 @@ def _stamp(buf: bytes) -> tuple[int, int]:
     return sec * _NS + nsec, 12
 
 
+def decode_stamp(buf: bytes) -> int:
+    """The leading ``builtin_interfaces/Time`` of a message, ns: a ``rosgraph_msgs/Clock``, or a Header's stamp.
+
+    Raises:
+        WireError: Not little-endian CDR, or cut short.
+    """
+    _check_header(buf)
+    return _stamp(buf)[0]
+
+
 def decode_joint_state(buf: bytes) -> JointStateMsg:
     """Decode a serialized ``sensor_msgs/JointState``.
 

@@ -28,6 +28,8 @@ class LoopNode(Node):
     """
 
     kind = ''
+    #: Message-driven (lockstep): the node's time is its data's, :attr:`sample_ns`.
+    lockstep = False
 
     def __init__(self, node_name: str, *builders: Callable[[dict[str, Any]], Any], **kwargs: Any) -> None:
         """``builders``: what must accept the parameter values together (e.g. ``params.controller_spec``)."""
@@ -37,6 +39,8 @@ class LoopNode(Node):
         self.rate_hz = float(self.params['rate_hz'])
         self.stats = LoopStats()
         self._now = now_ns(self)
+        #: Lockstep: the sim time of the newest sample handled, ns (0 before the first, as sim time starts).
+        self.sample_ns = 0
 
     def hold(self, counters: Callable[[], Mapping[str, Any]], **kwargs: Any) -> RunGate:
         """Make :attr:`gate`, paused as ``start_paused`` says (``kwargs``: :class:`RunGate`'s)."""
@@ -66,7 +70,18 @@ class LoopNode(Node):
     def start_diagnostics(self) -> None:
         """Publish ``_status()`` on ``/diagnostics`` every ``diagnostics_period``."""
         self.diag = Diagnostics(self, self.params['diagnostics_period'], self._status, gate=self.gate,
-                                task=TASKS[self.kind])
+                                task=TASKS[self.kind], stamp=self._stamp_ns)
+
+    def _stamp_ns(self) -> int:
+        """The diagnostics' stamp: the node's clock, or in lockstep without ``use_sim_time`` its data's time.
+
+        A lockstep run leaves ``use_sim_time`` off (rclpy's /clock subscription costs about 100 us a
+        step per node), and the bag's time is the sim time, so the stamps follow the samples.
+        """
+        clock = self.get_clock()
+        if self.lockstep and not clock.ros_time_is_active:
+            return self.sample_ns
+        return clock.now().nanoseconds
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         """``(level, message, values)`` of the diagnostics."""

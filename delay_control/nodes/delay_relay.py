@@ -202,6 +202,7 @@ class DelayRelay(LoopNode):
 
     def _lockstep_input(self, i: int, dropped: bool, delay_i: float, data: bytes) -> None:
         q = self._queue
+        self.sample_ns = round(i * 1e9 / self.rate_hz)  # input i is the command of sample i
         if dropped:
             self.counters['dropped'] += 1
         elif len(q) >= self.capacity:

@@ -12,7 +12,7 @@ from delay_control import diagnostic_names as diag_names
 from delay_control import realtime, topics
 from delay_control.nodes.qos import profile
 from delay_control.nodes.scheduling import APPLIED
-from delay_control.nodes.stamps import steady_clock
+from delay_control.nodes.stamps import set_stamp, steady_clock
 
 if TYPE_CHECKING:
     from delay_control.nodes.gate import RunGate
@@ -36,8 +36,10 @@ class Diagnostics:
     """
 
     def __init__(self, node: Node, period: float, build: Callable[[], tuple[int, str, Mapping[str, Any]]],
-                 gate: RunGate | None = None, task: str = '') -> None:
+                 gate: RunGate | None = None, task: str = '', stamp: Callable[[], int] | None = None) -> None:
+        """``stamp``: the header stamp, ns (default: the node clock's now)."""
         self._node = node
+        self._stamp = stamp or (lambda: node.get_clock().now().nanoseconds)
         fqn = node.get_fully_qualified_name()
         self.name = diag_names.status_name(fqn, task or 'status')
         self.hardware_id = diag_names.hardware_id(fqn)
@@ -73,6 +75,6 @@ class Diagnostics:
         )
         self.last = st
         arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self._node.get_clock().now().to_msg()
+        set_stamp(arr.header.stamp, self._stamp())
         self._pub.publish(arr)
 

@@ -211,7 +211,7 @@ class PlantSim(LoopNode):
 
     # --- lockstep ----------------------------------------------------------------------
 
-    def sample_ns(self, k: int) -> int:
+    def sample_time_ns(self, k: int) -> int:
         """Lockstep: the sim time of sample ``k``, ns."""
         return round(k * 1e9 / self.rate_hz)
 
@@ -239,7 +239,7 @@ class PlantSim(LoopNode):
         self._publish_lockstep()
 
     def _publish_lockstep(self) -> None:
-        stamp = self.sample_ns(self.k)
+        self.sample_ns = stamp = self.sample_time_ns(self.k)
         set_stamp(self._clock_msg.clock, stamp)
         self._clock_pub.publish(self._clock_msg)
         self._publish(stamp)

@@ -274,6 +274,7 @@ class PredictorController(LoopNode):
             if ref is None and self._newest_ref <= state.stamp:
                 return  # wait for it
             self._pending.popleft()
+            self.sample_ns = state.stamp
             self.stats.tick()
             self.stats.steps()
             if ref is None:

@@ -87,7 +87,7 @@ class TrajectoryGenerator(LoopNode):
     def _on_clock(self, msg: Clock) -> None:
         if self.gate.stopped:
             return
-        now = stamp_ns(msg.clock)
+        self.sample_ns = now = stamp_ns(msg.clock)
         if self.t0_ns is None:
             self.t0_ns = now
         self.stats.tick()

@@ -106,7 +106,7 @@ class Orchestrator:
         (plan.out / 'logs').mkdir(parents=True, exist_ok=True)
         write_params(plan)
         spec = {'bag': str(plan.bag), 'compression': 'zstd', 'config': plan.stored_config(), 'topics': self._topics(),
-                'realtime': recorder_realtime(plan)}
+                'realtime': recorder_realtime(plan), 'sim_time': plan.lockstep}
         (plan.out / 'recorder.json').write_text(json.dumps(spec, indent=1, default=str), encoding='utf-8')
         if plan.discovery == 'user':  # a drive on another computer: the user's discovery settings, as they are
             dom, settings = user_domain()
@@ -126,9 +126,8 @@ class Orchestrator:
         plan = self.plan
         logs = plan.out / 'logs'
         common = ['--ros-args', '--params-file', str(plan.params_file.resolve())]
-        sim = ['-p', f'use_sim_time:={"true" if plan.lockstep else "false"}']
         self.recorder = procs.start('recorder', procs.python_module(
-            'delay_control.run.recorder', '--spec', str((plan.out / 'recorder.json').resolve()), '--ros-args', *sim),
+            'delay_control.run.recorder', '--spec', str((plan.out / 'recorder.json').resolve())),
             env, logs / 'recorder.log')
         self.children.append(self.recorder)
         self._owner[RECORDER] = self.recorder

@@ -179,9 +179,11 @@ def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]
         ctrl['loop_delay'] = 0.0
     cfg = _set(cfg, 'predictor_controller', **ctrl)
     cfg = _set(cfg, 'trajectory_generator', clock_mode=mode, start_paused=True)
-    for node in ('delay_relay', 'predictor_controller', 'trajectory_generator'):
-        cfg[node]['use_sim_time'] = lock
-    cfg['plant_sim']['use_sim_time'] = False
+    # Lockstep nodes are message-driven and take their time from their data, so none needs
+    # ``use_sim_time``: rclpy's /clock subscription would cost each about 100 us a step (20 % of
+    # lockstep's speed, measured), and the plant, which owns /clock, must not have it.
+    for node in NODES:
+        cfg[node]['use_sim_time'] = False
     return cfg
 
 

@@ -1,9 +1,10 @@
 """The recorder: every topic of a run into a rosbag2 MCAP bag, in a process of its own.
 
 ``python -m delay_control.run.recorder --spec SPEC.json [--ros-args ...]``: the spec (written by
-the orchestrator) names the bag, the topics with their publishers' QoS, the configuration and
-the recorder's real-time settings.  Subscriptions are raw, reliable and deep (:data:`DEPTH`);
-a topic's channel is registered, with the QoS its publishers offer, once all are matched.
+the orchestrator) names the bag, the topics with their publishers' QoS, the configuration, the
+recorder's real-time settings and whether log time is the sim time of the ``/clock`` it records.
+Subscriptions are raw, reliable and deep (:data:`DEPTH`); a topic's channel is registered, with
+the QoS its publishers offer, once all are matched.
 Its behaviour (crash safety, ``~/status``, log times) is in doc/run.md.
 """
 
@@ -14,6 +15,7 @@ import json
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,7 @@ from delay_control.nodes.qos import profile
 from delay_control.nodes.messages import message_class
 from delay_control.nodes.process import make_executor, spin, stop_on_signals
 from delay_control.nodes.scheduling import APPLIED, go_realtime
+from delay_control.wire import WireError, decode_stamp
 
 #: Subscription queue per topic: 10 s at 1 kHz of slack before anything is lost.
 DEPTH = 10000
@@ -60,14 +63,18 @@ class Recorder(Node):
         self._cids: dict[str, int] = {}
         self._pending: dict[str, list[tuple[int, bytes]]] = {}
         self._lock = threading.Lock()
-        clock = self.get_clock()
+        #: Log time: the sim time of the newest ``/clock`` recorded (what rosbag2's ``--use-sim-time``
+        #: gives, without a second /clock subscription), else the system clock, as rclpy reads it.
+        self.sim_time = bool(spec.get('sim_time'))
+        self._sim_ns = 0
+        now = (lambda: self._sim_ns) if self.sim_time else time.time_ns
         for t in spec['topics']:
             self._types[t['name']] = t['type']
             self._expected[t['name']] = int(t.get('publishers', 1))
             self._pending[t['name']] = []
             qos = profile(topics.Qos(t['reliable'], t['transient_local']), depth=DEPTH)
             self._subs[t['name']] = self.create_subscription(
-                message_class(t['type']), t['name'], self._writer(t['name'], clock), qos, raw=True)
+                message_class(t['type']), t['name'], self._writer(t['name'], now), qos, raw=True)
         self.create_service(Trigger, '~/status', self._on_status)
         # steady: in lockstep the node's clock stands still until the run starts
         self._timer = self.create_timer(REGISTER_PERIOD, self.register_matched,
@@ -114,20 +121,31 @@ class Recorder(Node):
         for topic in self._subs:
             self.register(topic)
 
-    def _writer(self, topic: str, clock: Any) -> Callable[[bytes], None]:
+    def _writer(self, topic: str, now: Callable[[], int]) -> Callable[[bytes], None]:
         write, cids, lock = self.bag.write, self._cids, self._lock
+        clock = self.sim_time and topic == topics.CLOCK.name
 
         def on_message(data: bytes) -> None:
+            if clock:
+                self._tick(data)
             cid = cids.get(topic)
             if cid is None:
                 with lock:
                     cid = cids.get(topic)
                     if cid is None:
-                        self._pending[topic].append((clock.now().nanoseconds, bytes(data)))
+                        self._pending[topic].append((now(), bytes(data)))
                         return
-            write(cid, clock.now().nanoseconds, data)
+            write(cid, now(), data)
 
         return on_message
+
+    def _tick(self, data: bytes) -> None:
+        """A ``/clock`` message: the sim time from now on (it never goes back, as rcl's ROS time may not)."""
+        try:
+            self._sim_ns = max(self._sim_ns, decode_stamp(data))
+        except WireError as exc:
+            self.get_logger().error(f'/clock: {exc}: log time stays at {self._sim_ns} ns',
+                                    throttle_duration_sec=2.0)
 
     def status(self) -> dict[str, Any]:
         """Recorded messages and matched publishers per topic."""

@@ -107,7 +107,7 @@ def recorded_run(
     assert tr is not None
     n = tr['t'].size
     k = np.arange(n)
-    stamps = t0_ns + np.rint(k * NS / exp.rate_hz).astype(np.int64)  # the plant's sample_ns(k)
+    stamps = t0_ns + np.rint(k * NS / exp.rate_hz).astype(np.int64)  # the plant's sample_time_ns(k)
     ref = exp.trajectory.evaluate(np.arange(n) * exp.period)
     effort = np.zeros((n, 2))
     effort[1:] = tr['u_applied'][:-1]

@@ -75,6 +75,18 @@ def test_float64_array_round_trip_with_a_layout() -> None:
     assert wire.decode_float64_array(bytes(TS.serialize_cdr(empty, FA))) == ()
 
 
+def test_decode_stamp_reads_a_clock_and_a_header_as_rosbags_writes_them() -> None:
+    clock_type = 'rosgraph_msgs/msg/Clock'
+    clock = TS.serialize_cdr(TS.types[clock_type](clock=_stamp(2_000_000_001)), clock_type)
+    assert wire.decode_stamp(clock) == 2_000_000_001
+    js = TS.serialize_cdr(_joint_state(987_654_321_012, ['a'], [1.0], [], []), JS)
+    assert wire.decode_stamp(js) == 987_654_321_012
+    with pytest.raises(wire.WireError):
+        wire.decode_stamp(clock[:11])
+    with pytest.raises(wire.WireError):
+        wire.decode_stamp(TS.serialize_cdr(TS.types[clock_type](clock=_stamp(5)), clock_type, little_endian=False))
+
+
 def test_malformed_bytes_are_refused_not_misread() -> None:
     good = bytes(TS.serialize_cdr(_joint_state(1, ['joint1', 'joint2'], [1.0, 2.0], [3.0, 4.0], [0.0, 0.0]), JS))
     for cut in range(len(good) - 1, 0, -7):  # every truncation is an error, never a short read

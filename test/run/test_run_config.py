@@ -80,7 +80,7 @@ def test_flags_override_the_config_and_the_mode_sets_every_node(tmp_path) -> Non
     assert c['predictor_controller']['loop_delay'] == 0.0 and c['predictor_controller']['trigger'] == 'joint_states'
     assert c['plant_sim']['clock_mode'] == 'lockstep' and c['plant_sim']['max_steps'] == 1500
     assert c['delay_relay']['lockstep'] is True and c['trajectory_generator']['clock_mode'] == 'lockstep'
-    assert [c[n]['use_sim_time'] for n in plan.nodes] == [False, True, True, True]
+    assert [c[n]['use_sim_time'] for n in plan.nodes] == [False] * 4  # message-driven: time from the data
     assert all(c[n]['start_paused'] for n in plan.nodes)
     plan = make_plan(config=cfg, delay=0.1, assumed_delay=0.09, out=tmp_path / 'o')
     c = plan.config

@@ -74,6 +74,33 @@ def test_positions_equal_the_offline_core_at_every_step(lockstep) -> None:
     np.testing.assert_allclose(summary['error_deg']['max'], res.max_deg, rtol=1e-9)
 
 
+def test_the_bag_is_in_sim_time_though_no_node_uses_sim_time(lockstep) -> None:
+    """Log times follow the recorded /clock; every node stamps its diagnostics with its data's sim time."""
+    code, out, text = lockstep
+    assert code == 0, text
+    assert not any(v.get('use_sim_time') for v in yaml.safe_load((out / 'params.yaml').read_text()).values()
+                   if isinstance(v, dict) for v in [v.get('ros__parameters', {})])
+    end = STEPS * 1_000_000
+    stamps: dict[str, list[int]] = {}
+
+    def ns(t) -> int:
+        return t.sec * 10**9 + t.nanosec
+
+    with open(out / 'bag' / 'bag_0.mcap', 'rb') as f:
+        for _, channel, message, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            assert 0 <= message.log_time <= end, (channel.topic, message.log_time)
+            if channel.topic == '/clock':
+                assert message.log_time == ns(msg.clock)
+            elif channel.topic == '/joint_states':  # the /clock of its step, or the one before
+                assert abs(message.log_time - ns(msg.header.stamp)) <= 50e6
+            elif channel.topic == '/diagnostics':
+                for st in msg.status:
+                    stamps.setdefault(st.hardware_id, []).append(ns(msg.header.stamp))
+    assert len(stamps) == 4, stamps
+    for node, got in stamps.items():
+        assert all(0 <= s <= end for s in got) and max(got) > 0, (node, got)
+
+
 def test_bag_stores_the_configuration_and_the_flags(lockstep) -> None:
     _, out, _ = lockstep
     config = open_bag(out / 'bag').config
