@@ -14,12 +14,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
 from delay_control import topics
-from delay_control.nodes.base import LoopNode
+from delay_control.nodes.base import THROTTLE, LoopNode
 from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
-from delay_control.nodes.stamps import stamp_ns
-from delay_control.wire import TrajectoryEncoder
+from delay_control.wire import TrajectoryEncoder, WireError, decode_stamp
 
 _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
 #: Wall mode evaluates the trajectory this many samples at a time (one vectorised call).
@@ -46,7 +45,7 @@ class TrajectoryGenerator(LoopNode):
         self._pub = self.publisher(JointTrajectory, topics.REFERENCE.name, topics.REFERENCE.qos(self.lockstep))
         if self.lockstep:
             self._clock_sub = self.create_subscription(Clock, topics.CLOCK.name, self._on_clock,
-                                                       profile(topics.CLOCK.sub_qos(True)))
+                                                       profile(topics.CLOCK.sub_qos(True)), raw=True)
         else:
             self.pace(self._on_timer)
         self.start_diagnostics()
@@ -84,15 +83,27 @@ class TrajectoryGenerator(LoopNode):
         self.stats.steps(len(due))
         self.stats.done()
 
-    def _on_clock(self, msg: Clock) -> None:
+    def _on_clock(self, data: bytes) -> None:
         if self.gate.stopped:
             return
-        self.sample_ns = now = stamp_ns(msg.clock)
+        try:
+            now = decode_stamp(data)
+        except WireError as exc:
+            self.get_logger().error(f'/clock: {exc}: tick ignored', throttle_duration_sec=THROTTLE)
+            return
+        self.sample_ns = now
         if self.t0_ns is None:
             self.t0_ns = now
         self.stats.tick()
         self.stats.steps()
-        self._send(now, (now - self.t0_ns) * 1e-9)
+        elapsed = now - self.t0_ns
+        k = round(elapsed * self.rate_hz * 1e-9)
+        if round(k * 1e9 / self.rate_hz) == elapsed:  # on our sample grid (the plant's rule): from the chunk
+            q, dq, ddq = self._sample(k)
+            self._pub.publish(self._encoder.encode(now, q, dq, ddq))
+            self.published += 1
+        else:  # a clock of another rate
+            self._send(now, elapsed * 1e-9)
         self.stats.done()
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:

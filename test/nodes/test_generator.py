@@ -59,12 +59,16 @@ def test_lockstep_one_reference_per_clock_tick(ros) -> None:
     assert ros.spin_until(lambda: clock.get_subscription_count() >= 1
                           and gen.count_subscribers(gen._pub.topic_name) >= 1, 5.0)
     start = 3_000_000_000
-    for k in range(30):
+    # on the 1 kHz grid (served from the evaluated chunk, across its 1000-sample edge), then a clock of
+    # another rate (evaluated at its own time)
+    ticks = [start + k * 1_000_000 for k in (*range(20), *range(995, 1005))] + [start + 1_005_250_000 + k * 333_333
+                                                                                  for k in range(10)]
+    for i, ns in enumerate(ticks):
         msg = Clock()
-        set_stamp(msg.clock, start + k * 1_000_000)
+        set_stamp(msg.clock, ns)
         clock.publish(msg)
-        assert ros.spin_until(lambda k=k: len(got) == k + 1, 5.0)
-    assert [stamp_ns(m.header.stamp) for m in got] == [start + k * 1_000_000 for k in range(30)]
+        assert ros.spin_until(lambda i=i: len(got) == i + 1, 5.0)
+    assert [stamp_ns(m.header.stamp) for m in got] == ticks
     assert gen.t0_ns == start
     _check(got, SineProfile.paper(), start)
     assert got[0].points[0].positions.tolist() == [0.0, 0.0]  # t = 0 at the first tick
