@@ -93,6 +93,26 @@ def _period_ns(rec: Recording) -> tuple[float, str]:
     return period, f'{1e9 / period:.6g} Hz (median joint_states interval)'
 
 
+def _on_state_clock(rec: Recording, log_time: np.ndarray) -> np.ndarray:
+    """Log times moved onto the states' stamps: less the recorder's lag at that moment, as the states show it.
+
+    The commands carry no stamp, so the measured delays time them by their log time.  A recorder
+    that fell behind and caught up (seen: 0.45 s late for 4 s of a 20 s run on a loaded machine)
+    logs everything late by the same backlog, in the order it arrived; so a message is moved by
+    the lag (log time minus stamp, less its median) of the state logged last before it.  A steady
+    recorder moves nothing but jitter; drifting clocks are followed too.
+    """
+    st = rec.states
+    if st is None or len(st.stamp) < 2:
+        return log_time
+    order = np.argsort(st.log_time, kind='stable')
+    logged = st.log_time[order]
+    lag = (logged - st.stamp[order]).astype(np.float64)
+    excess = lag - np.median(lag)
+    i = np.clip(np.searchsorted(logged, log_time, side='right') - 1, 0, logged.size - 1)
+    return log_time - np.rint(excess[i]).astype(np.int64)
+
+
 def _effort(rec: Recording) -> np.ndarray:
     st = rec.states
     return st.extra if st.extra is not None else np.full(st.position.shape, np.nan)
@@ -105,22 +125,25 @@ def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[st
     if cmd is None or len(cmd) < 4:
         out['note'] = 'no effort_command topic: the delay cannot be measured'
         return out
-    u = rec.command_columns(cmd)
     why: dict[str, str] = {}
+    t_cmd = _on_state_clock(rec, cmd.log_time)
+    order = np.argsort(t_cmd, kind='stable')  # moved by the lag's jitter, a neighbour may pass
+    t_cmd, u = t_cmd[order], rec.command_columns(cmd)[order]
 
     def measure(key: str, t_out: np.ndarray, u_out: np.ndarray) -> None:
+        order = np.argsort(t_out, kind='stable')
+        t_out, u_out = t_out[order], u_out[order]
         try:
-            out[key] = metrics.estimate_delay(cmd.log_time, u, t_out, u_out, period_ns, options.max_delay_s).as_dict()
+            out[key] = metrics.estimate_delay(t_cmd, u, t_out, u_out, period_ns, options.max_delay_s).as_dict()
         except metrics.UnmeasurableDelay as err:
             out[key], why[key] = None, str(err)
 
     if rec.applied is not None and len(rec.applied):
-        measure('relay', rec.applied.log_time, rec.command_columns(rec.applied))
+        measure('relay', _on_state_clock(rec, rec.applied.log_time), rec.command_columns(rec.applied))
     effort = _effort(rec)
     if np.isfinite(effort).any():
         shift = int(round(period_ns)) if options.effort_timing == 'end' else 0
-        order = np.argsort(rec.states.stamp, kind='stable')
-        measure('total', rec.states.stamp[order] - shift, effort[order])
+        measure('total', rec.states.stamp - shift, effort)
         out['effort_timing'] = options.effort_timing
     if why:
         out['unmeasurable'] = why

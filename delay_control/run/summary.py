@@ -289,10 +289,13 @@ def format_text(s: dict[str, Any]) -> str:
     if rd:
         parts.append(f'relay (diagnostics) mean {_f(rd["mean_ms"], 3)}, p99 {_f(rd["p99_ms"], 3)}, '
                      f'max {_f(rd["max_ms"], 3)} ms')
+    measured = ad.get('measured') or {}
     for key, what in (('relay', 'command -> relay output'), ('total', 'command -> applied effort')):
-        est = (ad.get('measured') or {}).get(key)
+        est = measured.get(key)
         if est:
             parts.append(f'measured {what} {_f(est["ms"], 3)} ms')
+        elif key in (measured.get('unmeasurable') or {}):
+            parts.append(f'{what} not measured: {measured["unmeasurable"][key]}')
     shift = ad.get('lockstep_shift')
     if shift and shift.get('ms') is not None:
         parts.append(f'measured shift command -> relay output {shift["samples"]} samples = {_f(shift["ms"], 3)} ms'

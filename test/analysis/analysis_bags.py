@@ -95,10 +95,13 @@ def recorded_run(
     chunk_size: int = 1 << 20,
     topics: tuple[str, str, str, str] = ('joint_states', 'reference', 'effort_command', 'effort_controller/commands'),
     stored_config: dict[str, dict[str, Any]] | None = None,
+    log_lag_ns: np.ndarray | None = None,
 ) -> RecordedRun:
     """Simulate ``config`` (default :func:`run_config`) and write it as a recorded lockstep run.
 
-    ``stored_config`` is stored in the bag instead of ``config`` (a bag that lies about its run).
+    ``stored_config`` is stored in the bag instead of ``config`` (a bag that lies about its run);
+    ``log_lag_ns`` (one per step) is added to the log time of every message of that step (a
+    recorder that fell behind).
     """
     cfg = config or run_config()
     exp = params.experiment(cfg)
@@ -118,8 +121,9 @@ def recorded_run(
                bag.add_topic(topics[3], FMA)]
         for i in range(n):
             t = int(stamps[i])
-            bag.write(ids[0], t, joint_state(t, names, tr['q'][i], tr['dq'][i], effort[i]))
-            bag.write(ids[1], t, reference(t, names, ref.q[i], ref.dq[i], ref.ddq[i]))
-            bag.write(ids[2], t, multi_array(tr['u'][i]))
-            bag.write(ids[3], t, multi_array(tr['u'][i - d] if i >= d else []))
+            log = t + (0 if log_lag_ns is None else int(log_lag_ns[i]))
+            bag.write(ids[0], log, joint_state(t, names, tr['q'][i], tr['dq'][i], effort[i]))
+            bag.write(ids[1], log, reference(t, names, ref.q[i], ref.dq[i], ref.ddq[i]))
+            bag.write(ids[2], log, multi_array(tr['u'][i]))
+            bag.write(ids[3], log, multi_array(tr['u'][i - d] if i >= d else []))
     return RecordedRun(path, cfg, exp, res, stamps, tr['q'], tr['dq'], ref.q, ref.dq, tr['u'], effort, d)

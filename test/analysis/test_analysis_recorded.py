@@ -16,7 +16,7 @@ from analysis_procs import Cli
 
 from delay_control import cli as dc_cli
 from delay_control import configs, params
-from delay_control.analysis import replay, resim
+from delay_control.analysis import metrics, replay, resim
 from delay_control.analysis.recording import load_recording
 from delay_control.bag import BagWriter
 from delay_control.core.controllers import Controller
@@ -59,6 +59,22 @@ def test_report_matches_the_simulation(cli: Cli, run_bag: RecordedRun, tmp_path:
         assert (m['received'], m['expected'], m['gaps'], m['missing']) == (2000, 2000, 0, 0), role
     assert not d['recovery']['truncated']
     assert (tmp_path / 'rep' / 'error.png').stat().st_size > 0 and (tmp_path / 'rep' / 'torque.png').exists()
+
+
+def test_a_recorder_that_fell_behind_does_not_move_the_measured_delays(cli: Cli, tmp_path: Path) -> None:
+    """Commands have only log times: logged up to 0.4 s late for a fifth of the run, they are put back by the states."""
+    lag = np.zeros(2000, dtype=np.int64)
+    lag[1200:1600] = np.linspace(400e6, 0, 400)  # stalled 0.4 s, then everything at once, as a busy machine did
+    late = recorded_run(tmp_path / 'late', log_lag_ns=lag)
+    (d,) = _report_json(cli, [late.path], tmp_path / 'rep')['bags']
+    md = d['measured_delay']
+    assert abs(md['total']['samples'] - late.delay_samples) <= 1, md
+    assert abs(md['relay']['samples'] - late.delay_samples) <= 1, md
+    # what the log times alone give (the run summary showed -19.6 ms for 50 once): far off
+    rec = load_recording(late.path)
+    u = rec.command_columns(rec.command)
+    bare = metrics.estimate_delay(rec.command.log_time, u, rec.states.stamp - 1_000_000, rec.states.extra, 1e6, 0.5)
+    assert abs(bare.samples - late.delay_samples) > 5, bare
 
 
 def test_report_formats_and_side_by_side(cli: Cli, run_bag: RecordedRun, tmp_path: Path) -> None:
