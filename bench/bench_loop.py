@@ -105,19 +105,32 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
     return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in procs if c0[n] is not None and c1[n] is not None}
 
 
+def steal_ms() -> float:
+    """CPU time the hypervisor took from this machine's CPUs so far (``/proc/stat`` steal), ms; NaN if unknown.
+
+    On a virtual machine a stalled vCPU looks, from inside, like a task that ran that long: the
+    worst periods of a run are to be read beside it.
+    """
+    try:
+        fields = Path('/proc/stat').read_text(encoding='ascii').split('\n', 1)[0].split()
+        return int(fields[8]) * 1000.0 / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
 def run(out: Path, *args: str, timeout: float = 600.0) -> dict[str, Any]:
     """One ``delay-control run``; its summary plus the numbers read from its bag."""
     argv = [sys.executable, '-m', 'delay_control.cli', 'run', '--out', str(out), '--no-figures', *args]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop('DELAY_CONTROL_REALTIME', None)
-    t0 = time.monotonic()
+    t0, steal0 = time.monotonic(), steal_ms()
     p = subprocess.run(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=timeout, check=False)
-    wall = time.monotonic() - t0
+    wall, steal = time.monotonic() - t0, steal_ms() - steal0
     try:
         s = json.loads((out / 'summary.json').read_text())
     except OSError:
         return {'status': 'no summary', 'text': p.stdout.decode(errors='replace')[-2000:], 'wall_s': wall}
-    s['wall_s'] = wall
+    s['wall_s'], s['steal_ms'] = wall, steal
     try:
         diag = diagnostics_by_node(open_bag(out / 'bag'))
     except Exception as err:  # noqa: BLE001 - a failed run may have no readable bag
@@ -177,6 +190,8 @@ def report_wall(label: str, runs: list[dict[str, Any]], lockstep_rms: list[float
     print(f'relay applied-delay error: p99 {re_p99:.3f} ms (worst window of all runs; median window '
           f'{np.median([r["relay_error"]["p99_median_ms"] for r in done]):.3f} ms), max {re_max:.3f} ms')
     print(f'state age at the controller: p99 {age:.3f} ms (worst window)')
+    print('VM steal time per run (the hypervisor\'s, all CPUs): '
+          + ', '.join(f'{r.get("steal_ms", math.nan):.0f}' for r in done) + ' ms')
     rms = np.array([r['error_deg']['rms'] for r in done])
     rel = np.abs(rms / np.asarray(lockstep_rms) - 1.0) * 100
     print('RMS error link1/link2 deg: ' + '; '.join(f'{a:.4f}/{b:.4f}' for a, b in rms)
