@@ -264,14 +264,15 @@ def main() -> int:
             external(out, args.external_runs)
     if 'lockstep' in only:
         print(f'\n### lockstep steps per second ({args.lockstep_duration:g} s runs, recorder on)')
-        for shape, extra in (('one process', ['--single-process']), ('a process per node', [])):
-            s = run(out / f'lockstep_{"one" if extra else "multi"}', '--clock', 'lockstep', '--duration',
-                    f'{args.lockstep_duration:g}', '--realtime', 'off', *extra)
-            steps = s.get('steps') or 0
-            rate = steps / s['run_s'] if s.get('run_s') else math.nan
-            cpu = s.get('cpu_us_per_tick', {})
-            print(f'  {shape}: {rate:.0f} steps/s ({steps} steps in {s.get("run_s", math.nan):.2f} s); '
-                  f'CPU us per step: ' + ', '.join(f'{n} {v:.0f}' for n, v in cpu.items()))
+        for rt in ('on', 'off'):  # on: SCHED_FIFO by role, as `run` does by default
+            for shape, extra in (('one process', ['--single-process']), ('a process per node', [])):
+                s = run(out / f'lockstep_{"one" if extra else "multi"}_rt_{rt}', '--clock', 'lockstep', '--duration',
+                        f'{args.lockstep_duration:g}', '--realtime', rt, *extra)
+                steps = s.get('steps') or 0
+                rate = steps / s['run_s'] if s.get('run_s') else math.nan
+                cpu = s.get('cpu_us_per_tick', {})
+                print(f'  {shape}, realtime {rt}: {rate:.0f} steps/s ({steps} steps in {s.get("run_s", math.nan):.2f} '
+                      's); CPU us per step: ' + ', '.join(f'{n} {v:.0f}' for n, v in cpu.items()))
     return 0
 
 

@@ -313,6 +313,11 @@ class TrajectoryEncoder:
         return bytes(buf)
 
 
+def encode_clock(stamp_ns: int) -> bytes:
+    """Serialize a ``rosgraph_msgs/Clock`` (what :func:`decode_stamp` reads)."""
+    return HEADER + _STAMP.pack(*divmod(stamp_ns, _NS))
+
+
 class Float64ArrayEncoder:
     """Serializes ``std_msgs/Float64MultiArray`` with an empty layout and ``n`` data values."""
 

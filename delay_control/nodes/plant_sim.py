@@ -26,8 +26,8 @@ from delay_control.nodes.diagnostics import ERROR, OK, WARN
 from delay_control.nodes.pacing import percentiles_ms
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
-from delay_control.nodes.stamps import set_stamp, steady_clock
-from delay_control.wire import JointStateEncoder, WireError, decode_float64_array
+from delay_control.nodes.stamps import steady_clock
+from delay_control.wire import JointStateEncoder, WireError, decode_float64_array, encode_clock
 
 #: Lockstep: wall time the graph must stay connected before stepping starts, s.
 SETTLE = 0.5
@@ -78,7 +78,6 @@ class PlantSim(LoopNode):
             self._ready_since: float | None = None
             self._published_mono = time.monotonic()
             self._waits: list[int] = []
-            self._clock_msg = Clock()
             self._clock_pub = self.publisher(Clock, topics.CLOCK.name, topics.CLOCK.qos(lock))
             self._start_timer = self.create_timer(0.02, self._try_start, clock=steady_clock())
         else:
@@ -240,8 +239,7 @@ class PlantSim(LoopNode):
 
     def _publish_lockstep(self) -> None:
         self.sample_ns = stamp = self.sample_time_ns(self.k)
-        set_stamp(self._clock_msg.clock, stamp)
-        self._clock_pub.publish(self._clock_msg)
+        self._clock_pub.publish(encode_clock(stamp))  # serialized: no message object per step
         self._publish(stamp)
         self._published_mono = time.monotonic()
 

@@ -79,6 +79,7 @@ def test_decode_stamp_reads_a_clock_and_a_header_as_rosbags_writes_them() -> Non
     clock_type = 'rosgraph_msgs/msg/Clock'
     clock = TS.serialize_cdr(TS.types[clock_type](clock=_stamp(2_000_000_001)), clock_type)
     assert wire.decode_stamp(clock) == 2_000_000_001
+    assert wire.encode_clock(2_000_000_001) == clock  # the plant's /clock, byte for byte rosbags'
     js = TS.serialize_cdr(_joint_state(987_654_321_012, ['a'], [1.0], [], []), JS)
     assert wire.decode_stamp(js) == 987_654_321_012
     with pytest.raises(wire.WireError):
