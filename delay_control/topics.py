@@ -89,6 +89,12 @@ CLOCK = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'plant_sim', ('trajectory_gen
 #: Every topic of a run, in the order the recorder subscribes to them.
 TOPICS = (JOINT_STATES, REFERENCE, COMMAND, APPLIED, DIAGNOSTICS, STEP_INFO, CLOCK)
 
+#: Topics a run may leave out of its bag (``run --exclude-topics``): the summary needs neither.  The
+#: relay's output is the controller's commands shifted by the delay (the relay's diagnostics and the
+#: plant's reported effort measure it too); leaving it out saved the recorder a fifth of its work and,
+#: on 2 cores, halved the worst loop stalls (bench figures in the README).
+EXCLUDABLE = (APPLIED.resolved, STEP_INFO.resolved)
+
 #: The relay's own topic names, and the remaps that put it between the controller and the plant.
 RELAY_INPUT, RELAY_OUTPUT = 'input', 'output'
 RELAY_REMAPS = ('-r', f'{RELAY_INPUT}:={COMMAND.name}', '-r', f'{RELAY_OUTPUT}:={APPLIED.name}')

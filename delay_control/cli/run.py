@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from delay_control import topics
 from delay_control.cli import flags
 from delay_control.core.sensing import Sensing
 
@@ -26,7 +27,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     plan = make_plan(config=args.config, **flags.experiment_flags(args), clock=args.clock, plant=args.plant,
                      single_process=args.single_process, realtime=args.realtime, out=args.out,
-                     discovery=args.discovery)
+                     discovery=args.discovery, exclude_topics=args.exclude_topics)
     outcome = Orchestrator(plan, startup_timeout=args.startup_timeout, quiet=args.quiet).run()
     s = summ.build(plan, outcome)
     print(summ.format_text(s))
@@ -83,6 +84,10 @@ def add_subcommands(sub: Any) -> None:
                         'recorder 40) and memory locked where permitted (else one warning); off: the default '
                         "scheduler; config: as the config's realtime.* parameters say")
     p.add_argument('--out', type=Path, help='output directory (default: runs/<time>_<controller>_<delay>_<clock>)')
+    p.add_argument('--exclude-topics', nargs='+', default=[], metavar='TOPIC',
+                   help=f'leave these out of the bag, as rosbag2 record does (of {", ".join(topics.EXCLUDABLE)}; '
+                        "the relay's output is the commands shifted by the delay: leaving it out eases a 2-core "
+                        'machine)')
     flags.add(p, 'startup_timeout')
     p.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     flags.add(p, 'quiet', quiet={'help': 'no progress line while the experiment runs (stderr)'})

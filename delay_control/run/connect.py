@@ -21,7 +21,7 @@ def edges(plan: RunPlan) -> dict[str, tuple[list[str], list[str]]]:
         return 'the external drive' if kind == 'plant_sim' and plan.plant == 'external' else kind
 
     return {t.resolved: (list(plan.nodes) if t.publisher == '*' else [name(t.publisher)],
-                         [*map(name, t.subscribers), RECORDER])
+                         [*map(name, t.subscribers), *([] if t.resolved in plan.exclude_topics else [RECORDER])])
             for t in topics.of_run(plan.lockstep)}
 
 

@@ -97,7 +97,7 @@ class Orchestrator:
         lock = self.plan.lockstep
         every = len(self.plan.nodes)  # '*': every node of the run publishes it
         return [topic_spec(t.resolved, t.type, t.qos(lock), publishers=every if t.publisher == '*' else 1)
-                for t in topics.of_run(lock)]
+                for t in topics.of_run(lock) if t.resolved not in self.plan.exclude_topics]
 
     def _prepare(self) -> dict[str, str]:
         plan = self.plan
@@ -303,7 +303,8 @@ class Orchestrator:
             reply = self.sup.call(f'/{RECORDER}/status', max(0.1, end - time.monotonic()), rec.alive)
             if reply is not None:
                 out.recorded = {k: int(v) for k, v in reply.get('counts', {}).items()}
-                if all(out.recorded.get(t, 0) >= n for t, n in out.published.items()):
+                if all(out.recorded.get(t, 0) >= n for t, n in out.published.items()
+                       if t not in self.plan.exclude_topics):
                     return
             if time.monotonic() > end or not rec.alive():
                 return

@@ -13,12 +13,12 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from delay_control import configs, params
+from delay_control import configs, params, topics
 from delay_control.core.delay_line import split_delay
 from delay_control.core.errors import ConfigError
 from delay_control.ros_env import DISCOVERY
@@ -51,6 +51,7 @@ class RunPlan:
         config_path: The parameter file the run started from.
         flags: The command-line choices, as given (stored in the bag).
         discovery: ``local`` or ``user`` (see the module doc).
+        exclude_topics: Topics the recorder leaves out (of :data:`delay_control.topics.EXCLUDABLE`).
 
     """
 
@@ -62,6 +63,7 @@ class RunPlan:
     config_path: Path
     flags: dict[str, Any] = field(default_factory=dict)
     discovery: str = 'local'
+    exclude_topics: tuple[str, ...] = ()
 
     @property
     def duration(self) -> float:
@@ -124,12 +126,14 @@ def make_plan(
     out: Path | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
     discovery: str | None = None,
+    exclude_topics: Sequence[str] = (),
 ) -> RunPlan:
     """Merge ``config`` (default: configs.default_config()) with the flags and check it all.
 
     Args:
         overrides: Further ``{node: {param: value}}`` (e.g. a sweep cell's ``b_scale_percent``).
         discovery: ``local`` or ``user``; default ``user`` for ``plant='external'``, else ``local``.
+        exclude_topics: Topics not to record, each of :data:`delay_control.topics.EXCLUDABLE`.
 
     Raises:
         ConfigError: A value is refused (the message names it); nothing has been started.
@@ -140,11 +144,16 @@ def make_plan(
     realtime = realtime or os.environ.get(REALTIME_ENV) or 'on'
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
              'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process,
-             'realtime': realtime, 'discovery': discovery}
+             'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics)}
     if realtime not in REALTIME_MODES:
         raise ConfigError(f'--realtime must be one of {", ".join(REALTIME_MODES)}, got {realtime!r}')
     if plant not in PLANTS:
         raise ConfigError(f'--plant must be one of {", ".join(PLANTS)}, got {plant!r}')
+    exclude_topics = [t if t.startswith('/') else f'/{t}' for t in exclude_topics]
+    bad = [t for t in exclude_topics if t not in topics.EXCLUDABLE]
+    if bad:
+        raise ConfigError(f'--exclude-topics: {", ".join(bad)} cannot be left out; the topics that can: '
+                          f'{", ".join(topics.EXCLUDABLE)} (the summary needs the others)')
     if discovery is None:
         discovery = 'user' if plant == 'external' else 'local'
     if discovery not in DISCOVERY:
@@ -165,7 +174,8 @@ def make_plan(
         c = cfg['predictor_controller']
         delay_ms = cfg['delay_relay']['delay'] * 1e3
         out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{delay_ms:g}ms_{mode}')
-    return RunPlan(cfg, mode, plant, single_process, Path(out), path, flags, discovery)
+    return RunPlan(cfg, mode, plant, single_process, Path(out), path, flags, discovery,
+                   tuple(dict.fromkeys(exclude_topics)))
 
 
 def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:

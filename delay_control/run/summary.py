@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -176,11 +177,14 @@ def relay_delay(diag: dict[str, list[dict[str, str]]]) -> dict[str, float] | Non
 # --- the summary ---------------------------------------------------------------------------
 
 
-def messages(outcome: Outcome) -> dict[str, dict[str, Any]]:
-    """Published (exact, from the nodes) against recorded, per topic."""
+def messages(outcome: Outcome, excluded: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
+    """Published (exact, from the nodes) against recorded, per topic (``excluded``: left out on purpose)."""
     out: dict[str, dict[str, Any]] = {}
     for topic in sorted(set(outcome.published) | set(outcome.recorded)):
         pub = outcome.published.get(topic)
+        if topic in excluded:
+            out[topic] = {'published': pub, 'recorded': None, 'lost': None, 'excluded': True}
+            continue
         rec = outcome.recorded.get(topic, 0)
         out[topic] = {'published': pub, 'recorded': rec, 'lost': None if pub is None else max(pub - rec, 0)}
     return out
@@ -210,8 +214,8 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
                             for n, c in outcome.cpu_run_s.items()},
         'params_file': str(plan.params_file), 'bag': str(plan.bag),
     }
-    msgs = messages(outcome)
-    checked = [m for m in msgs.values() if m['published'] is not None]
+    msgs = messages(outcome, plan.exclude_topics)
+    checked = [m for m in msgs.values() if m['lost'] is not None]
     summary['messages'] = msgs
     summary['lossless'] = bool(checked) and all(m['lost'] == 0 for m in checked) and outcome.recorder_ok
     reports = outcome.node_reports
@@ -324,7 +328,8 @@ def format_text(s: dict[str, Any]) -> str:
                      f'max {_f(js["max"], 3)} ms')
     msgs = s.get('messages', {})
     if msgs:
-        text = ', '.join(f'{t} {m["recorded"]}/{_f(m["published"])}' for t, m in msgs.items())
+        text = ', '.join(f'{t} not recorded (--exclude-topics)' if m.get('excluded') else
+                         f'{t} {m["recorded"]}/{_f(m["published"])}' for t, m in msgs.items())
         lines.append(f'  recorded/published  {text}: ' + ('no message lost' if s['lossless'] else 'LOSS'))
     drops = s.get('dropped', {})
     if drops:

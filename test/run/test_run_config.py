@@ -39,6 +39,7 @@ def _children() -> set[int]:
     (['--duration', '0'], 'duration'),
     (['--clock', 'lockstep', '--delay', '0.0505'], 'whole number of samples'),
     (['--plant', 'external', '--clock', 'lockstep'], '--plant external'),
+    (['--exclude-topics', 'joint_states'], '/joint_states cannot be left out'),
 ])
 def test_bad_flags_are_refused_before_anything_starts(tmp_path, capsys, argv, needle) -> None:
     before = _children()

@@ -210,6 +210,22 @@ def test_one_process_pid_ctr_run_replays_exactly(tmp_path) -> None:
         assert res.max_abs_diff <= 1e-9, (use_records, res.max_abs_diff, res.first_mismatch)
 
 
+def test_a_run_can_leave_the_relay_output_out_of_its_bag(tmp_path) -> None:
+    """--exclude-topics: the bag lacks the topic, the run still connects, ends lossless and says so."""
+    o = Orchestration(tmp_path / 'run', ['--clock', 'lockstep', '--duration', '0.5', '--no-figures',
+                                         '--exclude-topics', 'effort_controller/commands'])
+    code, text = o.finish(timeout=120)
+    assert code == 0, text
+    assert '/effort_controller/commands not recorded (--exclude-topics)' in text and 'no message lost' in text
+    bag = open_bag(o.out / 'bag')
+    assert '/effort_controller/commands' not in bag.topics
+    assert {t: i.message_count for t, i in bag.topics.items() if t in EXACT} == {
+        t: 500 for t in EXACT if t != '/effort_controller/commands'}
+    s = json.loads((o.out / 'summary.json').read_text())
+    assert s['lossless'] is True and s['messages']['/effort_controller/commands']['excluded'] is True
+    assert s['messages']['/effort_controller/commands']['published'] == 500  # the relay still ran
+
+
 def test_a_torque_abort_ends_the_run_naming_the_controller(tmp_path) -> None:
     """A limit the first commands exceed: the controller aborts (torque_policy=abort), the run fails at once."""
 
