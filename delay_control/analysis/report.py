@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -93,8 +93,8 @@ def _period_ns(rec: Recording) -> tuple[float, str]:
     return period, f'{1e9 / period:.6g} Hz (median joint_states interval)'
 
 
-def _on_state_clock(rec: Recording, log_time: np.ndarray) -> np.ndarray:
-    """Log times moved onto the states' stamps: less the recorder's lag at that moment, as the states show it.
+def _state_clock(rec: Recording) -> Callable[[np.ndarray], np.ndarray]:
+    """What moves log times onto the states' stamps: less the recorder's lag at that moment, as the states show it.
 
     The commands carry no stamp, so the measured delays time them by their log time.  A recorder
     that fell behind and caught up (seen: 0.45 s late for 4 s of a 20 s run on a loaded machine)
@@ -104,13 +104,17 @@ def _on_state_clock(rec: Recording, log_time: np.ndarray) -> np.ndarray:
     """
     st = rec.states
     if st is None or len(st.stamp) < 2:
-        return log_time
+        return lambda log_time: log_time
     order = np.argsort(st.log_time, kind='stable')
     logged = st.log_time[order]
-    lag = (logged - st.stamp[order]).astype(np.float64)
-    excess = lag - np.median(lag)
-    i = np.clip(np.searchsorted(logged, log_time, side='right') - 1, 0, logged.size - 1)
-    return log_time - np.rint(excess[i]).astype(np.int64)
+    lag = logged - st.stamp[order]
+    excess = np.rint(lag - np.median(lag)).astype(np.int64)
+
+    def move(log_time: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(logged, log_time, side='right') - 1, 0, logged.size - 1)
+        return log_time - excess[i]
+
+    return move
 
 
 def _effort(rec: Recording) -> np.ndarray:
@@ -126,7 +130,8 @@ def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[st
         out['note'] = 'no effort_command topic: the delay cannot be measured'
         return out
     why: dict[str, str] = {}
-    t_cmd = _on_state_clock(rec, cmd.log_time)
+    on_states = _state_clock(rec)  # computed once, for both delays
+    t_cmd = on_states(cmd.log_time)
     order = np.argsort(t_cmd, kind='stable')  # moved by the lag's jitter, a neighbour may pass
     t_cmd, u = t_cmd[order], rec.command_columns(cmd)[order]
 
@@ -139,7 +144,7 @@ def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[st
             out[key], why[key] = None, str(err)
 
     if rec.applied is not None and len(rec.applied):
-        measure('relay', _on_state_clock(rec, rec.applied.log_time), rec.command_columns(rec.applied))
+        measure('relay', on_states(rec.applied.log_time), rec.command_columns(rec.applied))
     effort = _effort(rec)
     if np.isfinite(effort).any():
         shift = int(round(period_ns)) if options.effort_timing == 'end' else 0

@@ -55,9 +55,8 @@ class TrajectoryGenerator(LoopNode):
             self.profile = schema.trajectory(self.params.values)
             self._chunk_start = -1
 
-    def _send(self, stamp: int, t: float) -> None:
-        ref = self.profile.evaluate(t)
-        self._pub.publish(self._encoder.encode(stamp, ref.q.tolist(), ref.dq.tolist(), ref.ddq.tolist()))
+    def _send(self, stamp: int, q: Any, dq: Any, ddq: Any) -> None:
+        self._pub.publish(self._encoder.encode(stamp, q, dq, ddq))
         self.published += 1
 
     def _sample(self, k: int) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
@@ -77,9 +76,7 @@ class TrajectoryGenerator(LoopNode):
         if self.t0_ns is None:
             self.t0_ns = self.pacer.t0_ns
         for k in due:
-            q, dq, ddq = self._sample(k)
-            self._pub.publish(self._encoder.encode(self.pacer.time_ns(k), q, dq, ddq))
-            self.published += 1
+            self._send(self.pacer.time_ns(k), *self._sample(k))
         self.stats.steps(len(due))
         self.stats.done()
 
@@ -99,11 +96,10 @@ class TrajectoryGenerator(LoopNode):
         elapsed = now - self.t0_ns
         k = round(elapsed * self.rate_hz * 1e-9)
         if round(k * 1e9 / self.rate_hz) == elapsed:  # on our sample grid (the plant's rule): from the chunk
-            q, dq, ddq = self._sample(k)
-            self._pub.publish(self._encoder.encode(now, q, dq, ddq))
-            self.published += 1
+            self._send(now, *self._sample(k))
         else:  # a clock of another rate
-            self._send(now, elapsed * 1e-9)
+            ref = self.profile.evaluate(elapsed * 1e-9)
+            self._send(now, ref.q.tolist(), ref.dq.tolist(), ref.ddq.tolist())
         self.stats.done()
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
