@@ -42,6 +42,20 @@ def test_a_small_table_worked_by_hand() -> None:
     assert link1.failed == [(-75.0, 1.52)] and link1.worst_key == -75 and link1.paper_worst_key == -75
     met = {t.what: t.met for t in shape.targets(rows)}
     assert met == {'no failed cell (the paper reports none)': False, '-75 % row the worst on link 1': True}
+    # against the key -75 0 10 100 (ranks 1 2 3 4): ours link 1 ranks 4 1 2 3 -> 1 - 6*12/60;
+    # paper link 1 ranks 4 1 3 2 -> 1 - 6*14/60; against |key| 0 10 75 100 (ranks 1 2 3 4): 1 3 4 2 -> 1 - 6*6/60
+    assert link1.ours_vs_key == pytest.approx(-0.2) and link1.paper_vs_key == pytest.approx(-0.4)
+    assert link1.paper_vs_abs == pytest.approx(0.4)
+    assert 'rho against the key: ours -0.20, paper -0.40; paper against |key| +0.40' in shape.format_shape(rows)
+
+
+def test_against_the_key_counts_only_the_columns_own_law() -> None:
+    """Table 3's -100 % row runs the traditional controller: not a point of the compensated law's curve."""
+    rows = [_row(k, [v, v], [p, p], table=3) for k, v, p in ((-50, 1.0, 2.0), (0, 2.0, 1.0), (50, 3.0, 3.0))]
+    rows.append({**_row(-100, [9.0, 9.0], [4.0, 4.0], table=3), 'controller': 'pd'})
+    link1 = shape.column_shapes(rows)[0]
+    assert link1.ours_vs_key == pytest.approx(1.0) and link1.paper_vs_key == pytest.approx(0.5)
+    assert link1.rho == pytest.approx(0.8)  # ranks 1 2 3 4 against 2 1 3 4: the -100 row still counts here
 
 
 def test_table1_target_is_per_link_from_50_ms() -> None:

@@ -52,6 +52,13 @@ class ColumnShape:
     failed: list[tuple[float, float | None]] = field(default_factory=list)  # (key, time failed)
     worst_key: float | None = None
     paper_worst_key: float | None = None
+    #: Ranked against the key itself (Tables 2, 3; the cells of the column's own law): ours, the
+    #: paper's, and the paper's against ``|key|``.  ``ours_vs_key`` of +-1 is a column monotone in the
+    #: key, whose ``rho`` over those cells can only be ``+-paper_vs_key``; ``paper_vs_abs`` high says
+    #: the paper's error grew with the size of the change either way.
+    ours_vs_key: float = math.nan
+    paper_vs_key: float = math.nan
+    paper_vs_abs: float = math.nan
 
 
 def _key(row: Mapping[str, Any]) -> float:
@@ -76,6 +83,13 @@ def column_shapes(rows: Sequence[Mapping[str, Any]]) -> list[ColumnShape]:
             ours = [r['rms_deg'][link] if r['ok'] else math.inf for r in col]
             paper = [r['paper_rms_deg'][link] for r in col]
             shape = ColumnShape(table, column, link, spearman(ours, paper), nominal)
+            if table != 1:
+                # the column's own law only (Table 3's -100 % row runs the traditional one)
+                own = [i for i, r in enumerate(col) if r.get('controller', column) == column]
+                k_own = [keys[i] for i in own]
+                shape.ours_vs_key = spearman(k_own, [ours[i] for i in own])
+                shape.paper_vs_key = spearman(k_own, [paper[i] for i in own])
+                shape.paper_vs_abs = spearman([abs(k) for k in k_own], [paper[i] for i in own])
             nom = by[nominal]
             for k in extremes:
                 mine = by[k]['rms_deg'][link] / nom['rms_deg'][link] if by[k]['ok'] and nom['ok'] else math.nan
@@ -147,6 +161,9 @@ def format_shape(rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str] | 
         failed = ', '.join(f'{k:+g} at {t:.2f} s' if t is not None else f'{k:+g}' for k, t in s.failed) or 'none'
         lines.append(f'  {labels.get(s.column, s.column):>8} link{s.link + 1}: rho {s.rho:+.2f}  {ratios}  '
                      f'worst {s.worst_key:{sign}g} (paper {s.paper_worst_key:{sign}g})  failed: {failed}')
+        if s.table != 1:
+            lines.append(f'{"":>17}rho against the key: ours {s.ours_vs_key:+.2f}, paper {s.paper_vs_key:+.2f}; '
+                         f'paper against |key| {s.paper_vs_abs:+.2f}')
     for t in targets(rows):
         lines.append(f'  target {"MET" if t.met else "NOT MET"}: {t.what}: {t.detail}')
     return '\n'.join(lines)

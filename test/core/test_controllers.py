@@ -254,3 +254,19 @@ def test_restart_resumes_from_zero_and_keeps_the_window() -> None:
             assert np.all(ub != 0.0)
         else:
             np.testing.assert_array_equal(ua, ub)  # PD+CTR has no state but the window
+
+
+@pytest.mark.parametrize('tau_hat', [0.01, 0.1, 0.2])
+def test_the_predictor_divides_pd_ctrs_steady_gain_by_one_plus_k_b_tau_hat(tau_hat: float) -> None:
+    """Held error, long after tau_hat: the window holds tau_hat u, so (I + K B tau_hat) u = K alpha e.
+
+    This is why our Tables 2 and 3 columns rise with B and tau_hat (README, "Results").
+    """
+    spec = ControllerSpec('pd_ctr', PD, assumed_delay=tau_hat, torque_limit=BIG, torque_policy='clamp')
+    c = Controller(spec, H)
+    e = np.array([0.02, -0.01])
+    for k in range(20_000):  # 20 s: every transient of the window has died out
+        u = c.step(k * H, np.zeros(2), np.zeros(2), e, np.zeros(2))[0]
+    k_mat = np.diag(PD['kb'])
+    want = np.linalg.solve(np.eye(2) + k_mat @ default_b_matrix() * tau_hat, k_mat @ (np.array(PD['alpha']) * e))
+    np.testing.assert_allclose(u, want, rtol=1e-6)
