@@ -20,6 +20,7 @@ import yaml
 from delay_control import params
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import paper_tables
+from delay_control.core.laws import GAIN_NAMES
 from delay_control.core.simulate import Experiment
 
 PACKAGE = 'delay_control'
@@ -94,23 +95,57 @@ def override(config: Mapping[str, Mapping[str, Any]], node: str, **values: Any) 
     return out
 
 
-def table_base(table: int) -> Callable[[str, float], Experiment]:
+def table_base(table: int, gains: str | Path = 'table') -> Callable[[str, float], Experiment]:
     """Return ``base(controller, delay)`` reading the table's configuration files.
 
     Tables 2 and 3 hold the compensated controllers' gains; a traditional controller
     there (Table 3's -100 % row) runs with its Table 1 gains at that delay, as the paper's.
+    ``gains`` says where the compensated controllers' gains come from: ``table`` (the
+    table's own file), ``nominal`` (Table 1's files, at the cell's delay) or the path of a
+    parameter file of the same layout, which must hold every gain of each controller asked for.
     """
+    if gains not in ('table', 'nominal'):
+        if table == 1:
+            raise ConfigError('a gains file applies to Tables 2 and 3; Table 1 has its own gains per delay')
+        gains = gains_file(gains)
+        load(gains)  # a bad file is refused before any run
     cache: dict[Path, dict[str, dict[str, Any]]] = {}
 
     def base(kind: str, delay: float) -> Experiment:
-        own = table != 1 and kind.endswith('_ctr')
-        path = table_config(table) if own else table_config(1, delay * 1000.0)
+        own = table != 1 and kind.endswith('_ctr') and gains != 'nominal'
+        if not own:
+            path = table_config(1, delay * 1000.0)
+        else:
+            path = table_config(table) if gains == 'table' else Path(gains)
         if path not in cache:
             cache[path] = load(path)
+        if own and gains != 'table':
+            _require_gains(path, cache[path], kind)
         cfg = override(cache[path], 'predictor_controller', controller=kind)
         return experiment(cfg)
 
     return base
+
+
+def gains_file(name: str | Path) -> Path:
+    """The parameter file ``name``: a path, else a file of that name in :func:`config_dir` (installed too)."""
+    path = Path(name)
+    if path.is_file() or path.is_absolute() or len(path.parts) > 1:
+        if not path.is_file():
+            raise ConfigError(f'gains file {path} does not exist')
+        return path
+    if (config_dir() / path).is_file():
+        return config_dir() / path
+    raise ConfigError(f'gains file {path} does not exist (here or in {config_dir()}); '
+                      "--gains takes 'table', 'nominal' or a parameter file")
+
+
+def _require_gains(path: Path, cfg: Mapping[str, Mapping[str, Any]], kind: str) -> None:
+    """A user's gains file must set every gain of ``kind``: a default in its place would go unnoticed."""
+    have = cfg.get('predictor_controller', {})
+    missing = [f'{kind}.{g}' for g in GAIN_NAMES[kind] if f'{kind}.{g}' not in have]
+    if missing:
+        raise ConfigError(f'{path}: predictor_controller has no {", ".join(missing)} (every gain of {kind} is needed)')
 
 
 def write(path: str | Path, config: Mapping[str, Mapping[str, Any]], header: str) -> None:

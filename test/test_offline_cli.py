@@ -15,6 +15,7 @@ import pytest
 from delay_control import configs
 from delay_control.cli import main
 from delay_control.core.experiments import paper_tables
+from delay_control.tables import runs as table_runs
 
 
 def test_sim_json_is_the_documented_row(capsys: pytest.CaptureFixture[str]) -> None:
@@ -203,3 +204,41 @@ def test_ctrl_c_stops_a_long_command_cleanly_even_when_the_parent_ignored_sigint
             proc.wait()
     text = err.read_text()
     assert 'delay-control tune: interrupted' in text and 'Traceback' not in text, text
+
+
+def test_sweep_gains_file_runs_the_table_with_its_gains(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--gains FILE: the compensated cells take the file's gains, the -100 % row keeps Table 1's."""
+    js = tmp_path / 't3.json'
+    assert main(['sweep', '--table', '3', '--gains', 'table3_low_alpha.yaml', '--margins', '--json', str(js)]) == 0
+    out = capsys.readouterr().out
+    assert 'gains fixed for the whole table: the file ' in out and out.count('Gain margin per cell') == 3
+    own = configs.load(configs.config_dir() / 'table3_low_alpha.yaml')['predictor_controller']
+    rows = json.loads(js.read_text())['rows']
+    assert {r['gain_set'] for r in rows} == {str(configs.config_dir() / 'table3_low_alpha.yaml')}
+    for r in rows:
+        if r['controller'] in ('pd_ctr', 'pid_ctr'):
+            assert r['gains'] == {g: own[f'{r["controller"]}.{g}'] for g in r['gains']}, r
+    # the file's header says what it is: every cell finishes, the nearest to instability at a margin of 1.2
+    cells, _ = table_runs.run_table(3, gains='table3_low_alpha.yaml')
+    own_cells = [c for c in cells if c.experiment.controller.kind.endswith('_ctr')]
+    assert all(r['ok'] for r in rows)
+    assert 1.1 < min(table_runs.gain_margins(own_cells)) < 1.3
+
+
+@pytest.mark.parametrize(
+    ('argv', 'needle'),
+    [
+        (['--table', '3', '--gains', 'no_such.yaml'], 'gains file no_such.yaml does not exist'),
+        (['--table', '1', '--gains', 'table3_low_alpha.yaml'], 'a gains file applies to Tables 2 and 3'),
+        (['--table', '3', '--gains', 'GAINS'], 'predictor_controller has no pid_ctr.ka, pid_ctr.alpha1'),
+    ],
+)
+def test_a_bad_gains_file_is_refused_with_its_name(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                   argv: list[str], needle: str) -> None:
+    only_pd = tmp_path / 'only_pd.yaml'
+    only_pd.write_text('predictor_controller:\n  ros__parameters:\n    pd_ctr:\n      kb: [20.0, 0.5]\n'
+                       '      alpha: [10.0, 10.0]\n')
+    argv = [str(only_pd) if a == 'GAINS' else a for a in argv]
+    assert main(['sweep', *argv]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and 'Traceback' not in err

@@ -67,6 +67,8 @@ def _sensing(args: argparse.Namespace) -> Sensing | None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """A whole table of the paper, batched, beside the paper's numbers."""
     sensing = _sensing(args)
+    if args.gains not in table_runs.GAIN_SETS:
+        args.gains = str(configs.gains_file(args.gains))  # rows and titles name the file that ran
     if args.through_ros:
         return ros.cmd_sweep_through_ros(args, sensing)
     t0 = time.perf_counter()
@@ -98,7 +100,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for i, ((g, c, r), ref) in enumerate(zip(runs, ideal)):
         title = table_runs.TITLES[table]
         if table != 1:
-            title += f'\ngains fixed for the whole table: {table_runs.GAIN_SETS[g]}'
+            title += f'\ngains fixed for the whole table: {table_runs.describe_gains(g)}'
         if sensing:
             title += f'\nsensing model on (ours with it / the ideal plant (paper)): {sensing.to_row()}'
         print(('\n' if i else '') + formats.format_table(table, c, r, title=title, ideal=ref))
@@ -145,9 +147,11 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument('--json', metavar='FILE', help='write the JSON rows here')
     p.add_argument('--csv', metavar='FILE', help='write a CSV here')
     flags.add(p, 'torque_policy', torque_policy={'default': 'abort', 'help': 'abort (the paper, default) or clamp'})
-    p.add_argument('--gains', choices=tuple(table_runs.GAIN_SETS), default='table',
+    p.add_argument('--gains', default='table', metavar='{table,nominal,FILE}',
                    help="Tables 2, 3: the gains fixed for the table: its own file (default; the gains the paper's "
-                        "results imply) or Table 1's 100 ms gains; both are printed, this one goes to --json/--csv")
+                        "results imply), Table 1's 100 ms gains, or a parameter file of the same layout (e.g. "
+                        "config/table3_low_alpha.yaml); the table's own and Table 1's are printed too, the one named "
+                        "here goes to --json/--csv (and runs through ROS with --through-ros)")
     p.add_argument('--figures', metavar='DIR', type=Path,
                    help="draw figures into DIR: Table 1's 100 ms runs as the paper's Figs. 2-3, and our RMS beside "
                         "the paper's for this table")

@@ -51,7 +51,8 @@ def cmd_sweep_through_ros(args: argparse.Namespace, sensing: Sensing | None) -> 
 
     code, rows = run_table(args.table, duration=args.duration, out=args.out, clock=args.clock,
                            single_process=not args.multi_process, torque_policy=args.torque_policy,
-                           sensing=sensing, startup_timeout=args.startup_timeout, quiet=args.quiet)
+                           sensing=sensing, startup_timeout=args.startup_timeout, quiet=args.quiet,
+                           gains=args.gains)
     if args.json and code != 130:
         Path(args.json).write_text(json.dumps({'rows': rows}, indent=2, default=str), encoding='utf-8')
     return code

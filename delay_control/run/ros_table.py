@@ -42,6 +42,8 @@ def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, cloc
     spec = exp.controller
     path = configs.table_config(table, exp.delay * 1000.0 if table == 1 else None)
     ctrl: dict[str, Any] = {'b_scale_percent': spec.b_scale_percent, 'torque_policy': spec.torque_policy}
+    # the cell's own gains, wherever they came from (the table's file, Table 1's, sweep --gains FILE)
+    ctrl.update({f'{spec.kind}.{g}': list(v) for g, v in spec.gains.items()})
     name = f'{cell.controller}_{cell.key:+g}'.replace('+', 'p').replace('-', 'm')
     plan = make_plan(config=path, controller=spec.kind, delay=exp.delay, assumed_delay=spec.assumed_delay,
                      duration=exp.duration, clock=clock, single_process=single_process, out=out / name,
@@ -80,19 +82,19 @@ def _fmt(v: Any) -> str:
 def run_table(
     table: int, *, duration: float | None = None, out: Path | None = None, clock: str = 'lockstep',
     single_process: bool = True, torque_policy: str | None = None, sensing: Sensing | None = None,
-    startup_timeout: float = 60.0, quiet: bool = False,
+    startup_timeout: float = 60.0, quiet: bool = False, gains: str = 'table',
 ) -> tuple[int, list[dict[str, Any]]]:
     """Run every cell of ``table``; print the rows; return the exit code and the rows.
 
     The code is 0 if every cell ran as offline, 1 if one did not, 130 after Ctrl-C (the rows so far).
     ``sensing``: the plant's sensing model (``None``: the configuration's, off); ``out``: default
-    ``runs/table<N>_<time>``.
+    ``runs/table<N>_<time>``; ``gains``: as ``sweep --gains`` (:func:`delay_control.configs.table_base`).
     """
     from delay_control.run import summary as summ  # noqa: PLC0415 -- rclpy is loaded only for a run through ROS
     from delay_control.run.orchestrator import Orchestrator  # noqa: PLC0415 -- as above
 
     out = out or Path('runs') / time.strftime(f'table{table}_%Y%m%d-%H%M%S')
-    cells = table_cells(table, configs.table_base(table))
+    cells = table_cells(table, configs.table_base(table, gains))
     # every cell checked before anything starts
     plans = [cell_plan(table, c, Path(out), duration=duration, clock=clock, single_process=single_process,
                        torque_policy=torque_policy, sensing=sensing) for c in cells]

@@ -15,7 +15,6 @@ import numpy as np
 
 from delay_control import configs
 from delay_control import figures as fig
-from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import Cell, table_cells
 from delay_control.core.laws import GAIN_NAMES, KINDS, LABELS
 from delay_control.core.sensing import Sensing
@@ -28,11 +27,16 @@ TITLES = {
 }
 
 
-#: Which gains Tables 2 and 3 run with (``sweep --gains``).
+#: Which gains Tables 2 and 3 run with (``sweep --gains``; or the path of a parameter file).
 GAIN_SETS = {
     'table': "the table's own file (config/table2.yaml, table3.yaml): the gains the paper's results imply",
     'nominal': "Table 1's 100 ms gains: chosen at the nominal cell with Table 1's margins, nothing else",
 }
+
+
+def describe_gains(gains: str) -> str:
+    """What a ``--gains`` value is, for a table's title."""
+    return GAIN_SETS.get(gains) or f'the file {gains}'
 
 
 def run_table(
@@ -44,14 +48,13 @@ def run_table(
     Args:
         table: 1, 2 or 3.
         torque_policy: ``abort`` (the paper: a trial that touches a limit ends) or ``clamp``.
-        gains: Tables 2 and 3: one of :data:`GAIN_SETS`; the gains are fixed for the whole table.
+        gains: Tables 2 and 3: one of :data:`GAIN_SETS` or a parameter file's path; the gains are
+            fixed for the whole table.
         variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
         sensing: Run every cell with this sensing model (``None``: as the configuration says; off there).
 
     """
-    if gains not in GAIN_SETS:
-        raise ConfigError(f'gains must be one of {", ".join(GAIN_SETS)}, got {gains!r}')
-    base = configs.table_base(1 if gains == 'nominal' else table)
+    base = configs.table_base(table, gains)
     cells = table_cells(table, base, variants=variants)
     exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
     if sensing is not None:

@@ -70,3 +70,12 @@ def test_a_cell_with_the_sensing_model_runs_it_in_the_plant_node_and_offline(tmp
     assert plant['sensing.enabled'] is True and plant['sensing.torque_noise'] == [0.1, 0.01]
     plan, exp = cell_plan(2, cell, tmp_path / 'off', duration=0.5, clock='lockstep', single_process=True)
     assert not exp.sensing.enabled and not params.experiment(plan.config).sensing.enabled
+
+
+def test_every_gain_set_translates_into_node_parameters_exactly(tmp_path: Path) -> None:
+    """sweep --through-ros --gains: each cell's plan carries the gains that cell runs with, whichever set."""
+    for gains in ('table', 'nominal', 'table3_low_alpha.yaml'):
+        for cell in table_cells(3, configs.table_base(3, gains)):
+            plan, exp = cell_plan(3, cell, tmp_path, duration=0.5, clock='lockstep', single_process=True)
+            assert params.experiment(plan.config).controller.gains == exp.controller.gains == \
+                cell.experiment.controller.gains, (gains, cell.key)
