@@ -20,7 +20,7 @@ import yaml
 from delay_control import params
 from delay_control.core.errors import ConfigError
 from delay_control.core.experiments import paper_tables
-from delay_control.core.laws import GAIN_NAMES
+from delay_control.core.laws import GAIN_NAMES, LAWS
 from delay_control.core.simulate import Experiment
 
 PACKAGE = 'delay_control'
@@ -104,22 +104,23 @@ def table_base(table: int, gains: str | Path = 'table') -> Callable[[str, float]
     table's own file), ``nominal`` (Table 1's files, at the cell's delay) or the path of a
     parameter file of the same layout, which must hold every gain of each controller asked for.
     """
+    own_file: Path | None = None
     if gains not in ('table', 'nominal'):
         if table == 1:
             raise ConfigError('a gains file applies to Tables 2 and 3; Table 1 has its own gains per delay')
-        gains = gains_file(gains)
-        load(gains)  # a bad file is refused before any run
+        own_file = gains_file(gains)
+        load(own_file)  # a bad file is refused before any run
     cache: dict[Path, dict[str, dict[str, Any]]] = {}
 
     def base(kind: str, delay: float) -> Experiment:
-        own = table != 1 and kind.endswith('_ctr') and gains != 'nominal'
+        own = table != 1 and LAWS[kind].compensated and gains != 'nominal'
         if not own:
             path = table_config(1, delay * 1000.0)
         else:
-            path = table_config(table) if gains == 'table' else Path(gains)
+            path = own_file or table_config(table)
         if path not in cache:
             cache[path] = load(path)
-        if own and gains != 'table':
+        if own and own_file is not None:
             _require_gains(path, cache[path], kind)
         cfg = override(cache[path], 'predictor_controller', controller=kind)
         return experiment(cfg)

@@ -127,6 +127,7 @@ def run_table(
             row = {'table': table, 'controller': cell.controller, 'ran': exp.controller.kind, 'key': cell.key,
                    'delay_ms': exp.delay * 1e3, 'assumed_delay_ms': exp.controller.assumed_delay * 1e3,
                    'b_scale_percent': exp.controller.b_scale_percent, 'duration_s': exp.duration,
+                   'gain_set': str(gains), 'gains': {g: list(v) for g, v in exp.controller.gains.items()},
                    'paper_rms_deg': list(cell.paper_rms), 'offline_rms_deg': list(off.rms_deg),
                    'offline_aborted': off.aborted, 'ros_rms_deg': ros,
                    'ros_max_deg': s.get('error_deg', {}).get('max'), 'status': outcome.status,

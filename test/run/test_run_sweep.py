@@ -33,6 +33,8 @@ def test_table2_through_ros_equals_the_offline_core(tmp_path: Path) -> None:
     for row, cell in zip(rows, cells):
         assert row['status'] == 'completed' and row['lossless'] is True, row
         assert row['b_scale_percent'] == cell.experiment.controller.b_scale_percent
+        assert row['gain_set'] == 'table' and row['gains'] == {
+            g: list(v) for g, v in cell.experiment.controller.gains.items()}
         assert row['paper_rms_deg'] == list(cell.paper_rms)  # the row is the cell's ...
         np.testing.assert_allclose(row['ros_rms_deg'], row['offline_rms_deg'], rtol=1e-9, err_msg=str(row))
         assert (tmp_path / 'bags').joinpath(row['bag']).is_dir()
