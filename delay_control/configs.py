@@ -95,6 +95,18 @@ def override(config: Mapping[str, Mapping[str, Any]], node: str, **values: Any) 
     return out
 
 
+#: Where Tables 2 and 3 take their gains from (``sweep --gains``; else the path of a parameter file).
+GAIN_SETS = {
+    'table': "the table's own file (config/table2.yaml, table3.yaml): the gains the paper's results imply",
+    'nominal': "Table 1's 100 ms gains: chosen at the nominal cell with Table 1's margins, nothing else",
+}
+
+
+def describe_gains(gains: str) -> str:
+    """What a ``--gains`` value is, for a table's title."""
+    return GAIN_SETS.get(gains) or f'the file {gains}'
+
+
 def table_base(table: int, gains: str | Path = 'table') -> Callable[[str, float], Experiment]:
     """Return ``base(controller, delay)`` reading the table's configuration files.
 
@@ -105,7 +117,7 @@ def table_base(table: int, gains: str | Path = 'table') -> Callable[[str, float]
     parameter file of the same layout, which must hold every gain of each controller asked for.
     """
     own_file: Path | None = None
-    if gains not in ('table', 'nominal'):
+    if gains not in GAIN_SETS:
         if table == 1:
             raise ConfigError('a gains file applies to Tables 2 and 3; Table 1 has its own gains per delay')
         own_file = gains_file(gains)
@@ -138,7 +150,7 @@ def gains_file(name: str | Path) -> Path:
     if (config_dir() / path).is_file():
         return config_dir() / path
     raise ConfigError(f'gains file {path} does not exist (here or in {config_dir()}); '
-                      "--gains takes 'table', 'nominal' or a parameter file")
+                      f"--gains takes {', '.join(GAIN_SETS)} or a parameter file")
 
 
 def _require_gains(path: Path, cfg: Mapping[str, Mapping[str, Any]], kind: str) -> None:

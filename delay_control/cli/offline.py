@@ -67,13 +67,13 @@ def _sensing(args: argparse.Namespace) -> Sensing | None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """A whole table of the paper, batched, beside the paper's numbers."""
     sensing = _sensing(args)
-    if args.gains not in table_runs.GAIN_SETS:
+    if args.gains not in configs.GAIN_SETS:
         args.gains = str(configs.gains_file(args.gains))  # rows and titles name the file that ran
     if args.through_ros:
         return ros.cmd_sweep_through_ros(args, sensing)
     t0 = time.perf_counter()
     table = args.table
-    sets = [args.gains] if table == 1 else [args.gains, *(g for g in table_runs.GAIN_SETS if g != args.gains)]
+    sets = [args.gains] if table == 1 else [args.gains, *(g for g in configs.GAIN_SETS if g != args.gains)]
     batches = [(g, s) for g in sets for s in ([sensing, None] if sensing else [None])]
     done: dict[tuple[str, bool], tuple[list, list]] = {}
     failed = 0
@@ -100,7 +100,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for i, ((g, c, r), ref) in enumerate(zip(runs, ideal)):
         title = table_runs.TITLES[table]
         if table != 1:
-            title += f'\ngains fixed for the whole table: {table_runs.describe_gains(g)}'
+            title += f'\ngains fixed for the whole table: {configs.describe_gains(g)}'
         if sensing:
             title += f'\nsensing model on (ours with it / the ideal plant (paper)): {sensing.to_row()}'
         print(('\n' if i else '') + formats.format_table(table, c, r, title=title, ideal=ref))

@@ -27,18 +27,6 @@ TITLES = {
 }
 
 
-#: Which gains Tables 2 and 3 run with (``sweep --gains``; or the path of a parameter file).
-GAIN_SETS = {
-    'table': "the table's own file (config/table2.yaml, table3.yaml): the gains the paper's results imply",
-    'nominal': "Table 1's 100 ms gains: chosen at the nominal cell with Table 1's margins, nothing else",
-}
-
-
-def describe_gains(gains: str) -> str:
-    """What a ``--gains`` value is, for a table's title."""
-    return GAIN_SETS.get(gains) or f'the file {gains}'
-
-
 def run_table(
     table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False,
     sensing: Sensing | None = None,
@@ -48,7 +36,7 @@ def run_table(
     Args:
         table: 1, 2 or 3.
         torque_policy: ``abort`` (the paper: a trial that touches a limit ends) or ``clamp``.
-        gains: Tables 2 and 3: one of :data:`GAIN_SETS` or a parameter file's path; the gains are
+        gains: Tables 2 and 3: one of :data:`~delay_control.configs.GAIN_SETS` or a parameter file's path; the gains are
             fixed for the whole table.
         variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
         sensing: Run every cell with this sensing model (``None``: as the configuration says; off there).
