@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -118,9 +119,12 @@ def steal_ms() -> float:
         return math.nan
 
 
-def run(out: Path, *args: str, timeout: float = 600.0) -> dict[str, Any]:
-    """One ``delay-control run``; its summary plus the numbers read from its bag."""
-    argv = [sys.executable, '-m', 'delay_control.cli', 'run', '--out', str(out), '--no-figures', *args]
+def run(out: Path, *args: str, timeout: float = 600.0, prefix: Sequence[str] = ()) -> dict[str, Any]:
+    """One ``delay-control run``; its summary plus the numbers read from its bag.
+
+    ``prefix`` goes before the command (e.g. ``runuser -u USER --`` to run it as another user).
+    """
+    argv = [*prefix, sys.executable, '-m', 'delay_control.cli', 'run', '--out', str(out), '--no-figures', *args]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop('DELAY_CONTROL_REALTIME', None)
     t0, steal0 = time.monotonic(), steal_ms()

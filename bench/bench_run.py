@@ -43,7 +43,8 @@ def _bag_bytes(bag: Path) -> int:
 def bench(clock: str, single: bool, duration: float, out: Path, config: Path) -> dict[str, object]:
     """One run; its figures."""
     name = f'{clock}_{"single" if single else "multi"}'
-    plan = make_plan(config=config, clock=clock, duration=duration, single_process=single, out=out / name)
+    plan = make_plan(config=config, clock=clock, duration=duration, processes='one' if single else 'node',
+                     out=out / name)
     self0 = resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
     outcome = Orchestrator(plan, log=lambda line: print(f'  {line}', file=sys.stderr, flush=True)).run()

@@ -16,6 +16,7 @@ from typing import Any
 
 from delay_control import topics
 from delay_control.cli import flags
+from delay_control.run.plan import DEFAULT_SHAPE, PROCESS_SHAPES
 from delay_control.core.sensing import Sensing
 
 
@@ -26,7 +27,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from delay_control.run.plan import make_plan  # noqa: PLC0415 -- as above
 
     plan = make_plan(config=args.config, **flags.experiment_flags(args), clock=args.clock, plant=args.plant,
-                     single_process=args.single_process, realtime=args.realtime, out=args.out,
+                     processes=args.processes, realtime=args.realtime, out=args.out,
                      discovery=args.discovery, exclude_topics=args.exclude_topics)
     outcome = Orchestrator(plan, startup_timeout=args.startup_timeout, quiet=args.quiet).run()
     s = summ.build(plan, outcome)
@@ -79,7 +80,12 @@ def add_subcommands(sub: Any) -> None:
                    help="local: this machine only, a ROS domain of the run's own; user: the environment's "
                         'ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_STATIC_PEERS, as any ROS tool, for a '
                         'drive on another computer (default: user with --plant external, else local)')
-    p.add_argument('--single-process', action='store_true', help='all nodes in one process on one executor')
+    p.add_argument('--processes', choices=PROCESS_SHAPES, default=None,
+                   help=f'how the nodes share processes: one (all on one executor), control (generator, '
+                        f'controller and relay in one, the plant in its own, as a drive would be), node (a process '
+                        f'per node); default {DEFAULT_SHAPE} (README, "Process shapes")')
+    p.add_argument('--single-process', dest='processes', action='store_const', const='one',
+                   help='the same as --processes one')
     p.add_argument('--realtime', choices=('on', 'off', 'config'), default=None,
                    help='on (default, or $DELAY_CONTROL_REALTIME): SCHED_FIFO by role (loop 50, generator 45, '
                         'recorder 40) and memory locked where permitted (else one warning); off: the default '

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import traceback
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -17,7 +18,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from delay_control import realtime
+from delay_control import failures, realtime
 from delay_control.core.errors import ConfigError
 from delay_control.nodes.scheduling import go_realtime, node_settings
 
@@ -114,7 +115,8 @@ def run_nodes(specs: Callable[[], Iterable[NodeSpec]], args: list[str] | None = 
     """The Jazzy ``main()`` pattern (ros2/demos talker) with an explicit executor, for one node or several.
 
     ``specs()`` is called once rclpy is up.  Runs until SIGINT/SIGTERM (or the parent's death).
-    Returns the process exit code: 0 after a clean stop, 1 if a node refused to start.
+    Returns the process exit code: 0 after a clean stop, 1 if a node refused to start or one of
+    its callbacks raised (logged with the node's name: :mod:`delay_control.failures`).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
@@ -131,6 +133,11 @@ def run_nodes(specs: Callable[[], Iterable[NodeSpec]], args: list[str] | None = 
         pass
     except ConfigError as err:
         rclpy.logging.get_logger('delay_control').fatal(f'cannot start: {err}')
+        code = 1
+    except Exception as err:  # noqa: BLE001 -- a node's callback raised: the process ends, naming the node
+        node = failures.culprit(err.__traceback__, nodes) or (nodes[0] if len(nodes) == 1 else None)
+        what = failures.line(node.get_name(), err) if node is not None else f'{type(err).__name__}: {err}'
+        rclpy.logging.get_logger('delay_control').fatal(f'{what}\n{traceback.format_exc()}')
         code = 1
     finally:
         shutdown_executor(executor, nodes)

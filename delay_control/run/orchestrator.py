@@ -15,13 +15,13 @@ from pathlib import Path
 from typing import Any
 
 import delay_control
-from delay_control import realtime, topics
+from delay_control import failures, realtime, topics
 from delay_control.progress import Progress
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
 from delay_control.run import connect, procs
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.outcome import Outcome, cpu_seconds
-from delay_control.run.plan import RunPlan, realtime_asked, realtime_text, recorder_realtime, write_params
+from delay_control.run.plan import NODES, RunPlan, realtime_asked, realtime_text, recorder_realtime, write_params
 from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
 
 __all__ = ['Orchestrator', 'Outcome', 'cpu_seconds', 'domain']
@@ -30,6 +30,8 @@ __all__ = ['Orchestrator', 'Outcome', 'cpu_seconds', 'domain']
 STOP_TIMEOUTS = (3.0, 2.0)
 FAIL_TIMEOUTS = (0.7, 0.3)
 _TICK = 0.02
+#: Lines of a composed process's log searched for the node that failed.
+TAIL_ALL = 10_000
 
 
 def domain() -> int:
@@ -131,20 +133,17 @@ class Orchestrator:
             env, logs / 'recorder.log')
         self.children.append(self.recorder)
         self._owner[RECORDER] = self.recorder
-        if plan.single_process:
-            extra = ['--without', 'plant_sim'] if plan.plant == 'external' else []
-            child = procs.start('loop', procs.python_module('delay_control.nodes.compose', *extra, *common),
-                                env, logs / 'loop.log')
+        for name, group in plan.groups:
+            if len(group) == 1:
+                remaps = list(topics.RELAY_REMAPS) if name == 'delay_relay' else []
+                argv = procs.python_module(f'delay_control.nodes.{name}', *common, *remaps)
+            else:  # composed: one executor for the group (nodes/compose.py names the node that fails)
+                without = [a for n in NODES if n not in group for a in ('--without', n)]
+                argv = procs.python_module('delay_control.nodes.compose', *without, *common)
+            child = procs.start(name, argv, env, logs / f'{name}.log')
             self.children.append(child)
-            for n in plan.nodes:
+            for n in group:
                 self._owner[n] = child
-            return
-        for n in plan.nodes:
-            remaps = list(topics.RELAY_REMAPS) if n == 'delay_relay' else []
-            child = procs.start(n, procs.python_module(f'delay_control.nodes.{n}', *common, *remaps), env,
-                                logs / f'{n}.log')
-            self.children.append(child)
-            self._owner[n] = child
 
     def _write_pids(self) -> None:
         # so that whoever runs us (a test, a user) can find and stop every process of the run
@@ -158,8 +157,12 @@ class Orchestrator:
         for child in self.children:
             if not child.alive():
                 names = [n for n, c in self._owner.items() if c is child]
-                who = child.name if len(names) <= 1 else f'{child.name} ({", ".join(names)})'
-                raise NodeFailed(who, f'process {child.death()} (pid {child.pid})', child.tail())
+                reason = f'process {child.death()} (pid {child.pid})'
+                who = child.name
+                if len(names) > 1:  # composed: its log names the node whose code raised
+                    who = failures.node_in(child.tail(TAIL_ALL)) or who
+                    reason = f'{reason}, process {child.name} ({", ".join(names)})'
+                raise NodeFailed(who, reason, child.tail())
         if self.sup is not None and self.sup.aborts:
             node, message = self.sup.aborts[0]
             child = self._owner.get(node)
@@ -347,7 +350,7 @@ class Orchestrator:
             try:
                 self.sup = Supervisor()
                 self.log(f'run: {plan.clock} clock, plant {plan.plant}, '
-                         f'{"one process" if plan.single_process else "a process per node"}, ROS domain '
+                         f'processes: {plan.describe_processes()}; ROS domain '
                          f'{out.domain_id}; logs in {plan.out / "logs"}')
                 try:
                     self._start_processes(env)

@@ -28,6 +28,15 @@ from delay_control.ros_env import DISCOVERY
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
 CLOCKS = ('wall', 'lockstep')
 PLANTS = ('sim', 'external')
+#: How the nodes are grouped into processes (``--processes``): ``one``, all in one process on one
+#: executor; ``control``, the control side (generator, controller, relay) in one process and the
+#: plant, which stands in for the drive, in its own (as ros2_control's controller_manager hosts
+#: every controller in one process); ``node``, a process per node.  Every node stays runnable alone.
+PROCESS_SHAPES = ('one', 'control', 'node')
+#: The shape ``run`` uses unless told (chosen by measurement: README, "Process shapes").
+DEFAULT_SHAPE = 'one'
+#: The nodes of the control side (shape ``control``; with an external drive ``one`` is the same).
+CONTROL_SIDE = ('delay_relay', 'predictor_controller', 'trajectory_generator')
 #: ``--realtime``: by role (on), none (off), or as the configuration says (config).
 REALTIME_MODES = ('on', 'off', 'config')
 #: SCHED_FIFO priority by role (on): the loop highest (ros2_control's 50), the generator below
@@ -46,7 +55,7 @@ class RunPlan:
         config: ``{node: {param: value}}`` as the nodes get it (plus ``experiment``).
         clock: ``wall`` or ``lockstep``.
         plant: ``sim`` (plant_sim) or ``external`` (a real drive publishes joint_states).
-        single_process: All nodes in one process (nodes/compose.py).
+        processes: How the nodes are grouped into processes, one of :data:`PROCESS_SHAPES`.
         out: Output directory.
         config_path: The parameter file the run started from.
         flags: The command-line choices, as given (stored in the bag).
@@ -58,7 +67,7 @@ class RunPlan:
     config: dict[str, dict[str, Any]]
     clock: str
     plant: str
-    single_process: bool
+    processes: str
     out: Path
     config_path: Path
     flags: dict[str, Any] = field(default_factory=dict)
@@ -91,6 +100,30 @@ class RunPlan:
         return tuple(n for n in NODES if not (n == 'plant_sim' and self.plant == 'external'))
 
     @property
+    def single_process(self) -> bool:
+        """Whether every node of the run shares one process."""
+        return len(self.groups) == 1
+
+    @property
+    def groups(self) -> tuple[tuple[str, tuple[str, ...]], ...]:
+        """``(process name, its nodes)`` for each process of nodes the run starts, in start order.
+
+        A process of several nodes is named by its shape (``loop``: all of them; ``control``: the
+        control side); a process of one node by the node.
+        """
+        nodes = self.nodes
+        if self.processes == 'node':
+            return tuple((n, (n,)) for n in nodes)
+        side = tuple(n for n in nodes if n in CONTROL_SIDE)
+        if self.processes == 'control' and 'plant_sim' in nodes:
+            return (('plant_sim', ('plant_sim',)), ('control', side))
+        return (('loop', nodes),)
+
+    def describe_processes(self) -> str:
+        """The shape in words, for the logs and the summary."""
+        return ', '.join(n if len(g) == 1 else f'{n} ({" + ".join(g)})' for n, g in self.groups)
+
+    @property
     def bag(self) -> Path:
         """The bag directory."""
         return self.out / 'bag'
@@ -102,7 +135,8 @@ class RunPlan:
 
     def stored_config(self) -> dict[str, Any]:
         """What goes into the bag: the parameters by node plus ``run`` (flags and mode)."""
-        run = {'clock': self.clock, 'plant': self.plant, 'single_process': self.single_process,
+        run = {'clock': self.clock, 'plant': self.plant, 'processes': self.processes,
+               'single_process': self.single_process,
                'config_file': str(self.config_path), 'params_file': str(self.params_file),
                'steps': self.steps if self.lockstep else None, 'flags': self.flags, 'discovery': self.discovery}
         return {**{n: dict(v) for n, v in self.config.items()}, 'run': run}
@@ -121,7 +155,7 @@ def make_plan(
     duration: float | None = None,
     clock: str | None = None,
     plant: str = 'sim',
-    single_process: bool = False,
+    processes: str | None = None,
     realtime: str | None = None,
     out: Path | None = None,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
@@ -132,6 +166,7 @@ def make_plan(
 
     Args:
         overrides: Further ``{node: {param: value}}`` (e.g. a sweep cell's ``b_scale_percent``).
+        processes: One of :data:`PROCESS_SHAPES` (default :data:`DEFAULT_SHAPE`).
         discovery: ``local`` or ``user``; default ``user`` for ``plant='external'``, else ``local``.
         exclude_topics: Topics not to record, each of :data:`delay_control.topics.EXCLUDABLE`.
 
@@ -142,11 +177,14 @@ def make_plan(
     path = Path(config) if config is not None else configs.default_config()
     cfg = configs.load(path)
     realtime = realtime or os.environ.get(REALTIME_ENV) or 'on'
+    processes = processes or DEFAULT_SHAPE
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
-             'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process,
+             'duration': duration, 'clock': clock, 'plant': plant, 'processes': processes,
              'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics)}
     if realtime not in REALTIME_MODES:
         raise ConfigError(f'--realtime must be one of {", ".join(REALTIME_MODES)}, got {realtime!r}')
+    if processes not in PROCESS_SHAPES:
+        raise ConfigError(f'--processes must be one of {", ".join(PROCESS_SHAPES)}, got {processes!r}')
     if plant not in PLANTS:
         raise ConfigError(f'--plant must be one of {", ".join(PLANTS)}, got {plant!r}')
     exclude_topics = [t if t.startswith('/') else f'/{t}' for t in exclude_topics]
@@ -174,7 +212,7 @@ def make_plan(
         c = cfg['predictor_controller']
         delay_ms = cfg['delay_relay']['delay'] * 1e3
         out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{delay_ms:g}ms_{mode}')
-    return RunPlan(cfg, mode, plant, single_process, Path(out), path, flags, discovery,
+    return RunPlan(cfg, mode, plant, processes, Path(out), path, flags, discovery,
                    tuple(dict.fromkeys(exclude_topics)))
 
 

@@ -46,7 +46,7 @@ def cell_plan(table: int, cell: Cell, out: Path, *, duration: float | None, cloc
     ctrl.update({f'{spec.kind}.{g}': list(v) for g, v in spec.gains.items()})
     name = f'{cell.controller}_{cell.key:+g}'.replace('+', 'p').replace('-', 'm')
     plan = make_plan(config=path, controller=spec.kind, delay=exp.delay, assumed_delay=spec.assumed_delay,
-                     duration=exp.duration, clock=clock, single_process=single_process, out=out / name,
+                     duration=exp.duration, clock=clock, processes='one' if single_process else 'node', out=out / name,
                      overrides={'predictor_controller': ctrl, 'plant_sim': sensing_params(exp.sensing)})
     back = params.experiment(plan.config)
     if replace(back, label=exp.label) != exp:

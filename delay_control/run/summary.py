@@ -203,6 +203,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         'failed_node': err.node if err is not None else None,
         'reason': err.reason if err is not None else None,
         'clock': plan.clock, 'plant': plan.plant, 'single_process': plan.single_process,
+        'processes': plan.processes, 'process_groups': {name: list(g) for name, g in plan.groups},
         'ros_domain_id': outcome.domain_id,
         'controller': ctrl['controller'], 'delay_ms': relay['delay'] * 1e3,
         'assumed_delay_ms': ctrl['assumed_delay'] * 1e3, 'tau_hat_ms': tau_hat * 1e3,
@@ -274,7 +275,7 @@ def format_text(s: dict[str, Any]) -> str:
     """The summary as a few readable lines."""
     head = (f'run {s["status"].upper()}: {s["controller"]}, delay {s["delay_ms"]:g} ms, predictor assumes '
             f'{s["tau_hat_ms"]:g} ms, {s["duration_s"]:g} s, {s["clock"]} clock, plant {s["plant"]}, '
-            f'{"one process" if s["single_process"] else "a process per node"}')
+            f'processes {s.get("processes", "one" if s["single_process"] else "node")}')
     lines = [head]
     if s['reason']:
         lines.append(f'  reason          {s["failed_node"] + ": " if s["failed_node"] else ""}{s["reason"]}')

@@ -26,7 +26,7 @@ def test_a_20_s_run_against_the_drive_completes_and_the_drive_applies_our_comman
     try:
         drive.wait_up()
         o = orchestrate('drive', '--config', str(clamp_config), '--plant', 'external', '--clock', 'wall',
-                        '--duration', f'{DURATION:g}')
+                        '--duration', f'{DURATION:g}', '--processes', 'node')
         code = o.wait(timeout=240)
         text = o.text()
         assert code == 0, text + '\n--- drive ---\n' + drive.text()

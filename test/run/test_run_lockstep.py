@@ -30,7 +30,7 @@ def lockstep(tmp_path_factory):
     """One run: (orchestrator exit status, out dir, its printed text)."""
 
     out = tmp_path_factory.mktemp('lockstep') / 'run'
-    o = Orchestration(out, ['--clock', 'lockstep', '--duration', str(STEPS / 1000.0)])
+    o = Orchestration(out, ['--clock', 'lockstep', '--duration', str(STEPS / 1000.0), '--processes', 'node'])
     try:
         code = o.wait(timeout=180)
         return code, out, o.text()

@@ -33,7 +33,7 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(os.geteuid() != 0, reason='SCHED_FIFO needs root or an rtprio limit')
 def test_realtime_on_gives_fifo_by_role_and_records_it(orchestrate, clamp_config) -> None:
     """3 s of SCHED_FIFO (bounded: the run ends itself), a process per node."""
-    o = orchestrate('rt', '--config', str(clamp_config), '--duration', '3', '--realtime', 'on')
+    o = orchestrate('rt', '--config', str(clamp_config), '--duration', '3', '--realtime', 'on', '--processes', 'node')
     assert o.wait(timeout=120) == 0, o.text()
     text = o.text()
     assert 'run: real time: plant_sim SCHED_FIFO 50' in text and 'orchestrator not real-time' in text
@@ -90,7 +90,7 @@ class _Probe:
 def test_a_killed_orchestrator_takes_every_process_with_it_commanding_zero(orchestrate, clamp_config) -> None:
     probe = _Probe()
     try:
-        o = orchestrate('orphan', '--config', str(clamp_config), '--duration', '60')
+        o = orchestrate('orphan', '--config', str(clamp_config), '--duration', '60', '--processes', 'node')
         o.wait_for('starting')
         probe.spin(2.0)
         assert len(probe.got) > 200 and np.abs(np.array(probe.got)).max() > 0  # commanding
@@ -115,7 +115,7 @@ def test_a_killed_orchestrator_takes_every_process_with_it_commanding_zero(orche
 
 
 def test_a_200_ms_stall_of_the_plant_shows_in_diagnostics_and_the_loop_goes_on(orchestrate, clamp_config) -> None:
-    o = orchestrate('stall', '--config', str(clamp_config), '--duration', '6')
+    o = orchestrate('stall', '--config', str(clamp_config), '--duration', '6', '--processes', 'control')
     o.wait_for('starting')
     time.sleep(2.0)
     plant = o.pids()['plant_sim']

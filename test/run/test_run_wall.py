@@ -64,7 +64,7 @@ def _running(o) -> None:
 
 
 def test_a_killed_node_ends_the_run_within_2_s_naming_it(orchestrate, clamp_config) -> None:
-    o = orchestrate('killed', '--config', str(clamp_config), '--duration', LONG)
+    o = orchestrate('killed', '--config', str(clamp_config), '--duration', LONG, '--processes', 'node')
     _running(o)
     victim = o.pids()['predictor_controller']
     killed_at = time.time_ns()

@@ -1,0 +1,190 @@
+"""Which process shape holds the wall-clock loop, for every way a user starts it (issue 18).
+
+In one run of this script, on this machine, interleaved (each repetition runs every mode and
+shape once before the next repetition starts):
+
+* modes: ``root`` (idle machine, real time as ``run`` asks for it), ``load`` (root, beside two
+  busy loops at normal priority, one per core), ``user`` (a normal account without rtprio or
+  memlock rights: what most users have), ``hand`` (the four executables started as ``ros2 run``
+  starts them, default parameters and remaps only, watched from outside);
+* shapes (``run --processes``): ``one``, ``control``, ``node``.
+
+For each mode and shape it prints runs completed of runs started, missed deadlines against
+rclpy's floor (bench/floor_nodes.py, minimal nodes, same topology, measured in the same run and
+mode), period p99 of the worst window, the relay's applied-delay error p99 (worst window) and max
+against the floor timer's lateness p99, RMS against a lockstep run, CPU per tick, and VM steal.
+
+    .venv/bin/python bench/bench_shapes.py [--runs 3] [--duration 30] [--modes root load user hand]
+                                           [--shapes one control node] [--out DIR]
+
+``user`` needs root (it makes the account ``dcbench`` if missing, and runs the CLI through
+``runuser``); it is skipped otherwise.  Every process gets a private ROS domain and localhost
+discovery; every process started here is ended before the script returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pwd
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'bench'))
+
+import numpy as np  # noqa: E402 -- after sys.path is set
+from bench_loop import NODES, floor, run  # noqa: E402 -- after sys.path is set
+
+from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
+
+MODES = ('root', 'load', 'user', 'hand')
+USER = 'dcbench'
+
+
+@contextmanager
+def busy_loops(on: bool, seconds: float) -> Any:
+    """Two busy loops at normal priority (one per core), bounded by ``seconds``, ended on exit."""
+    code = f'import time\nend = time.monotonic() + {seconds:.1f}\nwhile time.monotonic() < end:\n    pass\n'
+    procs = [subprocess.Popen([sys.executable, '-c', code]) for _ in range(2 if on else 0)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def user_prefix(out: Path) -> list[str] | None:
+    """``runuser`` argv that runs a command as :data:`USER` (made if missing), or None without root."""
+    if os.geteuid() != 0 or not shutil.which('runuser'):
+        return None
+    try:
+        pwd.getpwnam(USER)
+    except KeyError:
+        subprocess.run(['useradd', '--no-create-home', '--shell', '/usr/sbin/nologin', USER], check=True)
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.chown(out, USER)
+    return ['runuser', '-u', USER, '--']
+
+
+def one_run(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]:
+    """One ``run --clock wall`` of the default config in ``mode`` and ``shape``."""
+    args = ['--clock', 'wall', '--processes', shape, '--duration', f'{duration:g}', '--realtime', 'on']
+    if mode != 'user':
+        with busy_loops(mode == 'load', duration + 30.0):
+            return run(out, *args)
+    home = out.parent / 'user'
+    prefix = user_prefix(home)
+    if prefix is None:
+        return {'status': 'skipped (needs root and runuser)'}
+    env = ['env', f'PYTHONPATH={ROOT}', f'HOME={home}', f'MPLCONFIGDIR={home}',
+           'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', f'PATH={os.environ.get("PATH", "")}']
+    return run(home / out.name, *args, prefix=[*prefix, *env])
+
+
+def by_hand(seconds: float, realtime: bool) -> dict[str, Any]:
+    """The four executables by hand, watched from outside (delay_control.testing.probe), if present."""
+    try:
+        from delay_control.testing import probe  # noqa: PLC0415 -- optional: the by-hand probe
+    except ImportError:
+        return {'status': 'skipped (delay_control.testing.probe is not in this checkout)'}
+    return probe.by_hand(seconds, realtime=realtime)
+
+
+def _missed_pct(r: dict[str, Any]) -> dict[str, float]:
+    ticks = r['duration_s'] * r['rate_hz']
+    return {n: r['timing'][n]['missed_deadlines'] / ticks * 100 for n in NODES if n in r.get('timing', {})}
+
+
+def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[float], fl: dict[str, Any]) -> None:
+    """One row of figures for ``mode`` and ``shape``."""
+    done = [r for r in runs if r.get('status') == 'completed']
+    fails = [f'{r.get("status")}: {r.get("failed_node")}: {str(r.get("reason") or r.get("text", ""))[:160]}'
+             for r in runs if r.get('status') != 'completed']
+    head = f'| {mode} | {shape} | {len(done)}/{len(runs)} |'
+    if not done:
+        print(head + ' - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
+        return
+    missed = max(max(_missed_pct(r).values()) for r in done)
+    p99 = max(max(r['timing'][n]['period_p99_ms'] for n in NODES if n in r['timing']) for r in done)
+    re_p99 = max(r['relay_error']['p99_ms'] for r in done)
+    re_max = max(r['relay_error']['max_ms'] for r in done)
+    rms = np.array([r['error_deg']['rms'] for r in done])
+    dev = (np.abs(rms / np.asarray(lock_rms) - 1.0) * 100).max()
+    cores = float(np.median([sum(r['cpu_us_per_tick'].values()) for r in done])) / 1000
+    steal = ', '.join(f'{r.get("steal_ms", math.nan):.0f}' for r in runs)
+    fm, fl_late = fl.get('missed_pct', math.nan), fl.get('lateness_p99_ms', math.nan)
+    print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {p99:.2f} ms | '
+          f'{re_p99:.2f} / {re_max:.1f} ms (floor late p99 {fl_late:.2f}) | '
+          f'{rms[:, 0].min():.3f}-{rms[:, 0].max():.3f} / {rms[:, 1].min():.3f}-{rms[:, 1].max():.3f} '
+          f'(worst {dev:.0f} %) | {cores:.2f} | {steal} |' + ('  ' + '; '.join(fails) if fails else ''))
+
+
+def floor_of(mode: str, seconds: float) -> dict[str, Any]:
+    """rclpy's floor in ``mode``'s conditions: its worst role's missed deadlines and lateness p99."""
+    timing: dict[str, dict[str, float]] = {}
+    with busy_loops(mode == 'load', seconds + 30.0):
+        floor('raw', seconds, rt=mode in ('root', 'load'), timing=timing)
+    roles = [t for t in timing.values() if t.get('samples')]
+    if not roles:
+        return {}
+    return {'missed_pct': max(t['missed'] / t['samples'] * 100 for t in roles),
+            'lateness_p99_ms': max(t['lateness_p99_ms'] for t in roles)}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--runs', type=int, default=3, help='repetitions of every mode and shape')
+    p.add_argument('--duration', type=float, default=30.0)
+    p.add_argument('--floor-duration', type=float, default=15.0)
+    p.add_argument('--hand-duration', type=float, default=10.0)
+    p.add_argument('--modes', nargs='+', choices=MODES, default=list(MODES))
+    p.add_argument('--shapes', nargs='+', choices=PROCESS_SHAPES, default=list(PROCESS_SHAPES))
+    p.add_argument('--out', type=Path)
+    args = p.parse_args()
+    out = args.out or Path(tempfile.mkdtemp(prefix='bench_shapes_'))
+    out.chmod(0o755)
+    print(f'# bench_shapes: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, '
+          f'{time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}, output in {out}')
+    lock = run(out / 'lockstep_ref', '--clock', 'lockstep', '--processes', 'one', '--duration', f'{args.duration:g}',
+               '--realtime', 'off')
+    lock_rms = lock['error_deg']['rms']
+    print(f'lockstep reference ({args.duration:g} s): RMS {lock_rms[0]:.4f} / {lock_rms[1]:.4f} deg')
+    run_modes = [m for m in args.modes if m != 'hand']
+    floors = {m: floor_of(m, args.floor_duration) for m in run_modes}
+    results: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    hands: list[tuple[bool, dict[str, Any]]] = []
+    for i in range(args.runs):
+        for mode in run_modes:
+            for shape in args.shapes:
+                s = one_run(out / f'{mode}_{shape}_{i}', mode, shape, args.duration)
+                results.setdefault((mode, shape), []).append(s)
+                print(f'  [{i}] {mode} {shape}: {s.get("status")}', file=sys.stderr, flush=True)
+        if 'hand' in args.modes:
+            for rt in (False, True):
+                hands.append((rt, by_hand(args.hand_duration, rt)))
+    print('\nfloor (raw minimal nodes, same mode): ' + '; '.join(
+        f'{m} missed {f.get("missed_pct", math.nan):.2f} %, lateness p99 {f.get("lateness_p99_ms", math.nan):.2f} ms'
+        for m, f in floors.items()))
+    print('\n| mode | shape | completed | missed deadlines, worst node | period p99, worst window | relay error p99 / '
+          'max | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for (mode, shape), runs in results.items():
+        report(mode, shape, runs, lock_rms, floors.get(mode, {}))
+    for rt, h in hands:
+        print(f'\nby hand, real-time defaults {"on" if rt else "off"}: {json.dumps(h.get("summary", h))}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
