@@ -38,16 +38,17 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402 -- after sys.path is set
 
+from delay_control import params  # noqa: E402 -- after sys.path is set
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.run.outcome import cpu_seconds  # noqa: E402 -- after sys.path is set
-from delay_control.run.plan import RECORDER_PRIORITY, ROLE_PRIORITY  # noqa: E402 -- after sys.path is set
+from delay_control.run.plan import RECORDER_PRIORITY  # noqa: E402 -- after sys.path is set
 from delay_control.run.summary import diagnostics_by_node  # noqa: E402 -- after sys.path is set
 
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
 FLOOR_ROLE = {'plant_sim': 'plant', 'delay_relay': 'relay', 'predictor_controller': 'controller',
               'trajectory_generator': 'generator', 'recorder': 'recorder'}
-PRIO = {**ROLE_PRIORITY, 'recorder': RECORDER_PRIORITY}
+PRIO = {**params.REALTIME_PRIORITY, 'recorder': RECORDER_PRIORITY}
 
 
 def _env() -> dict[str, str]:
@@ -57,8 +58,8 @@ def _env() -> dict[str, str]:
 
 
 def _real_node(node: str) -> list[str]:
-    rt = ['-p', 'realtime.policy:=fifo', '-p', f'realtime.priority:={PRIO[node]}', '-p', 'realtime.lock_memory:=true',
-          '-p', 'realtime.gc:=freeze']
+    # real time by role, said explicitly: this process's environment may have it off
+    rt = [a for k, v in params.realtime_values(node).items() for a in ('-p', f'{k}:={str(v).lower()}')]
     remap = ['-r', 'input:=effort_command', '-r', 'output:=effort_controller/commands'] if node == 'delay_relay' else []
     return [sys.executable, '-m', f'delay_control.nodes.{node}', '--ros-args', *rt, *remap]
 
@@ -281,9 +282,8 @@ def gc_config(out: Path, mode: str) -> Path:
     from delay_control import configs  # noqa: PLC0415 -- only the gc mode of the bench needs the configs
 
     cfg = configs.load(configs.default_config())
-    for node, prio in ROLE_PRIORITY.items():
-        cfg = configs.override(cfg, node, **{'realtime.policy': 'fifo', 'realtime.priority': prio,
-                                             'realtime.lock_memory': True, 'realtime.gc': mode})
+    for node in params.REALTIME_PRIORITY:
+        cfg = configs.override(cfg, node, **{**params.realtime_values(node), 'realtime.gc': mode})
     path = out / f'gc_{mode}.yaml'
     out.mkdir(parents=True, exist_ok=True)
     configs.write(path, cfg, f'bench_loop.py: default config, SCHED_FIFO by role, realtime.gc {mode}')

@@ -9,6 +9,7 @@ times seconds, torques N m.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -39,21 +40,45 @@ DIAG = Param('diagnostics_period', 1.0, 'period of /diagnostics messages, s', lo
 PAUSED = Param('start_paused', False, 'publish nothing (no timer output, no diagnostics) until a ~/start request',
                read_only=True)
 
-#: Real-time execution (delay_control.realtime): read once, when the node starts.
-REALTIME = (
-    Param('realtime.policy', 'other', 'scheduling policy: other (default scheduler), fifo or rr (SCHED_FIFO/RR; '
-          'refused without the rtprio limit: the node warns once and runs on)', choices=('other', 'fifo', 'rr'),
-          read_only=True),
-    Param('realtime.priority', 50, 'real-time priority for fifo/rr (ros2_control uses 50)', lo=1, hi=99,
-          read_only=True),
-    Param('realtime.cpus', '', 'CPUs to run on, as taskset -c takes them (e.g. "1" or "0-1"); empty: all',
-          read_only=True),
-    Param('realtime.lock_memory', False, 'mlockall: lock current and future pages (no page faults in the loop)',
-          read_only=True),
-    Param('realtime.gc', 'default', "Python's garbage collector: default, freeze (start-up's objects frozen) or "
-          'manual (frozen, and young objects collected where a tick has time to spare)',
-          choices=('default', 'freeze', 'manual'), read_only=True),
-)
+#: Real time by role, what a node started by hand asks for (as ros2_control's controller_manager asks
+#: SCHED_FIFO 50) and ``run --realtime on`` gives it: the loop at 50, the generator below it.
+REALTIME_PRIORITY = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45}
+#: ``off`` in the environment when a process starts: every node's defaults are the default scheduler
+#: and nothing locked (the test suite sets it: no SCHED_FIFO loops on its 2 cores); ``run`` reads it too.
+REALTIME_ENV = 'DELAY_CONTROL_REALTIME'
+
+
+def realtime_values(node: str, on: bool = True) -> dict[str, Any]:
+    """``node``'s ``realtime.*`` by role (``on``: SCHED_FIFO, memory locked, gc frozen), or none at all."""
+    if on:
+        return {'realtime.policy': 'fifo', 'realtime.priority': REALTIME_PRIORITY[node], 'realtime.lock_memory': True,
+                'realtime.gc': 'freeze'}
+    return {'realtime.policy': 'other', 'realtime.lock_memory': False, 'realtime.gc': 'default'}
+
+
+def realtime_by_default() -> bool:
+    """Whether nodes default to real time: unless :data:`REALTIME_ENV` is ``off``."""
+    return os.environ.get(REALTIME_ENV, '').strip().lower() != 'off'
+
+
+def _realtime_params(node: str) -> tuple[Param, ...]:
+    """Real-time execution (delay_control.realtime): read once, when the node starts; defaults by role."""
+    v = {'realtime.priority': REALTIME_PRIORITY[node], **realtime_values(node, realtime_by_default())}
+    return (
+        Param('realtime.policy', v['realtime.policy'], 'scheduling policy: other (default scheduler), fifo or rr '
+              f'(SCHED_FIFO/RR; default fifo, other when {REALTIME_ENV}=off; refused without the rtprio limit: the '
+              'node warns once and runs on)', choices=('other', 'fifo', 'rr'), read_only=True),
+        Param('realtime.priority', v['realtime.priority'], 'real-time priority for fifo/rr (ros2_control uses 50; '
+              'the generator 45, below the loop)', lo=1, hi=99, read_only=True),
+        Param('realtime.cpus', '', 'CPUs to run on, as taskset -c takes them (e.g. "1" or "0-1"); empty: all',
+              read_only=True),
+        Param('realtime.lock_memory', v['realtime.lock_memory'], 'mlockall: lock current and future pages (no page '
+              f'faults in the loop; default true, false when {REALTIME_ENV}=off)', read_only=True),
+        Param('realtime.gc', v['realtime.gc'], "Python's garbage collector: default, freeze (start-up's objects "
+              'frozen) or manual (frozen, and young objects collected where a tick has time to spare); default '
+              f'freeze, default when {REALTIME_ENV}=off', choices=('default', 'freeze', 'manual'), read_only=True),
+    )
+
 
 #: Default gains by law and name (per link), from the law table (delay_control/core/laws.py).
 DEFAULT_GAINS: dict[str, dict[str, list[float]]] = {
@@ -99,7 +124,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('sensing.ripple_cycles', [0.0, 0.0], 'torque ripple cycles per revolution per link (n)', lo=-1e6, hi=1e6),
         Param('sensing.seed', 0, 'seed of the torque noise', lo=0, hi=2**31 - 1, read_only=True),
         PAUSED,
-        *REALTIME,
+        *_realtime_params('plant_sim'),
     ),
     'delay_relay': (
         DIAG,
@@ -118,7 +143,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0,
               read_only=True),
         PAUSED,
-        *REALTIME,
+        *_realtime_params('delay_relay'),
     ),
     'predictor_controller': (
         JOINTS,
@@ -147,7 +172,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)',
               choices=('timer', 'joint_states'), read_only=True),
         PAUSED,
-        *REALTIME,
+        *_realtime_params('predictor_controller'),
     ),
     'trajectory_generator': (
         JOINTS,
@@ -164,7 +189,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('clock_mode', 'wall', 'wall: timer; lockstep: one reference per /clock tick',
               choices=('wall', 'lockstep'), read_only=True),
         PAUSED,
-        *REALTIME,
+        *_realtime_params('trajectory_generator'),
     ),
     # Not a node: settings of a whole run (the orchestrator and the offline tools).
     'experiment': (

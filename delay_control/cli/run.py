@@ -82,8 +82,9 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument('--single-process', action='store_true', help='all nodes in one process on one executor')
     p.add_argument('--realtime', choices=('on', 'off', 'config'), default=None,
                    help='on (default, or $DELAY_CONTROL_REALTIME): SCHED_FIFO by role (loop 50, generator 45, '
-                        'recorder 40) and memory locked where permitted (else one warning); off: the default '
-                        "scheduler; config: as the config's realtime.* parameters say")
+                        'recorder 40: what a node started by hand defaults to) and memory locked where permitted '
+                        "(else one warning); off: the default scheduler; config: as the config's realtime.* "
+                        "parameters say (else the nodes' defaults)")
     p.add_argument('--out', type=Path, help='output directory (default: runs/<time>_<controller>_<delay>_<clock>)')
     p.add_argument('--exclude-topics', nargs='+', default=[], metavar='TOPIC',
                    help=f'leave these out of the bag, as rosbag2 record does (of {", ".join(topics.EXCLUDABLE)}; '

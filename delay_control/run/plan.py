@@ -30,12 +30,9 @@ CLOCKS = ('wall', 'lockstep')
 PLANTS = ('sim', 'external')
 #: ``--realtime``: by role (on), none (off), or as the configuration says (config).
 REALTIME_MODES = ('on', 'off', 'config')
-#: SCHED_FIFO priority by role (on): the loop highest (ros2_control's 50), the generator below
-#: it, the recorder below the loop; the orchestrator itself is never real-time.
-ROLE_PRIORITY = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45}
+#: The recorder's SCHED_FIFO priority (on): below the loop's nodes (theirs: params.REALTIME_PRIORITY);
+#: the orchestrator itself is never real-time.
 RECORDER_PRIORITY = 40
-#: The default of ``--realtime`` (the test suite sets ``off``: real time only where a test asks).
-REALTIME_ENV = 'DELAY_CONTROL_REALTIME'
 
 
 @dataclass(frozen=True)
@@ -141,7 +138,7 @@ def make_plan(
     """
     path = Path(config) if config is not None else configs.default_config()
     cfg = configs.load(path)
-    realtime = realtime or os.environ.get(REALTIME_ENV) or 'on'
+    realtime = realtime or os.environ.get(params.REALTIME_ENV) or 'on'
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
              'duration': duration, 'clock': clock, 'plant': plant, 'single_process': single_process,
              'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics)}
@@ -198,14 +195,11 @@ def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]
 
 
 def _realtime(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:
-    """Set every node's ``realtime.*`` by role (``on``) or to none (``off``)."""
+    """Set every node's ``realtime.*`` by role (``on``: what a node started by hand defaults to) or to none."""
     if mode == 'config':
         return cfg
-    for node, prio in ROLE_PRIORITY.items():
-        values = ({'realtime.policy': 'fifo', 'realtime.priority': prio, 'realtime.lock_memory': True,
-                   'realtime.gc': 'freeze'} if mode == 'on' else
-                  {'realtime.policy': 'other', 'realtime.lock_memory': False, 'realtime.gc': 'default'})
-        cfg = _set(cfg, node, **values)
+    for node in params.REALTIME_PRIORITY:
+        cfg = _set(cfg, node, **params.realtime_values(node, on=mode == 'on'))
     return cfg
 
 
@@ -215,7 +209,8 @@ def recorder_realtime(plan: RunPlan) -> dict[str, Any]:
     if mode == 'off':
         return {'policy': 'other'}
     if mode == 'config':  # as strong as the weakest node asks, one below it
-        rt = [v for n, v in plan.config.items() if n in ROLE_PRIORITY and v.get('realtime.policy') != 'other']
+        rt = [v for n, v in plan.config.items()
+              if n in params.REALTIME_PRIORITY and v.get('realtime.policy') != 'other']
         if not rt:
             return {'policy': 'other'}
         return {'policy': 'fifo', 'priority': max(1, min(int(v['realtime.priority']) for v in rt) - 5),

@@ -56,3 +56,48 @@ def test_bad_start_values_are_refused_naming_them(ros) -> None:
     with pytest.raises(ConfigError, match='rate_hz'):
         TrajectoryGenerator(context=ros.context, namespace=ros.namespace,
                             parameter_overrides=overrides({'rate_hz': 0.5}))
+
+
+_DEFAULTS = '''
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from delay_control import params
+print(json.dumps({n: {k: v for k, v in params.defaults(n).items() if k.startswith('realtime.')}
+                  for n in params.REALTIME_PRIORITY}))
+'''
+
+
+def _realtime_defaults(env_value: str | None) -> dict:
+    """The nodes' realtime.* defaults in a fresh process whose DELAY_CONTROL_REALTIME is ``env_value``."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k != schema.REALTIME_ENV}
+    if env_value is not None:
+        env[schema.REALTIME_ENV] = env_value
+    out = subprocess.run([sys.executable, '-c', _DEFAULTS, str(Path(__file__).resolve().parents[2])], env=env,
+                         capture_output=True, text=True, timeout=60, check=True)
+    return json.loads(out.stdout)
+
+
+def test_a_node_started_by_hand_defaults_to_real_time_by_role_as_run_on_gives_it() -> None:
+    from delay_control.run.plan import make_plan
+
+    got = _realtime_defaults(None)
+    want = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45}
+    assert got == {n: {'realtime.policy': 'fifo', 'realtime.priority': p, 'realtime.cpus': '',
+                       'realtime.lock_memory': True, 'realtime.gc': 'freeze'} for n, p in want.items()}
+    plan = make_plan(realtime='on')  # the orchestrator's --realtime on gives every node exactly that
+    assert {n: {k: v for k, v in plan.config[n].items() if k.startswith('realtime.')} for n in want} == got
+
+
+def test_delay_control_realtime_off_makes_the_defaults_the_default_scheduler() -> None:
+    got = _realtime_defaults('off')
+    assert {v['realtime.policy'] for v in got.values()} == {'other'}
+    assert not any(v['realtime.lock_memory'] for v in got.values())
+    assert {v['realtime.gc'] for v in got.values()} == {'default'}
+    # ... and so in this test process (the suite sets it), for the nodes the tests make
+    assert schema.param('plant_sim', 'realtime.policy').default == 'other'
