@@ -2,7 +2,7 @@
 
 As ros2_control's controller_manager and realtime_tools (``configure_sched_fifo``,
 ``lock_memory``) do it: ask for SCHED_FIFO and locked memory, and when the system refuses,
-say so once - naming the ``limits.conf`` entries to add - and run on.  No rclpy here: a
+say so once - naming the ``limits.conf`` entries (or a container's options) to add - and run on.  No rclpy here: a
 node applies its settings once it is built (:func:`apply` covers every thread the process
 has by then; threads made later inherit from their creator).
 """
@@ -14,18 +14,21 @@ import ctypes.util
 import gc
 import os
 import signal
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 POLICIES = ('other', 'fifo', 'rr')
 GC_MODES = ('default', 'freeze', 'manual')
 _POLICY = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _PR_SET_PDEATHSIG = 1
-#: What to configure when the kernel refuses (ros2_control's real-time documentation).
+#: What to configure when the kernel refuses, said once per warning (ros2_control's controller_manager
+#: documentation: the limits, or a container's ulimits and capability).
 HOW_TO_PERMIT = ('add "<user> - rtprio 99" and "<user> - memlock unlimited" to /etc/security/limits.conf '
-                 '(or a file in /etc/security/limits.d/, e.g. for a "realtime" group), then log in again')
-
+                 '(or, for a "realtime" group, "@realtime - rtprio 99" and "@realtime - memlock unlimited" in a '
+                 'file in /etc/security/limits.d/), then log in again; in a container: '
+                 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice')
 
 @dataclass(frozen=True)
 class Settings:
@@ -109,7 +112,8 @@ def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
     """Apply ``settings`` to every thread of this process.
 
     Returns ``(applied, problems)``: what holds now (policy, priority, cpus, memory locked,
-    gc), and one line per request the system refused, each saying what to configure.
+    gc), and one line per request the system refused (:func:`refusal_warning` makes them one
+    warning that says what to configure).
     Never raises for a refusal: the process runs on without it.
     """
     problems: list[str] = []
@@ -134,20 +138,45 @@ def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
             applied['policy'], applied['priority'] = settings.policy, settings.priority
         except PermissionError:
             problems.append(f'SCHED_{settings.policy.upper()} priority {settings.priority} not permitted '
-                            f'(running with the default scheduler): {HOW_TO_PERMIT}')
+                            '(running with the default scheduler)')
     if settings.lock_memory:
         libc = _libc()
         if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
             applied['memory_locked'] = True
         else:
             err = ctypes.get_errno()
-            problems.append(f'memory locking (mlockall) refused: {os.strerror(err)}: {HOW_TO_PERMIT}')
+            problems.append(f'memory locking (mlockall) refused: {os.strerror(err)}')
     if settings.gc in ('freeze', 'manual'):
         gc.collect()
         gc.freeze()  # start-up's objects are never scanned again
         if settings.gc == 'manual':
             gc.disable()
     return applied, problems
+
+
+def refusal_warning(problems: Sequence[str]) -> str:
+    """One warning for all that was refused, ending with how to permit it (:data:`HOW_TO_PERMIT`)."""
+    return '; '.join(problems) + f'. To permit real time: {HOW_TO_PERMIT}'
+
+
+def granted_text(applied: Mapping[str, Any] | None, asked: Mapping[str, Any] | None = None) -> str:
+    """What a process got, short: ``SCHED_FIFO 50 memory locked``; what it asked and was refused, in brackets.
+
+    ``applied`` as :func:`apply` returns it (``None``: not reported); ``asked`` as :class:`Settings`' fields.
+    """
+    if not applied:
+        return 'not reported'
+    asked = asked or {}
+    got = (f'SCHED_{str(applied["policy"]).upper()} {applied["priority"]}' if applied['policy'] != 'other'
+           else 'default scheduler')
+    refused = []
+    if asked.get('policy', 'other') != 'other' and applied['policy'] == 'other':
+        refused.append(f'SCHED_{str(asked["policy"]).upper()} {asked.get("priority", 50)}')
+    if applied.get('memory_locked'):
+        got += ' memory locked'
+    elif asked.get('lock_memory'):
+        refused.append('memory locking')
+    return got + (f' ({" and ".join(refused)} REFUSED)' if refused else '')
 
 
 def collect_young() -> int:

@@ -81,7 +81,20 @@ def test_refused_settings_warn_once_naming_limits_conf_and_run_on() -> None:
         pytest.skip('the rtprio/memlock limits here grant real time even without capabilities')
     got = _child({'policy': 'fifo', 'priority': 50, 'lock_memory': True}, prefix=UNPRIVILEGED)
     assert got['policies'] == [os.SCHED_OTHER] and got['applied']['policy'] == 'other'
-    assert len(got['problems']) == 2  # one line per refusal
-    assert all('limits.conf' in p and 'rtprio' in p for p in got['problems'])
+    assert len(got['problems']) == 2  # one line per refusal ...
     assert 'SCHED_FIFO priority 50 not permitted' in got['problems'][0]
     assert 'mlockall' in got['problems'][1]
+    warning = realtime.refusal_warning(got['problems'])  # ... said as one warning, how to permit it once
+    assert warning.count('limits.conf') == 1 and '"<user> - rtprio 99"' in warning
+    assert '"<user> - memlock unlimited"' in warning and 'limits.d' in warning
+    assert 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice' in warning
+
+
+def test_granted_text_says_what_was_refused() -> None:
+    asked = {'policy': 'fifo', 'priority': 50, 'lock_memory': True}
+    got = {'policy': 'fifo', 'priority': 50, 'cpus': '', 'memory_locked': True, 'gc': 'freeze'}
+    assert realtime.granted_text(got, asked) == 'SCHED_FIFO 50 memory locked'
+    refused = dict(got, policy='other', priority=0, memory_locked=False)
+    assert realtime.granted_text(refused, asked) == 'default scheduler (SCHED_FIFO 50 and memory locking REFUSED)'
+    assert realtime.granted_text(refused, {'policy': 'other'}) == 'default scheduler'
+    assert realtime.granted_text(None, asked) == 'not reported'

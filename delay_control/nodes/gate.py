@@ -9,6 +9,8 @@ from typing import Any
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
+from delay_control.nodes.scheduling import granted
+
 
 class CountedPublisher:
     """A publisher that counts what it published (every other attribute is the publisher's)."""
@@ -40,8 +42,10 @@ class RunGate:
     the counts are final, and a recorder can be drained until it holds them.  (Waiting
     for acknowledgements here would cost up to a heartbeat period, seconds, per node.)
     ``~/status`` replies with ``{"node", "running", "published", "matched": {topic:
-    matched subscriptions}}``: an orchestrator starts the node once every subscriber it
-    sees in the graph is matched, so that no first message is lost.
+    matched subscriptions}, "realtime"}``: an orchestrator starts the node once every subscriber it
+    sees in the graph is matched, so that no first message is lost; ``realtime`` is what the
+    process got (:func:`delay_control.nodes.scheduling.granted`: policy, priority, cpus,
+    memory locked, gc, and ``refused``, the system's refusals), ``null`` before it applied any.
 
     Args:
         node: The node.
@@ -85,7 +89,7 @@ class RunGate:
 
     def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002 -- rclpy's service callback signature
         body = {'node': self._node.get_fully_qualified_name(), 'running': self.running, 'published': self.counts(),
-                'matched': {p.topic_name: p.get_subscription_count() for p in self._pubs}}
+                'matched': {p.topic_name: p.get_subscription_count() for p in self._pubs}, 'realtime': granted()}
         response.success, response.message = True, json.dumps(body)
         return response
 

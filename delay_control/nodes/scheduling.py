@@ -9,6 +9,8 @@ from delay_control import realtime
 
 #: What this process got (set by :func:`go_realtime`; shown in every node's diagnostics).
 APPLIED: dict[str, object] = {}
+#: What the system refused this process, one line each (set by :func:`go_realtime`).
+REFUSED: list[str] = []
 
 
 def realtime_settings(values: Mapping[str, Any]) -> realtime.Settings:
@@ -24,13 +26,22 @@ def go_realtime(settings: realtime.Settings, logger: Any) -> dict[str, object]:
     A refusal is one warning naming what to configure; the node runs on without it.
     """
     applied, problems = realtime.apply(settings)
-    for problem in problems:
-        logger.warning(problem)
+    if problems:
+        logger.warning(realtime.refusal_warning(problems))
     if settings.realtime or settings.lock_memory or settings.cpus or settings.gc != 'default':
         logger.info(f'real time: {realtime.describe(applied)}')
     APPLIED.clear()
     APPLIED.update(applied)
+    REFUSED[:] = problems
     return applied
+
+
+def granted() -> dict[str, object] | None:
+    """What this process got and what was refused, for a ``~/status`` reply (``None``: not applied yet).
+
+    An orchestrator says it at start-up, before the experiment, and keeps it in the run's outcome.
+    """
+    return {**APPLIED, 'refused': list(REFUSED)} if APPLIED else None
 
 
 def strongest(all_settings: list[realtime.Settings]) -> realtime.Settings:

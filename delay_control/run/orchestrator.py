@@ -21,7 +21,8 @@ from delay_control.ros_env import apply_to_this_process, claim_domain, ros_envir
 from delay_control.run import connect, procs
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.outcome import Outcome, cpu_seconds
-from delay_control.run.plan import RunPlan, realtime_asked, realtime_text, recorder_realtime, write_params
+from delay_control.run.plan import (RunPlan, realtime_asked, realtime_refused, realtime_text, recorder_realtime,
+                                   write_params)
 from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
 
 __all__ = ['Orchestrator', 'Outcome', 'cpu_seconds', 'domain']
@@ -276,20 +277,23 @@ class Orchestrator:
         self._realtime_outcome()
 
     def _realtime_outcome(self) -> None:
-        """What each process got: the nodes say it in their diagnostics, the recorder in its status."""
+        """The final record of what each process asked for and got: the one made at start-up, else made now."""
+        if not self.outcome.realtime:
+            self._query_realtime(timeout=0.5)
+
+    def _query_realtime(self, timeout: float) -> dict[str, dict[str, Any]]:
+        """Ask every process's ``~/status`` what it got (it applies its settings once, at start) and record it.
+
+        ``outcome.realtime``: ``{process: {"asked", "applied"}}``, ``applied`` as
+        :func:`delay_control.nodes.scheduling.granted` replies (``None``: no answer).
+        """
         out = self.outcome
-        asked = realtime_asked(self.plan, RECORDER)
-        for n, want in asked.items():
-            got: dict[str, Any] | None = None
-            d = out.diagnostics.get(n)
-            if d is not None and 'sched_policy' in d:
-                got = {'policy': d['sched_policy'], 'priority': int(float(d['sched_priority'])),
-                       'memory_locked': d['memory_locked'] == 'True', 'gc': d['gc']}
-            out.realtime[n] = {'asked': want, 'applied': got}
-        if RECORDER in out.realtime and self.recorder is not None and self.recorder.alive():
-            reply = self.sup.call(f'/{RECORDER}/status', 1.0, self.recorder.alive)
-            if reply is not None:
-                out.realtime[RECORDER]['applied'] = reply.get('realtime')
+        for n, want in realtime_asked(self.plan, RECORDER).items():
+            child = self._owner.get(n)
+            reply = (self.sup.call(f'/{n}/status', timeout, child.alive)
+                     if self.sup is not None and child is not None and child.alive() else None)
+            out.realtime[n] = {'asked': want, 'applied': (reply or {}).get('realtime')}
+        return out.realtime
 
     def _drain(self, failed: bool) -> None:
         """Wait until the recorder holds every message the nodes said they published."""
@@ -354,7 +358,12 @@ class Orchestrator:
                 finally:
                     self._write_pids()
                 self._wait_connected()
-                self.log(f'run: real time: {realtime_text(realtime_asked(self.plan, RECORDER))}')
+                granted = self._query_realtime(timeout=2.0)
+                self.log(f'run: real time granted: {realtime_text(granted)}')
+                refused = realtime_refused(granted)
+                if refused:  # one warning for the run, not one per process
+                    self.log('run: WARNING: ' + realtime.refusal_warning(
+                        [f'real time refused to {", ".join(refused)} (they run on without it)']))
                 what = f'{plan.steps} lockstep steps' if plan.lockstep else f'{plan.duration:g} s on the wall clock'
                 self.log(f'run: connected after {out.connect_s:.2f} s; starting {what}')
                 self._start_nodes()

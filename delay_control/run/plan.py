@@ -21,6 +21,7 @@ from typing import Any
 from delay_control import configs, params, topics
 from delay_control.core.delay_line import split_delay
 from delay_control.core.errors import ConfigError
+from delay_control.realtime import granted_text
 from delay_control.ros_env import DISCOVERY
 
 #: The loop's nodes, in the order they are started in wall-clock mode (the generator
@@ -226,14 +227,15 @@ def realtime_asked(plan: RunPlan, recorder: str) -> dict[str, dict[str, Any]]:
     return out
 
 
-def realtime_text(asked: Mapping[str, Mapping[str, Any]]) -> str:
-    """One line: what each process asked for (the orchestrator itself stays on the default scheduler)."""
-    parts = []
-    for n, v in asked.items():
-        pol = v.get('policy', 'other')
-        parts.append(f'{n} ' + (f'SCHED_{pol.upper()} {v.get("priority", 50)}' if pol != 'other' else 'default'))
-    locked = any(v.get('lock_memory') for v in asked.values())
-    return ', '.join(parts) + (', memory locked' if locked else '') + '; orchestrator not real-time'
+def realtime_text(record: Mapping[str, Mapping[str, Any]]) -> str:
+    """One line: what each process got (``{name: {"asked", "applied"}}``; the orchestrator stays off real time)."""
+    parts = [f'{n} {granted_text(v.get("applied"), v.get("asked"))}' for n, v in record.items()]
+    return ', '.join(parts) + '; orchestrator not real-time'
+
+
+def realtime_refused(record: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The processes the system refused anything (as their ``applied["refused"]`` says)."""
+    return [n for n, v in record.items() if (v.get('applied') or {}).get('refused')]
 
 
 def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:

@@ -32,7 +32,7 @@ from delay_control.bag import BagWriter, Qos
 from delay_control.nodes.qos import profile
 from delay_control.nodes.messages import message_class
 from delay_control.nodes.process import make_executor, spin, stop_on_signals
-from delay_control.nodes.scheduling import APPLIED, go_realtime
+from delay_control.nodes.scheduling import go_realtime, granted
 from delay_control.wire import WireError, decode_stamp
 
 #: Subscription queue per topic: 10 s at 1 kHz of slack before anything is lost.
@@ -148,14 +148,14 @@ class Recorder(Node):
                                     throttle_duration_sec=2.0)
 
     def status(self) -> dict[str, Any]:
-        """Recorded messages and matched publishers per topic."""
+        """Recorded messages and matched publishers per topic, and what real time this process got."""
         self.register_matched()
         counts = self.bag.counts
         with self._lock:
             waiting = {t: len(p) for t, p in self._pending.items()}
         return {'counts': {t: counts.get(t, 0) + waiting[t] for t in self._subs},
                 'matched': {t: s.get_publisher_count() for t, s in self._subs.items()},
-                'realtime': dict(APPLIED) or None}
+                'realtime': granted()}
 
     def _on_status(self, request: Any, response: Any) -> Any:  # noqa: ARG002 -- rclpy's service callback signature
         response.success, response.message = True, json.dumps(self.status())

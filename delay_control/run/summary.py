@@ -22,7 +22,7 @@ from delay_control import topics
 from delay_control.analysis.metrics import reference_at
 from delay_control.diagnostic_names import node_of
 from delay_control.run.outcome import Outcome
-from delay_control.run.plan import RunPlan
+from delay_control.run.plan import RunPlan, realtime_text
 
 #: The recorded names of the topics the summary reads.
 STATES, REFERENCE, COMMAND, APPLIED, DIAGNOSTICS = (t.resolved for t in (
@@ -259,17 +259,6 @@ def _f(v: Any, digits: int = 4) -> str:
     return f'{v:.{digits}f}' if isinstance(v, float) else str(v)
 
 
-def _rt(v: dict[str, Any]) -> str:
-    got = v.get('applied')
-    if not got:
-        return 'not reported'
-    text = f'SCHED_{got["policy"].upper()} {got["priority"]}' if got['policy'] != 'other' else 'default scheduler'
-    want = v.get('asked', {})
-    if want.get('policy', 'other') != 'other' and got['policy'] == 'other':
-        text += ' (REFUSED: see the node log)'
-    return text + (', locked' if got.get('memory_locked') else '')
-
-
 def format_text(s: dict[str, Any]) -> str:
     """The summary as a few readable lines."""
     head = (f'run {s["status"].upper()}: {s["controller"]}, delay {s["delay_ms"]:g} ms, predictor assumes '
@@ -315,7 +304,7 @@ def format_text(s: dict[str, Any]) -> str:
                      + f' (all: {sum(cpu.values()) * s["rate_hz"] * 1e-6:.2f} cores)')
     rt = s.get('realtime') or {}
     if rt:
-        lines.append('  real time       ' + '; '.join(f'{n} {_rt(v)}' for n, v in rt.items()))
+        lines.append('  real time       ' + realtime_text(rt))
     tm = s.get('timing', {})
     tparts = [f'{n} {_f(d["loop_rate_hz"], 1)} Hz, p99 {_f(d["period_p99_ms"], 3)} ms, '
               f'missed {_f(d["missed_deadlines"], 0)}, tick {_f(d.get("execution_time_us"), 0)} us'

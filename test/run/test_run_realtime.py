@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,7 +37,8 @@ def test_realtime_on_gives_fifo_by_role_and_records_it(orchestrate, clamp_config
     o = orchestrate('rt', '--config', str(clamp_config), '--duration', '3', '--realtime', 'on')
     assert o.wait(timeout=120) == 0, o.text()
     text = o.text()
-    assert 'run: real time: plant_sim SCHED_FIFO 50' in text and 'orchestrator not real-time' in text
+    assert 'run: real time granted: plant_sim SCHED_FIFO 50 memory locked' in text
+    assert 'orchestrator not real-time' in text and 'REFUSED' not in text
     s = o.summary()
     got = {n: v['applied'] for n, v in s['realtime'].items()}
     want = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45,
@@ -51,7 +53,98 @@ def test_realtime_on_gives_fifo_by_role_and_records_it(orchestrate, clamp_config
     assert {diag[n][-1]['sched_policy'] for n in want if n in diag} == {'fifo'}
     assert diag['trajectory_generator'][-1]['sched_priority'] == '45'
     assert bag.config['predictor_controller']['realtime.policy'] == 'fifo'
-    assert 'real time       plant_sim SCHED_FIFO 50, locked' in text
+    assert 'real time       plant_sim SCHED_FIFO 50 memory locked' in text  # the summary says it as the start did
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason='SCHED_FIFO needs root or an rtprio limit')
+def test_what_was_granted_is_said_before_the_experiment_starts(orchestrate, clamp_config) -> None:
+    """0.5 s of lockstep in one process at SCHED_FIFO (as root: granted)."""
+    o = orchestrate('granted', '--config', str(clamp_config), '--realtime', 'on', '--clock', 'lockstep',
+                    '--duration', '0.5', '--single-process')
+    assert o.wait(timeout=120) == 0, o.text()
+    text = o.text()
+    line = next((x for x in text.splitlines() if x.startswith('run: real time granted: ')), '')
+    assert line == ('run: real time granted: ' + ', '.join(
+        f'{n} SCHED_FIFO {p} memory locked' for n, p in (
+            ('plant_sim', 50), ('delay_relay', 50), ('predictor_controller', 50), ('trajectory_generator', 50),
+            ('delay_control_recorder', 40))) + '; orchestrator not real-time'), text  # one process: its strongest
+    assert text.index(line) < text.index('starting 500 lockstep steps')
+    assert 'WARNING' not in text
+    got = o.summary()['realtime']
+    assert got['trajectory_generator']['asked']['priority'] == 45  # asked by role, granted as the process's
+    assert got['delay_control_recorder']['applied']['refused'] == []
+
+
+#: A normal user the test makes, with only the capability to read the root-owned interpreter and checkout.
+_AS_USER = ['setpriv', '--reuid={user}', '--regid={user}', '--clear-groups', '--inh-caps=+dac_read_search',
+            '--ambient-caps=+dac_read_search']
+
+
+@pytest.fixture
+def normal_user() -> str:
+    """A user account made for the test (removed after it)."""
+    import shutil
+    import subprocess
+
+    if os.geteuid() != 0:
+        pytest.skip('making a user account needs root')
+    if not (shutil.which('useradd') and shutil.which('setpriv')):
+        pytest.skip('useradd and setpriv (util-linux) are needed')
+    name = f'dcrt{os.getpid() % 100000}'
+    subprocess.run(['useradd', '--no-create-home', '--shell', '/usr/sbin/nologin', name], check=True,
+                   capture_output=True)
+    try:
+        yield name
+    finally:
+        subprocess.run(['userdel', name], check=False, capture_output=True)
+
+
+def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_runs_on(normal_user, tmp_path) -> None:
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    from delay_control.ros_env import ros_environ
+    from run_procs import ROOT
+
+    home = Path(tempfile.mkdtemp(prefix='dcrt_home_'))  # the user's: logs of rcl
+    home.chmod(0o777)
+    env = ros_environ(int(os.environ['ROS_DOMAIN_ID']))
+    env.pop('DELAY_CONTROL_REALTIME')  # the node's own defaults: SCHED_FIFO 45, memory locked
+    env.update(HOME=str(home), ROS_LOG_DIR=str(home), PYTHONPATH=str(ROOT))
+    log_path = tmp_path / 'generator.log'
+    prefix = [a.format(user=normal_user) for a in _AS_USER]
+    try:
+        with open(log_path, 'wb') as log:
+            proc = subprocess.Popen([*prefix, sys.executable, '-m', 'delay_control.nodes.trajectory_generator'],
+                                    env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True)
+        try:
+            end = time.monotonic() + 60
+            while 'real time: ' not in log_path.read_text(errors='replace'):
+                assert proc.poll() is None, log_path.read_text(errors='replace')
+                assert time.monotonic() < end, log_path.read_text(errors='replace')
+                time.sleep(0.05)
+            assert proc.poll() is None  # it runs on
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    finally:
+        shutil.rmtree(home, ignore_errors=True)
+    text = log_path.read_text(errors='replace')
+    warnings = [x for x in text.splitlines() if '[WARN]' in x]
+    assert len(warnings) == 1, text  # one warning for both refusals
+    w = warnings[0]
+    assert 'SCHED_FIFO priority 45 not permitted' in w and 'mlockall' in w
+    assert '"<user> - rtprio 99"' in w and '"<user> - memlock unlimited"' in w and '/etc/security/limits.conf' in w
+    assert 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice' in w
+    assert 'real time: default scheduler, all cpus, memory not locked, gc freeze' in text
+    assert proc.returncode == 0, text
 
 
 def test_realtime_off_keeps_the_default_scheduler(orchestrate, clamp_config) -> None:
