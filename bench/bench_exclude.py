@@ -23,9 +23,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_loop import NODES, run, steal_ms
+from bench_loop import NODES, run
 
 from delay_control import topics
+from delay_control.run.outcome import steal_ms
 
 
 def _row(s: dict) -> dict[str, float]:

@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402 -- after sys.path is set
 from delay_control import params  # noqa: E402 -- after sys.path is set
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
-from delay_control.run.outcome import cpu_seconds  # noqa: E402 -- after sys.path is set
+from delay_control.run.outcome import cpu_seconds, steal_ms  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import RECORDER_PRIORITY  # noqa: E402 -- after sys.path is set
 from delay_control.run.summary import diagnostics_by_node  # noqa: E402 -- after sys.path is set
 
@@ -104,19 +104,6 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
         if timing is not None and text:
             timing[node] = json.loads(text)
     return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in procs if c0[n] is not None and c1[n] is not None}
-
-
-def steal_ms() -> float:
-    """CPU time the hypervisor took from this machine's CPUs so far (``/proc/stat`` steal), ms; NaN if unknown.
-
-    On a virtual machine a stalled vCPU looks, from inside, like a task that ran that long: the
-    worst periods of a run are to be read beside it.
-    """
-    try:
-        fields = Path('/proc/stat').read_text(encoding='ascii').split('\n', 1)[0].split()
-        return int(fields[8]) * 1000.0 / os.sysconf('SC_CLK_TCK')
-    except (OSError, IndexError, ValueError):
-        return math.nan
 
 
 def run(out: Path, *args: str, timeout: float = 600.0) -> dict[str, Any]:

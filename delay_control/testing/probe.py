@@ -1,0 +1,224 @@
+"""The loop as a user starts it by hand, measured from outside: :func:`by_hand`.
+
+The four executables as ``ros2 run delay_control <node>`` starts them (``python -m
+delay_control.nodes.<node>``, default parameters, only the relay's remaps), each in a process
+group of its own; an rclpy node of this process in the same domain counts ``/joint_states``,
+``/effort_command`` and ``/effort_controller/commands`` in windows of 1 s, as ``ros2 topic hz``
+would, and keeps the controller's newest diagnostics; ``/proc/stat`` gives the VM's steal over the
+same span.  Then every node gets SIGINT (SIGKILL after a timeout) and is waited for.  For a test
+and ``bench/bench_by_hand.py``.
+
+The defaults that make the by-hand loop close: every node starts unpaused (``start_paused``
+false), on the wall clock with its own timer (``clock_mode: wall``, ``trigger: timer``), at
+1 kHz; ``realtime.*`` by role unless ``DELAY_CONTROL_REALTIME=off`` (``realtime=False`` here).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from delay_control import params, topics
+from delay_control.run.outcome import steal_ms
+
+#: The loop's executables, in the order they are started.
+NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
+#: What is counted: the plant's states, the controller's commands, the relay's delayed commands.
+COUNTED = (topics.JOINT_STATES.resolved, topics.COMMAND.resolved, topics.APPLIED.resolved)
+CONTROLLER = 'predictor_controller'
+
+
+@dataclass
+class ProbeResult:
+    """What :func:`by_hand` saw.
+
+    Attributes:
+        windows: One per window: ``{"t": start s, "counts": {topic: messages}, "ratio": commands per
+            joint state, "relayed_ratio": relay outputs per joint state}`` (``ratio`` NaN without states).
+        ratio_min: Lowest ``ratio`` of the windows after the first (the first holds the start-up).
+        ratio_median: Median ``ratio`` of those windows.
+        steal_ms: VM steal over the windows, ms (NaN if unknown).
+        controller: The controller's newest diagnostics (``level``, ``message`` and its values), or ``{}``.
+        exit_codes: How each node ended (its return code; negative: the signal that killed it).
+        logs: Each node's log file.
+        realtime: Whether the nodes ran with their real-time defaults.
+        started: When the nodes were started (UTC).
+
+    """
+
+    windows: list[dict[str, Any]]
+    ratio_min: float
+    ratio_median: float
+    steal_ms: float
+    controller: dict[str, str]
+    exit_codes: dict[str, int | None]
+    logs: dict[str, Path]
+    realtime: bool
+    started: str
+
+    @property
+    def aborted(self) -> bool:
+        """Whether the controller reported an abort (ERROR level, ``abort`` in its message)."""
+        return self.controller.get('level') == '2' and 'abort' in self.controller.get('message', '').lower()
+
+
+def command(node: str) -> list[str]:
+    """``node``'s command line as ``ros2 run`` gives it: no parameters, the relay's remaps."""
+    remaps = ['--ros-args', *topics.RELAY_REMAPS] if node == 'delay_relay' else []
+    return [sys.executable, '-m', f'delay_control.nodes.{node}', *remaps]
+
+
+def node_env(base: Mapping[str, str], realtime: bool) -> dict[str, str]:
+    """The nodes' environment: ``base`` (its ROS domain and discovery), this checkout importable, real time or not."""
+    env = dict(base)
+    root = str(Path(__file__).resolve().parents[2])
+    env['PYTHONPATH'] = os.pathsep.join([root, *filter(None, [env.get('PYTHONPATH')])])
+    env['PYTHONUNBUFFERED'] = '1'
+    if realtime:
+        env.pop(params.REALTIME_ENV, None)
+    else:
+        env[params.REALTIME_ENV] = 'off'
+    return env
+
+
+def stop(procs: Mapping[str, subprocess.Popen], timeout: float = 5.0) -> dict[str, int | None]:
+    """SIGINT to each, SIGKILL to its group after ``timeout``; wait for every pid.  Return codes by name."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    end = time.monotonic() + timeout
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
+    return {n: p.returncode for n, p in procs.items()}
+
+
+class _Observer:
+    """An rclpy node on a context of its own: counts messages per topic, keeps the controller's diagnostics."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.signals import SignalHandlerOptions
+
+        from delay_control.diagnostic_names import node_of
+        from delay_control.nodes.messages import message_class
+        from delay_control.nodes.qos import profile
+
+        self._rclpy, self._node_of = rclpy, node_of
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node('_delay_control_probe', context=self.context, start_parameter_services=False)
+        self.counts = dict.fromkeys(COUNTED, 0)
+        self.controller: dict[str, str] = {}
+        # best effort, as ``ros2 topic hz`` subscribes: the probe never makes a publisher resend
+        qos = profile(topics.SUBSCRIBE, depth=1000)
+        types = {t.resolved: t.type for t in topics.TOPICS}
+        for name in COUNTED:
+            self.node.create_subscription(message_class(types[name]), name, self._counter(name), qos, raw=True)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, self._on_diagnostics,
+                                      profile(topics.DEFAULT))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _counter(self, name: str) -> Any:
+        def on_message(data: bytes) -> None:  # noqa: ARG001 -- counted, not read
+            self.counts[name] += 1
+        return on_message
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for st in msg.status:
+            if self._node_of(st.name) == CONTROLLER:
+                level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+                self.controller = {'level': str(level), 'message': st.message, **{kv.key: kv.value for kv in st.values}}
+
+    def spin_until(self, t_end: float) -> None:
+        while time.monotonic() < t_end:
+            self.executor.spin_once(timeout_sec=min(0.01, max(0.0, t_end - time.monotonic())))
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Mapping[str, str] | None = None,
+            window: float = 1.0, startup_timeout: float = 30.0, stop_timeout: float = 5.0) -> ProbeResult:
+    """Start the four nodes by hand, count their topics from outside in ``window``-s windows for ``seconds``, stop them.
+
+    The windows start at the first ``/joint_states`` seen (the plant is up).  ``env`` (default
+    this process's) must name the ROS domain and discovery range, as the nodes and the observer
+    share them.  ``realtime``: the nodes keep their real-time defaults (else ``DELAY_CONTROL_REALTIME=off``).
+
+    Raises:
+        RuntimeError: No ``/joint_states`` within ``startup_timeout`` s, or a node died (its log's tail).
+    """
+    base = dict(os.environ if env is None else env)
+    node_environ = node_env(base, realtime)
+    logs.mkdir(parents=True, exist_ok=True)
+    log_paths = {n: logs / f'{n}.log' for n in NODES}
+    procs: dict[str, subprocess.Popen] = {}
+    observer = _Observer(int(base.get('ROS_DOMAIN_ID', '0') or 0))
+    started = time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())
+    try:
+        for n in NODES:
+            with open(log_paths[n], 'wb') as log:
+                procs[n] = subprocess.Popen(command(n), env=node_environ, stdout=log, stderr=subprocess.STDOUT,
+                                            stdin=subprocess.DEVNULL, start_new_session=True)
+        end = time.monotonic() + startup_timeout
+        while not observer.counts[COUNTED[0]]:
+            _check_alive(procs, log_paths)
+            if time.monotonic() > end:
+                raise RuntimeError(f'no {COUNTED[0]} after {startup_timeout:g} s; plant_sim log:\n'
+                                   + _tail(log_paths['plant_sim']))
+            observer.spin_until(time.monotonic() + 0.05)
+        windows: list[dict[str, Any]] = []
+        steal0, t0 = steal_ms(), time.monotonic()
+        for i in range(max(1, round(seconds / window))):
+            before = dict(observer.counts)
+            observer.spin_until(t0 + (i + 1) * window)
+            _check_alive(procs, log_paths)
+            counts = {t: observer.counts[t] - before[t] for t in COUNTED}
+            states = counts[COUNTED[0]]
+            windows.append({'t': i * window, 'counts': counts,
+                            'ratio': counts[COUNTED[1]] / states if states else float('nan'),
+                            'relayed_ratio': counts[COUNTED[2]] / states if states else float('nan')})
+        steal = steal_ms() - steal0
+        controller = dict(observer.controller)
+    finally:
+        codes = stop(procs, stop_timeout)
+        observer.close()
+    later = [w['ratio'] for w in windows[1:] if w['ratio'] == w['ratio']] or [windows[0]['ratio']]
+    return ProbeResult(windows, min(later), statistics.median(later), steal, controller, codes, log_paths, realtime,
+                       started)
+
+
+def _tail(path: Path, n: int = 20) -> str:
+    try:
+        return '\n'.join(path.read_text(encoding='utf-8', errors='replace').splitlines()[-n:])
+    except OSError:
+        return ''
+
+
+def _check_alive(procs: Mapping[str, subprocess.Popen], logs: Mapping[str, Path]) -> None:
+    for n, p in procs.items():
+        if p.poll() is not None:
+            raise RuntimeError(f'{n} ended (status {p.returncode}); its log:\n{_tail(logs[n])}')

@@ -1,0 +1,19 @@
+"""The four nodes started by hand (as ``ros2 run`` starts them, default parameters) close the loop."""
+
+from __future__ import annotations
+
+from delay_control.testing.probe import COUNTED, by_hand
+
+
+def test_the_loop_started_by_hand_closes(tmp_path) -> None:
+    r = by_hand(3.0, realtime=False, logs=tmp_path / 'logs')
+    logs = '\n'.join(f'--- {n}\n' + p.read_text(errors='replace')[-2000:] for n, p in r.logs.items())
+    assert len(r.windows) == 3
+    states, commands, relayed = COUNTED
+    for w in r.windows[1:]:  # the first window holds the start-up
+        assert w['counts'][states] > 0 and w['counts'][commands] > 0 and w['counts'][relayed] > 0, (r.windows, logs)
+    assert r.ratio_min > 0 and r.ratio_median > 0
+    assert r.controller, 'no diagnostics from the controller:\n' + logs
+    assert not r.aborted, (r.controller, logs)
+    assert r.controller.get('sched_policy') == 'other'  # the suite keeps nodes off real time
+    assert r.exit_codes == dict.fromkeys(r.logs, 0), (r.exit_codes, logs)  # each stopped by its SIGINT
