@@ -21,6 +21,7 @@ from typing import Any
 from delay_control import configs, params, topics
 from delay_control.core.delay_line import split_delay
 from delay_control.core.errors import ConfigError
+from delay_control.realtime import granted_text
 from delay_control.ros_env import DISCOVERY
 
 #: The loop's nodes, in the order they are started in wall-clock mode (the generator
@@ -39,12 +40,9 @@ DEFAULT_SHAPE = 'one'
 CONTROL_SIDE = ('delay_relay', 'predictor_controller', 'trajectory_generator')
 #: ``--realtime``: by role (on), none (off), or as the configuration says (config).
 REALTIME_MODES = ('on', 'off', 'config')
-#: SCHED_FIFO priority by role (on): the loop highest (ros2_control's 50), the generator below
-#: it, the recorder below the loop; the orchestrator itself is never real-time.
-ROLE_PRIORITY = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45}
+#: The recorder's SCHED_FIFO priority (on): below the loop's nodes (theirs: params.REALTIME_PRIORITY);
+#: the orchestrator itself is never real-time.
 RECORDER_PRIORITY = 40
-#: The default of ``--realtime`` (the test suite sets ``off``: real time only where a test asks).
-REALTIME_ENV = 'DELAY_CONTROL_REALTIME'
 
 
 @dataclass(frozen=True)
@@ -176,7 +174,7 @@ def make_plan(
     """
     path = Path(config) if config is not None else configs.default_config()
     cfg = configs.load(path)
-    realtime = realtime or os.environ.get(REALTIME_ENV) or 'on'
+    realtime = realtime or os.environ.get(params.REALTIME_ENV) or 'on'
     processes = processes or DEFAULT_SHAPE
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
              'duration': duration, 'clock': clock, 'plant': plant, 'processes': processes,
@@ -236,14 +234,11 @@ def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]
 
 
 def _realtime(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:
-    """Set every node's ``realtime.*`` by role (``on``) or to none (``off``)."""
+    """Set every node's ``realtime.*`` by role (``on``: what a node started by hand defaults to) or to none."""
     if mode == 'config':
         return cfg
-    for node, prio in ROLE_PRIORITY.items():
-        values = ({'realtime.policy': 'fifo', 'realtime.priority': prio, 'realtime.lock_memory': True,
-                   'realtime.gc': 'freeze'} if mode == 'on' else
-                  {'realtime.policy': 'other', 'realtime.lock_memory': False, 'realtime.gc': 'default'})
-        cfg = _set(cfg, node, **values)
+    for node in params.REALTIME_PRIORITY:
+        cfg = _set(cfg, node, **params.realtime_values(node, on=mode == 'on'))
     return cfg
 
 
@@ -253,7 +248,8 @@ def recorder_realtime(plan: RunPlan) -> dict[str, Any]:
     if mode == 'off':
         return {'policy': 'other'}
     if mode == 'config':  # as strong as the weakest node asks, one below it
-        rt = [v for n, v in plan.config.items() if n in ROLE_PRIORITY and v.get('realtime.policy') != 'other']
+        rt = [v for n, v in plan.config.items()
+              if n in params.REALTIME_PRIORITY and v.get('realtime.policy') != 'other']
         if not rt:
             return {'policy': 'other'}
         return {'policy': 'fifo', 'priority': max(1, min(int(v['realtime.priority']) for v in rt) - 5),
@@ -269,14 +265,15 @@ def realtime_asked(plan: RunPlan, recorder: str) -> dict[str, dict[str, Any]]:
     return out
 
 
-def realtime_text(asked: Mapping[str, Mapping[str, Any]]) -> str:
-    """One line: what each process asked for (the orchestrator itself stays on the default scheduler)."""
-    parts = []
-    for n, v in asked.items():
-        pol = v.get('policy', 'other')
-        parts.append(f'{n} ' + (f'SCHED_{pol.upper()} {v.get("priority", 50)}' if pol != 'other' else 'default'))
-    locked = any(v.get('lock_memory') for v in asked.values())
-    return ', '.join(parts) + (', memory locked' if locked else '') + '; orchestrator not real-time'
+def realtime_text(record: Mapping[str, Mapping[str, Any]]) -> str:
+    """One line: what each process got (``{name: {"asked", "applied"}}``; the orchestrator stays off real time)."""
+    parts = [f'{n} {granted_text(v.get("applied"), v.get("asked"))}' for n, v in record.items()]
+    return ', '.join(parts) + '; orchestrator not real-time'
+
+
+def realtime_refused(record: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The processes the system refused anything (as their ``applied["refused"]`` says)."""
+    return [n for n, v in record.items() if (v.get('applied') or {}).get('refused')]
 
 
 def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
