@@ -11,7 +11,6 @@ import fcntl
 import os
 import tempfile
 from pathlib import Path
-from typing import IO
 
 from delay_control.core.errors import DelayControlError
 
@@ -23,7 +22,10 @@ DISCOVERY = ('local', 'user')
 RANGES = ('SUBNET', 'LOCALHOST', 'SYSTEM_DEFAULT')
 #: ROS domain IDs rcl accepts on Linux (0-101 and 215-232 keep the ports valid).
 USER_DOMAINS = (*range(0, 102), *range(215, 233))
-_held: dict[int, IO[bytes]] = {}
+_held: dict[int, int] = {}  # domain -> the open lock file's descriptor (the flock goes with the process)
+#: The lock directory's mode: every user claims in one directory (two users must never share a domain),
+#: and the sticky bit keeps each user's lock files from being removed by the others.
+LOCK_DIR_MODE = 0o1777
 
 
 class DomainError(DelayControlError):
@@ -32,12 +34,50 @@ class DomainError(DelayControlError):
 
 def _lock_dir() -> Path:
     path = Path(os.environ.get('DELAY_CONTROL_LOCK_DIR', tempfile.gettempdir())) / 'delay_control-domains'
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.mkdir(exist_ok=True)
+        info = path.stat()
+        if info.st_mode & 0o7777 != LOCK_DIR_MODE and info.st_uid == os.geteuid():
+            os.chmod(path, LOCK_DIR_MODE)  # after mkdir (the umask would leave 0755), or a dir an older version made
+    except OSError as err:
+        raise DomainError(f'cannot make the ROS domain lock directory {path}: {err.strerror} '
+                          '(set DELAY_CONTROL_LOCK_DIR to a writable directory)') from None
     return path
 
 
+def _open_lock(path: Path) -> int | None:
+    """Open ``path`` for a ``flock``, made 0666 if missing; ``None`` if this user may not create it.
+
+    Read-only and without ``O_CREAT`` when it exists: the file may be another user's
+    (``fs.protected_regular`` refuses ``O_CREAT`` on it in a sticky world-writable directory),
+    and ``flock`` needs no write access.
+    """
+    while True:
+        try:
+            return os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        except FileNotFoundError:
+            pass
+        except PermissionError:  # not readable by this user (an older version's mode): not ours to claim
+            return None
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+        except FileExistsError:  # another process made it just now: open that one
+            continue
+        except PermissionError:  # a directory this user may not write to
+            return None
+        os.fchmod(fd, 0o666)  # the umask took some bits off: every user must be able to open it
+        return fd
+
+
 def claim_domain(preferred: int | None = None) -> int:
-    """Claim a free domain ID for this process and return it (held until the process ends)."""
+    """Claim a free domain ID for this process and return it (held until the process ends).
+
+    Raises:
+        DomainError: Every domain is held, or none is free that this user may lock (the
+            message names the directory and the fix).
+
+    """
     order = list(DOMAIN_RANGE)
     if preferred is not None and preferred in DOMAIN_RANGE:
         order.remove(preferred)
@@ -46,17 +86,27 @@ def claim_domain(preferred: int | None = None) -> int:
         # start at a pid-dependent place: fewer collisions to skip over
         start = os.getpid() % len(order)
         order = order[start:] + order[:start]
+    where = _lock_dir()
+    refused = 0
     for dom in order:
         if dom in _held:
             continue
-        f = open(_lock_dir() / f'{dom}.lock', 'wb')  # noqa: SIM115 - held open on purpose
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
+        fd = _open_lock(where / f'{dom}.lock')
+        if fd is None:
+            refused += 1
             continue
-        _held[dom] = f
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _held[dom] = fd
         return dom
+    if refused:
+        raise DomainError(f'no free ROS domain ID in {DOMAIN_RANGE.start}-{DOMAIN_RANGE.stop - 1} that this user may '
+                          f'lock: {refused} of the lock files in {where} cannot be made or opened (a directory an '
+                          f'older version made, not writable for every user): its owner or root can fix it with '
+                          f'"chmod 1777 {where}"')
     raise DomainError(f'no free ROS domain ID in {DOMAIN_RANGE.start}-{DOMAIN_RANGE.stop - 1}')
 
 
