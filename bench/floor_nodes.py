@@ -132,7 +132,7 @@ def main() -> int:
     args = p.parse_args()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
-    realtime.die_with_parent()
+    realtime.die_with_parent(stop.set)
     node = Floor(args.role, args.api == 'raw')
     executor = make_executor()
     executor.add_node(node)

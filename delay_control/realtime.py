@@ -13,9 +13,13 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import select
 import signal
-from collections.abc import Iterable
+import threading
+import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 POLICIES = ('other', 'fifo', 'rr')
 GC_MODES = ('default', 'freeze', 'manual')
@@ -176,20 +180,82 @@ PARENT_DEATH_SIGNAL = signal.SIGHUP
 ORPHAN_GRACE = 0.8
 
 
-def die_with_parent(sig: int = PARENT_DEATH_SIGNAL) -> bool:
-    """End this process with ``sig`` when the orchestrator that started it dies.
+_orphan_once = threading.Lock()
+
+
+def _parent() -> int | None:
+    given = os.environ.get(PARENT_ENV, '')
+    return int(given) if given.isdigit() else None
+
+
+def orphaned(stop: Callable[[], None]) -> None:
+    """The orchestrator died: ``stop()`` (the orderly stop), and end regardless :data:`ORPHAN_GRACE` later.
+
+    The deadline is a kernel timer (``ITIMER_REAL``; SIGALRM's default action ends the process), not a
+    Python one: a thread needs the GIL to run ``os._exit``, and a main thread stuck in C (a DDS call in
+    the ROS shutdown) may hold it.  Once per process: the signal and the watchdog both come here.
+    """
+    if not _orphan_once.acquire(blocking=False):
+        return
+    signal.setitimer(signal.ITIMER_REAL, ORPHAN_GRACE)
+    stop()
+
+
+def on_parent_death_signal(stop: Callable[[], None]) -> Callable[[int, Any], None]:
+    """A handler of :data:`PARENT_DEATH_SIGNAL` for ``signal.signal``: :func:`orphaned`, if the parent is gone.
+
+    The kernel also sends it when the parent *thread* that started us ends while its process lives
+    (we are then handed to another thread of it, and ``getppid`` is unchanged): that is ignored.
+    """
+    def handler(signum: int, frame: Any) -> None:  # noqa: ARG001 -- the signature signal.signal calls
+        parent = _parent()
+        if parent is None or os.getppid() != parent:
+            orphaned(stop)
+
+    return handler
+
+
+def _watch(parent: int, stop: Callable[[], None]) -> None:
+    """Wait in C (no GIL) for ``parent`` to end, then :func:`orphaned`: no main thread needed."""
+    try:
+        fd = os.pidfd_open(parent)
+    except OSError:  # gone already, or a kernel without pidfd: poll the parent
+        fd = None
+    try:
+        if fd is not None and os.getppid() == parent:  # the pidfd is of our parent, not of a reused pid
+            poller = select.poll()
+            poller.register(fd, select.POLLIN)
+            poller.poll()  # readable once the process has ended
+        while os.getppid() == parent:
+            time.sleep(0.1)
+    finally:
+        if fd is not None:
+            os.close(fd)
+    orphaned(stop)
+
+
+def die_with_parent(stop: Callable[[], None] | None = None, sig: int = PARENT_DEATH_SIGNAL) -> bool:
+    """End this process when the orchestrator that started it dies; ``stop()`` asks for the orderly stop first.
 
     ``PR_SET_PDEATHSIG``, set by the child itself (a ``preexec_fn`` is not safe in a parent
     that runs DDS threads): an orchestrator killed by SIGKILL or the OOM killer takes its
-    nodes with it instead of leaving them commanding a drive.  The parent may have died
-    before this runs, so the child then checks that its parent is still the one named in
-    :data:`PARENT_ENV`.  Returns whether a parent is watched.
+    nodes with it instead of leaving them commanding a drive.  The signal's Python handler
+    (:func:`on_parent_death_signal`) runs only when the main thread gets to bytecode, so with
+    ``stop`` a watchdog thread also waits for the parent's end; either calls :func:`orphaned`,
+    whose deadline needs no Python at all.  Call from the main thread, after the handler is
+    installed.  The parent may have died before this runs (the watchdog then sees at once that
+    its parent is not the one named in :data:`PARENT_ENV`).  Returns whether a parent is watched.
     """
-    given = os.environ.get(PARENT_ENV, '')
-    if not given.isdigit():
+    parent = _parent()
+    if parent is None:
         return False
+    # inherited dispositions and masks (a parent's nohup, a blocked SIGHUP) must not stop the signals
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {sig, signal.SIGALRM})
     if _libc().prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
         return False
-    if os.getppid() != int(given):
+    if stop is not None:
+        threading.Thread(target=_watch, args=(parent, stop), name='parent_watchdog', daemon=True).start()
+    elif os.getppid() != parent:
         os.kill(os.getpid(), sig)
     return True

@@ -8,6 +8,7 @@ import resource
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -85,3 +86,61 @@ def test_refused_settings_warn_once_naming_limits_conf_and_run_on() -> None:
     assert all('limits.conf' in p and 'rtprio' in p for p in got['problems'])
     assert 'SCHED_FIFO priority 50 not permitted' in got['problems'][0]
     assert 'mlockall' in got['problems'][1]
+
+
+# --- an orphan ends without its main thread ---------------------------------------------------------------
+
+# A parent that starts an orphan-to-be (argv: root, how the orphan's main thread is stuck) and prints its pid.
+_PARENT = r'''
+import os, subprocess, sys
+env = dict(os.environ, DELAY_CONTROL_PARENT_PID=str(os.getpid()))
+child = subprocess.Popen([sys.executable, '-c', sys.argv[3], sys.argv[1], sys.argv[2]], env=env,
+                         stdout=subprocess.PIPE, text=True)
+assert child.stdout.readline() == 'ready\n'
+print(child.pid, flush=True)
+sys.stdin.read()
+'''
+# The orphan-to-be: watched, then its main thread is where a Python handler never runs.
+_ORPHAN = r'''
+import ctypes, signal, sys, time
+sys.path.insert(0, sys.argv[1])
+from delay_control import realtime
+stuck = sys.argv[2]
+# 'gil': the orderly stop hangs in C holding the GIL (ctypes.PyDLL keeps it), as a DDS call may in a ROS shutdown
+stop = (lambda: ctypes.PyDLL(None).sleep(60)) if stuck == 'gil' else (lambda: None)
+signal.signal(realtime.PARENT_DEATH_SIGNAL, realtime.on_parent_death_signal(stop))
+assert realtime.die_with_parent(stop)
+if stuck == 'masked':  # the signal's handler never runs: only the watchdog sees the parent go
+    signal.pthread_sigmask(signal.SIG_BLOCK, {realtime.PARENT_DEATH_SIGNAL})
+print('ready', flush=True)
+time.sleep(60)
+'''
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize('stuck', ['masked', 'gil'])
+def test_an_orphan_ends_whatever_its_main_thread_does(stuck) -> None:
+    """The parent is SIGKILLed; the orphan, stuck for 60 s, ends long before (its deadline is ORPHAN_GRACE)."""
+    parent = subprocess.Popen([sys.executable, '-c', _PARENT, str(ROOT), stuck, _ORPHAN], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    orphan = 0
+    try:
+        orphan = int(parent.stdout.readline())
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 30.0  # far below the orphan's 60 s: it did not just finish its sleep
+        while _running(orphan) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(orphan)
+    finally:
+        parent.kill()
+        parent.wait()
+        if orphan and _running(orphan):
+            os.kill(orphan, 9)

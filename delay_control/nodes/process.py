@@ -6,7 +6,6 @@ composed loop (:mod:`delay_control.nodes.compose`).
 
 from __future__ import annotations
 
-import os
 import signal
 import threading
 from collections.abc import Callable, Iterable
@@ -37,8 +36,9 @@ def make_executor(context: Any = None) -> Any:
 def stop_on_signals() -> threading.Event:
     """Make SIGINT and SIGTERM set the returned event (a second one raises KeyboardInterrupt).
 
-    The parent-death signal (:func:`delay_control.realtime.die_with_parent`) sets it too, and
-    ends the process after a grace period if the orderly shutdown hangs.
+    The parent-death signal sets it too (:func:`delay_control.realtime.orphaned`: the process
+    ends after a grace period if the orderly shutdown hangs); pass ``stop.set`` to
+    :func:`delay_control.realtime.die_with_parent`, whose watchdog does the same without the main thread.
 
     Used with ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``: rclpy's own
     handler shuts the context down at once, in the middle of callbacks that then fail;
@@ -51,18 +51,9 @@ def stop_on_signals() -> threading.Event:
             raise KeyboardInterrupt
         stop.set()
 
-    def orphaned(signum: int, frame: Any) -> None:  # noqa: ARG001 -- the signature signal.signal calls
-        # the orchestrator died: stop in order, but within realtime.ORPHAN_GRACE whatever hangs
-        # (the kernel sends this once per exiting thread of the parent: repeats change nothing)
-        if not stop.is_set():
-            stop.set()
-            timer = threading.Timer(realtime.ORPHAN_GRACE, os._exit, (1,))
-            timer.daemon = True
-            timer.start()
-
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
-    signal.signal(realtime.PARENT_DEATH_SIGNAL, orphaned)
+    signal.signal(realtime.PARENT_DEATH_SIGNAL, realtime.on_parent_death_signal(stop.set))
     return stop
 
 
@@ -118,7 +109,7 @@ def run_nodes(specs: Callable[[], Iterable[NodeSpec]], args: list[str] | None = 
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
-    realtime.die_with_parent()
+    realtime.die_with_parent(stop.set)
     executor = make_executor()
     nodes: list[Node] = []
     code = 0

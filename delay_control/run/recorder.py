@@ -173,7 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     spec = json.loads(opts.spec.read_text(encoding='utf-8'))
     rclpy.init(args=['recorder', *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
-    realtime.die_with_parent()  # an orchestrator's death closes the bag (SIGTERM) instead of orphaning us
+    realtime.die_with_parent(stop.set)  # an orchestrator's death closes the bag (SIGTERM) instead of orphaning us
     node: Recorder | None = None
     executor = make_executor()
     try:
