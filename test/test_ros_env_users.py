@@ -49,10 +49,14 @@ pytestmark = pytest.mark.skipif(os.geteuid() != 0 or not shutil.which('useradd')
 @pytest.fixture(scope='module')
 def other_user() -> Iterator[pwd.struct_passwd]:
     subprocess.run(['useradd', '--no-create-home', '--shell', '/usr/sbin/nologin', USER], check=True)
+    user = pwd.getpwnam(USER)
     try:
-        yield pwd.getpwnam(USER)
+        yield user
     finally:
         subprocess.run(['userdel', USER], check=False)
+        for path in Path('/dev/shm').iterdir():  # e.g. lttng-ust-wait-6-<uid>, which its interpreter made
+            if path.is_file() and path.stat().st_uid == user.pw_uid:
+                path.unlink()
 
 
 @pytest.fixture

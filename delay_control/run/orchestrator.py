@@ -18,7 +18,7 @@ import delay_control
 from delay_control import realtime, topics
 from delay_control.progress import Progress
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
-from delay_control.run import connect, procs
+from delay_control.run import connect, procs, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.outcome import Outcome, cpu_seconds
 from delay_control.run.plan import RunPlan, realtime_asked, realtime_text, recorder_realtime, write_params
@@ -314,6 +314,8 @@ class Orchestrator:
         # a failed run ends at once (short timeouts); a completed or interrupted one cleanly,
         # unless the user presses Ctrl-C again
         failed = self.outcome.status == 'failed' or self._signals.count > 1
+        # Fast DDS files of the run (this process maps its children's too: those of one dead already)
+        dds_files = shm.held_by([os.getpid(), *(c.pid for c in self.children if c.alive())])
         if self.sup is not None:
             try:
                 self._stop_nodes(failed)
@@ -332,6 +334,7 @@ class Orchestrator:
         if self.sup is not None:
             self.sup.close()
             self.sup = None
+        out.shm_removed = len(shm.remove_dead(dds_files))  # what killed children left in /dev/shm
 
     # --- the whole run ------------------------------------------------------------------
 

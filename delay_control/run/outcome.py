@@ -27,6 +27,7 @@ class Outcome:
         cpu_run_s: CPU seconds per process from the start of the experiment to its stop.
         stopped_by: How each process ended (SIGINT, ...).
         realtime: Per process, what it asked for and what it got (``asked``, ``applied``).
+        shm_removed: Fast DDS files in /dev/shm of the run's dead processes removed at its end.
 
     """
 
@@ -44,6 +45,7 @@ class Outcome:
     stopped_by: dict[str, str] = field(default_factory=dict)
     recorder_ok: bool = True
     realtime: dict[str, dict[str, Any]] = field(default_factory=dict)
+    shm_removed: int = 0
 
     @property
     def exit_code(self) -> int:

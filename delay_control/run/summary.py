@@ -209,6 +209,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         'duration_s': plan.duration, 'rate_hz': plan.rate_hz, 'steps': plan.steps if plan.lockstep else None,
         'connect_s': outcome.connect_s, 'run_s': outcome.run_s,
         'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by, 'realtime': outcome.realtime,
+        'shm_removed': outcome.shm_removed,
         # per period on the wall clock, per step in lockstep
         'cpu_us_per_tick': {n: c / max(plan.steps if plan.lockstep else outcome.run_s * plan.rate_hz, 1.0) * 1e6
                             for n, c in outcome.cpu_run_s.items()},

@@ -1,0 +1,68 @@
+"""Fast DDS shared memory: what a run's killed processes leave in /dev/shm goes at its end, nothing live is touched."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import signal
+
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64MultiArray
+
+from delay_control.ros_env import claim_domain, ros_environ
+from delay_control.run import shm
+
+from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
+
+
+def _live_holdings() -> set[str]:
+    return shm.held_by(int(p) for p in os.listdir('/proc') if p.isdigit())
+
+
+def test_a_killed_childs_shared_memory_is_removed_and_a_live_participants_kept(orchestrate, clamp_config) -> None:
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)  # the session's domain
+    node = Node('shm_probe', context=ctx)
+    node.create_publisher(Float64MultiArray, '/shm_probe', 10)
+    try:
+        mine = shm.held_by([os.getpid()])
+        assert any(n.endswith('_el') for n in mine), mine  # Fast DDS shared memory is in use here
+        # the run on a domain of its own: it and the probe never talk, so the probe maps none of its ports
+        env = ros_environ(claim_domain())
+        o = orchestrate('shm', '--config', str(clamp_config), '--duration', '60', '--clock', 'lockstep',
+                        '--single-process', env=env)
+        o.wait_for('starting')
+        pids = o.pids()
+        theirs = shm.held_by(pids.values()) - mine
+        assert any(n.startswith('fastrtps_port') for n in theirs) and any(n.endswith('_el') for n in theirs), theirs
+        os.kill(pids['loop'], signal.SIGKILL)  # its files stay behind: no Fast DDS code runs
+        assert o.wait(timeout=120) == 1, o.text()
+        removed = o.summary()['shm_removed']
+        # what is left of theirs is only what a live process holds (e.g. a port another run reuses)
+        left = {n for n in theirs if (shm.SHM_DIR / n).exists()} - _live_holdings()
+        assert not left, left
+        assert removed > 0
+        assert all((shm.SHM_DIR / n).exists() for n in mine), mine - {n for n in mine if (shm.SHM_DIR / n).exists()}
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_only_a_dead_owners_files_go(tmp_path) -> None:
+    """In a private directory: a held lock keeps its segment; a free one, or none, lets it go."""
+    for base in ('fastrtps_00000000000000aa', 'fastrtps_00000000000000bb', 'fastrtps_port7777'):
+        (tmp_path / base).write_bytes(b'x')
+        (tmp_path / f'{base}_el').write_bytes(b'')
+    (tmp_path / 'sem.fastrtps_port7777_mutex').write_bytes(b'')
+    (tmp_path / 'unrelated').write_bytes(b'')
+    with open(tmp_path / 'fastrtps_00000000000000aa_el', 'rb') as owner:
+        fcntl.flock(owner, fcntl.LOCK_EX)  # a live owner
+        removed = shm.remove_dead(['fastrtps_00000000000000aa', 'fastrtps_00000000000000bb_el',
+                                   'fastrtps_port7777', 'unrelated'], tmp_path)
+    assert sorted(removed) == ['fastrtps_00000000000000bb', 'fastrtps_00000000000000bb_el', 'fastrtps_port7777',
+                               'fastrtps_port7777_el', 'sem.fastrtps_port7777_mutex']
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['fastrtps_00000000000000aa', 'fastrtps_00000000000000aa_el',
+                                                          'unrelated']
