@@ -30,6 +30,9 @@ from setuptools.command.build_ext import build_ext
 
 PACKAGE = 'delay_control'
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
+#: What ``ros2 run delay_control <exe>`` starts: each node alone, and ``loop``, the nodes composed in
+#: one process (``--without plant_sim`` for the control side beside a drive).
+EXECUTABLES = {**{node: f'{PACKAGE}.nodes.{node}' for node in NODES}, 'loop': f'{PACKAGE}.nodes.compose'}
 
 LAUNCHER = """#!/bin/sh
 # ros2-run launcher for a pip install: prefer the interpreter of this prefix.
@@ -41,17 +44,17 @@ exec "$py" -m {module} "$@"
 
 
 def wheel_launchers() -> list[str]:
-    """Write one launcher per node under build/ and return their paths."""
+    """Write one launcher per executable under build/ and return their paths."""
     wheel_cmds = {'bdist_wheel', 'editable_wheel'}
     if not wheel_cmds.intersection(sys.argv):
         return []
     out = os.path.join('build', 'ros2run')
     os.makedirs(out, exist_ok=True)
     paths = []
-    for node in NODES:
-        path = os.path.join(out, node)
+    for exe, module in EXECUTABLES.items():
+        path = os.path.join(out, exe)
         with open(path, 'w', encoding='utf-8') as f:
-            f.write(LAUNCHER.format(module=f'{PACKAGE}.nodes.{node}'))
+            f.write(LAUNCHER.format(module=module))
         os.chmod(path, 0o755)
         paths.append(path)
     return paths
@@ -133,7 +136,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            *(f'{node} = {PACKAGE}.nodes.{node}:main' for node in NODES),
+            *(f'{exe} = {module}:main' for exe, module in EXECUTABLES.items()),
             f'delay-control = {PACKAGE}.cli:main',
         ],
     },

@@ -5,7 +5,8 @@ shape once before the next repetition starts):
 
 * modes: ``root`` (idle machine, real time as ``run`` asks for it), ``load`` (root, beside two
   busy loops at normal priority, one per core), ``user`` (a normal account without rtprio or
-  memlock rights: what most users have), ``hand`` (the four executables started as ``ros2 run``
+  memlock rights: what most users have), ``userload`` (that account beside the two busy loops: a
+  user's machine with other work on it, the hardest case), ``hand`` (the four executables started as ``ros2 run``
   starts them, default parameters and remaps only, watched from outside);
 * shapes (``run --processes``): ``one``, ``control``, ``node``.
 
@@ -14,11 +15,11 @@ rclpy's floor (bench/floor_nodes.py, minimal nodes, same topology, measured in t
 mode), period p99 of the worst window, the relay's applied-delay error p99 (worst window) and max
 against the floor timer's lateness p99, RMS against a lockstep run, CPU per tick, and VM steal.
 
-    .venv/bin/python bench/bench_shapes.py [--runs 3] [--duration 30] [--modes root load user hand]
+    .venv/bin/python bench/bench_shapes.py [--runs 3] [--duration 30] [--modes root load user userload hand]
                                            [--shapes one control node] [--out DIR]
 
-``user`` needs root (it makes the account ``dcbench`` if missing, and runs the CLI through
-``runuser``); it is skipped otherwise.  Every process gets a private ROS domain and localhost
+``user`` and ``userload`` need root (it makes the account ``dcbench`` if missing, and runs the CLI through
+``setpriv``); it is skipped otherwise.  Every process gets a private ROS domain and localhost
 discovery; every process started here is ended before the script returns.
 """
 
@@ -45,9 +46,11 @@ sys.path.insert(0, str(ROOT / 'bench'))
 import numpy as np  # noqa: E402 -- after sys.path is set
 from bench_loop import NODES, floor, run  # noqa: E402 -- after sys.path is set
 
+from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
+from delay_control.testing import probe  # noqa: E402 -- after sys.path is set
 
-MODES = ('root', 'load', 'user', 'hand')
+MODES = ('root', 'load', 'user', 'userload', 'hand')
 USER = 'dcbench'
 
 
@@ -65,40 +68,49 @@ def busy_loops(on: bool, seconds: float) -> Any:
 
 
 def user_prefix(out: Path) -> list[str] | None:
-    """``runuser`` argv that runs a command as :data:`USER` (made if missing), or None without root."""
-    if os.geteuid() != 0 or not shutil.which('runuser'):
+    """argv that runs a command as :data:`USER` (made if missing), or None without root.
+
+    ``setpriv`` with only CAP_DAC_READ_SEARCH kept: the interpreter here may live under /root,
+    which the account could not read otherwise; it has neither CAP_SYS_NICE nor CAP_IPC_LOCK, and
+    root's rtprio limit (0) and memlock limit, so real time is refused as for most users.
+    """
+    if os.geteuid() != 0 or not shutil.which('setpriv'):
         return None
     try:
-        pwd.getpwnam(USER)
+        user = pwd.getpwnam(USER)
     except KeyError:
         subprocess.run(['useradd', '--no-create-home', '--shell', '/usr/sbin/nologin', USER], check=True)
+        user = pwd.getpwnam(USER)
     out.mkdir(parents=True, exist_ok=True)
     shutil.chown(out, USER)
-    return ['runuser', '-u', USER, '--']
+    return ['setpriv', f'--reuid={user.pw_uid}', f'--regid={user.pw_gid}', '--clear-groups',
+            '--inh-caps=+dac_read_search', '--ambient-caps=+dac_read_search']
 
 
 def one_run(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]:
     """One ``run --clock wall`` of the default config in ``mode`` and ``shape``."""
     args = ['--clock', 'wall', '--processes', shape, '--duration', f'{duration:g}', '--realtime', 'on']
-    if mode != 'user':
+    if mode not in ('user', 'userload'):
         with busy_loops(mode == 'load', duration + 30.0):
             return run(out, *args)
     home = out.parent / 'user'
     prefix = user_prefix(home)
     if prefix is None:
-        return {'status': 'skipped (needs root and runuser)'}
+        return {'status': 'skipped (needs root and setpriv)'}
     env = ['env', f'PYTHONPATH={ROOT}', f'HOME={home}', f'MPLCONFIGDIR={home}',
            'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST', f'PATH={os.environ.get("PATH", "")}']
-    return run(home / out.name, *args, prefix=[*prefix, *env])
+    with busy_loops(mode == 'userload', duration + 30.0):
+        return run(home / out.name, *args, prefix=[*prefix, *env])
 
 
-def by_hand(seconds: float, realtime: bool) -> dict[str, Any]:
-    """The four executables by hand, watched from outside (delay_control.testing.probe), if present."""
-    try:
-        from delay_control.testing import probe  # noqa: PLC0415 -- optional: the by-hand probe
-    except ImportError:
-        return {'status': 'skipped (delay_control.testing.probe is not in this checkout)'}
-    return probe.by_hand(seconds, realtime=realtime)
+def by_hand(out: Path, seconds: float, realtime: bool, shape: str) -> dict[str, Any]:
+    """The executables of ``shape`` by hand, watched from outside (delay_control.testing.probe)."""
+    env = ros_environ(claim_domain())
+    env['PYTHONPATH'] = os.pathsep.join([str(ROOT), *filter(None, [env.get('PYTHONPATH')])])
+    res = probe.by_hand(seconds, realtime=realtime, logs=out, env=env, shape=shape)
+    return {'ratio_min': res.ratio_min, 'ratio_median': res.ratio_median, 'steal_ms': res.steal_ms,
+            'controller_rate_hz': res.controller.get('loop_rate_hz'),
+            'controller_missed': res.controller.get('missed_deadlines'), 'aborted': res.aborted}
 
 
 def _missed_pct(r: dict[str, Any]) -> dict[str, float]:
@@ -133,7 +145,7 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
 def floor_of(mode: str, seconds: float) -> dict[str, Any]:
     """rclpy's floor in ``mode``'s conditions: its worst role's missed deadlines and lateness p99."""
     timing: dict[str, dict[str, float]] = {}
-    with busy_loops(mode == 'load', seconds + 30.0):
+    with busy_loops(mode in ('load', 'userload'), seconds + 30.0):
         floor('raw', seconds, rt=mode in ('root', 'load'), timing=timing)
     roles = [t for t in timing.values() if t.get('samples')]
     if not roles:
@@ -153,6 +165,7 @@ def main() -> int:
     p.add_argument('--out', type=Path)
     args = p.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix='bench_shapes_'))
+    out.mkdir(parents=True, exist_ok=True)
     out.chmod(0o755)
     print(f'# bench_shapes: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, '
           f'{time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}, output in {out}')
@@ -163,7 +176,7 @@ def main() -> int:
     run_modes = [m for m in args.modes if m != 'hand']
     floors = {m: floor_of(m, args.floor_duration) for m in run_modes}
     results: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    hands: list[tuple[bool, dict[str, Any]]] = []
+    hands: list[tuple[str, bool, dict[str, Any]]] = []
     for i in range(args.runs):
         for mode in run_modes:
             for shape in args.shapes:
@@ -171,8 +184,10 @@ def main() -> int:
                 results.setdefault((mode, shape), []).append(s)
                 print(f'  [{i}] {mode} {shape}: {s.get("status")}', file=sys.stderr, flush=True)
         if 'hand' in args.modes:
-            for rt in (False, True):
-                hands.append((rt, by_hand(args.hand_duration, rt)))
+            for shape in args.shapes:
+                for rt in (False, True):
+                    hands.append((shape, rt, by_hand(out / f'hand_{shape}_{i}_{"rt" if rt else "nort"}',
+                                                     args.hand_duration, rt, shape)))
     print('\nfloor (raw minimal nodes, same mode): ' + '; '.join(
         f'{m} missed {f.get("missed_pct", math.nan):.2f} %, lateness p99 {f.get("lateness_p99_ms", math.nan):.2f} ms'
         for m, f in floors.items()))
@@ -181,8 +196,10 @@ def main() -> int:
     print('|---|---|---|---|---|---|---|---|---|')
     for (mode, shape), runs in results.items():
         report(mode, shape, runs, lock_rms, floors.get(mode, {}))
-    for rt, h in hands:
-        print(f'\nby hand, real-time defaults {"on" if rt else "off"}: {json.dumps(h.get("summary", h))}')
+    print('\nby hand (the executables of each shape, defaults and remaps only; commands per joint state in 1 s '
+          'windows, seen from outside):')
+    for shape, rt, h in hands:
+        print(f'  {shape}, real-time defaults {"on " if rt else "off"}: ' + json.dumps(h))
     return 0
 
 

@@ -16,6 +16,8 @@ from delay_control.ros_env import ros_environ
 
 TOP = Path(__file__).resolve().parent.parent
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
+#: What ros2 run starts: each node, and the composed loop.
+EXECUTABLES = (*NODES, 'loop')
 PREFIX = Path(sys.prefix)
 
 
@@ -37,7 +39,7 @@ def test_ament_index_finds_the_venv_install(venv_install: Path) -> None:
     env = {**os.environ, 'AMENT_PREFIX_PATH': str(venv_install)}
     out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True, check=True, timeout=60)
     assert Path(out.stdout.strip()) == venv_install
-    for node in NODES:
+    for node in EXECUTABLES:
         exe = venv_install / 'lib' / 'delay_control' / node
         assert exe.is_file() and os.access(exe, os.X_OK), exe
         assert (venv_install / 'bin' / node).is_file()  # the console script too
@@ -98,7 +100,7 @@ def test_colcon_build_installs_like_a_ros_package(tmp_path: Path) -> None:
     assert (inst / 'share' / 'delay_control' / 'config' / 'default.yaml').is_file()
     for name in ('delay_control.foxglove.json', 'delay_control.plotjuggler.xml'):
         assert (inst / 'share' / 'delay_control' / 'layouts' / name).is_file(), name
-    for node in NODES:
+    for node in EXECUTABLES:
         assert os.access(inst / 'lib' / 'delay_control' / node, os.X_OK), node
     # what `ros2 run delay_control plant_sim` does after `source install/setup.bash`
     exe = inst / 'lib' / 'delay_control' / 'plant_sim'

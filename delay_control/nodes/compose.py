@@ -1,4 +1,4 @@
-"""The closed loop's four nodes in one process, on one executor (``run --single-process``).
+"""The closed loop's nodes in one process, on one executor (``run --processes one``; ``control``: all but the plant).
 
 ``python -m delay_control.nodes.compose [--without NAME] --ros-args --params-file loop.yaml``:
 a parameter file's ``node_name:`` sections reach each node, ``/**:`` all of them; remaps apply to

@@ -76,6 +76,22 @@ def command(node: str) -> list[str]:
     return [sys.executable, '-m', f'delay_control.nodes.{node}', *remaps]
 
 
+def processes(shape: str = 'node') -> dict[str, list[str]]:
+    """The command lines of a by-hand loop of ``shape`` (``run --processes``'s names), by process name.
+
+    ``node``: the four executables; ``one``: ``ros2 run delay_control loop``; ``control``: the plant
+    alone and ``loop --without plant_sim`` (the composed process wires the relay itself).
+    """
+    loop = [sys.executable, '-m', 'delay_control.nodes.compose']
+    if shape == 'node':
+        return {n: command(n) for n in NODES}
+    if shape == 'one':
+        return {'loop': loop}
+    if shape == 'control':
+        return {'plant_sim': command('plant_sim'), 'control': [*loop, '--without', 'plant_sim']}
+    raise ValueError(f'shape must be one, control or node, got {shape!r}')
+
+
 def node_env(base: Mapping[str, str], realtime: bool) -> dict[str, str]:
     """The nodes' environment: ``base`` (its ROS domain and discovery), this checkout importable, real time or not."""
     env = dict(base)
@@ -161,12 +177,14 @@ class _Observer:
 
 
 def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Mapping[str, str] | None = None,
-            window: float = 1.0, startup_timeout: float = 30.0, stop_timeout: float = 5.0) -> ProbeResult:
+            window: float = 1.0, startup_timeout: float = 30.0, stop_timeout: float = 5.0,
+            shape: str = 'node') -> ProbeResult:
     """Start the four nodes by hand, count their topics from outside in ``window``-s windows for ``seconds``, stop them.
 
     The windows start at the first ``/joint_states`` seen (the plant is up).  ``env`` (default
     this process's) must name the ROS domain and discovery range, as the nodes and the observer
     share them.  ``realtime``: the nodes keep their real-time defaults (else ``DELAY_CONTROL_REALTIME=off``).
+    ``shape``: how the nodes share processes (:func:`processes`).
 
     Raises:
         RuntimeError: No ``/joint_states`` within ``startup_timeout`` s, or a node died (its log's tail).
@@ -174,21 +192,23 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
     base = dict(os.environ if env is None else env)
     node_environ = node_env(base, realtime)
     logs.mkdir(parents=True, exist_ok=True)
-    log_paths = {n: logs / f'{n}.log' for n in NODES}
+    argvs = processes(shape)
+    log_paths = {n: logs / f'{n}.log' for n in argvs}
     procs: dict[str, subprocess.Popen] = {}
     observer = _Observer(int(base.get('ROS_DOMAIN_ID', '0') or 0))
     started = time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())
     try:
-        for n in NODES:
+        for n, argv in argvs.items():
             with open(log_paths[n], 'wb') as log:
-                procs[n] = subprocess.Popen(command(n), env=node_environ, stdout=log, stderr=subprocess.STDOUT,
+                procs[n] = subprocess.Popen(argv, env=node_environ, stdout=log, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True)
         end = time.monotonic() + startup_timeout
         while not observer.counts[COUNTED[0]]:
             _check_alive(procs, log_paths)
             if time.monotonic() > end:
-                raise RuntimeError(f'no {COUNTED[0]} after {startup_timeout:g} s; plant_sim log:\n'
-                                   + _tail(log_paths['plant_sim']))
+                first = next(iter(log_paths))
+                raise RuntimeError(f'no {COUNTED[0]} after {startup_timeout:g} s; {first} log:\n'
+                                   + _tail(log_paths[first]))
             observer.spin_until(time.monotonic() + 0.05)
         windows: list[dict[str, Any]] = []
         steal0, t0 = steal_ms(), time.monotonic()

@@ -1,12 +1,17 @@
-"""The four nodes started by hand (as ``ros2 run`` starts them, default parameters) close the loop."""
+"""The nodes started by hand (as ``ros2 run`` starts them, default parameters) close the loop, in every shape:
+the four executables, ``loop`` (all in one process), and the plant beside ``loop --without plant_sim``."""
 
 from __future__ import annotations
 
-from delay_control.testing.probe import COUNTED, by_hand
+import pytest
+
+from delay_control.testing.probe import COUNTED, by_hand, processes
 
 
-def test_the_loop_started_by_hand_closes(tmp_path) -> None:
-    r = by_hand(3.0, realtime=False, logs=tmp_path / 'logs')
+@pytest.mark.parametrize('shape', ['node', 'one', 'control'])
+def test_the_loop_started_by_hand_closes(tmp_path, shape: str) -> None:
+    r = by_hand(3.0, realtime=False, logs=tmp_path / 'logs', shape=shape)
+    assert set(r.logs) == set(processes(shape))
     logs = '\n'.join(f'--- {n}\n' + p.read_text(errors='replace')[-2000:] for n, p in r.logs.items())
     assert len(r.windows) == 3
     states, commands, relayed = COUNTED
