@@ -261,3 +261,67 @@ def estimate_delay(
         n=n,
         span_s=float(n * period_ns * 1e-9),
     )
+
+
+def first_applied(commands: np.ndarray, effort: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """For each command row, the first state row at or after ``start`` whose effort equals it exactly; -1: none.
+
+    The plant reports the torque it applies as the state's effort, so a command that reached it
+    shows up there bit for bit (unless a sensing model or a torque limit changed it).  Commands are
+    found in order: each search starts after the previous command's state, as a delay line never
+    reorders.  Zero commands and repeats of the previous command are ambiguous and left at -1.
+    """
+    out = np.full(len(commands), -1, dtype=np.int64)
+    rows: dict[bytes, list[int]] = {}
+    eff = np.ascontiguousarray(effort, dtype=np.float64)
+    for j, row in enumerate(eff):
+        rows.setdefault(row.tobytes(), []).append(j)
+    floor = 0
+    previous = None
+    for k, u in enumerate(np.ascontiguousarray(commands, dtype=np.float64)):
+        key = u.tobytes()
+        if not u.any() or key == previous or not np.isfinite(u).all():
+            previous = key
+            continue
+        previous = key
+        at = rows.get(key)
+        if not at:
+            continue
+        i = np.searchsorted(at, max(floor, int(start[k])))
+        if i < len(at):
+            out[k] = floor = at[i]
+    return out
+
+
+def windowed(t_ns: np.ndarray, values: np.ndarray, window_ns: int = 1_000_000_000) -> list[dict[str, float]]:
+    """p50, p99 and max of ``values`` in consecutive windows of ``t_ns`` (from its first time), ms values in."""
+    if t_ns.size == 0:
+        return []
+    idx = (t_ns - t_ns.min()) // window_ns
+    out = []
+    for w in np.unique(idx):
+        v = values[idx == w]
+        p50, p99 = np.percentile(v, [50, 99])
+        out.append({'t_s': float(w * window_ns * 1e-9), 'n': int(v.size), 'p50_ms': float(p50), 'p99_ms': float(p99),
+                    'max_ms': float(v.max())})
+    return out
+
+
+def command_age(stamps: np.ndarray, effort: np.ndarray, commands: np.ndarray,
+                computed: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """How old the command in effect at each state is: ``(t_ns, age_ms, commands applied)``.
+
+    ``stamps`` (sorted) and ``effort`` are the plant's states (the time each effort took effect);
+    ``commands[k]`` was computed from the state stamped ``computed[k]``.  The command in effect at a
+    state is the newest one found applied by then (:func:`first_applied`): a command that came late
+    and was superseded is never applied, and the older one stays in effect, ageing, as the arm got it.
+    From the first applied command on.
+    """
+    at = first_applied(commands, effort, np.searchsorted(stamps, computed, side='left'))
+    found = np.flatnonzero(at >= 0)
+    if not found.size:
+        return np.zeros(0, np.int64), np.zeros(0), 0
+    rows = np.arange(at[found[0]], stamps.size)
+    in_effect = found[np.searchsorted(at[found], rows, side='right') - 1]
+    t = stamps[rows]
+    return t, (t - computed[in_effect]) * 1e-6, int(found.size)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from delay_control import step_log
 from delay_control.core.laws import LABELS
 from delay_control.figures import Trace, plot_traces
 
@@ -122,6 +123,34 @@ def _effort(rec: Recording) -> np.ndarray:
     return st.extra if st.extra is not None else np.full(st.position.shape, np.nan)
 
 
+def _per_command(rec: Recording, u: np.ndarray, effort: np.ndarray, shift: int) -> dict[str, Any] | str:
+    """The age of the command in effect at each state: its stamp less the stamp of the state it was computed from.
+
+    From stamps alone: the controller's step records name each command's state, and the plant's
+    effort shows, bit for bit, which command it applied at each of its states (a command that came
+    late and was superseded is never applied, and the older one it held stays in effect, ageing:
+    the delay the arm got).  Neither the recorder's timing nor a stall of it moves the figure.  Per
+    1 s window too, to set beside the relay's diagnostics.  A string says why it cannot be computed.
+    """
+    from .replay_plan import step_records  # noqa: PLC0415 -- replay's reader of the records, only here
+
+    records = step_records(rec)
+    if records is None:
+        return 'no step records (/predictor_controller/step_info) name the state of each command'
+    n = min(len(u), len(records))
+    st = rec.states
+    order = np.argsort(st.stamp, kind='stable')
+    t, age_ms, applied = metrics.command_age(st.stamp[order] - shift, effort[order], u[:n],
+                                             records[:n, step_log.STATE_STAMP])
+    if not applied:
+        return 'no command is found in the reported effort (a sensing model or the torque limit changes it)'
+    windows = metrics.windowed(t, age_ms)
+    p50, p99 = np.percentile(age_ms, [50, 99])
+    return {'states': int(t.size), 'commands_applied': applied, 'commands': n, 'p50_ms': float(p50),
+            'p99_ms': float(p99), 'max_ms': float(age_ms.max()),
+            'worst_window': max(windows, key=lambda w: w['p99_ms']), 'windows': windows}
+
+
 def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[str, Any]:
     # 'relay' / 'total': the estimate, or None with the reason under 'unmeasurable'
     out: dict[str, Any] = {}
@@ -150,6 +179,11 @@ def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[st
         shift = int(round(period_ns)) if options.effort_timing == 'end' else 0
         measure('total', rec.states.stamp - shift, effort)
         out['effort_timing'] = options.effort_timing
+        per = _per_command(rec, rec.command_columns(cmd), effort, shift)
+        if isinstance(per, str):
+            why['per_command'] = per
+        else:
+            out['per_command'] = per
     if why:
         out['unmeasurable'] = why
     return out

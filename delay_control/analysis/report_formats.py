@@ -72,6 +72,13 @@ def _delay_rows(d: dict[str, Any], conf: dict[str, Any], period_ms: float) -> li
             if key == 'total':
                 note += f', effort timing {d["effort_timing"]}'
             rows.append([what, _f(est['ms'], 3), _f(est['samples'], 2), note])
+    age = d.get('per_command')
+    if age:
+        w = age['worst_window']
+        rows.append(['measured: command age at the arm, p50 (state stamps)', _f(age['p50_ms'], 3),
+                     _f(age['p50_ms'] / period_ms, 2),
+                     f'p99 {age["p99_ms"]:.1f} ms, max {age["max_ms"]:.1f} ms; worst 1 s window at {w["t_s"]:g} s: '
+                     f'p99 {w["p99_ms"]:.1f} ms; {age["commands_applied"]} of {age["commands"]} commands applied'])
     return rows
 
 

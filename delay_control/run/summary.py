@@ -174,6 +174,42 @@ def relay_delay(diag: dict[str, list[dict[str, str]]]) -> dict[str, float] | Non
             'max_ms': max(mx) if mx else math.nan}
 
 
+#: Relay diagnostics and the arm's command age agree within this, ms (beyond the loop's steady latency).
+AGREE_MS = 5.0
+
+
+def delay_agreement(relay: dict[str, float] | None, arm: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Whether the relay's worst window and the age of the arm's commands in the bag tell the same, and if not why.
+
+    The relay measures its own hold (arrival to publication); the bag shows how old the command in
+    effect at each of the plant's states was (``report``'s ``per_command``), which adds the loop's
+    steady latency (read, compute, transport, latch: the medians' difference) and whatever held
+    the previous command longer (a late controller tick, a stalled plant).  Worst 1 s windows, the
+    first and last left out (start and stop).
+    """
+    if not relay or not arm or not arm.get('windows'):
+        return None
+    windows = arm['windows'][1:-1] if len(arm['windows']) > 2 else arm['windows']
+    worst = max(windows, key=lambda w: w['p99_ms'])
+    steady = arm['p50_ms'] - relay['mean_ms']
+    arm_p99, relay_p99 = worst['p99_ms'] - steady, relay['p99_ms']
+    out = {'relay_p99_ms': relay_p99, 'arm_p99_ms': worst['p99_ms'], 'at_s': worst['t_s'], 'steady_ms': steady}
+    if arm_p99 > relay_p99 + AGREE_MS:
+        out['verdict'] = (f'the arm got older commands than the relay held: at t = {worst["t_s"]:g} s the command '
+                          f'in effect was p99 {worst["p99_ms"]:.1f} ms old, the relay held none past p99 '
+                          f'{relay_p99:.1f} ms in any window; the rest was added outside the relay (a late '
+                          'controller tick holds the previous command; a stalled plant applies it late)')
+    elif relay_p99 > arm_p99 + AGREE_MS:
+        out['verdict'] = (f"the relay's worst window (p99 {relay_p99:.1f} ms) does not reach the arm (its worst: "
+                          f'p99 {worst["p99_ms"]:.1f} ms at t = {worst["t_s"]:g} s, {steady:.1f} ms of it the '
+                          "loop's steady latency): the commands it held long were superseded by newer ones "
+                          'before the plant applied them, or the relay was stalled after it had sent them')
+    else:
+        out['verdict'] = (f'agree: relay p99 {relay_p99:.1f} ms, the arm p99 {worst["p99_ms"]:.1f} ms at worst '
+                          f'(t = {worst["t_s"]:g} s) of which {steady:.1f} ms is the loop\'s steady latency')
+    return out
+
+
 # --- the summary ---------------------------------------------------------------------------
 
 
@@ -250,7 +286,11 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
                             'matching': data['error'].get('matching')}
     summary['peak_torque'] = {'command': data['torque']['peak_command'], 'applied': data['torque']['peak_applied']}
     if not plan.lockstep:  # from log times: wall clock only (see lockstep_shift)
-        summary['applied_delay']['measured'] = data.get('measured_delay', {})
+        measured = data.get('measured_delay', {})
+        summary['applied_delay']['measured'] = measured
+        agree = delay_agreement(summary['applied_delay']['relay_diagnostics'], measured.get('per_command'))
+        if agree is not None:
+            summary['applied_delay']['agreement'] = agree
     summary['timing']['stamps_ms'] = data.get('timing_ms', {})
     return summary
 
@@ -291,6 +331,10 @@ def format_text(s: dict[str, Any]) -> str:
             parts.append(f'measured {what} {_f(est["ms"], 3)} ms')
         elif key in (measured.get('unmeasurable') or {}):
             parts.append(f'{what} not measured: {measured["unmeasurable"][key]}')
+    arm = measured.get('per_command')
+    if arm:
+        parts.append(f'command age at the arm (bag stamps) p50 {_f(arm["p50_ms"], 1)}, p99 {_f(arm["p99_ms"], 1)}, '
+                     f'max {_f(arm["max_ms"], 1)} ms')
     shift = ad.get('lockstep_shift')
     if shift and shift.get('ms') is not None:
         parts.append(f'measured shift command -> relay output {shift["samples"]} samples = {_f(shift["ms"], 3)} ms'
@@ -298,6 +342,8 @@ def format_text(s: dict[str, Any]) -> str:
                         f', applied effort {"matches" if shift["effort_matches"] else "DIFFERS"}'))
     if parts:
         lines.append('  delay applied   ' + '; '.join(parts))
+    if ad.get('agreement'):
+        lines.append(f'  relay vs arm    {ad["agreement"]["verdict"]}')
     cpu = s.get('cpu_us_per_tick') or {}
     if cpu and s['clock'] == 'lockstep':
         lines.append('  CPU per step    ' + ', '.join(f'{n} {v:.0f} us' for n, v in cpu.items()))
