@@ -1,13 +1,15 @@
 """Soak of "no orphan, ever": a killed orchestrator's processes all end, idle and beside two busy loops.
 
-Each try starts ``delay-control run`` (wall clock, a process per node, 60 s), waits until it is
+Each try starts ``delay-control run`` (wall clock, ``--processes``: default a process per node, the
+most processes to orphan; 60 s), waits until it is
 connected and running, SIGKILLs the orchestrator (as the OOM killer would) and checks that every
 pid in its ``pids.json`` is gone within 5 s.  Mode ``busy`` runs the same tries beside two busy
 loops at normal priority, one per core (bounded in time, killed at the end).  It prints passes of
 tries per mode and the worst time to the last death; whatever it started is ended by pid, and the
 Fast DDS files the killed processes leave in /dev/shm are removed (:mod:`delay_control.run.shm`).
 
-    .venv/bin/python bench/soak_orphans.py [-n 50] [--modes idle,busy] [--realtime off|on] [--out DIR]
+    .venv/bin/python bench/soak_orphans.py [-n 50] [--modes idle,busy] [--realtime off|on] [--processes node]
+                                           [--out DIR]
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ sys.path.insert(0, str(ROOT))  # the checkout's package, as its children import 
 
 from delay_control import configs  # noqa: E402 -- after sys.path is set
 from delay_control.run import shm  # noqa: E402
+from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402
 
 #: How long the orphans may take, s (the test suite's bound is 1 s: this soak looks for the ones that never end).
 GONE_WITHIN = 5.0
@@ -50,7 +53,7 @@ def _ours(pid: int) -> bool:
         return False
 
 
-def one_try(out: Path, config: Path, realtime: str) -> dict[str, object]:
+def one_try(out: Path, config: Path, realtime: str, processes: str = 'node') -> dict[str, object]:
     """One run, killed once running: which of its processes outlived it, and when the last one ended."""
     env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}  # the run claims a domain of its own
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
@@ -58,7 +61,8 @@ def one_try(out: Path, config: Path, realtime: str) -> dict[str, object]:
     log_path = out.parent / f'{out.name}.log'
     with open(log_path, 'wb') as log:
         orch = subprocess.Popen([sys.executable, '-m', 'delay_control.cli', 'run', '--config', str(config),
-                                 '--duration', '60', '--realtime', realtime, '--out', str(out)], cwd=ROOT, env=env,
+                                 '--duration', '60', '--realtime', realtime, '--processes', processes,
+                                 '--out', str(out)], cwd=ROOT, env=env,
                                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
     pids: dict[str, int] = {}
     try:
@@ -91,7 +95,7 @@ def one_try(out: Path, config: Path, realtime: str) -> dict[str, object]:
                     pass
 
 
-def soak(mode: str, n: int, out: Path, config: Path, realtime: str) -> dict[str, object]:
+def soak(mode: str, n: int, out: Path, config: Path, realtime: str, processes: str = 'node') -> dict[str, object]:
     """``n`` tries in ``mode`` (``idle`` or ``busy``)."""
     busy: list[subprocess.Popen[bytes]] = []
     try:
@@ -101,7 +105,7 @@ def soak(mode: str, n: int, out: Path, config: Path, realtime: str) -> dict[str,
                     for cpu in range(2)]
         results = []
         for i in range(n):
-            r = one_try(out / f'{mode}_{i:03d}', config, realtime)
+            r = one_try(out / f'{mode}_{i:03d}', config, realtime, processes)
             results.append(r)
             print(f'{mode} {i + 1}/{n}: {"pass" if r["ok"] else "FAIL"} '
                   f'{r.get("last_death_s", float("nan")):.3f} s {r.get("left") or r.get("error") or ""}',
@@ -122,6 +126,7 @@ def main() -> int:
     p.add_argument('--modes', default='idle,busy', help='idle, busy or both (default idle,busy)')
     p.add_argument('--realtime', choices=('off', 'on'), default='off',
                    help='the runs\' --realtime (default off: no SCHED_FIFO loops beside other measurements)')
+    p.add_argument('--processes', choices=PROCESS_SHAPES, default='node', help="the runs' --processes (default node)")
     p.add_argument('--out', type=Path, help='where the runs go (default: a fresh temporary directory)')
     args = p.parse_args()
     modes = [m for m in args.modes.split(',') if m]
@@ -132,7 +137,7 @@ def main() -> int:
     config = out / 'clamp.yaml'  # a busy machine's timing must not end a run at a torque limit
     configs.write(config, configs.override(configs.load(configs.default_config()), 'predictor_controller',
                                            torque_policy='clamp'), 'soak_orphans.py: default with clamp')
-    rows = [soak(m, args.n, out, config, args.realtime) for m in modes]
+    rows = [soak(m, args.n, out, config, args.realtime, args.processes) for m in modes]
     for r in rows:
         worst = r['worst_last_death_s']
         print(f'{r["mode"]}: {r["passes"]} of {r["tries"]} passed (every process gone within {GONE_WITHIN:g} s), '
