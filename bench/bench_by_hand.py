@@ -41,7 +41,8 @@ def main() -> int:
     for w in r.windows:
         print(f'  {w["t"]:5.0f} s ' + '  '.join(f'{w["counts"][t]:>28}' for t in COUNTED)
               + f'  {w["ratio"]:9.3f}  {w["relayed_ratio"]:13.3f}')
-    print(f'  commands per joint state (windows after the first): min {r.ratio_min:.3f}, median {r.ratio_median:.3f}')
+    print(f'  commands per joint state (windows after the first): min {r.ratio_min:.3f}, median {r.ratio_median:.3f}, '
+          f'over the span {r.ratio_total:.4f}')
     print(f'  VM steal over the windows: {r.steal_ms:.0f} ms')
     c = r.controller
     print(f'  controller: level {c.get("level", "?")} {c.get("message", "no diagnostics")!r}, '

@@ -108,7 +108,8 @@ def by_hand(out: Path, seconds: float, realtime: bool, shape: str) -> dict[str, 
     env = ros_environ(claim_domain())
     env['PYTHONPATH'] = os.pathsep.join([str(ROOT), *filter(None, [env.get('PYTHONPATH')])])
     res = probe.by_hand(seconds, realtime=realtime, logs=out, env=env, shape=shape)
-    return {'ratio_min': res.ratio_min, 'ratio_median': res.ratio_median, 'steal_ms': res.steal_ms,
+    return {'ratio_total': round(res.ratio_total, 4), 'ratio_min': round(res.ratio_min, 3),
+            'ratio_median': round(res.ratio_median, 3), 'steal_ms': res.steal_ms,
             'controller_rate_hz': res.controller.get('loop_rate_hz'),
             'controller_missed': res.controller.get('missed_deadlines'), 'aborted': res.aborted}
 

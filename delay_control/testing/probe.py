@@ -45,6 +45,7 @@ class ProbeResult:
             joint state, "relayed_ratio": relay outputs per joint state}`` (``ratio`` NaN without states).
         ratio_min: Lowest ``ratio`` of the windows after the first (the first holds the start-up).
         ratio_median: Median ``ratio`` of those windows.
+        ratio_total: Commands per joint state over all those windows together (the rate over the span).
         steal_ms: VM steal over the windows, ms (NaN if unknown).
         controller: The controller's newest diagnostics (``level``, ``message`` and its values), or ``{}``.
         exit_codes: How each node ended (its return code; negative: the signal that killed it).
@@ -57,6 +58,7 @@ class ProbeResult:
     windows: list[dict[str, Any]]
     ratio_min: float
     ratio_median: float
+    ratio_total: float
     steal_ms: float
     controller: dict[str, str]
     exit_codes: dict[str, int | None]
@@ -181,9 +183,10 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
             shape: str = 'node') -> ProbeResult:
     """Start the four nodes by hand, count their topics from outside in ``window``-s windows for ``seconds``, stop them.
 
-    The windows start at the first ``/joint_states`` seen (the plant is up).  ``env`` (default
-    this process's) must name the ROS domain and discovery range, as the nodes and the observer
-    share them.  ``realtime``: the nodes keep their real-time defaults (else ``DELAY_CONTROL_REALTIME=off``).
+    The windows start once ``/joint_states`` and ``/effort_command`` are both seen (the loop is
+    closed).  ``env`` (default this process's) must name the ROS domain and discovery range, as the
+    nodes and the observer share them.  ``realtime``: the nodes keep their real-time defaults (else
+    ``DELAY_CONTROL_REALTIME=off``).
     ``shape``: how the nodes share processes (:func:`processes`).
 
     Raises:
@@ -203,11 +206,11 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
                 procs[n] = subprocess.Popen(argv, env=node_environ, stdout=log, stderr=subprocess.STDOUT,
                                             stdin=subprocess.DEVNULL, start_new_session=True)
         end = time.monotonic() + startup_timeout
-        while not observer.counts[COUNTED[0]]:
+        while not (observer.counts[COUNTED[0]] and observer.counts[COUNTED[1]]):  # the loop is closed
             _check_alive(procs, log_paths)
             if time.monotonic() > end:
                 first = next(iter(log_paths))
-                raise RuntimeError(f'no {COUNTED[0]} after {startup_timeout:g} s; {first} log:\n'
+                raise RuntimeError(f'no {COUNTED[0]} and {COUNTED[1]} after {startup_timeout:g} s; {first} log:\n'
                                    + _tail(log_paths[first]))
             observer.spin_until(time.monotonic() + 0.05)
         windows: list[dict[str, Any]] = []
@@ -226,9 +229,12 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
     finally:
         codes = stop(procs, stop_timeout)
         observer.close()
-    later = [w['ratio'] for w in windows[1:] if w['ratio'] == w['ratio']] or [windows[0]['ratio']]
-    return ProbeResult(windows, min(later), statistics.median(later), steal, controller, codes, log_paths, realtime,
-                       started)
+    steady = windows[1:] or windows
+    later = [w['ratio'] for w in steady if w['ratio'] == w['ratio']] or [float('nan')]
+    states = sum(w['counts'][COUNTED[0]] for w in steady)
+    total = sum(w['counts'][COUNTED[1]] for w in steady) / states if states else float('nan')
+    return ProbeResult(windows, min(later), statistics.median(later), total, steal, controller, codes, log_paths,
+                       realtime, started)
 
 
 def _tail(path: Path, n: int = 20) -> str:
