@@ -28,22 +28,15 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # the checkout's package, as its children import it
 
 from delay_control import configs  # noqa: E402 -- after sys.path is set
-from delay_control.run import shm  # noqa: E402
-from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402
+from delay_control.run import shm  # noqa: E402 -- after sys.path is set
+from delay_control.run.procs import running  # noqa: E402 -- after sys.path is set
+from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
 
 #: How long the orphans may take, s (the test suite's bound is 1 s: this soak looks for the ones that never end).
 GONE_WITHIN = 5.0
 #: A busy loop on CPU argv[1] for at most argv[2] s.
 _BUSY = ('import os, sys, time\nos.sched_setaffinity(0, {int(sys.argv[1])})\n'
          'end = time.monotonic() + float(sys.argv[2])\nwhile time.monotonic() < end:\n    pass\n')
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
-            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
-    except OSError:
-        return False
 
 
 def _ours(pid: int) -> bool:
@@ -77,10 +70,10 @@ def one_try(out: Path, config: Path, realtime: str, processes: str = 'node') -> 
         orch.kill()
         orch.wait()
         t0 = time.monotonic()
-        while any(_alive(p) for p in pids.values()) and time.monotonic() - t0 < GONE_WITHIN:
+        while any(running(p) for p in pids.values()) and time.monotonic() - t0 < GONE_WITHIN:
             time.sleep(0.01)
         last = time.monotonic() - t0
-        left = [n for n, p in pids.items() if _alive(p)]
+        left = [n for n, p in pids.items() if running(p)]
         shm.remove_dead(files)
         return {'ok': not left, 'last_death_s': last, 'left': left}
     finally:
@@ -88,7 +81,7 @@ def one_try(out: Path, config: Path, realtime: str, processes: str = 'node') -> 
             orch.kill()
             orch.wait()
         for pid in pids.values():
-            if _ours(pid) and _alive(pid):
+            if _ours(pid) and running(pid):
                 try:
                     os.killpg(pid, signal.SIGKILL)  # each child leads its own session
                 except OSError:

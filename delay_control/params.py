@@ -156,8 +156,8 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
             for g in law.gains
         ),
         Param('assumed_delay', 0.05, 'tau_hat: the injected delay the predictor assumes, s', lo=0.0, hi=10.0),
-        Param('loop_delay', 0.001, 'delay the ROS loop adds beyond the relay (added to assumed_delay), s: on the '
-              'wall clock one sample of read-compute-write at 1 kHz (as the configs set it); lockstep: 0', lo=0.0,
+        Param('loop_delay', 0.0, 'delay the ROS loop adds beyond the relay (added to assumed_delay), s: on the '
+              'wall clock one sample of read-compute-write (the configs set 0.001 at 1 kHz); lockstep: 0', lo=0.0,
               hi=1.0),
         Param('b_matrix', [0.0], 'pd_ctr B, row-major 2x2; [] or [0.0]: M^-1 of the inertia model at q2 = 0', lo=-1e6,
               hi=1e6),

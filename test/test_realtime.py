@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from delay_control import realtime
+from delay_control.run.procs import running
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -130,14 +131,6 @@ time.sleep(60)
 '''
 
 
-def _running(pid: int) -> bool:
-    try:
-        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
-            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
-    except OSError:
-        return False
-
-
 @pytest.mark.parametrize('stuck', ['masked', 'gil'])
 def test_an_orphan_ends_whatever_its_main_thread_does(stuck) -> None:
     """The parent is SIGKILLed; the orphan, stuck for 60 s, ends long before (its deadline is ORPHAN_GRACE)."""
@@ -149,11 +142,11 @@ def test_an_orphan_ends_whatever_its_main_thread_does(stuck) -> None:
         parent.kill()
         parent.wait()
         deadline = time.monotonic() + 30.0  # far below the orphan's 60 s: it did not just finish its sleep
-        while _running(orphan) and time.monotonic() < deadline:
+        while running(orphan) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not _running(orphan)
+        assert not running(orphan)
     finally:
         parent.kill()
         parent.wait()
-        if orphan and _running(orphan):
+        if orphan and running(orphan):
             os.kill(orphan, 9)

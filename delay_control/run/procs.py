@@ -71,6 +71,15 @@ class Child:
         return '\n'.join(text.splitlines()[-lines:])
 
 
+def running(pid: int) -> bool:
+    """Whether ``pid`` runs: it exists and is not a zombie (an ended child not yet waited for)."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
 def python_module(module: str, *args: str) -> list[str]:
     """``[python, -m, module, *args]`` with this interpreter (the checkout's package when run from it)."""
     return [sys.executable, '-m', module, *args]

@@ -18,17 +18,10 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray
 
 from delay_control.bag import open_bag, recover_bag
+from delay_control.run.procs import running
 from delay_control.run.summary import diagnostics_by_node
 
 from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
-            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
-    except OSError:
-        return False
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason='SCHED_FIFO needs root or an rtprio limit')
@@ -190,10 +183,10 @@ def test_a_killed_orchestrator_takes_every_process_with_it_commanding_zero(orche
         pids = o.pids()
         os.kill(o.proc.pid, signal.SIGKILL)  # as the OOM killer would: no handler runs
         t0 = time.monotonic()
-        while any(_alive(p) for p in pids.values()) and time.monotonic() - t0 < 5.0:
+        while any(running(p) for p in pids.values()) and time.monotonic() - t0 < 5.0:
             probe.spin(0.02)
         gone = time.monotonic() - t0
-        assert not [n for n, p in pids.items() if _alive(p)], f'still running after {gone:.1f} s'
+        assert not [n for n, p in pids.items() if running(p)], f'still running after {gone:.1f} s'
         assert gone < 1.0, f'the children took {gone:.2f} s to stop'
         probe.spin(0.3)
         assert probe.got[-1] == (0.0, 0.0), probe.got[-5:]  # the controller's last word is zero torque ...
