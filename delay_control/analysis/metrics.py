@@ -267,43 +267,60 @@ def first_applied(commands: np.ndarray, effort: np.ndarray, start: np.ndarray) -
     """For each command row, the first state row at or after ``start`` whose effort equals it exactly; -1: none.
 
     The plant reports the torque it applies as the state's effort, so a command that reached it
-    shows up there bit for bit (unless a sensing model or a torque limit changed it).  Commands are
-    found in order: each search starts after the previous command's state, as a delay line never
-    reorders.  Zero commands and repeats of the previous command are ambiguous and left at -1.
+    shows up there bit for bit (unless a sensing model or a torque limit changed it).  A delay line
+    never reorders, so a match before an earlier command's is dropped.  Zero commands and repeats
+    of the previous command are ambiguous and left at -1.  Vectorised: rows become ids of their
+    exact bits, and each command is looked up among the states of its id in one search.
     """
-    out = np.full(len(commands), -1, dtype=np.int64)
-    rows: dict[bytes, list[int]] = {}
+    u = np.ascontiguousarray(commands, dtype=np.float64)
     eff = np.ascontiguousarray(effort, dtype=np.float64)
-    for j, row in enumerate(eff):
-        rows.setdefault(row.tobytes(), []).append(j)
-    floor = 0
-    previous = None
-    for k, u in enumerate(np.ascontiguousarray(commands, dtype=np.float64)):
-        key = u.tobytes()
-        if not u.any() or key == previous or not np.isfinite(u).all():
-            previous = key
-            continue
-        previous = key
-        at = rows.get(key)
-        if not at:
-            continue
-        i = np.searchsorted(at, max(floor, int(start[k])))
-        if i < len(at):
-            out[k] = floor = at[i]
+    out = np.full(len(u), -1, dtype=np.int64)
+    if not len(u) or not len(eff) or u.shape[1:] != eff.shape[1:]:
+        return out
+    # one id per distinct row, commands and states together: a 64-bit hash of the row's bits
+    # (a collision could only merge two ids; every match is checked bit for bit below)
+    bits = np.concatenate([u, eff]).view(np.uint64)
+    mixed = np.zeros(len(bits), np.uint64)
+    for c in range(bits.shape[1]):
+        mixed = (mixed ^ bits[:, c]) * np.uint64(0x9E3779B97F4A7C15 + 2 * c)
+    _, ids = np.unique(mixed, return_inverse=True)
+    ids = ids.ravel().astype(np.int64)
+    hit, state_id = ids[:len(u)], ids[len(u):]
+    repeat = np.zeros(len(u), bool)
+    repeat[1:] = hit[1:] == hit[:-1]
+    ok = ~repeat & u.any(axis=1) & np.isfinite(u).all(axis=1)
+    # states sorted by (id, index): the first of a command's id at or after its start, in one search
+    n = np.int64(len(eff) + 1)
+    combined = np.sort(state_id * n + np.arange(len(eff)))
+    query = hit * n + np.asarray(start, dtype=np.int64)
+    by_query = np.argsort(query)  # sorted needles: searchsorted walks instead of jumping
+    pos = np.empty(len(u), np.int64)
+    pos[by_query] = np.searchsorted(combined, query[by_query])
+    found = ok & (pos < combined.size)
+    found[found] &= combined[pos[found]] // n == hit[found]  # a state of the command's own id
+    out[found] = combined[pos[found]] % n
+    found[found] &= (eff[out[found]].view(np.uint64) == u[found].view(np.uint64)).all(axis=1)
+    out[~found] = -1
+    # in order: a command applied before an earlier one is not the one the delay line delivered
+    seen = np.maximum.accumulate(np.where(found, out, -1))
+    late = np.zeros(len(u), bool)
+    late[1:] = found[1:] & (out[1:] < seen[:-1])
+    out[late] = -1
     return out
 
 
 def windowed(t_ns: np.ndarray, values: np.ndarray, window_ns: int = 1_000_000_000) -> list[dict[str, float]]:
-    """p50, p99 and max of ``values`` in consecutive windows of ``t_ns`` (from its first time), ms values in."""
+    """p50, p99 and max of ``values`` in consecutive windows of ``t_ns`` (sorted; from its first time), ms values in."""
     if t_ns.size == 0:
         return []
-    idx = (t_ns - t_ns.min()) // window_ns
+    idx = (t_ns - t_ns[0]) // window_ns
+    cuts = np.flatnonzero(np.diff(idx)) + 1  # sorted times: each window is one slice
     out = []
-    for w in np.unique(idx):
-        v = values[idx == w]
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, idx.size]):
+        v = values[lo:hi]
         p50, p99 = np.percentile(v, [50, 99])
-        out.append({'t_s': float(w * window_ns * 1e-9), 'n': int(v.size), 'p50_ms': float(p50), 'p99_ms': float(p99),
-                    'max_ms': float(v.max())})
+        out.append({'t_s': float(idx[lo] * window_ns * 1e-9), 'n': int(v.size), 'p50_ms': float(p50),
+                    'p99_ms': float(p99), 'max_ms': float(v.max())})
     return out
 
 

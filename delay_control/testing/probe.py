@@ -5,8 +5,8 @@ delay_control.nodes.<node>``, default parameters, only the relay's remaps), each
 group of its own; an rclpy node of this process in the same domain counts ``/joint_states``,
 ``/effort_command`` and ``/effort_controller/commands`` in windows of 1 s, as ``ros2 topic hz``
 would, and keeps the controller's newest diagnostics; ``/proc/stat`` gives the VM's steal over the
-same span.  Then every node gets SIGINT (SIGKILL after a timeout) and is waited for.  For a test
-and ``bench/bench_by_hand.py``.
+same span.  Then every node is stopped as ``run`` stops its children (:func:`delay_control.run.procs.stop`).
+For a test and ``bench/bench_by_hand.py``.
 
 The defaults that make the by-hand loop close: every node starts unpaused (``start_paused``
 false), on the wall clock with its own timer (``clock_mode: wall``, ``trigger: timer``), at
@@ -16,9 +16,7 @@ false), on the wall clock with its own timer (``clock_mode: wall``, ``trigger: t
 from __future__ import annotations
 
 import os
-import signal
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Mapping
@@ -27,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from delay_control import params, topics
+from delay_control.run import procs
 from delay_control.run.outcome import steal_ms
 
 #: The loop's executables, in the order they are started.
@@ -107,24 +106,6 @@ def node_env(base: Mapping[str, str], realtime: bool) -> dict[str, str]:
     return env
 
 
-def stop(procs: Mapping[str, subprocess.Popen], timeout: float = 5.0) -> dict[str, int | None]:
-    """SIGINT to each, SIGKILL to its group after ``timeout``; wait for every pid.  Return codes by name."""
-    for p in procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    end = time.monotonic() + timeout
-    for p in procs.values():
-        try:
-            p.wait(timeout=max(0.0, end - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            p.wait()
-    return {n: p.returncode for n, p in procs.items()}
-
-
 class _Observer:
     """An rclpy node on a context of its own: counts messages per topic, keeps the controller's diagnostics."""
 
@@ -197,28 +178,25 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
     logs.mkdir(parents=True, exist_ok=True)
     argvs = processes(shape)
     log_paths = {n: logs / f'{n}.log' for n in argvs}
-    procs: dict[str, subprocess.Popen] = {}
+    children: list[procs.Child] = []
     observer = _Observer(int(base.get('ROS_DOMAIN_ID', '0') or 0))
     started = time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())
     try:
         for n, argv in argvs.items():
-            with open(log_paths[n], 'wb') as log:
-                procs[n] = subprocess.Popen(argv, env=node_environ, stdout=log, stderr=subprocess.STDOUT,
-                                            stdin=subprocess.DEVNULL, start_new_session=True)
+            children.append(procs.start(n, argv, node_environ, log_paths[n]))
         end = time.monotonic() + startup_timeout
         while not (observer.counts[COUNTED[0]] and observer.counts[COUNTED[1]]):  # the loop is closed
-            _check_alive(procs, log_paths)
+            _check_alive(children)
             if time.monotonic() > end:
-                first = next(iter(log_paths))
-                raise RuntimeError(f'no {COUNTED[0]} and {COUNTED[1]} after {startup_timeout:g} s; {first} log:\n'
-                                   + _tail(log_paths[first]))
+                raise RuntimeError(f'no {COUNTED[0]} and {COUNTED[1]} after {startup_timeout:g} s; '
+                                   f'{children[0].name} log:\n{children[0].tail()}')
             observer.spin_until(time.monotonic() + 0.05)
         windows: list[dict[str, Any]] = []
         steal0, t0 = steal_ms(), time.monotonic()
         for i in range(max(1, round(seconds / window))):
             before = dict(observer.counts)
             observer.spin_until(t0 + (i + 1) * window)
-            _check_alive(procs, log_paths)
+            _check_alive(children)
             counts = {t: observer.counts[t] - before[t] for t in COUNTED}
             states = counts[COUNTED[0]]
             windows.append({'t': i * window, 'counts': counts,
@@ -227,7 +205,8 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
         steal = steal_ms() - steal0
         controller = dict(observer.controller)
     finally:
-        codes = stop(procs, stop_timeout)
+        procs.stop(children, (stop_timeout, stop_timeout))  # SIGINT, then SIGTERM, then SIGKILL of the group
+        codes = {c.name: c.proc.returncode for c in children}
         observer.close()
     steady = windows[1:] or windows
     later = [w['ratio'] for w in steady if w['ratio'] == w['ratio']] or [float('nan')]
@@ -237,14 +216,7 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
                        realtime, started)
 
 
-def _tail(path: Path, n: int = 20) -> str:
-    try:
-        return '\n'.join(path.read_text(encoding='utf-8', errors='replace').splitlines()[-n:])
-    except OSError:
-        return ''
-
-
-def _check_alive(procs: Mapping[str, subprocess.Popen], logs: Mapping[str, Path]) -> None:
-    for n, p in procs.items():
-        if p.poll() is not None:
-            raise RuntimeError(f'{n} ended (status {p.returncode}); its log:\n{_tail(logs[n])}')
+def _check_alive(children: list[procs.Child]) -> None:
+    for c in children:
+        if not c.alive():
+            raise RuntimeError(f'{c.name} ended ({c.death()}); its log:\n{c.tail(20)}')

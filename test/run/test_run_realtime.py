@@ -18,6 +18,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray
 
 from delay_control.bag import open_bag, recover_bag
+from delay_control.run import procs
 from delay_control.run.procs import running
 from delay_control.run.summary import diagnostics_by_node
 
@@ -94,7 +95,6 @@ def normal_user() -> str:
 
 def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_runs_on(normal_user, tmp_path) -> None:
     import shutil
-    import subprocess
     import sys
     import tempfile
 
@@ -109,24 +109,17 @@ def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_
     log_path = tmp_path / 'generator.log'
     prefix = [a.format(user=normal_user) for a in _AS_USER]
     try:
-        with open(log_path, 'wb') as log:
-            proc = subprocess.Popen([*prefix, sys.executable, '-m', 'delay_control.nodes.trajectory_generator'],
-                                    env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True)
+        node = procs.start('trajectory_generator',
+                           [*prefix, sys.executable, '-m', 'delay_control.nodes.trajectory_generator'], env, log_path)
         try:
             end = time.monotonic() + 60
             while 'real time: ' not in log_path.read_text(errors='replace'):
-                assert proc.poll() is None, log_path.read_text(errors='replace')
+                assert node.alive(), log_path.read_text(errors='replace')
                 assert time.monotonic() < end, log_path.read_text(errors='replace')
                 time.sleep(0.05)
-            assert proc.poll() is None  # it runs on
+            assert node.alive()  # it runs on
         finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            procs.stop([node], (10.0, 2.0))
     finally:
         shutil.rmtree(home, ignore_errors=True)
     text = log_path.read_text(errors='replace')
@@ -137,7 +130,7 @@ def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_
     assert '"<user> - rtprio 99"' in w and '"<user> - memlock unlimited"' in w and '/etc/security/limits.conf' in w
     assert 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice' in w
     assert 'real time: default scheduler, all cpus, memory not locked, gc freeze' in text
-    assert proc.returncode == 0, text
+    assert node.proc.returncode == 0 and node.how_stopped == 'SIGINT', text
 
 
 def test_realtime_off_keeps_the_default_scheduler(orchestrate, clamp_config) -> None:
