@@ -47,6 +47,8 @@ class Diagnostics:
         self._gate = gate
         pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, profile(topics.DIAGNOSTICS.wall))
         self._pub = gate.publisher(pub) if gate is not None else pub
+        if gate is not None:
+            gate.before_stop(self.publish)  # the run's last window, in the bag too
         self._clock = steady_clock()
         self._timer = node.create_timer(period, self.publish, clock=self._clock)
         self.last: DiagnosticStatus | None = None

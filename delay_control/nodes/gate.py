@@ -65,6 +65,7 @@ class RunGate:
         self.started = not paused
         self.stopped = False
         self._pubs: list[CountedPublisher] = []
+        self._last_words: list[Callable[[], None]] = []
         node.create_service(Trigger, '~/start', self._on_start)
         node.create_service(Trigger, '~/stop', self._on_stop)
         node.create_service(Trigger, '~/status', self._on_status)
@@ -73,6 +74,14 @@ class RunGate:
     def running(self) -> bool:
         """Whether the node may publish now (started and not stopped)."""
         return self.started and not self.stopped
+
+    def before_stop(self, publish: Callable[[], None]) -> None:
+        """Call ``publish`` on ``~/stop`` while the node may still publish (its last diagnostics window).
+
+        Without it a run's last window, up to a diagnostics period, would be in no status: a
+        run shorter than the period had none at all, or one of the few ticks before the start.
+        """
+        self._last_words.append(publish)
 
     def publisher(self, pub: Any) -> CountedPublisher:
         """Wrap ``pub`` so that what it publishes is counted."""
@@ -102,6 +111,9 @@ class RunGate:
         return response
 
     def _on_stop(self, request: Any, response: Any) -> Any:  # noqa: ARG002 -- rclpy's service callback signature
+        if self.running:
+            for publish in self._last_words:
+                publish()
         if self._lock is not None:
             with self._lock:
                 self.stopped = True
