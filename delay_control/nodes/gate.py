@@ -39,8 +39,9 @@ class RunGate:
     Message-driven (lockstep) outputs are not held: they only flow once the loop runs,
     and holding one would stall the loop.  ``~/stop`` publishes the last diagnostics window
     (:meth:`before_stop`), then ends all publishing for good and replies (``message``, JSON) with
-    ``{"node", "published": {topic: count}, "counters"}``: the counts are final, and a recorder can be drained until it holds them.  (Waiting
-    for acknowledgements here would cost up to a heartbeat period, seconds, per node.)
+    ``{"node", "published": {topic: count}, "counters"}``: the counts are final, and a recorder
+    can be drained until it holds them.  (Waiting for acknowledgements here would cost up to a
+    heartbeat period, seconds, per node.)
     ``~/status`` replies with ``{"node", "running", "published", "matched": {topic:
     matched subscriptions}, "realtime"}``: an orchestrator starts the node once every subscriber it
     sees in the graph is matched, so that no first message is lost; ``realtime`` is what the
