@@ -9,8 +9,9 @@ same span.  Then every node is stopped as ``run`` stops its children (:func:`del
 For a test and ``bench/bench_by_hand.py``.
 
 The defaults that make the by-hand loop close: every node starts unpaused (``start_paused``
-false), on the wall clock with its own timer (``clock_mode: wall``, ``trigger: timer``), at
-1 kHz; ``realtime.*`` by role unless ``DELAY_CONTROL_REALTIME=off`` (``realtime=False`` here).
+false), on the wall clock (``clock_mode: wall``) at 1 kHz, the controller stepping on each joint
+state as it arrives (``trigger: arrival``); ``realtime.*`` by role unless
+``DELAY_CONTROL_REALTIME=off`` (``realtime=False`` here).
 """
 
 from __future__ import annotations
@@ -107,7 +108,15 @@ def node_env(base: Mapping[str, str], realtime: bool) -> dict[str, str]:
 
 
 class _Observer:
-    """An rclpy node on a context of its own: counts messages per topic, keeps the controller's diagnostics."""
+    """An rclpy node on a context of its own: counts what each loop topic's writer sent, keeps the controller's status.
+
+    The counts come from the publishers' sequence numbers, not from callbacks: each counted topic
+    is a best-effort, keep-last-1 reader that no executor spins, and :meth:`sample` takes its
+    newest message, whose ``publication_sequence_number`` says how many its writer has sent.  So
+    the observer costs a few takes per window, not a Python callback per message (3000 a second at
+    1 kHz, most of a core with rclpy's executors, which the loop it measures would lose), and a
+    message the observer missed is still counted.
+    """
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
@@ -125,22 +134,30 @@ class _Observer:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node('_delay_control_probe', context=self.context, start_parameter_services=False)
+        # not added to the executor: only :meth:`sample` takes from them
+        self._counting = Node('_delay_control_probe_counts', context=self.context, start_parameter_services=False)
         self.counts = dict.fromkeys(COUNTED, 0)
+        self._first: dict[str, int] = {}  # each topic's first sequence number seen
         self.controller: dict[str, str] = {}
         # best effort, as ``ros2 topic hz`` subscribes: the probe never makes a publisher resend
-        qos = profile(topics.SUBSCRIBE, depth=1000)
+        qos = profile(topics.SUBSCRIBE, depth=1)
         types = {t.resolved: t.type for t in topics.TOPICS}
-        for name in COUNTED:
-            self.node.create_subscription(message_class(types[name]), name, self._counter(name), qos, raw=True)
+        self._subs = {name: self._counting.create_subscription(message_class(types[name]), name, lambda _: None,
+                                                               qos, raw=True) for name in COUNTED}
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, self._on_diagnostics,
                                       profile(topics.DEFAULT))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
-    def _counter(self, name: str) -> Any:
-        def on_message(data: bytes) -> None:  # noqa: ARG001 -- counted, not read
-            self.counts[name] += 1
-        return on_message
+    def sample(self) -> None:
+        """Update :attr:`counts`: messages each topic's writer sent since it was first seen (one writer each)."""
+        for name, sub in self._subs.items():
+            got = sub.handle.take_message(sub.msg_type, True)
+            if got is None:
+                continue
+            seq = got[1]['publication_sequence_number']
+            first = self._first.setdefault(name, seq - 1)
+            self.counts[name] = seq - first
 
     def _on_diagnostics(self, msg: Any) -> None:
         for st in msg.status:
@@ -149,12 +166,15 @@ class _Observer:
                 self.controller = {'level': str(level), 'message': st.message, **{kv.key: kv.value for kv in st.values}}
 
     def spin_until(self, t_end: float) -> None:
+        """Spin (diagnostics) until ``t_end``, then take the counts as of then."""
         while time.monotonic() < t_end:
             self.executor.spin_once(timeout_sec=min(0.01, max(0.0, t_end - time.monotonic())))
+        self.sample()
 
     def close(self) -> None:
         self.executor.remove_node(self.node)
         self.executor.shutdown()
+        self._counting.destroy_node()
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
 
