@@ -170,8 +170,9 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
               choices=POLICIES),
         Param('state_timeout', 0.02, 'joint_states older than this: command zero, s', lo=1e-4, hi=60.0),
         Param('reference_timeout', 0.05, 'a reference older than this: command zero, s', lo=1e-4, hi=60.0),
-        Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)',
-              choices=('timer', 'joint_states'), read_only=True),
+        Param('trigger', 'arrival', 'wall clock: arrival (one step per joint state as it arrives) or timer (a step at '
+              'rate_hz on the newest inputs); joint_states: one step per state, with the reference of its stamp '
+              '(lockstep)', choices=('arrival', 'timer', 'joint_states'), read_only=True),
         PAUSED,
         *_realtime_params('predictor_controller'),
     ),

@@ -1,8 +1,9 @@
 """The paper's controllers (PID, PD, PID+CTR, PD+CTR) as a ROS node.
 
 ``joint_states`` and ``reference`` in (joints matched by name), ``effort_command`` out, one per
-step, and ``~/step_info`` (what each step was computed from, for ``replay``).  Wall clock: a paced
-timer on the newest inputs; lockstep: one step per state.  Topics, parameters, modes and the
+step, and ``~/step_info`` (what each step was computed from, for ``replay``).  Wall clock: one step
+per joint state as it arrives (``trigger: arrival``, the drive paces the loop) or a paced timer on the
+newest inputs (``timer``); lockstep: one step per state.  Topics, parameters, modes and the
 fault handling (zero commands, the predictor window, zero torque on shutdown):
 doc/predictor_controller.md.
 """
@@ -62,6 +63,8 @@ class PredictorController(LoopNode):
         v = self.params.values
         self.joint_names = list(v['joint_names'])
         self.lockstep = v['trigger'] == 'joint_states'
+        #: Wall clock, one step per state as it arrives (no timer of its own: the drive's rate paces it).
+        self.on_arrival = v['trigger'] == 'arrival'
         self.counters = {'steps': 0, 'zero_commands': 0, 'bad_states': 0, 'bad_references': 0, 'stale_states': 0,
                          'stale_references': 0, 'missing_references': 0, 'rebuilds': 0,
                          'held_periods': 0, 'estimated_velocities': 0}
@@ -104,6 +107,14 @@ class PredictorController(LoopNode):
             self._pending: deque[_Sample | None] = deque()
             self._refs: OrderedDict[int, _Sample] = OrderedDict()
             self._newest_ref = -(2**62)
+        elif self.on_arrival:
+            self.missed = 0  # states stepped more than a period after their stamp
+            self._stepped: int | None = None  # stamp of the newest state stepped on
+            self._arrived = self._now()  # when the newest state arrived (or the node started), ns
+            self._watchdog_zeros = 0
+            self._waiting: _Sample | None = None  # a state waiting for its sample's reference
+            # no state for state_timeout: command zero, once per timeout (the watchdog of a drive that went quiet)
+            self._watchdog = self.create_timer(v['state_timeout'], self._on_watchdog)
         else:
             self.pace(self._on_timer)
         self.start_diagnostics()
@@ -194,8 +205,12 @@ class PredictorController(LoopNode):
             self._drain()
         elif isinstance(got, _Sample):
             self._state, self._state_error = got, None
+            if self.on_arrival:
+                self._on_arrival(got)
         elif not got.drop:
             self._state_error = got.text  # a missing joint: zero command while it lasts
+            if self.on_arrival:
+                self._on_arrival(None)
 
     def _on_reference(self, data: bytes) -> None:
         try:
@@ -220,6 +235,8 @@ class PredictorController(LoopNode):
             self._drain()
             return
         self._ref, self._ref_error = got, None
+        if self.on_arrival and self._waiting is not None and self._ref_covers(self._waiting):
+            self._step_arrived(self._waiting)
 
     # --- stepping ---------------------------------------------------------------------------
 
@@ -303,9 +320,71 @@ class PredictorController(LoopNode):
         self.stats.steps(len(due))
         self.stats.done()
 
-    def _timer_step(self, now: int) -> tuple[float, float] | None:
+    def _ref_covers(self, state: _Sample) -> bool:
+        """Whether the newest reference is of ``state``'s sample: stamped at most half a period before it."""
+        return self._ref is not None and self._ref.stamp >= state.stamp - 5e8 / self.rate_hz
+
+    def _on_arrival(self, state: _Sample | None) -> None:
+        """Wall clock, ``trigger: arrival``: one step per new state (``None``: an unusable one, a zero command).
+
+        The step waits for the reference of the state's sample (the generator's clock has its own
+        phase: the newest reference may be most of a period older than the state, a lag the error
+        would show), until the next state comes.  States that never came (a gap in the stamps) are
+        periods in which the previous command stayed in effect, as a late timer tick's are; a state
+        no newer than the last one stepped on is not stepped on again.
+        """
+        now = self._now()
+        self._arrived = now
+        if not self.gate.running:
+            return
+        if self._waiting is not None:
+            self._step_arrived(self._waiting)  # its reference did not come in time: the newest there is
+        if state is not None and self._ref is not None and not self._ref_covers(state):
+            self._waiting = state
+            return
+        self._step_arrived(state)
+
+    def _step_arrived(self, state: _Sample | None) -> None:
+        self._waiting = None
+        now = self._now()
+        if state is not None:
+            last = self._stepped
+            if last is not None and state.stamp <= last and state.stamp > last - self.params['state_timeout'] * 1e9:
+                return  # a repeat (or a reordered, older one): stepped on already
+            self._stepped = state.stamp
+            self.stats.tick()
+            if last is not None and state.stamp > last:
+                gap = round((state.stamp - last) * self.rate_hz * 1e-9) - 1 - self._watchdog_zeros
+                if gap > 0:
+                    self.controller.hold(gap)
+                    self.counters['held_periods'] += gap
+                    self._held = gap
+            self._watchdog_zeros = 0
+            if now - state.stamp > 1e9 / self.rate_hz:
+                self.missed += 1
+        else:
+            self.stats.tick()
+        self._publish(self._timer_step(now, state))
+        self.stats.steps()
+        self.stats.done()
+
+    def _on_watchdog(self) -> None:
+        if not self.gate.running:
+            return
+        now = self._now()
+        timeout = self.params['state_timeout'] * 1e9
+        if now - self._arrived > timeout:
+            self._arrived = now  # once per timeout while it lasts
+            self._watchdog_zeros += 1  # a period of the gap the next state shows: counted, not held twice
+            age = (now - self._state.stamp) * 1e-9 if self._state is not None else None
+            self._stale('stale_states', 'no joint_states for more than state_timeout = '
+                        f'{self.params["state_timeout"]} s' + (f' (newest {age:.3f} s old)' if age is not None else ''))
+            self._publish(None)
+
+    def _timer_step(self, now: int, state: _Sample | None = None) -> tuple[float, float] | None:
+        """A wall-clock step on ``state`` (default the newest) and the newest reference; ``None``: command zero."""
         v = self.params.values
-        state, ref = self._state, self._ref
+        state, ref = state or self._state, self._ref
         if self._state_error or self._ref_error:
             return None
         if state is None or ref is None:
@@ -334,7 +413,9 @@ class PredictorController(LoopNode):
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'controller': self.spec.kind, 'trigger': self.params['trigger'],
                                   'tau_hat_s': self.spec.assumed_delay}
-        values.update(self.loop_values(self.lockstep))
+        values.update(self.loop_values(self.lockstep or self.on_arrival))
+        if self.on_arrival:
+            values['missed_deadlines'] = self.missed
         values.update(self.counters)
         values['limit_hits'] = int(self.controller.limit_hits[0])
         values['velocity_source'] = self.velocity_source

@@ -220,7 +220,12 @@ def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]
     steps = int(round(cfg['experiment']['duration'] * cfg['plant_sim']['rate_hz']))
     cfg = _set(cfg, 'plant_sim', clock_mode=mode, max_steps=steps if lock else 0, start_paused=True)
     cfg = _set(cfg, 'delay_relay', lockstep=lock, start_paused=True)
-    ctrl = {'trigger': 'joint_states' if lock else 'timer', 'start_paused': True}
+    ctrl: dict[str, Any] = {'start_paused': True}
+    if lock:
+        ctrl['trigger'] = 'joint_states'
+    elif cfg['predictor_controller']['trigger'] == 'joint_states':
+        raise ConfigError('predictor_controller.trigger: joint_states is the lockstep trigger; on the wall clock '
+                          'it is arrival (a step per joint state as it arrives) or timer')
     if lock:
         ctrl['loop_delay'] = 0.0
     cfg = _set(cfg, 'predictor_controller', **ctrl)

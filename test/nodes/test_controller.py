@@ -137,8 +137,70 @@ def test_step_info_says_what_each_command_came_from(ros) -> None:
             assert r[1:] == [(k + 1) * ms, (k + 1) * ms, 0, 0] and cmds[k] != [0.0, 0.0]
 
 
+def test_arrival_mode_steps_once_per_state_with_its_samples_reference(ros) -> None:
+    """The wall-clock default: a step per state as it comes, on the reference of its sample; gaps held.
+
+    A state whose reference is older than half a period waits for it, until the next state; states
+    that never came are held periods; a drive gone quiet gets one zero command per state_timeout.
+    """
+    values = {'controller': 'pd', 'state_timeout': 0.5, 'reference_timeout': 5.0, 'torque_policy': 'clamp'}
+    cmds, state_pub, ref_pub = _wire(ros, 100)
+    ctl = ros.node(PredictorController, values)
+    assert ctl.on_arrival and not ctl.lockstep  # the default trigger
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    ms = 1_000_000
+    t0 = ctl.get_clock().now().nanoseconds
+    rng = np.random.default_rng(5)
+    q, dq, qr, dqr = (rng.normal(size=(8, 2)) * 0.2 for _ in range(4))
+    core = Controller(schema.controller_spec(values), 1e-3)
+    want = []
+
+    def expect(k_state, k_ref):
+        want.append(core.step(k_state * 1e-3, q[k_state], dq[k_state], qr[k_ref], dqr[k_ref])[0].tolist())
+
+    def settled(n):
+        assert ros.spin_until(lambda: len(cmds) >= n, 3.0)
+        ros.spin_for(0.02)
+        assert len(cmds) == n
+
+    ref_pub.publish(_ref(t0, qr[0], dqr[0]))
+    assert ros.spin_until(lambda: ctl._ref is not None, 3.0)
+    state_pub.publish(_reordered(t0, q[0], dq[0]))
+    expect(0, 0)
+    settled(1)
+    state_pub.publish(_reordered(t0 + ms, q[1], dq[1]))  # its reference is a period old: it waits ...
+    ros.spin_for(0.05)
+    assert len(cmds) == 1
+    ref_pub.publish(_ref(t0 + ms + ms // 5, qr[1], dqr[1]))  # ... for this one
+    expect(1, 1)
+    settled(2)
+    ref_pub.publish(_ref(t0 + 3 * ms, qr[3], dqr[3]))  # state 2 never comes: a held period
+    assert ros.spin_until(lambda: ctl._ref.stamp == t0 + 3 * ms, 3.0)
+    state_pub.publish(_reordered(t0 + 3 * ms, q[3], dq[3]))
+    core.hold(1)
+    expect(3, 3)
+    settled(3)
+    assert ctl.counters['held_periods'] == 1
+    state_pub.publish(_reordered(t0 + 4 * ms, q[4], dq[4]))  # waits; its reference never comes ...
+    ros.spin_for(0.05)
+    state_pub.publish(_reordered(t0 + 5 * ms, q[5], dq[5]))  # ... so the next state steps it on the newest
+    expect(4, 3)
+    settled(4)
+    ref_pub.publish(_ref(t0 + 5 * ms, qr[5], dqr[5]))
+    expect(5, 5)
+    settled(5)
+    assert cmds == want  # bit for bit the core's
+    assert ctl.counters['steps'] == 5 and ctl.counters['zero_commands'] == 0
+    # the drive goes quiet: a zero command once state_timeout has passed, said in the diagnostics
+    assert ros.spin_until(lambda: len(cmds) == 6, 3.0)
+    assert cmds[-1] == [0.0, 0.0] and ctl.counters['stale_states'] == 1
+    level, message, values = ctl._status()
+    assert level == WARN and 'no joint_states' in message and values['trigger'] == 'arrival'
+
+
 def test_timer_mode_matches_core_and_handles_bad_inputs(ros) -> None:
-    values = {'controller': 'pd', 'state_timeout': 0.3, 'reference_timeout': 5.0, 'diagnostics_period': 0.1}
+    values = {'trigger': 'timer', 'controller': 'pd', 'state_timeout': 0.3, 'reference_timeout': 5.0,
+              'diagnostics_period': 0.1}
     cmds, state_pub, ref_pub = _wire(ros, 100)
     ctl = ros.node(PredictorController, values)
     assert _connected(ros, ctl, state_pub, ref_pub)

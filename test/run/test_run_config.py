@@ -86,7 +86,12 @@ def test_flags_override_the_config_and_the_mode_sets_every_node(tmp_path) -> Non
     plan = make_plan(config=cfg, delay=0.1, assumed_delay=0.09, out=tmp_path / 'o')
     c = plan.config
     assert c['predictor_controller']['assumed_delay'] == 0.09 and c['predictor_controller']['loop_delay'] == 0.001
-    assert c['plant_sim']['clock_mode'] == 'wall' and c['predictor_controller']['trigger'] == 'timer'
+    assert c['plant_sim']['clock_mode'] == 'wall' and c['predictor_controller']['trigger'] == 'arrival'
+    timer = write_config(tmp_path / 't.yaml', predictor_controller={'trigger': 'timer'})
+    assert make_plan(config=timer, out=tmp_path / 'o').config['predictor_controller']['trigger'] == 'timer'
+    lockstep_trigger = write_config(tmp_path / 'j.yaml', predictor_controller={'trigger': 'joint_states'})
+    with pytest.raises(ConfigError, match='predictor_controller.trigger: joint_states'):
+        make_plan(config=lockstep_trigger, clock='wall', out=tmp_path / 'o')
     # the file the nodes get reads back as the same configuration
     plan.out.mkdir()
     write_params(plan)
