@@ -35,7 +35,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -49,22 +48,10 @@ from bench_loop import NODES, floor, run  # noqa: E402 -- after sys.path is set
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
 from delay_control.testing import probe  # noqa: E402 -- after sys.path is set
+from delay_control.testing.load import busy_loops  # noqa: E402 -- after sys.path is set
 
 MODES = ('root', 'load', 'user', 'userload', 'hand')
 USER = 'dcbench'
-
-
-@contextmanager
-def busy_loops(on: bool, seconds: float) -> Any:
-    """Two busy loops at normal priority (one per core), bounded by ``seconds``, ended on exit."""
-    code = f'import time\nend = time.monotonic() + {seconds:.1f}\nwhile time.monotonic() < end:\n    pass\n'
-    procs = [subprocess.Popen([sys.executable, '-c', code]) for _ in range(2 if on else 0)]
-    try:
-        yield
-    finally:
-        for p in procs:
-            p.kill()
-            p.wait()
 
 
 def user_prefix(out: Path) -> list[str] | None:

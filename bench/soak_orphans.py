@@ -31,14 +31,10 @@ from delay_control import configs  # noqa: E402 -- after sys.path is set
 from delay_control.run import shm  # noqa: E402 -- after sys.path is set
 from delay_control.run.procs import running  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
+from delay_control.testing.load import busy_loops  # noqa: E402 -- after sys.path is set
 
 #: How long the orphans may take, s (the test suite's bound is 1 s: this soak looks for the ones that never end).
 GONE_WITHIN = 5.0
-#: A busy loop on CPU argv[1] for at most argv[2] s.
-_BUSY = ('import os, sys, time\nos.sched_setaffinity(0, {int(sys.argv[1])})\n'
-         'end = time.monotonic() + float(sys.argv[2])\nwhile time.monotonic() < end:\n    pass\n')
-
-
 def _ours(pid: int) -> bool:
     try:
         return b'delay_control' in Path(f'/proc/{pid}/cmdline').read_bytes()
@@ -90,23 +86,14 @@ def one_try(out: Path, config: Path, realtime: str, processes: str = 'node') -> 
 
 def soak(mode: str, n: int, out: Path, config: Path, realtime: str, processes: str = 'node') -> dict[str, object]:
     """``n`` tries in ``mode`` (``idle`` or ``busy``)."""
-    busy: list[subprocess.Popen[bytes]] = []
-    try:
-        if mode == 'busy':
-            bound = str(n * 150.0)  # ends by itself even if this script is killed
-            busy = [subprocess.Popen([sys.executable, '-c', _BUSY, str(cpu % (os.cpu_count() or 1)), bound])
-                    for cpu in range(2)]
-        results = []
+    results = []
+    with busy_loops(mode == 'busy', n * 150.0):  # bounded: they end by themselves even if this script is killed
         for i in range(n):
             r = one_try(out / f'{mode}_{i:03d}', config, realtime, processes)
             results.append(r)
             print(f'{mode} {i + 1}/{n}: {"pass" if r["ok"] else "FAIL"} '
                   f'{r.get("last_death_s", float("nan")):.3f} s {r.get("left") or r.get("error") or ""}',
                   file=sys.stderr, flush=True)
-    finally:
-        for p in busy:
-            p.kill()
-            p.wait()
     deaths = [float(r['last_death_s']) for r in results if 'last_death_s' in r]
     return {'mode': mode, 'passes': sum(bool(r['ok']) for r in results), 'tries': n,
             'worst_last_death_s': max(deaths) if deaths else None,
