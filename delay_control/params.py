@@ -16,6 +16,8 @@ from typing import Any
 
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import POLICIES, ControllerSpec
+from delay_control.core.delay_estimator import EstimatorConfig
+from delay_control.core.delay_line import DelaySchedule
 from delay_control.core.laws import GAIN_NAMES, KINDS, LAWS
 from delay_control.core import sensing as sensing_model
 from delay_control.core.errors import ConfigError
@@ -131,7 +133,11 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('delay', 0.05, 'injected input delay (the paper\'s software delay), s', lo=0.0, hi=10.0),
         Param('message_type', 'std_msgs/msg/Float64MultiArray', 'type of the relayed messages (relayed serialized)',
               read_only=True),
-        Param('delay_model', 'constant', 'delay model', choices=('constant', 'uniform', 'gaussian', 'trace')),
+        Param('delay_model', 'constant', 'delay model (steps, drift: delay_schedule)',
+              choices=('constant', 'uniform', 'gaussian', 'trace', 'steps', 'drift')),
+        Param('delay_schedule', [0.0, 0.05], 'steps/drift models: [t0, d0, t1, d1, ...], s: from t_i (since the first '
+              'input; lockstep: sample / rate_hz) the delay is d_i (steps), or runs linearly through the points from '
+              '(0, delay) (drift)', lo=0.0, hi=86400.0),
         Param('jitter', 0.0, 'uniform: half-width; gaussian: standard deviation of the added delay, s', lo=0.0,
               hi=10.0),
         Param('delay_trace', [0.0], 'trace model: delays replayed in a loop, s', lo=0.0, hi=10.0),
@@ -159,6 +165,21 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('loop_delay', 0.0, 'delay the ROS loop adds beyond the relay (added to assumed_delay), s: on the '
               'wall clock one sample of read-compute-write (the configs set 0.001 at 1 kHz); lockstep: 0', lo=0.0,
               hi=1.0),
+        Param('delay_estimation', 'off', 'auto: measure the input delay online (commands sent against the effort '
+              'joint_states reports applied) and move tau_hat towards it, starting from assumed_delay + loop_delay; '
+              'off: tau_hat stays', choices=('off', 'auto')),
+        Param('estimator.window', 400, 'samples of commands and efforts per delay estimate', lo=20, hi=100000),
+        Param('estimator.every', 25, 'samples between delay estimates', lo=1, hi=100000),
+        Param('estimator.min_delay', 0.0, 'lowest delay searched and lowest tau_hat, s', lo=0.0, hi=10.0),
+        Param('estimator.max_delay', 0.3, 'highest delay searched and highest tau_hat, s', lo=1e-3, hi=10.0,
+              read_only=True),
+        Param('estimator.min_confidence', 0.5, 'an estimate below this confidence (0..1) is not followed', lo=0.0,
+              hi=1.0),
+        Param('estimator.min_excitation', 1e-6, 'a joint whose command changes less than this per sample (RMS, '
+              'N m) is not used for the estimate', lo=0.0, hi=1e6),
+        Param('estimator.rate', 0.2, 'largest change of tau_hat, s per s', lo=1e-6, hi=100.0),
+        Param('estimator.track', 20, 'search radius around the last confident estimate, samples (0: whole range)',
+              lo=0, hi=100000),
         Param('b_matrix', [0.0], 'pd_ctr B, row-major 2x2; [] or [0.0]: M^-1 of the inertia model at q2 = 0', lo=-1e6,
               hi=1e6),
         Param('b_scale_percent', 0.0, 'elementwise change of B, % (Table 2)', lo=-99.0, hi=1000.0),
@@ -305,6 +326,23 @@ def controller_spec(values: Mapping[str, Any], *, include_loop_delay: bool = Tru
     )
 
 
+def delay_schedule(values: Mapping[str, Any]) -> DelaySchedule:
+    """Build the relay's steps/drift schedule from ``delay_relay`` parameter values (checked whatever the model)."""
+    v = merged('delay_relay', values)
+    return DelaySchedule(v['delay'], v['delay_schedule'], drift=v['delay_model'] == 'drift')
+
+
+def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
+    """Build the online delay estimator's settings from ``predictor_controller`` parameter values."""
+    v = merged('predictor_controller', values)
+    return EstimatorConfig(
+        window=int(v['estimator.window']), every=int(v['estimator.every']), min_delay=float(v['estimator.min_delay']),
+        max_delay=float(v['estimator.max_delay']), min_confidence=float(v['estimator.min_confidence']),
+        min_excitation=float(v['estimator.min_excitation']), rate=float(v['estimator.rate']),
+        track=int(v['estimator.track']),
+    )
+
+
 def arm_params(values: Mapping[str, Any]) -> ArmParams:
     """Build the simulated arm from ``plant_sim`` parameter values."""
     v = merged('plant_sim', values)
@@ -344,10 +382,15 @@ def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
     sensing = sensing_model.from_params(plant)
     relay = merged('delay_relay', config_values(config, 'delay_relay'))
     exp = merged('experiment', config_values(config, 'experiment'))
-    if relay['delay_model'] != 'constant' or relay['drop_probability'] > 0:
-        raise ConfigError('the offline simulator models a constant delay without drops (delay_relay.delay_model)')
+    if relay['delay_model'] not in ('constant', 'steps') or relay['drop_probability'] > 0:
+        raise ConfigError('the offline simulator models a constant delay, or steps of it, without drops '
+                          '(delay_relay.delay_model)')
+    ctrl = config_values(config, 'predictor_controller')
     return Experiment(
-        controller=controller_spec(config_values(config, 'predictor_controller'), include_loop_delay=False),
+        controller=controller_spec(ctrl, include_loop_delay=False),
+        estimation=estimator_config(ctrl) if merged('predictor_controller', ctrl)['delay_estimation'] == 'auto'
+        else None,
+        delay_schedule=delay_schedule(relay) if relay['delay_model'] == 'steps' else None,
         delay=relay['delay'],
         duration=exp['duration'],
         rate_hz=plant['rate_hz'],

@@ -15,9 +15,11 @@ from typing import Any
 
 from delay_control import topics
 
-FIELDS = ('seq', 'state_stamp_ns', 'reference_stamp_ns', 'held_periods', 'flags')
+FIELDS = ('seq', 'state_stamp_ns', 'reference_stamp_ns', 'held_periods', 'flags', 'tau_hat_ns')
 WIDTH = len(FIELDS)
-SEQ, STATE_STAMP, REF_STAMP, HELD, FLAGS = range(WIDTH)
+SEQ, STATE_STAMP, REF_STAMP, HELD, FLAGS, TAU_HAT = range(WIDTH)
+#: ``tau_hat_ns`` of a command computed with the window the controller was built with (estimation off).
+AS_BUILT = -1
 #: Flag bits.
 ZERO, REBUILT = 1, 2
 #: Rows per published message.
@@ -44,11 +46,12 @@ class StepLog:
         self._n = 0
         self.seq = 0
 
-    def add(self, state_stamp: int, ref_stamp: int, held: int, flags: int) -> None:
-        """Log the command about to be published."""
+    def add(self, state_stamp: int, ref_stamp: int, held: int, flags: int, tau_hat_ns: int = AS_BUILT) -> None:
+        """Log the command about to be published (``tau_hat_ns``: the predictor's delay, when estimation moved it)."""
         i = self._n * WIDTH
         b = self._buf
-        b[i], b[i + 1], b[i + 2], b[i + 3], b[i + 4] = self.seq, state_stamp, ref_stamp, held, flags
+        b[i], b[i + 1], b[i + 2], b[i + 3], b[i + 4], b[i + 5] = (self.seq, state_stamp, ref_stamp, held, flags,
+                                                                   tau_hat_ns)
         self.seq += 1
         self._n += 1
         if self._n == BATCH:

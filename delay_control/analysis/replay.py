@@ -22,6 +22,7 @@ import yaml
 
 from delay_control import param_files, params
 from delay_control.core.controllers import Controller, ControllerSpec
+from delay_control.core.delay_line import SNAP
 from delay_control.core.errors import ConfigError
 from delay_control.core.laws import GAIN_NAMES, LABELS
 from delay_control.core.replay import COMPUTED, FAULT_ZERO, NO_INPUT, NOT_REPRODUCED, replay_loop
@@ -156,6 +157,21 @@ def _period(rec: Recording) -> float:
     return period * 1e-9
 
 
+def windows(tau_hat_ns: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """The predictor window ``(d, f)`` of each recorded ``tau_hat`` (ns; -1: as built), split as the node split it.
+
+    The arithmetic of :func:`~delay_control.core.delay_line.split_delay`, elementwise (the same IEEE operations).
+    """
+    tau = np.asarray(tau_hat_ns, dtype=np.int64)
+    samples = (tau * 1e-9) / period
+    d = np.floor(samples)
+    f = samples - d
+    up = f > 1.0 - SNAP
+    d, f = np.where(up, d + 1, d), np.where(up | (f < SNAP), 0.0, f)
+    on = tau >= 0
+    return np.where(on, d, -1).astype(np.int64), np.where(on, f, 0.0)
+
+
 def run_spec(
     rec: Recording, spec: ControllerSpec, plan: Plan,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
@@ -168,7 +184,8 @@ def run_spec(
     si, ri = np.clip(plan.s_idx, 0, None), np.clip(plan.r_idx, 0, None)
     st, ref = rec.states, rec.reference
     period = _period(rec)
-    ctrl = Controller(spec, period)
+    tau_max = float(plan.tau_hat_ns.max()) * 1e-9 if plan.tau_hat_ns.size and plan.tau_hat_ns.max() > 0 else 0.0
+    ctrl = Controller(spec, period, max_assumed_delay=tau_max)
     n = recorded.shape[0]
     out = np.zeros((n, 2))
     status = np.zeros(n, dtype=np.int8)
@@ -180,10 +197,11 @@ def run_spec(
         stamps = np.ascontiguousarray(st.stamp[si])
         st_pos, st_vel = np.ascontiguousarray(st.position[si]), np.ascontiguousarray(st.velocity[si])
         r_pos, r_vel = np.ascontiguousarray(ref.position[ri]), np.ascontiguousarray(ref.velocity[ri])
+    dhat, fhat = windows(plan.tau_hat_ns, period)
     resets = replay_loop(
         ctrl.gains[0], ctrl.state[0], ctrl.history[0], np.zeros_like(ctrl.state[0]), np.zeros_like(ctrl.history[0]),
         period, stamps, st_pos, st_vel, r_pos, r_vel, np.ascontiguousarray(plan.plan),
-        np.ascontiguousarray(plan.held), out, status,
+        np.ascontiguousarray(plan.held), dhat, fhat, out, status,
     )  # fmt: skip
     return recorded, out, status, int(resets), period
 

@@ -32,6 +32,13 @@ class Plan:
     source: str
     unreproduced: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    #: Per command: the ``tau_hat`` the node had moved its window to, ns (-1: as built; step_log.TAU_HAT).
+    tau_hat_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def __post_init__(self) -> None:
+        """Every command's window as built unless the records say otherwise."""
+        if self.tau_hat_ns.size != self.plan.size:
+            self.tau_hat_ns = np.full(self.plan.size, step_log.AS_BUILT, dtype=np.int64)
 
     def skip(self, mask: np.ndarray, reason: str) -> None:
         """Leave the commands of ``mask`` (not yet left out) out, for ``reason``."""
@@ -48,11 +55,17 @@ def step_records(rec: Recording) -> np.ndarray | None:
     topic = next((t for t in (STEP_INFO, STEP_INFO.lstrip('/')) if t in bag.topics), None)
     if topic is None or not bag.topics[topic].message_count:
         return None
-    rows = [np.asarray(msg.data, dtype=np.int64) for _, _, _, msg in bag.messages(topic)]
-    flat = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
-    if flat.size % step_log.WIDTH:
-        raise AnalysisError(f'bag {rec.path}: {topic} rows are not of {step_log.WIDTH} fields')
-    table = flat.reshape(-1, step_log.WIDTH)
+    tables = []
+    for _, _, _, msg in bag.messages(topic):
+        data = np.asarray(msg.data, dtype=np.int64)
+        dims = list(msg.layout.dim)
+        names = dims[1].label.split(',') if len(dims) == 2 else list(step_log.FIELDS)
+        if names != list(step_log.FIELDS[:len(names)]) or data.size % len(names):
+            raise AnalysisError(f'bag {rec.path}: {topic} rows are not of the fields {", ".join(step_log.FIELDS)}')
+        rows = np.full((data.size // len(names), step_log.WIDTH), step_log.AS_BUILT, dtype=np.int64)
+        rows[:, :len(names)] = data.reshape(-1, len(names))  # older records: without the fields added since
+        tables.append(rows)
+    table = np.concatenate(tables) if tables else np.zeros((0, step_log.WIDTH), dtype=np.int64)
     return table[np.argsort(table[:, step_log.SEQ], kind='stable')]
 
 
@@ -141,6 +154,7 @@ def _from_records(rec: Recording, records: np.ndarray, n: int) -> Plan:
     rec_rows = records[np.clip(row, 0, None)]
     flags = rec_rows[:, step_log.FLAGS]
     out.held[:m] = rec_rows[:m, step_log.HELD]
+    out.tau_hat_ns[:m] = rec_rows[:m, step_log.TAU_HAT]
     zero = (flags & step_log.ZERO) != 0
     rebuilt = np.flatnonzero((flags & step_log.REBUILT) != 0)
     if rebuilt.size:

@@ -30,7 +30,7 @@ enum { M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N, NM };
 enum { N_ON, N_LSB, N_FILT, N_NOISE, N_RA1, N_RA2, N_RN1, N_RN2, NN };
 enum { N_Q1, N_Q2, N_V1, N_V2, N_STARTED, NNS };
 
-#define DC_ABI 4
+#define DC_ABI 5
 
 typedef struct {
     double a, b;
@@ -266,6 +266,23 @@ dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double 
     return u;
 }
 
+/* controllers.set_window */
+void dc_set_window(double *g, double *s, const double *hist, int64_t H, int64_t d, double f)
+{
+    g[G_DHAT] = (double)d;
+    g[G_FHAT] = f;
+    if ((int64_t)g[G_KIND] == LAW_PD_CTR) {
+        double w1 = 0.0, w2 = 0.0;
+        for (int64_t j = 0; j < d; ++j) {
+            const dc_pair a = ring_get(hist, H, s + S_COUNT, j);
+            w1 += a.a;
+            w2 += a.b;
+        }
+        s[S_W1] = w1;
+        s[S_W2] = w2;
+    }
+}
+
 static void hold_periods(const double *g, double *s, double *hist, int64_t H, int64_t periods, double u1, double u2)
 {
     if (s[S_ABORTED] > 0.0)
@@ -391,10 +408,10 @@ void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, c
 
 /* --- replay.replay_loop ---------------------------------------------------------- */
 
-int64_t dc_replay_loop(const double *g, double *s, double *hist, double *s_bak, double *hist_bak, int64_t H,
+int64_t dc_replay_loop(double *g, double *s, double *hist, double *s_bak, double *hist_bak, int64_t H,
                        double h, int64_t n, const int64_t *stamps, const double *q, const double *dq,
                        const double *qr, const double *dqr, const int8_t *plan, const int64_t *held,
-                       double *out, int8_t *status)
+                       const int64_t *dhat, const double *fhat, double *out, int8_t *status)
 {
     int64_t resets = 0;
     int faulted = 0;
@@ -440,6 +457,8 @@ int64_t dc_replay_loop(const double *g, double *s, double *hist, double *s_bak, 
                 s[S_TPREV] = 0.0;
                 s[S_STARTED] = 0.0;
             }
+            if (dhat[i] >= 0)
+                dc_set_window(g, s, hist, H, dhat[i], fhat[i]);
             const int64_t t0 = tb == never ? stamps[i] : tb;
             const double t = (double)(stamps[i] - t0) * 1e-9;
             const dc_pair u = dc_law_step(g, s, hist, H, h, t, q[2 * i], q[2 * i + 1], dq[2 * i], dq[2 * i + 1],

@@ -24,7 +24,7 @@ import numpy as np
 from delay_control.core import layout_header
 from delay_control.core.errors import InputError
 
-ABI = 4
+ABI = 5
 
 _D = ctypes.c_double
 _I = ctypes.c_int64
@@ -76,7 +76,9 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     lib.dc_run_one.argtypes = [_I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _P, _I, _P, _P, _D, _I, _I, _P, _I, _P,
                                _P, _P, _P, _I]
     lib.dc_run_one.restype = None
-    lib.dc_replay_loop.argtypes = [_P, _P, _P, _P, _P, _I, _D, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.dc_set_window.argtypes = [_P, _P, _P, _I, _I, _D]
+    lib.dc_set_window.restype = None
+    lib.dc_replay_loop.argtypes = [_P, _P, _P, _P, _P, _I, _D, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.dc_replay_loop.restype = _I
     got = layout(lib)
     if got.get('ABI') != ABI:
@@ -149,7 +151,13 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
     lay = layout(lib)
     ng, ns, nm, nn, nns = lay['NG'], lay['NS'], lay['NM'], lay['NN'], lay['NNS']
     c_rk4, c_adv, c_law = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step
-    c_run, c_replay = lib.dc_run_one, lib.dc_replay_loop
+    c_run, c_replay, c_window = lib.dc_run_one, lib.dc_replay_loop, lib.dc_set_window
+
+    def set_window(g: np.ndarray, s: np.ndarray, hist: np.ndarray, d: int, f: float) -> None:
+        if not 0 <= int(d) <= hist.shape[0] - 2:
+            raise InputError(f'window of {d} samples beyond a history of {hist.shape[0]}')
+        c_window(_ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
+                 hist.shape[0], int(d), float(f))  # fmt: skip
 
     def rk4_hold(  # type: ignore[no-untyped-def]
         p: np.ndarray, dist: np.ndarray, x: np.ndarray, t: float, duration: float, u1: float, u2: float, substeps: int,
@@ -221,19 +229,23 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
     def replay_loop(  # type: ignore[no-untyped-def]
         g: np.ndarray, s: np.ndarray, hist: np.ndarray, s_bak: np.ndarray, hist_bak: np.ndarray, h: float,
         stamps: np.ndarray, q: np.ndarray, dq: np.ndarray, qr: np.ndarray, dqr: np.ndarray, plan: np.ndarray,
-        held: np.ndarray, out: np.ndarray, status: np.ndarray,
+        held: np.ndarray, dhat: np.ndarray, fhat: np.ndarray, out: np.ndarray, status: np.ndarray,
     ) -> int:
         n = stamps.shape[0]
+        if np.any(dhat > hist.shape[0] - 2):
+            raise InputError(f'a window of {int(dhat.max())} samples beyond a history of {hist.shape[0]}')
         return int(c_replay(
             _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
             _ptr(s_bak, 's_bak', shape=(ns,)), _ptr(hist_bak, 'hist_bak', shape=hist.shape), hist.shape[0],
             h, n, _ptr(stamps, 'stamps', np.int64, (n,)), _ptr(q, 'q', shape=(n, 2)),
             _ptr(dq, 'dq', shape=(n, 2)), _ptr(qr, 'qr', shape=(n, 2)), _ptr(dqr, 'dqr', shape=(n, 2)),
             _ptr(plan, 'plan', np.int8, (n,)), _ptr(held, 'held', np.int64, (n,)),
+            _ptr(dhat, 'dhat', np.int64, (n,)), _ptr(fhat, 'fhat', shape=(n,)),
             _ptr(out, 'out', shape=(n, 2)), _ptr(status, 'status', np.int8, (n,)),
         ))  # fmt: skip
 
-    return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, 'replay_loop': replay_loop}
+    return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, 'replay_loop': replay_loop,
+            'set_window': set_window}
 
 
 def _count(n: Any) -> int:

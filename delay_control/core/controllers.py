@@ -23,7 +23,8 @@ from delay_control.core.arm import ArmParams, inverse_inertia_py
 from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError, InputError
 from delay_control.core.laws import G_B11, G_B12, G_B21, G_B22, G_DHAT, G_FHAT, G_KIND, G_LIM1, G_LIM2, G_MP1
-from delay_control.core.laws import G_MP2, G_MP3, G_POLICY, LAWS, NG, RESTART_SLOTS, S_COUNT, S_STARTED, S_TPREV
+from delay_control.core.laws import G_MP2, G_MP3, G_POLICY, LAW_PD_CTR, LAWS, NG, RESTART_SLOTS, S_COUNT, S_STARTED
+from delay_control.core.laws import S_TPREV, S_W1, S_W2
 from delay_control.core.laws import law_command, law_pushed, law_sent
 from delay_control.core.laws import GAIN_NAMES as GAIN_NAMES, KINDS as KINDS  # this module's API too
 from delay_control.core.laws import NS as NS, S_ABORT_T as S_ABORT_T, S_ABORTED as S_ABORTED, S_HITS as S_HITS
@@ -199,6 +200,28 @@ def law_step(  # type: ignore[no-untyped-def]
     return u1, u2
 
 
+@kernel
+def set_window(g: np.ndarray, s: np.ndarray, hist: np.ndarray, d: int, f: float) -> None:  # type: ignore[no-untyped-def]
+    """``tau_hat`` becomes ``(d + f) h`` (a compensated law; ``hist`` holds ``d + 2`` commands or more).
+
+    The window is the same as a controller built with that ``tau_hat`` would have: ``pd_ctr``'s
+    running sum is recomputed from the command history (``u_{k-1} + ... + u_{k-d}``), so moving
+    ``tau_hat`` moves the predicted integral continuously (the fraction ``f`` carries it from one
+    whole sample to the next), never by a jump of the command.  Called before a step, every step.
+    """
+    g[G_DHAT] = d
+    g[G_FHAT] = f
+    if int(g[G_KIND]) == LAW_PD_CTR:
+        w1 = 0.0
+        w2 = 0.0
+        for j in range(d):
+            a, b = ring_get(hist, s[S_COUNT:], j)
+            w1 += a
+            w2 += b
+        s[S_W1] = w1
+        s[S_W2] = w2
+
+
 @jit
 def hold_periods(  # type: ignore[no-untyped-def]
     g: np.ndarray, s: np.ndarray, hist: np.ndarray, periods: int, u1: float, u2: float,
@@ -228,10 +251,12 @@ class Controller:
     Args:
         specs: One spec, or one per run.
         period: Nominal sample period ``h``, s.
+        max_assumed_delay: The largest ``tau_hat`` :meth:`set_assumed_delay` may set, s (the window's size).
 
     """
 
-    def __init__(self, specs: ControllerSpec | Sequence[ControllerSpec], period: float) -> None:
+    def __init__(self, specs: ControllerSpec | Sequence[ControllerSpec], period: float,
+                 max_assumed_delay: float = 0.0) -> None:
         self.specs: tuple[ControllerSpec, ...] = (specs,) if isinstance(specs, ControllerSpec) else tuple(specs)
         if not self.specs:
             raise ConfigError('at least one controller spec is needed')
@@ -240,8 +265,25 @@ class Controller:
         self.gains = np.stack([s.pack(self.period) for s in self.specs])
         self.state = np.zeros((self.batch, NS))
         width = max(s.window_samples(self.period) for s in self.specs)
+        width = max(width, split_delay(max_assumed_delay, self.period, name='max_assumed_delay')[0] + 2)
         self.history = np.zeros((self.batch, width, 2))
         self._one: Any = None  # step_one's kernel, bound to the arrays above
+
+    def set_assumed_delay(self, tau_hat: float) -> tuple[int, float]:
+        """Move every compensated run's ``tau_hat`` to ``tau_hat`` (:func:`set_window`); returns ``(d, f)``.
+
+        Raises:
+            ConfigError: ``tau_hat`` is negative, not finite, or beyond the window (``max_assumed_delay``).
+
+        """
+        d, f = split_delay(tau_hat, self.period, name='tau_hat')
+        if d + 2 > self.history.shape[1]:
+            raise ConfigError(f'tau_hat {tau_hat!r} s is beyond the window of {self.history.shape[1] - 2} samples '
+                              '(max_assumed_delay)')
+        for b, spec in enumerate(self.specs):
+            if spec.compensated:
+                set_window(self.gains[b], self.state[b], self.history[b], d, f)
+        return d, f
 
     @property
     def batch(self) -> int:

@@ -18,7 +18,8 @@ from delay_control.core.errors import ConfigError, InputError
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike, NDArray
 
-_SNAP = 1e-9
+#: A fraction closer than this to 0 or 1 is snapped (0.05 s at 1 kHz is 50 samples).
+SNAP = 1e-9
 
 
 def split_delay(delay: float, period: float, *, name: str = 'delay') -> tuple[int, float]:
@@ -35,9 +36,9 @@ def split_delay(delay: float, period: float, *, name: str = 'delay') -> tuple[in
     samples = float(delay) / period
     d = math.floor(samples)
     f = samples - d
-    if f < _SNAP:
+    if f < SNAP:
         f = 0.0
-    elif f > 1.0 - _SNAP:
+    elif f > 1.0 - SNAP:
         d, f = d + 1, 0.0
     return int(d), float(f)
 
@@ -110,3 +111,47 @@ class DelayLine:
             late[b] = ring_get(self._hist[b], self._state[b], d)
             early[b] = ring_get(self._hist[b], self._state[b], d + 1)
         return early, late, self.fraction.copy()
+
+
+class DelaySchedule:
+    """A delay that changes at set times: steps (``50 -> 100 -> 70 ms``) or a drift between the same points.
+
+    ``points`` is ``[t0, d0, t1, d1, ...]`` (s): from ``t_i`` on the delay is ``d_i``, before ``t0``
+    it is ``base``.  ``drift``: linear from ``(0, base)`` through every point instead, constant after the
+    last.  The time is the caller's (a relay's time since its first input, or sample / rate): it is passed
+    in, never read.
+
+    Raises:
+        ConfigError: An odd number of values, times not increasing from >= 0, or a delay negative or not finite.
+
+    """
+
+    def __init__(self, base: float, points: ArrayLike, *, drift: bool = False) -> None:
+        flat = np.asarray(points, dtype=np.float64).ravel()
+        if flat.size % 2:
+            raise ConfigError(f'delay_schedule must be pairs [t0, d0, t1, d1, ...] (s), got {flat.size} values')
+        times, delays = flat[0::2], flat[1::2]
+        if not (np.all(np.isfinite(flat)) and math.isfinite(base) and base >= 0):
+            raise ConfigError(f'delay_schedule and delay must be finite, got {flat.tolist()} and {base!r}')
+        if np.any(delays < 0):
+            raise ConfigError(f'delay_schedule delays must be >= 0 s, got {delays.tolist()}')
+        if times.size and (times[0] < 0 or np.any(np.diff(times) <= 0)):
+            raise ConfigError(f'delay_schedule times must increase from >= 0 s, got {times.tolist()}')
+        self.base, self.drift = float(base), bool(drift)
+        self.times, self.delays = times, delays
+
+    @property
+    def max_delay(self) -> float:
+        """The largest delay of the schedule, s."""
+        return float(max(self.base, *self.delays.tolist())) if self.delays.size else self.base
+
+    def at(self, t: float) -> float:
+        """The delay at time ``t`` (s)."""
+        times = self.times
+        if not times.size:
+            return self.base
+        if self.drift:
+            return float(np.interp(t, np.concatenate(([0.0], times)), np.concatenate(([self.base], self.delays)))
+                         if times[0] > 0 else np.interp(t, times, self.delays))
+        i = int(np.searchsorted(times, t, side='right'))
+        return self.base if i == 0 else float(self.delays[i - 1])

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from delay_control.core.backend import kernel
-from delay_control.core.controllers import hold_periods, law_step
+from delay_control.core.controllers import hold_periods, law_step, set_window
 from delay_control.core.delay_line import ring_get
 from delay_control.core.laws import RESTART_SLOTS, S_COUNT
 
@@ -27,7 +27,7 @@ NO_INPUT, COMPUTED, FAULT_ZERO, NOT_REPRODUCED = range(4)
 def replay_loop(  # type: ignore[no-untyped-def]
     g: np.ndarray, s: np.ndarray, hist: np.ndarray, s_bak: np.ndarray, hist_bak: np.ndarray, h: float,
     stamps: np.ndarray, q: np.ndarray, dq: np.ndarray, qr: np.ndarray, dqr: np.ndarray, plan: np.ndarray,
-    held: np.ndarray, out: np.ndarray, status: np.ndarray,
+    held: np.ndarray, dhat: np.ndarray, fhat: np.ndarray, out: np.ndarray, status: np.ndarray,
 ):
     """Step the controller once per recorded command by its ``plan``; returns the rebuilds.
 
@@ -36,6 +36,8 @@ def replay_loop(  # type: ignore[no-untyped-def]
     torque (the recording has zero there): then a ``P_ZERO``; ``P_RESET``: a step on a
     rebuilt controller; ``P_SKIP``: not reproduced (NaN, the state is left as is).
     The core's time is the stamp less the first stepped one's, as in the node.
+    ``dhat[i] >= 0``: the node had moved ``tau_hat`` to ``(dhat[i] + fhat[i]) h`` before the step
+    (``set_window``, estimation on); ``-1``: the window stays as built.
     ``g``, ``s``, ``hist``: one controller's rows (``Controller.gains[0]`` ...);
     ``s_bak``, ``hist_bak``: scratch of their shapes; ``out``, ``status``: written.
     """
@@ -68,6 +70,8 @@ def replay_loop(  # type: ignore[no-untyped-def]
             if faulted:  # Controller.restart
                 for j in RESTART_SLOTS:
                     s[j] = 0.0
+            if dhat[i] >= 0:
+                set_window(g, s, hist, dhat[i], fhat[i])
             t0 = stamps[i] if tb == never else tb
             t = (stamps[i] - t0) * 1e-9
             u1, u2 = law_step(g, s, hist, h, t, q[i, 0], q[i, 1], dq[i, 0], dq[i, 1], qr[i, 0], qr[i, 1],

@@ -19,8 +19,10 @@ import numpy as np
 
 from delay_control.core.backend import jit, kernel, prange
 from delay_control.core.arm import ArmParams, Disturbance
-from delay_control.core.controllers import NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
-from delay_control.core.delay_line import ring_get, ring_push, split_delay
+from delay_control.core.controllers import NS, S_ABORT_T, S_ABORTED, S_HITS, Controller, ControllerSpec, law_step
+from delay_control.core.controllers import set_window
+from delay_control.core.delay_estimator import DelayEstimator, EstimatorConfig, follow
+from delay_control.core.delay_line import DelaySchedule, ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import advance
 from delay_control.core.sensing import N_NOISE, N_ON, NNS, Sensing, actuate, measure
@@ -48,6 +50,10 @@ class Experiment:
         initial_state: ``[q1, q2, dq1, dq2]`` at ``t = 0`` (rad, rad/s).
         label: Free text carried into the result.
         sensing: What the controller sees and the motors add (off: the ideal plant).
+        estimation: The online delay estimator the predictor follows (``None``: ``tau_hat`` fixed;
+            ``assumed_delay`` is then where it starts).
+        delay_schedule: The actual delay changes at set times (``delay`` before the first); whole
+            samples, released as the lockstep relay releases them.
 
     """
 
@@ -62,9 +68,15 @@ class Experiment:
     initial_state: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     label: str = ''
     sensing: Sensing = field(default_factory=Sensing)
+    estimation: EstimatorConfig | None = None
+    delay_schedule: DelaySchedule | None = None
 
     def __post_init__(self) -> None:
         """Validate the run's settings."""
+        if self.estimation is not None and not isinstance(self.estimation, EstimatorConfig):
+            raise ConfigError(f'estimation must be an EstimatorConfig or None, got {self.estimation!r}')
+        if self.delay_schedule is not None and not isinstance(self.delay_schedule, DelaySchedule):
+            raise ConfigError(f'delay_schedule must be a DelaySchedule or None, got {self.delay_schedule!r}')
         if not isinstance(self.controller, ControllerSpec):
             raise ConfigError(f'controller must be a ControllerSpec, got {type(self.controller).__name__}')
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
@@ -107,7 +119,8 @@ class RunResult:
         aborted_at: Time of the abort, s.
         limit_hits: Steps at which a command reached a limit (clamp policy keeps going).
         steps: Steps completed.
-        trace: With ``record=True``: ``t``, ``q``, ``q_ref``, ``u`` (sent), ``u_applied`` arrays.
+        trace: With ``record=True``: ``t``, ``q``, ``q_ref``, ``u`` (sent), ``u_applied`` arrays; with
+            estimation also ``tau_hat``, ``estimate`` (NaN before the first) and ``delay`` (the actual one), s.
 
     """
 
@@ -120,6 +133,7 @@ class RunResult:
     limit_hits: int
     steps: int
     trace: dict[str, NDArray[np.float64]] | None = None
+    tau_hat_final: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -149,6 +163,8 @@ class RunResult:
             'torque_policy': spec.torque_policy,
             'label': exp.label,
             'sensing': exp.sensing.to_row(),
+            'delay_estimation': 'off' if exp.estimation is None else 'auto',
+            'tau_hat_final_ms': None if self.tau_hat_final is None else round(self.tau_hat_final * 1e3, 6),
         }
 
 
@@ -219,6 +235,102 @@ def _loop(  # type: ignore[no-untyped-def]
         )  # fmt: skip
 
 
+def _actual_delay(exp: Experiment, k: int) -> float:
+    """The delay input ``k`` gets: at the time the lockstep relay gives it, ``k / rate_hz``."""
+    return exp.delay if exp.delay_schedule is None else exp.delay_schedule.at(k / exp.rate_hz)
+
+
+def _simulate_estimating(exp: Experiment, rec_every: int) -> RunResult:
+    """One run whose predictor follows the online delay estimate, or whose delay follows a schedule.
+
+    The node's order per step (:mod:`delay_control.nodes.predictor_controller`): the window moved to
+    ``tau_hat`` (whole ns), the law, then the command and the effort of the state it used (applied over
+    the period before) into the estimator, and ``tau_hat`` updated.  The same kernels as
+    :func:`_run_one` (law, window, RK4), stepped from Python because the estimator is numpy: about
+    30 us a step.  A schedule's delay is released as the lockstep relay does (input ``i`` due at
+    ``i + round(delay_i / h)``, never before the one before; the newest due one out, else the last).
+    """
+    spec = exp.controller
+    h, n = exp.period, exp.steps
+    cfg = exp.estimation if spec.compensated else None
+    traj = exp.trajectory.evaluate(np.arange(n) * h)
+    ref = np.ascontiguousarray(np.concatenate([traj.q, traj.dq], axis=1))
+    p, dist = exp.arm.as_array(), exp.disturbance.as_array()
+    plim = exp.arm.torque_limit
+    x = np.array(exp.initial_state, dtype=np.float64)
+    ctrl = Controller(spec, h, max_assumed_delay=max(cfg.max_delay, spec.assumed_delay) if cfg else 0.0)
+    g, s, chist = ctrl.gains[0], ctrl.state[0], ctrl.history[0]
+    est = DelayEstimator(h, cfg, limits=spec.torque_limit) if cfg else None
+    tau_ns = round(spec.assumed_delay * 1e9)
+    d, f = split_delay(exp.delay, h)
+    dhist, dstate = np.zeros((d + 2, 2)), np.zeros(1)
+    queue: list[tuple[int, float, float]] = []  # the schedule's relay: (due, u1, u2)
+    last_due, out = -(2**62), (0.0, 0.0)
+    sp, ss = exp.sensing.as_array(h), np.zeros(NNS)
+    noise = exp.sensing.noise(n) if exp.sensing.noisy else np.zeros((1, 2))
+    m = np.zeros(NM)
+    applied = (0.0, 0.0)  # over the period that ended at this step: the effort its state reports
+    rec = np.full((n, 11), np.nan)
+    for k in range(n):
+        t = k * h
+        qd1, qd2 = ref[k, 0], ref[k, 1]
+        e1, e2 = qd1 - x[0], qd2 - x[1]
+        y1, y2, v1, v2 = measure(sp, ss, h, *x) if sp[N_ON] > 0.0 else tuple(x)
+        rec[k, 8] = tau_ns * 1e-9  # the tau_hat of this step, as the node's step record has it
+        if cfg is not None:
+            set_window(g, s, chist, *split_delay(tau_ns * 1e-9, h, name='tau_hat'))
+        u1, u2 = law_step(g, s, chist, h, t, y1, y2, v1, v2, qd1, qd2, ref[k, 2], ref[k, 3])
+        m[M_SQ1] += e1 * e1
+        m[M_SQ2] += e2 * e2
+        m[M_MAX1] = max(m[M_MAX1], abs(e1))
+        m[M_MAX2] = max(m[M_MAX2], abs(e2))
+        m[M_N] += 1.0
+        if est is not None:
+            est.push(u1, u2, applied[0], applied[1], True)
+            tau_ns = round(follow(tau_ns * 1e-9, est.last, cfg, h) * 1e9)
+        if s[S_ABORTED] > 0.0:
+            break
+        m[M_PK1] = max(m[M_PK1], abs(u1))
+        m[M_PK2] = max(m[M_PK2], abs(u2))
+        if exp.delay_schedule is None:
+            ring_push(dhist, dstate, u1, u2)
+            a1, a2 = ring_get(dhist, dstate, d)
+            c1, c2 = ring_get(dhist, dstate, d + 1)
+            frac = f
+        else:
+            last_due = max(k + round(_actual_delay(exp, k) * exp.rate_hz), last_due)
+            queue.append((last_due, u1, u2))
+            while queue and queue[0][0] <= k:
+                _, o1, o2 = queue.pop(0)
+                out = (o1, o2)
+            (a1, a2), (c1, c2), frac = out, out, 0.0
+        a1, a2 = min(max(a1, -plim[0]), plim[0]), min(max(a2, -plim[1]), plim[1])
+        c1, c2 = min(max(c1, -plim[0]), plim[0]), min(max(c2, -plim[1]), plim[1])
+        if sp[N_ON] > 0.0:
+            n1, n2 = (noise[k, 0], noise[k, 1]) if sp[N_NOISE] > 0.0 else (0.0, 0.0)
+            a1, a2 = actuate(sp, x[0], x[1], a1, a2, n1, n2)
+            c1, c2 = actuate(sp, x[0], x[1], c1, c2, n1, n2)
+        rec[k, :8] = (x[0], x[1], x[2], x[3], u1, u2, a1, a2)
+        rec[k, 9] = est.last.delay if est is not None and est.last is not None else np.nan
+        rec[k, 10] = _actual_delay(exp, k)
+        advance(p, dist, x, t, h, frac, c1, c2, a1, a2, exp.substeps)
+        applied = (frac * c1 + (1.0 - frac) * a1, frac * c2 + (1.0 - frac) * a2)
+    trace = None
+    if rec_every > 0:
+        k = np.arange(0, n, rec_every)
+        r = rec[k]
+        trace = {'t': k * h, 'q': r[:, 0:2], 'dq': r[:, 2:4], 'q_ref': traj.q[k], 'u': r[:, 4:6],
+                 'u_applied': r[:, 6:8], 'tau_hat': r[:, 8], 'estimate': r[:, 9], 'delay': r[:, 10]}
+    nn = max(m[M_N], 1.0)
+    aborted = bool(s[S_ABORTED] > 0)
+    return RunResult(
+        experiment=exp, rms_deg=(math.sqrt(m[M_SQ1] / nn) * RAD2DEG, math.sqrt(m[M_SQ2] / nn) * RAD2DEG),
+        max_deg=(m[M_MAX1] * RAD2DEG, m[M_MAX2] * RAD2DEG), peak_torque=(float(m[M_PK1]), float(m[M_PK2])),
+        aborted=aborted, aborted_at=float(s[S_ABORT_T]) if aborted else None, limit_hits=int(s[S_HITS]),
+        steps=int(m[M_N]), trace=trace, tau_hat_final=tau_ns * 1e-9 if cfg is not None else None,
+    )
+
+
 def _group_key(exp: Experiment) -> tuple[Any, ...]:
     return (exp.steps, exp.rate_hz, exp.trajectory, exp.substeps)
 
@@ -234,9 +346,12 @@ def simulate(experiments: Experiment | Sequence[Experiment], *, record: bool | i
     """
     exps = [experiments] if isinstance(experiments, Experiment) else list(experiments)
     groups: dict[tuple[Any, ...], list[int]] = {}
-    for i, exp in enumerate(exps):
-        groups.setdefault(_group_key(exp), []).append(i)
     results: list[RunResult | None] = [None] * len(exps)
+    for i, exp in enumerate(exps):
+        if exp.estimation is not None or exp.delay_schedule is not None:
+            results[i] = _simulate_estimating(exp, int(record))
+        else:
+            groups.setdefault(_group_key(exp), []).append(i)
     for idx in groups.values():
         for i, res in zip(idx, _simulate_group([exps[i] for i in idx], int(record))):
             results[i] = res

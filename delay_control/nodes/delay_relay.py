@@ -16,7 +16,9 @@ from typing import Any
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 
+from delay_control import params as schema
 from delay_control import topics
+from delay_control.core.delay_line import DelaySchedule
 from delay_control.nodes.base import THROTTLE, LoopNode
 from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.messages import message_class
@@ -27,7 +29,7 @@ from delay_control.nodes.qos import profile
 _MARGIN = 100
 #: Python's GIL switch interval in a wall-clock relay, s.
 SWITCH_INTERVAL = 1e-4
-_MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace'}
+_MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace', 'delay_schedule'}
 
 
 def placeholder(msg_type: type) -> bytes:
@@ -59,7 +61,9 @@ class DelayRelay(LoopNode):
     kind = 'delay_relay'
 
     def __init__(self, node_name: str = 'delay_relay', **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
+        super().__init__(node_name, schema.delay_schedule, **kwargs)
+        self._schedule: DelaySchedule | None = None  # steps/drift models: built from the parameters
+        self._t_first: int | None = None  # wall: the first input's arrival, ns (the schedule's t = 0)
         v = self.params.values
         self.msg_type = message_class(v['message_type'])
         self.lockstep = bool(v['lockstep'])
@@ -101,6 +105,8 @@ class DelayRelay(LoopNode):
             return v['delay'] + v['jitter']
         if model == 'gaussian':
             return v['delay'] + 5.0 * v['jitter']
+        if model in ('steps', 'drift'):
+            return schema.delay_schedule(v).max_delay
         return v['delay']
 
     def _capacity(self) -> int:
@@ -118,12 +124,23 @@ class DelayRelay(LoopNode):
         elif model == 'trace':
             trace = v['delay_trace']
             d = trace[i % len(trace)]
+        elif model in ('steps', 'drift'):
+            if self._schedule is None:
+                self._schedule = schema.delay_schedule(v)
+            if self.lockstep:
+                t = i / self.rate_hz
+            else:  # the time since the first input
+                now = self._now()
+                self._t_first = now if i == 0 or self._t_first is None else self._t_first
+                t = (now - self._t_first) * 1e-9
+            d = self._schedule.at(t)
         else:
             d = v['delay']
         return dropped, max(0.0, float(d))
 
     def _on_params(self, changed: set[str]) -> None:
         if changed & _MODEL:
+            self._schedule = None  # built again at the next input
             with self._lock:
                 self.capacity = self._capacity()
         if 'seed' in changed:

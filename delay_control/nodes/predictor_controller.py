@@ -21,6 +21,7 @@ from trajectory_msgs.msg import JointTrajectory
 from delay_control import params as schema
 from delay_control import step_log, topics
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
+from delay_control.core.delay_estimator import DelayEstimator, follow
 from delay_control.nodes.base import THROTTLE, LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
 from delay_control.nodes.pacing import percentiles_ms
@@ -30,6 +31,10 @@ from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, WireError
 
 _SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
                 'model.p3', 'torque_limit', 'torque_policy'} | {f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
+#: Changes that start tau_hat again from the configured delay (estimation on).
+_TAU_PARAMS = {'assumed_delay', 'loop_delay', 'delay_estimation'}
+#: What the diagnostics say when the drive reports no effort (estimation on).
+NO_EFFORT = 'no applied effort: estimation off'
 #: References kept while waiting for the matching state (lockstep).
 _REF_BUFFER = 100
 
@@ -44,12 +49,13 @@ class _Bad:
 
 
 class _Sample:
-    """One parsed input: positions, velocities, stamp (ns)."""
+    """One parsed input: positions, velocities, stamp (ns), and the effort applied (``None``: not reported)."""
 
-    __slots__ = ('q', 'dq', 'stamp')
+    __slots__ = ('q', 'dq', 'stamp', 'effort')
 
-    def __init__(self, q: tuple[float, float], dq: tuple[float, float], stamp: int) -> None:
-        self.q, self.dq, self.stamp = q, dq, stamp
+    def __init__(self, q: tuple[float, float], dq: tuple[float, float], stamp: int,
+                 effort: tuple[float, float] | None = None) -> None:
+        self.q, self.dq, self.stamp, self.effort = q, dq, stamp, effort
 
 
 class PredictorController(LoopNode):
@@ -58,7 +64,7 @@ class PredictorController(LoopNode):
     kind = 'predictor_controller'
 
     def __init__(self, node_name: str = 'predictor_controller', **kwargs: Any) -> None:
-        super().__init__(node_name, schema.controller_spec, **kwargs)
+        super().__init__(node_name, schema.controller_spec, schema.estimator_config, **kwargs)
         v = self.params.values
         self.joint_names = list(v['joint_names'])
         self.lockstep = v['trigger'] == 'joint_states'
@@ -69,7 +75,8 @@ class PredictorController(LoopNode):
         self.velocity_source = 'measured'
         self._prev_q: tuple[int, tuple[float, ...]] | None = None  # (stamp, positions) for the estimate
         self._index_cache: dict[tuple[str, ...], list[int] | str] = {}
-        self._build()
+        self._tau_ns = -1  # estimation on: the predictor's tau_hat, whole ns (the step records carry it)
+        self._build(reset_tau=True)
         Controller(self.spec, 1.0 / self.rate_hz).step(0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # warm-up
         self._state: _Sample | None = None
         self._state_error: str | None = None  # the newest state could not be used (missing joint)
@@ -86,6 +93,8 @@ class PredictorController(LoopNode):
         self._encoder = Float64ArrayEncoder(len(self.joint_names))  # serialized: no message objects per tick
         self._states = JointStateDecoder()
         self._src = (-1, -1)  # stamps of the state and reference of the step being published
+        self._used: _Sample | None = None  # the state of the step being published (its effort: the estimator's)
+        self._last_u = (0.0, 0.0)  # the command last published
         self._held = 0  # periods held before it
         self._flags = 0  # step_log flags
         self.hold(lambda: {**self.counters, 'aborted': bool(self.controller.aborted[0]),
@@ -110,14 +119,23 @@ class PredictorController(LoopNode):
 
     # --- core controller ---------------------------------------------------------------
 
-    def _build(self) -> None:
-        self.spec = schema.controller_spec(self.params.values)
-        self.controller = Controller(self.spec, 1.0 / self.rate_hz)
+    def _build(self, reset_tau: bool = False) -> None:
+        v = self.params.values
+        self.spec = schema.controller_spec(v)
+        self.auto = v['delay_estimation'] == 'auto' and self.spec.compensated
+        self.est_config = schema.estimator_config(v)
+        cap = max(self.est_config.max_delay, self.spec.assumed_delay) if self.auto else 0.0
+        self.controller = Controller(self.spec, 1.0 / self.rate_hz, max_assumed_delay=cap)
+        self.estimator = DelayEstimator(1.0 / self.rate_hz, self.est_config, limits=self.spec.torque_limit)
+        self._effort_seen = False  # a state of ours with an effort: estimation can run
+        self._est_state = -1  # stamp of the state whose effort was last entered (a state used twice is masked)
+        if reset_tau or self._tau_ns < 0:
+            self._tau_ns = round(self.spec.assumed_delay * 1e9)
         self._abort_logged = False
 
     def _on_params(self, changed: set[str]) -> None:
-        if changed & _SPEC_PARAMS:
-            self._build()
+        if changed & (_SPEC_PARAMS | _TAU_PARAMS | {p for p in changed if p.startswith('estimator.')}):
+            self._build(reset_tau=bool(changed & _TAU_PARAMS))
             self.counters['rebuilds'] += 1
             self._flags |= step_log.REBUILT
             self.get_logger().info(f'controller rebuilt ({", ".join(sorted(changed))} changed): state reset')
@@ -137,7 +155,7 @@ class PredictorController(LoopNode):
             self._index_cache[key] = got
         return got
 
-    def _parse(self, what: str, names: Any, pos: Any, vel: Any, stamp: int) -> _Sample | _Bad:
+    def _parse(self, what: str, names: Any, pos: Any, vel: Any, stamp: int, eff: Any = ()) -> _Sample | _Bad:
         idx = self._indices(names)
         if isinstance(idx, str):
             return _Bad(f'{what}: {idx} (have {list(names)})')
@@ -148,7 +166,10 @@ class PredictorController(LoopNode):
         dq = (float(vel[i]), float(vel[j]))
         if not all(math.isfinite(a) for a in (*q, *dq)):
             return _Bad(f'{what}: position/velocity not finite: q={list(q)}, dq={list(dq)}', drop=True)
-        return _Sample(q, dq, stamp)
+        effort = (float(eff[i]), float(eff[j])) if len(eff) > max(idx) else None
+        if effort is not None and not (math.isfinite(effort[0]) and math.isfinite(effort[1])):
+            effort = None  # NaN: not reported
+        return _Sample(q, dq, stamp, effort)
 
     def _bad(self, counter: str, bad: _Bad) -> None:
         self.counters[counter] += 1
@@ -186,7 +207,7 @@ class PredictorController(LoopNode):
             if vel is None:
                 got = _Bad('joint_states: no velocity estimate yet (positions only)', drop=True)
             else:
-                got = self._parse('joint_states', msg.name, msg.position, vel, msg.stamp_ns)
+                got = self._parse('joint_states', msg.name, msg.position, vel, msg.stamp_ns, msg.effort)
         if isinstance(got, _Bad):
             self._bad('bad_states', got)
         if self.lockstep:
@@ -234,6 +255,9 @@ class PredictorController(LoopNode):
         self._src = (state.stamp, ref.stamp)
         if self._t_base is None:
             self._t_base = state.stamp
+        self._used = state
+        if self.auto:
+            self.controller.set_assumed_delay(self._tau_ns * 1e-9)  # the window as tau_hat has moved it
         # the stamp, less a constant (the core only takes differences): exact to the ns
         u = self.controller.step_one((state.stamp - self._t_base) * 1e-9, *state.q, *state.dq, *ref.q, *ref.dq)
         e1, e2 = ref.q[0] - state.q[0], ref.q[1] - state.q[1]
@@ -251,16 +275,41 @@ class PredictorController(LoopNode):
         return u
 
     def _publish(self, u: tuple[float, float] | None) -> None:
+        tau = self._tau_ns if self.auto else step_log.AS_BUILT
         if u is None:
             self.counters['zero_commands'] += 1
             self._faulted = True
             u = (0.0, 0.0)
             self.controller.hold(1, command=u)  # the plant gets this zero: the window must know
-            self.step_log.add(-1, -1, self._held, self._flags | step_log.ZERO)
+            self.step_log.add(-1, -1, self._held, self._flags | step_log.ZERO, tau)
+            self._used = None
         else:
-            self.step_log.add(self._src[0], self._src[1], self._held, self._flags)
+            self.step_log.add(self._src[0], self._src[1], self._held, self._flags, tau)
         self._held = self._flags = 0
         self._pub.publish(self._encoder.encode(u))
+        self._last_u = u
+        if self.auto:
+            self._estimate(u)
+
+    def _estimate(self, u: tuple[float, float], held: int = 0) -> None:
+        """Enter this period's command and the effort its state reports; move tau_hat (doc: the update law)."""
+        state, self._used = self._used, None
+        if held:  # periods the previous command stayed in effect: no state shows them
+            for _ in range(held):
+                self.estimator.push(u[0], u[1], math.nan, math.nan, False)
+            self._tau_ns = round(follow(self._tau_ns * 1e-9, self.estimator.last, self.est_config,
+                                        held / self.rate_hz) * 1e9)
+            return
+        effort = state.effort if state is not None else None
+        fresh = state is not None and state.stamp != self._est_state
+        if effort is not None:
+            self._effort_seen = True
+            self._est_state = state.stamp
+        if not self._effort_seen:
+            return  # a drive without effort: estimation off, tau_hat as configured
+        self.estimator.push(u[0], u[1], *(effort or (math.nan, math.nan)), fresh and effort is not None)
+        self._tau_ns = round(follow(self._tau_ns * 1e-9, self.estimator.last, self.est_config, 1.0 / self.rate_hz)
+                             * 1e9)
 
     def _drain(self) -> None:
         """Lockstep: step every pending state whose reference is here (in order)."""
@@ -299,6 +348,8 @@ class PredictorController(LoopNode):
             self.controller.hold(len(due) - 1)  # late: the last command stayed in effect
             self.counters['held_periods'] += len(due) - 1
             self._held = len(due) - 1
+            if self.auto and self._effort_seen:
+                self._estimate(self._last_u, held=len(due) - 1)
         self._publish(self._timer_step(now))
         self.stats.steps(len(due))
         self.stats.done()
@@ -333,7 +384,8 @@ class PredictorController(LoopNode):
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'controller': self.spec.kind, 'trigger': self.params['trigger'],
-                                  'tau_hat_s': self.spec.assumed_delay}
+                                  'tau_hat_s': self._tau_ns * 1e-9 if self.auto else self.spec.assumed_delay}
+        values.update(self._estimation_values())
         values.update(self.loop_values(self.lockstep))
         values.update(self.counters)
         values['limit_hits'] = int(self.controller.limit_hits[0])
@@ -348,10 +400,23 @@ class PredictorController(LoopNode):
         if self._new_problems or (not self.lockstep and (self._state is None or self._ref is None)):
             level, message = WARN, self._problem or 'waiting for inputs'
             self._new_problems = 0
+        if self.auto and not self._effort_seen and level == OK and self.counters['steps']:
+            level, message = WARN, NO_EFFORT
         if self.controller.aborted[0]:
             level = ERROR
             message = f'aborted at t = {float(self.controller.abort_time[0]):.4f} s: torque limit reached'
         return level, message, values
+
+    def _estimation_values(self) -> dict[str, Any]:
+        if not self.auto:
+            return {'delay_estimation': 'off'}
+        if not self._effort_seen:
+            return {'delay_estimation': NO_EFFORT}
+        last = self.estimator.last
+        out: dict[str, Any] = {'delay_estimation': 'auto', 'no_excitation_windows': self.estimator.no_excitation}
+        if last is not None:
+            out.update({'delay_estimate_s': round(last.delay, 9), 'delay_confidence': round(last.confidence, 4)})
+        return out
 
     def destroy_node(self) -> None:
         """Leave the drive at zero torque when stopped by a signal (no ``~/stop``: e.g. the orchestrator died)."""

@@ -270,3 +270,42 @@ def test_the_predictor_divides_pd_ctrs_steady_gain_by_one_plus_k_b_tau_hat(tau_h
     k_mat = np.diag(PD['kb'])
     want = np.linalg.solve(np.eye(2) + k_mat @ default_b_matrix() * tau_hat, k_mat @ (np.array(PD['alpha']) * e))
     np.testing.assert_allclose(u, want, rtol=1e-6)
+
+
+def test_a_moving_tau_hat_is_eq_37_42_with_the_window_of_each_step() -> None:
+    """set_assumed_delay before each step: the command is eq. (42) with that step's tau_hat, whatever came before."""
+    spec = ControllerSpec('pd_ctr', PD, assumed_delay=0.005, torque_limit=BIG, torque_policy='clamp')
+    n = 300
+    taus = 0.005 + 0.02 * np.sin(np.arange(n) / 40.0) ** 2  # up and down through many whole samples
+    c = Controller(spec, H, max_assumed_delay=0.03)
+    q, dq, qr, dqr = _inputs(n)
+    got = []
+    for k in range(n):
+        c.set_assumed_delay(float(taus[k]))
+        got.append(c.step(k * H, q[k], dq[k], qr[k], dqr[k])[0])
+    b = default_b_matrix()
+    kb, alpha = np.array(PD['kb']), np.array(PD['alpha'])
+    us: list[np.ndarray] = []
+    for k in range(n):
+        us.append(kb * (dqr[k] - dq[k] + alpha * (qr[k] - q[k]) - b @ _window(us, k, taus[k])))
+    np.testing.assert_allclose(np.array(got), np.array(us), rtol=1e-11, atol=1e-9)
+
+
+@pytest.mark.parametrize('kind', ['pd_ctr', 'pid_ctr'])
+def test_moving_tau_hat_across_a_whole_sample_does_not_jump_the_command(kind: str) -> None:
+    gains = PD if kind == 'pd_ctr' else PID
+    spec = ControllerSpec(kind, gains, assumed_delay=0.02, torque_limit=BIG, torque_policy='clamp')
+    q, dq, qr, dqr = _inputs(201)
+    outs = []
+    for tau in (0.02 - 1e-8, 0.02, 0.02 + 1e-8):  # just below, at and just above 20 samples
+        c = Controller(spec, H, max_assumed_delay=0.05)
+        for k in range(200):
+            c.step(k * H, q[k], dq[k], qr[k], dqr[k])
+        c.set_assumed_delay(tau)
+        outs.append(c.step(200 * H, q[200], dq[200], qr[200], dqr[200])[0])
+        if kind == 'pid_ctr':  # its predictor enters the integrand: one step further shows it
+            outs[-1] = c.step(201 * H, q[200], dq[200], qr[200], dqr[200])[0]
+    scale = np.abs(outs[1]).max()
+    assert np.abs(outs[0] - outs[1]).max() < 1e-4 * scale and np.abs(outs[2] - outs[1]).max() < 1e-4 * scale
+    with pytest.raises(ConfigError, match='beyond the window'):
+        Controller(spec, H, max_assumed_delay=0.05).set_assumed_delay(0.06)

@@ -205,7 +205,7 @@ def test_replay_loop_in_c_equals_python() -> None:
     """Every plan (zero, step, checked step, rebuild, skip), held periods and a stamp going back: all agree."""
     rng = np.random.default_rng(11)
     n, h = 600, 0.001
-    for kind in ('pd_ctr', 'pid_ctr'):
+    for kind, moving in (('pd_ctr', False), ('pid_ctr', False), ('pd_ctr', True), ('pid_ctr', True)):
         spec = ControllerSpec(kind, GAINS[kind], assumed_delay=0.01)
         g = spec.pack(h)
         stamps = (np.arange(n, dtype=np.int64) * 1_000_000) + 5_000_000_000
@@ -215,12 +215,16 @@ def test_replay_loop_in_c_equals_python() -> None:
                                    dtype=np.int8), n, p=[0.02, 0.03, 0.85, 0.08, 0.02])
         plan[:3] = replay.P_ZERO
         held = np.where(rng.random(n) > 0.95, rng.integers(1, 4, n), 0).astype(np.int64)
+        # estimation on: tau_hat moving from 10 to 30 ms over the run (a fraction every step); off: as built
+        tau = np.linspace(0.01, 0.03, n)
+        dhat = np.floor(tau / h).astype(np.int64) if moving else np.full(n, -1, dtype=np.int64)
+        fhat = tau / h - np.floor(tau / h) if moving else np.zeros(n)
         outs = []
         for fn in (replay.replay_loop, replay.replay_loop.__wrapped__):
-            s, hist = np.zeros(NS), np.zeros((spec.window_samples(h), 2))
+            s, hist, gg = np.zeros(NS), np.zeros((32, 2)), g.copy()
             out, status = np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
-            resets = fn(g, s, hist, np.zeros_like(s), np.zeros_like(hist), h, stamps, q, dq, qr, dqr, plan, held,
-                        out, status)
+            resets = fn(gg, s, hist, np.zeros_like(s), np.zeros_like(hist), h, stamps, q, dq, qr, dqr, plan, held,
+                        dhat, fhat, out, status)
             outs.append((resets, out, status, s, hist))
         (ra, oa, sa, xa, ha), (rb, ob, sb, xb, hb) = outs
         assert ra == rb and ra > 0

@@ -18,7 +18,7 @@ from delay_control.core.controllers import Controller
 from delay_control.nodes.diagnostics import WARN
 from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.stamps import set_stamp
-from delay_control.nodes.predictor_controller import PredictorController
+from delay_control.nodes.predictor_controller import NO_EFFORT, PredictorController
 
 NAN = math.nan
 
@@ -115,7 +115,8 @@ def test_step_info_says_what_each_command_came_from(ros) -> None:
     cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
     rows: list[list[int]] = []
     ros.probe.create_subscription(Int64MultiArray, 'predictor_controller/step_info',
-                                  lambda m: rows.extend(np.asarray(m.data).reshape(-1, 5).tolist()), QOS_LOCKSTEP)
+                                  lambda m: rows.extend(np.asarray(m.data).reshape(-1, step_log.WIDTH).tolist()),
+                                  QOS_LOCKSTEP)
     ctl = ros.node(PredictorController, {'trigger': 'joint_states', 'controller': 'pd'})
     assert _connected(ros, ctl, state_pub, ref_pub)
     ms = 1_000_000
@@ -132,9 +133,9 @@ def test_step_info_says_what_each_command_came_from(ros) -> None:
     assert [r[step_log.SEQ] for r in rows] == list(range(n))
     for k, r in enumerate(rows):
         if k == 7:  # the NaN state: a zero without a step
-            assert r[1:] == [-1, -1, 0, step_log.ZERO] and cmds[k] == [0.0, 0.0]
+            assert r[1:] == [-1, -1, 0, step_log.ZERO, step_log.AS_BUILT] and cmds[k] == [0.0, 0.0]
         else:
-            assert r[1:] == [(k + 1) * ms, (k + 1) * ms, 0, 0] and cmds[k] != [0.0, 0.0]
+            assert r[1:] == [(k + 1) * ms, (k + 1) * ms, 0, 0, step_log.AS_BUILT] and cmds[k] != [0.0, 0.0]
 
 
 def test_timer_mode_matches_core_and_handles_bad_inputs(ros) -> None:
@@ -220,3 +221,71 @@ def test_positions_only_drive_gets_backward_difference_velocities(ros) -> None:
     assert ctl.velocity_source == 'backward_difference' and ctl.counters['estimated_velocities'] == 19
     assert ros.spin_until(lambda: ctl.diag.last is not None and any(
         kv.key == 'velocity_source' and kv.value == 'backward_difference' for kv in ctl.diag.last.values), 2.0)
+
+
+def _state_with_effort(stamp_ns, q, dq, effort):
+    m = JointState(name=['joint1', 'joint2'], position=[float(v) for v in q], velocity=[float(v) for v in dq],
+                   effort=[float(v) for v in effort])
+    set_stamp(m.header.stamp, stamp_ns)
+    return m
+
+
+AUTO = {'trigger': 'joint_states', 'controller': 'pd_ctr', 'assumed_delay': 0.01, 'delay_estimation': 'auto',
+        'estimator.window': 100, 'estimator.every': 10, 'estimator.max_delay': 0.05, 'estimator.rate': 0.5}
+
+
+def _steps_with_effort(ros, values, n, effort_of):
+    """Lockstep steps on random states whose effort is ``effort_of(commands so far, k)``: commands and records."""
+    cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
+    rows: list[list[int]] = []
+    ros.probe.create_subscription(Int64MultiArray, 'predictor_controller/step_info',
+                                  lambda m: rows.extend(np.asarray(m.data).reshape(-1, step_log.WIDTH).tolist()),
+                                  QOS_LOCKSTEP)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    rng = np.random.default_rng(8)
+    q, dq = rng.normal(size=(n, 2)) * 0.05, rng.normal(size=(n, 2)) * 0.2
+    qr, dqr = rng.normal(size=(n, 2)) * 0.05, rng.normal(size=(n, 2)) * 0.2
+    for k in range(n):
+        stamp = (k + 1) * 1_000_000
+        ref_pub.publish(_ref(stamp, qr[k], dqr[k]))
+        state_pub.publish(_state_with_effort(stamp, q[k], dq[k], effort_of(cmds, k)))
+        assert ros.spin_until(lambda k=k: len(cmds) == k + 1, 5.0)
+    stop = ros.probe.create_client(Trigger, 'predictor_controller/stop')
+    assert stop.wait_for_service(timeout_sec=5.0)
+    reply = stop.call_async(Trigger.Request())
+    assert ros.spin_until(lambda: reply.done() and len(rows) == n, 5.0), len(rows)
+    return ctl, np.array(cmds), np.array(rows), (q, dq, qr, dqr)
+
+
+def test_lockstep_estimation_moves_tau_hat_to_the_effort_s_delay_and_records_it(ros) -> None:
+    """The effort is the command 20 samples late: tau_hat goes from 10 ms to 20 ms, each step's in its record."""
+    d = 20
+
+    def effort(cmds, k):  # applied over the period that ended at sample k: u_{k-1-d}
+        return cmds[k - 1 - d] if k - 1 - d >= 0 else [0.0, 0.0]
+
+    n = 400
+    ctl, cmds, rows, (q, dq, qr, dqr) = _steps_with_effort(ros, AUTO, n, effort)
+    tau = rows[:, step_log.TAU_HAT]
+    assert tau[0] == 10_000_000 and tau[-1] == 20_000_000
+    assert np.abs(np.diff(tau)).max() <= 0.5 * 1e-3 * 1e9 + 1  # 0.5 s/s at 1 kHz
+    status = ctl._status()
+    assert status[2]['delay_estimation'] == 'auto' and status[2]['tau_hat_s'] == pytest.approx(0.02)
+    assert status[2]['delay_estimate_s'] == pytest.approx(0.02, abs=1e-9) and status[2]['delay_confidence'] > 0.99
+    # the records are all it takes to compute the commands again: the core, its window moved to each record's tau_hat
+    core = Controller(schema.controller_spec(AUTO), 1e-3, max_assumed_delay=0.05)
+    want = []
+    for k in range(n):
+        core.set_assumed_delay(tau[k] * 1e-9)
+        want.append(core.step(k * 1e-3, q[k], dq[k], qr[k], dqr[k])[0].tolist())
+    assert cmds.tolist() == want
+
+
+def test_a_drive_without_effort_keeps_the_configured_delay_and_says_so(ros) -> None:
+    ctl, _, rows, _ = _steps_with_effort(ros, AUTO, 150, lambda *_: [])
+    assert (rows[:, step_log.TAU_HAT] == 10_000_000).all()
+    level, message, values = ctl._status()
+    assert level == WARN and message == NO_EFFORT == 'no applied effort: estimation off'
+    assert values['delay_estimation'] == NO_EFFORT and values['tau_hat_s'] == pytest.approx(0.01)
+    assert 'delay_estimate_s' not in values

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from delay_control import params, topics
+from delay_control import params, step_log, topics
 from delay_control.analysis import replay
 from delay_control.analysis.recording import load_recording
 from delay_control.bag import open_bag
@@ -193,7 +193,7 @@ def test_replay_recomputes_every_command_of_the_run(lockstep) -> None:
     assert bare.source.startswith('lockstep') and bare.max_abs_diff <= 1e-9
     states = open_bag(out / 'bag').joint_states('/joint_states')
     records = replay.step_records(load_recording(out / 'bag'))
-    assert records is not None and records.shape == (STEPS, 5)
+    assert records is not None and records.shape == (STEPS, len(step_log.FIELDS))
     np.testing.assert_array_equal(records[:, 1], states.stamp)
     np.testing.assert_array_equal(records[:, 2], states.stamp)  # the reference stamped like its state
 
