@@ -183,7 +183,7 @@ def with_flags(
     *,
     controller: str | None = None,
     delay: float | None = None,
-    assumed_delay: float | None = None,
+    assumed_delay: float | str | None = None,
     duration: float | None = None,
     clock: str | None = None,
     b_scale_percent: float | None = None,
@@ -191,13 +191,16 @@ def with_flags(
 ) -> dict[str, dict[str, Any]]:
     """Return ``config`` with command-line style overrides applied (``None``: keep), each checked.
 
-    A new ``delay`` without an ``assumed_delay`` makes the predictor assume the new delay.
+    A new ``delay`` without an ``assumed_delay`` makes the predictor assume the new delay.  ``assumed_delay='auto'``
+    turns the online estimate on (``delay_estimation: auto``); the predictor starts from the configured delay.
     """
     cfg = {n: dict(v) for n, v in config.items()}
     ctrl: dict[str, Any] = {}
     if controller is not None:
         ctrl['controller'] = controller
-    if assumed_delay is not None:
+    if assumed_delay == 'auto':
+        ctrl['delay_estimation'] = 'auto'
+    elif assumed_delay is not None:
         ctrl['assumed_delay'] = assumed_delay
     elif delay is not None:
         ctrl['assumed_delay'] = delay

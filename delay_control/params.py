@@ -177,7 +177,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
               hi=1.0),
         Param('estimator.min_excitation', 1e-6, 'a joint whose command changes less than this per sample (RMS, '
               'N m) is not used for the estimate', lo=0.0, hi=1e6),
-        Param('estimator.rate', 0.2, 'largest change of tau_hat, s per s', lo=1e-6, hi=100.0),
+        Param('estimator.rate', 0.5, 'largest change of tau_hat, s per s', lo=1e-6, hi=100.0),
         Param('estimator.track', 20, 'search radius around the last confident estimate, samples (0: whole range)',
               lo=0, hi=100000),
         Param('b_matrix', [0.0], 'pd_ctr B, row-major 2x2; [] or [0.0]: M^-1 of the inertia model at q2 = 0', lo=-1e6,

@@ -242,3 +242,19 @@ def test_a_bad_gains_file_is_refused_with_its_name(tmp_path: Path, capsys: pytes
     assert main(['sweep', *argv]) == 2
     err = capsys.readouterr().err
     assert needle in err and 'Traceback' not in err
+
+
+def test_sim_with_the_delay_estimated_online(capsys: pytest.CaptureFixture[str]) -> None:
+    """--assumed-delay auto: the predictor starts at the config's 50 ms and ends at the true 80 ms."""
+    assert main(['sim', '--controller', 'pd_ctr', '--delay', '0.08', '--assumed-delay', 'auto', '--duration', '3',
+                 '--json']) == 0
+    (row,) = json.loads(capsys.readouterr().out)['rows']
+    assert row['delay_estimation'] == 'auto' and row['assumed_delay_ms'] == 50 and row['tau_hat_final_ms'] == 80
+    assert main(['sim', '--controller', 'pd_ctr', '--delay', '0.08', '--duration', '3', '--json']) == 0
+    (fixed,) = json.loads(capsys.readouterr().out)['rows']
+    assert fixed['delay_estimation'] == 'off' and fixed['tau_hat_final_ms'] is None
+    with pytest.raises(SystemExit):
+        main(['sim', '--assumed-delay', 'soon'])
+    assert 'nor auto' in capsys.readouterr().err
+    assert main(['sweep', '--table', '3', '--assumed-delay', '0.1']) == 2
+    assert 'auto only' in capsys.readouterr().err

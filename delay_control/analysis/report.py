@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from delay_control import step_log
+from delay_control.core.delay_estimator import DelayEstimator, EstimatorConfig
 from delay_control.core.laws import LABELS
 from delay_control.figures import Trace, plot_traces
 
@@ -151,6 +152,75 @@ def _per_command(rec: Recording, u: np.ndarray, effort: np.ndarray, shift: int) 
             'worst_window': max(windows, key=lambda w: w['p99_ms']), 'windows': windows}
 
 
+def _online_estimate(rec: Recording, u: np.ndarray, effort: np.ndarray, period_ns: float) -> dict[str, Any] | str:
+    """The controller's online delay estimator run over the bag: each command against the effort of its state.
+
+    The state of each command is the one its step record names (a zero sent without a step, or a state
+    used twice, is masked, held periods enter as the node entered them); without records, in lockstep
+    the k-th state, else the newest state logged before the command.  Per 1 s window: the median of
+    the estimates and their lowest confidence (the estimate over time), and ``tau_hat`` as recorded
+    when the run estimated online.  A string says why it cannot run.
+    """
+    from .replay_plan import step_records  # noqa: PLC0415 -- replay's reader of the records, only here
+
+    st = rec.states
+    order = np.argsort(st.stamp, kind='stable')
+    stamps, eff = st.stamp[order], effort[order]
+    records = step_records(rec)
+    n = len(u) if records is None else min(len(u), len(records))
+    if records is not None:
+        want = records[:n, step_log.STATE_STAMP]
+        idx = np.clip(np.searchsorted(stamps, want), 0, max(len(stamps) - 1, 0))
+        found = (want >= 0) & (len(stamps) > 0) & (stamps[idx] == want)
+        held = records[:n, step_log.HELD]
+        tau = records[:n, step_log.TAU_HAT]
+    elif configured(rec.config).lockstep:
+        idx, found, held, tau = np.arange(n), np.arange(n) < len(stamps), np.zeros(n, np.int64), None
+        idx = np.minimum(idx, max(len(stamps) - 1, 0))
+    else:
+        logged = st.log_time[order]
+        pos = np.searchsorted(logged, rec.command.log_time[:n], side='right') - 1
+        idx, found, held, tau = np.clip(pos, 0, None), pos >= 0, np.zeros(n, np.int64), None
+    if not len(stamps) or not found.any():
+        return 'no command is paired with a state'
+    est = DelayEstimator(period_ns * 1e-9, EstimatorConfig())
+    t_est, d_est, c_est = [], [], []
+    last_state = -1
+    prev = (0.0, 0.0)
+    for k in range(n):
+        for _ in range(int(held[k])):
+            est.push(prev[0], prev[1], math.nan, math.nan, False)
+        i = int(idx[k])
+        fresh = bool(found[k]) and i != last_state
+        y = eff[i] if found[k] else (math.nan, math.nan)
+        got = est.push(float(u[k, 0]), float(u[k, 1]), float(y[0]), float(y[1]), fresh)
+        if found[k]:
+            last_state = i
+        prev = (float(u[k, 0]), float(u[k, 1]))
+        if got is not None:
+            t_est.append(int(stamps[i]))
+            d_est.append(got.delay * 1e3)
+            c_est.append(got.confidence)
+    if not t_est:
+        return (f'no estimate: {est.no_excitation} windows without excitation or too few valid samples '
+                f'({n} commands)')
+    t, d, c = np.array(t_est), np.array(d_est), np.array(c_est)
+    sure = c >= EstimatorConfig().min_confidence
+    sec = (t[sure] - stamps[0]) // 1_000_000_000  # 1 s windows from the first state
+    windows = [{'t_s': float(w), 'n': int((sec == w).sum()), 'delay_ms': float(np.median(d[sure][sec == w]))}
+               for w in np.unique(sec)]
+    out: dict[str, Any] = {'estimates': int(t.size), 'confident': int(sure.sum()),
+                           'p50_ms': float(np.median(d[sure])) if sure.any() else None,
+                           'min_ms': float(d[sure].min()) if sure.any() else None,
+                           'max_ms': float(d[sure].max()) if sure.any() else None,
+                           'confidence_p50': float(np.median(c)), 'windows': windows,
+                           'series': {'t_s': ((t - stamps[0]) * 1e-9).tolist(), 'delay_ms': d.tolist(),
+                                      'confidence': c.tolist()}}
+    if tau is not None and (tau >= 0).any():
+        out['tau_hat_ms'] = {'first': float(tau[tau >= 0][0] * 1e-6), 'last': float(tau[tau >= 0][-1] * 1e-6)}
+    return out
+
+
 def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[str, Any]:
     # 'relay' / 'total': the estimate, or None with the reason under 'unmeasurable'
     out: dict[str, Any] = {}
@@ -184,6 +254,11 @@ def _delays(rec: Recording, period_ns: float, options: ReportOptions) -> dict[st
             why['per_command'] = per
         else:
             out['per_command'] = per
+        online = _online_estimate(rec, rec.command_columns(cmd), effort, period_ns)
+        if isinstance(online, str):
+            why['online_estimate'] = online
+        else:
+            out['online_estimate'] = online
     if why:
         out['unmeasurable'] = why
     return out

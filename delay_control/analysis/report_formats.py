@@ -79,6 +79,16 @@ def _delay_rows(d: dict[str, Any], conf: dict[str, Any], period_ms: float) -> li
                      _f(age['p50_ms'] / period_ms, 2),
                      f'p99 {age["p99_ms"]:.1f} ms, max {age["max_ms"]:.1f} ms; worst 1 s window at {w["t_s"]:g} s: '
                      f'p99 {w["p99_ms"]:.1f} ms; {age["commands_applied"]} of {age["commands"]} commands applied'])
+    online = d.get('online_estimate')
+    if online and online['p50_ms'] is not None:
+        over = ', '.join(f'{w["t_s"]:g} s: {w["delay_ms"]:.2f}' for w in online['windows'][:12])
+        more = ' ...' if len(online['windows']) > 12 else ''
+        tau = online.get('tau_hat_ms')
+        tau_text = f'; tau_hat {tau["first"]:g} -> {tau["last"]:g} ms (recorded)' if tau else ''
+        rows.append(['estimated online: commands vs effort, p50 (core estimator)', _f(online['p50_ms'], 3),
+                     _f(online['p50_ms'] / period_ms, 2),
+                     f'{online["min_ms"]:.2f}-{online["max_ms"]:.2f} ms, {online["confident"]} of '
+                     f'{online["estimates"]} estimates confident{tau_text}; per 1 s (ms): {over}{more}'])
     return rows
 
 

@@ -13,13 +13,25 @@ from typing import Any
 from delay_control.core.controllers import POLICIES
 from delay_control.core.laws import KINDS
 
+def delay_or_auto(text: str) -> float | str:
+    """An argparse type: seconds, or ``auto`` (the delay estimated online)."""
+    if text.strip().lower() == 'auto':
+        return 'auto'
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number of seconds nor auto: {text!r}') from None
+
+
 #: name -> (option strings, add_argument keywords)
 FLAGS: dict[str, tuple[tuple[str, ...], dict[str, Any]]] = {
     'config': (('--config',), {'type': Path, 'help': 'ROS parameter file (default: config/default.yaml)'}),
     'controller': (('--controller',), {'choices': KINDS, 'help': 'control law (overrides the config)'}),
     'delay': (('--delay',), {'type': float, 'metavar': 'S',
                              'help': 'actual input delay, s (the predictor assumes it too)'}),
-    'assumed_delay': (('--assumed-delay',), {'type': float, 'metavar': 'S', 'help': 'delay the predictor assumes, s'}),
+    'assumed_delay': (('--assumed-delay',), {'type': delay_or_auto, 'metavar': 'S|auto',
+                                             'help': 'delay the predictor assumes, s; auto: measured online from the '
+                                                     'applied effort, starting from the configured one'}),
     'duration': (('--duration',), {'type': float, 'metavar': 'S', 'help': 'length of the run, s'}),
     'b_scale': (('--b-scale',), {'type': float, 'metavar': 'PCT', 'help': 'elementwise change of B, %% (pd_ctr)'}),
     'torque_policy': (('--torque-policy',), {'choices': POLICIES,

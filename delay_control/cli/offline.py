@@ -19,6 +19,7 @@ from delay_control.cli import run as ros
 from delay_control.core import backend
 from delay_control.core.laws import KINDS
 from delay_control.core.errors import DelayControlError
+from delay_control.core.delay_estimator import EstimatorConfig
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, RunResult, simulate
 from delay_control.progress import Progress
@@ -35,7 +36,9 @@ def _describe(res: RunResult) -> str:
               else f'touched a torque limit {res.limit_hits} times (clamped)')
     return '\n'.join([
         f'controller {e.controller.kind}, delay {e.delay * 1e3:g} ms, assumed {e.controller.assumed_delay * 1e3:g} ms, '
-        f'{e.duration:g} s at {e.rate_hz:g} Hz: {status}',
+        f'{e.duration:g} s at {e.rate_hz:g} Hz: {status}'
+        + (f'\n  delay estimated online: tau_hat {e.controller.assumed_delay * 1e3:g} -> {res.tau_hat_final * 1e3:g} ms'
+           if res.tau_hat_final is not None else ''),
         f'  RMS error       link1 {res.rms_deg[0]:8.4f} deg   link2 {res.rms_deg[1]:8.4f} deg',
         f'  max |error|     link1 {res.max_deg[0]:8.4f} deg   link2 {res.max_deg[1]:8.4f} deg',
         f'  peak |torque|   link1 {res.peak_torque[0]:8.3f} N m   link2 {res.peak_torque[1]:8.3f} N m',
@@ -69,7 +72,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     sensing = _sensing(args)
     if args.gains not in configs.GAIN_SETS:
         args.gains = str(configs.gains_file(args.gains))  # rows and titles name the file that ran
+    if args.assumed_delay not in (None, 'auto'):
+        raise DelayControlError('sweep --assumed-delay takes auto only (the tables set every cell\'s assumed delay)')
     if args.through_ros:
+        if args.assumed_delay == 'auto':
+            raise DelayControlError('sweep --assumed-delay auto runs offline; not with --through-ros')
         return ros.cmd_sweep_through_ros(args, sensing)
     t0 = time.perf_counter()
     table = args.table
@@ -93,10 +100,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               file=sys.stderr)
     gains, cells, results = runs[0]
     rows = table_runs.rows(cells, results, table, gains)
-    if args.json:
-        Path(args.json).write_text(formats.to_json(rows), encoding='utf-8')
-    if args.csv:
-        Path(args.csv).write_text(formats.to_csv(rows), encoding='utf-8')
     for i, ((g, c, r), ref) in enumerate(zip(runs, ideal)):
         title = table_runs.TITLES[table]
         if table != 1:
@@ -107,6 +110,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(shape.format_shape(table_runs.rows(c, r, table, g), LABELS))
         if args.margins:
             print(formats.format_margins(c, table_runs.gain_margins(c)))
+    if args.assumed_delay == 'auto':
+        rows += _sweep_auto(args, runs)
+    if args.json:
+        Path(args.json).write_text(formats.to_json(rows), encoding='utf-8')
+    if args.csv:
+        Path(args.csv).write_text(formats.to_csv(rows), encoding='utf-8')
     if args.figures:
         for path in table_runs.figures(args.figures, table, rows):
             if not args.quiet:
@@ -133,6 +142,27 @@ def cmd_tune(args: argparse.Namespace) -> int:
         Path(args.json).write_text(text, encoding='utf-8')
     print(text)
     return 0 if all(r['admissible'] for r in out) else 1
+
+
+def _sweep_auto(args: argparse.Namespace, runs: list[tuple[str, list, list]]) -> list[dict[str, Any]]:
+    """``--assumed-delay auto``: the table again with the predictor following the online estimate, beside fixed."""
+    out: list[dict[str, Any]] = []
+    for g, cells, fixed in runs:
+        t0 = time.perf_counter()
+        _, auto = table_runs.run_table(args.table, torque_policy=args.torque_policy, gains=g,
+                                       variants=args.table == 3, estimation=EstimatorConfig())
+        if not args.quiet:
+            print(f'table {args.table} with estimation: {len(cells)} runs in {time.perf_counter() - t0:.2f} s '
+                  '(stepped from Python)', file=sys.stderr)
+        title = (table_runs.TITLES[args.table].replace('ours (paper)', 'with the delay estimated online (auto) / '
+                                                       'assumed delay fixed (paper)')
+                 + '\neach compensated cell starts from its assumed delay and follows the estimate'
+                 + f'\ngains fixed for the whole table: {configs.describe_gains(g)}')
+        print('\n' + formats.format_table(args.table, cells, auto, title=title, ideal=fixed))
+        print(table_runs.auto_target(cells, fixed, auto))
+        if g == runs[0][0]:
+            out = table_runs.rows(cells, auto, args.table, g)
+    return out
 
 
 def add_subcommands(sub: Any) -> None:
@@ -168,6 +198,9 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument('--ripple', type=float, nargs=4, metavar=('A1', 'A2', 'C1', 'C2'),
                    help='with --sensing: torque ripple amplitude per link (N m) and cycles per revolution')
     flags.add(p, 'quiet', quiet={'help': 'no progress or file lines on stderr'})
+    flags.add(p, 'assumed_delay', assumed_delay={
+        'help': 'auto: also run the table with the predictor following the delay estimated online (each cell '
+                'starting from its assumed delay), beside the fixed one; --json/--csv get those rows too'})
     p.add_argument('--through-ros', action='store_true',
                    help='run every cell through the ROS nodes (lockstep, one bag per cell), beside the offline numbers '
                         '(with --sensing: the plant node runs the sensing model, the offline numbers too)')

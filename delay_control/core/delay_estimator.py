@@ -58,7 +58,7 @@ class EstimatorConfig:
     max_delay: float = 0.3
     min_confidence: float = 0.5
     min_excitation: float = 1e-6
-    rate: float = 0.2
+    rate: float = 0.5
     track: int = 20
 
     def __post_init__(self) -> None:
@@ -157,8 +157,8 @@ class DelayEstimator:
         return self.estimate()
 
     def _span(self) -> int:
-        """Index (in the doubled buffers) of the oldest of the newest ``size`` samples."""
-        return (self.count % self.size) if self.count >= self.size else 0
+        """Index (in the doubled buffers) of the oldest of the newest ``size`` samples (unwritten ones: zero, masked)."""
+        return self.count % self.size
 
     def estimate(self) -> Estimate | None:
         """The newest window's estimate (``None``: too few samples or no excitation); kept as :attr:`last`."""
@@ -166,14 +166,15 @@ class DelayEstimator:
         n = cfg.window
         if self.count < n + self.smax:
             return None
-        lo, hi = self.smin, self.smax
+        top = self.smax
+        lo, hi = self.smin, top
         prev = self.last
         if cfg.track and prev is not None and prev.confidence >= cfg.min_confidence:
             c = int(round(prev.shift))
-            lo, hi = max(self.smin, c - cfg.track), min(self.smax, c + cfg.track)
+            lo, hi = max(self.smin, c - cfg.track), min(top, c + cfg.track)
         got = self._fit(lo, hi)
-        if got is not None and (lo, hi) != (self.smin, self.smax) and not (lo < round(got.shift) < hi):
-            got = self._fit(self.smin, self.smax)  # the best is on the edge: it may lie outside
+        if got is not None and (lo, hi) != (self.smin, top) and not (lo < round(got.shift) < hi):
+            got = self._fit(self.smin, top)  # the best is on the edge: it may lie outside
         if got is None:
             self.no_excitation += 1
         self.last = got

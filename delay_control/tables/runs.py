@@ -15,6 +15,7 @@ import numpy as np
 
 from delay_control import configs
 from delay_control import figures as fig
+from delay_control.core.delay_estimator import EstimatorConfig
 from delay_control.core.experiments import Cell, table_cells
 from delay_control.core.laws import GAIN_NAMES, KINDS, LABELS
 from delay_control.core.sensing import Sensing
@@ -29,7 +30,7 @@ TITLES = {
 
 def run_table(
     table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False,
-    sensing: Sensing | None = None,
+    sensing: Sensing | None = None, estimation: EstimatorConfig | None = None,
 ) -> tuple[list[Cell], list[RunResult]]:
     """Simulate every cell of ``table`` with the gains in ``config/``, batched.
 
@@ -40,6 +41,8 @@ def run_table(
             fixed for the whole table.
         variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
         sensing: Run every cell with this sensing model (``None``: as the configuration says; off there).
+        estimation: Run every compensated cell with the predictor following the online delay estimate, starting
+            from the cell's assumed delay (Table 3: the row's wrong one).
 
     """
     base = configs.table_base(table, gains)
@@ -47,7 +50,32 @@ def run_table(
     exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
     if sensing is not None:
         exps = [replace(e, sensing=sensing) for e in exps]
+    if estimation is not None:
+        exps = [replace(e, estimation=estimation) for e in exps]
     return cells, simulate(exps)
+
+
+def auto_target(cells: Sequence[Cell], fixed: Sequence[RunResult], auto: Sequence[RunResult],
+                tolerance: float = 0.10) -> str:
+    """Whether every compensated cell run with estimation completes within ``tolerance`` of its column's nominal
+    cell (``tau_hat = tau``, fixed) RMS on both links: the line ``sweep --assumed-delay auto`` prints."""
+    nominal = {c.controller: r for c, r in zip(cells, fixed) if c.key == 0 and not c.variant}
+    worst, where, failed = 0.0, '', []
+    for c, r in zip(cells, auto):
+        if not r.experiment.controller.compensated or c.controller not in nominal:
+            continue
+        if not r.ok:
+            failed.append(f'{LABELS[c.controller]} {c.key:+g}')
+            continue
+        for link in (0, 1):
+            off = r.rms_deg[link] / nominal[c.controller].rms_deg[link] - 1.0
+            if abs(off) > abs(worst):
+                worst, where = off, f'{LABELS[c.controller]} {c.key:+g}{" (" + c.variant + ")" if c.variant else ""} ' \
+                                    f'link{link + 1}'
+    met = not failed and abs(worst) <= tolerance
+    return (f'  target {"MET" if met else "NOT MET"}: with estimation every compensated cell completes within '
+            f'{tolerance:.0%} of its nominal cell\'s RMS: worst {worst:+.3%} ({where or "-"}); '
+            f'failed: {", ".join(failed) or "none"}')
 
 
 def rows(

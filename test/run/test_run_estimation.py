@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from delay_control import params, step_log
-from delay_control.analysis import replay
+from delay_control.analysis import replay, report
 from delay_control.analysis.recording import load_recording
 from delay_control.core.simulate import simulate
 
@@ -30,7 +30,7 @@ def test_a_lockstep_run_follows_a_step_of_the_delay_and_replays_command_for_comm
     assert records[0, step_log.TAU_HAT] == 30_000_000
     assert abs(tau[1900] - 0.05) < 1e-4  # the first delay, before the step
     assert abs(tau[-1] - 0.08) < 1e-4  # the second
-    assert np.abs(np.diff(tau)).max() <= 0.2e-3 + 1e-9  # rate-limited: 0.2 s/s
+    assert np.abs(np.diff(tau)).max() <= 0.5e-3 + 1e-9  # rate-limited: 0.5 s/s (estimator.rate)
     assert tau.min() >= 0.0 and tau.max() <= 0.3  # bounded
     # the step records carry tau_hat: the replay is the run again, command for command
     res = replay.replay(rec)
@@ -46,3 +46,8 @@ def test_a_lockstep_run_follows_a_step_of_the_delay_and_replays_command_for_comm
     res_off = simulate(exp, record=True)[0]
     np.testing.assert_allclose(rec.states.position, res_off.trace['q'], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(np.round(res_off.trace['tau_hat'] * 1e9), records[:, step_log.TAU_HAT])
+    # report runs the same estimator over the bag: the delay over time, before and after the step
+    online = report.analyse(load_recording(o.out / 'bag')).data['measured_delay']['online_estimate']
+    by_second = {w['t_s']: w['delay_ms'] for w in online['windows']}
+    assert by_second[1.0] == 50.0 and by_second[3.0] == 80.0
+    assert online['tau_hat_ms'] == {'first': 30.0, 'last': 80.0}
