@@ -4,7 +4,7 @@ In one run of this script, on this machine:
 
 1. ``--runs`` wall-clock runs (``delay-control run --clock wall``, default config, PD+CTR) whose relay
    delay steps from ``--before`` to ``--after`` ms at ``--at`` s, with ``delay_estimation: auto``,
-   interleaved with as many at a fixed ``tau_hat`` (the configured 50 ms + loop_delay): completed or
+   interleaved with as many at a fixed ``tau_hat`` (``--before`` + loop_delay): completed or
    aborted, RMS error per link; for auto, the estimate (the controller's estimator run again over the
    bag by ``report``, from the step records: the same pairing the node used) and ``tau_hat`` (the step
    records) against the delay the arm got (command -> applied effort, from stamps, ``report``'s
@@ -13,7 +13,7 @@ In one run of this script, on this machine:
 2. the controller's CPU time per tick with and without estimation, from its diagnostics
    (``loop_cpu_us`` p50 when reported), beside the cost of ``DelayEstimator.push`` alone (bench_estimator).
 
-    .venv/bin/python bench/bench_estimation_wall.py [--runs 2] [--duration 12] [--at 6] [--out DIR]
+    .venv/bin/python bench/bench_estimation_wall.py [--runs 2] [--duration 12] [--at 6] [--config FILE] [--out DIR]
 
 The machine may be shared: the figures are those of one run of this script.
 """
@@ -109,11 +109,14 @@ def main() -> None:
     ap.add_argument('--before', type=float, default=50.0)
     ap.add_argument('--after', type=float, default=100.0)
     ap.add_argument('--out', type=Path)
+    ap.add_argument('--config', type=Path, help='gains and the rest (default: config/default.yaml); the relay and '
+                    'the assumed delay are set here')
     a = ap.parse_args()
     out = a.out or Path(tempfile.mkdtemp(prefix='bench_estimation_'))
     out.mkdir(parents=True, exist_ok=True)
-    cfg = configs.override(configs.load(configs.default_config()), 'delay_relay', delay_model='steps',
+    cfg = configs.override(configs.load(a.config or configs.default_config()), 'delay_relay', delay_model='steps',
                            delay=a.before * 1e-3, delay_schedule=[a.at, a.after * 1e-3])
+    cfg = configs.override(cfg, 'predictor_controller', assumed_delay=a.before * 1e-3)
     cfg_path = out / 'step.yaml'
     configs.write(cfg_path, cfg, f'relay {a.before:g} -> {a.after:g} ms at {a.at:g} s')
     rows = []

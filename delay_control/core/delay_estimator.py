@@ -157,7 +157,7 @@ class DelayEstimator:
         return self.estimate()
 
     def _span(self) -> int:
-        """Index (in the doubled buffers) of the oldest of the newest ``size`` samples (unwritten ones: zero, masked)."""
+        """Index (in the doubled buffers) of the oldest of the newest ``size`` samples (unwritten: zero, masked)."""
         return self.count % self.size
 
     def estimate(self) -> Estimate | None:
