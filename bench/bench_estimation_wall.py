@@ -10,8 +10,10 @@ In one run of this script, on this machine:
    records) against the delay the arm got (command -> applied effort, from stamps, ``report``'s
    per_command p50 in each 1 s window): when the estimate is within 2 ms of the new delay after the step,
    and the median |estimate - measured| over the run;
-2. the controller's CPU time per tick with and without estimation, from its diagnostics
-   (``loop_cpu_us`` p50 when reported), beside the cost of ``DelayEstimator.push`` alone (bench_estimator).
+2. ``--cost-runs`` wall-clock runs at the default settings (config/default.yaml, constant 50 ms), a process
+   per node, with ``--assumed-delay auto`` interleaved with as many without: the controller's CPU
+   microseconds per tick (the run summary's ``cpu_us_per_tick``) with and without the estimator, and the
+   median |estimate - measured command -> applied effort| of the auto runs.
 
     .venv/bin/python bench/bench_estimation_wall.py [--runs 2] [--duration 12] [--at 6] [--config FILE] [--out DIR]
 
@@ -41,9 +43,11 @@ from delay_control.analysis.replay_plan import step_records  # noqa: E402 -- aft
 from delay_control import step_log  # noqa: E402 -- after sys.path is set
 
 
-def _run(out: Path, cfg_path: Path, duration: float, auto: bool) -> dict[str, Any]:
-    cmd = [sys.executable, '-m', 'delay_control.cli', 'run', '--config', str(cfg_path), '--clock', 'wall',
-           '--duration', str(duration), '--out', str(out), '--quiet', '--no-figures']
+def _run(out: Path, cfg_path: Path | None, duration: float, auto: bool, *extra: str) -> dict[str, Any]:
+    cmd = [sys.executable, '-m', 'delay_control.cli', 'run', '--clock', 'wall', '--duration', str(duration),
+           '--out', str(out), '--quiet', '--no-figures', *extra]
+    if cfg_path is not None:
+        cmd += ['--config', str(cfg_path)]
     if auto:
         cmd += ['--assumed-delay', 'auto']
     env = {**os.environ, 'PYTHONPATH': str(ROOT)}
@@ -109,6 +113,8 @@ def main() -> None:
     ap.add_argument('--before', type=float, default=50.0)
     ap.add_argument('--after', type=float, default=100.0)
     ap.add_argument('--out', type=Path)
+    ap.add_argument('--cost-runs', type=int, default=2)
+    ap.add_argument('--cost-duration', type=float, default=20.0)
     ap.add_argument('--config', type=Path, help='gains and the rest (default: config/default.yaml); the relay and '
                     'the assumed delay are set here')
     a = ap.parse_args()
@@ -129,6 +135,19 @@ def main() -> None:
             if (out / name / 'bag').exists():
                 row.update(_analyse(out / name, a.at, a.after))
             row['aborted'] = got['summary'].get('aborted', None)
+            rows.append(row)
+            print(json.dumps(row, default=str), flush=True)
+    for i in range(a.cost_runs):
+        for auto in (True, False):
+            name = f'cost_{"auto" if auto else "off"}_{i}'
+            got = _run(out / name, None, a.cost_duration, auto, '--processes', 'node')
+            row = {'run': name, 'code': got['code'],
+                   'controller_cpu_us_per_tick': got['summary'].get('cpu_us_per_tick', {}).get('predictor_controller')}
+            if auto and (out / name / 'bag').exists():
+                got_a = _analyse(out / name, a.cost_duration + 1.0, a.before)
+                row['median_abs_estimate_minus_measured_ms'] = got_a.get('median_abs_estimate_minus_measured_ms')
+                row['estimate_p50_ms_by_s'] = got_a.get('estimate_p50_ms_by_s')
+                row['measured_p50_ms_by_s'] = got_a.get('measured_p50_ms_by_s')
             rows.append(row)
             print(json.dumps(row, default=str), flush=True)
     (out / 'bench_estimation_wall.json').write_text(json.dumps(rows, indent=1, default=str))

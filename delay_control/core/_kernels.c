@@ -269,9 +269,10 @@ dc_pair dc_law_step(const double *g, double *s, double *hist, int64_t H, double 
 /* controllers.set_window */
 void dc_set_window(double *g, double *s, const double *hist, int64_t H, int64_t d, double f)
 {
+    const int same = (int64_t)g[G_DHAT] == d;
     g[G_DHAT] = (double)d;
     g[G_FHAT] = f;
-    if ((int64_t)g[G_KIND] == LAW_PD_CTR) {
+    if ((int64_t)g[G_KIND] == LAW_PD_CTR && !same) {
         double w1 = 0.0, w2 = 0.0;
         for (int64_t j = 0; j < d; ++j) {
             const dc_pair a = ring_get(hist, H, s + S_COUNT, j);

@@ -159,6 +159,21 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
         c_window(_ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2)),
                  hist.shape[0], int(d), float(f))  # fmt: skip
 
+    def bind_set_window(g: np.ndarray, s: np.ndarray, hist: np.ndarray) -> Callable[[int, float], None]:
+        # set_window on fixed arrays, checked once: a node moves its window up to 1000 times a second
+        pg, ps, ph = _ptr(g, 'g', shape=(ng,)), _ptr(s, 's', shape=(ns,)), _ptr(hist, 'hist', shape=(None, 2))
+        n = hist.shape[0]
+
+        def move(d: int, f: float) -> None:
+            if not 0 <= d <= n - 2:
+                raise InputError(f'window of {d} samples beyond a history of {n}')
+            c_window(pg, ps, ph, n, d, f)
+
+        move.arrays = (g, s, hist)  # type: ignore[attr-defined] # the pointers stay valid while they live
+        return move
+
+    set_window.bind = bind_set_window  # type: ignore[attr-defined]
+
     def rk4_hold(  # type: ignore[no-untyped-def]
         p: np.ndarray, dist: np.ndarray, x: np.ndarray, t: float, duration: float, u1: float, u2: float, substeps: int,
     ) -> None:

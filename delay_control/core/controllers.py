@@ -207,11 +207,13 @@ def set_window(g: np.ndarray, s: np.ndarray, hist: np.ndarray, d: int, f: float)
     The window is the same as a controller built with that ``tau_hat`` would have: ``pd_ctr``'s
     running sum is recomputed from the command history (``u_{k-1} + ... + u_{k-d}``), so moving
     ``tau_hat`` moves the predicted integral continuously (the fraction ``f`` carries it from one
-    whole sample to the next), never by a jump of the command.  Called before a step, every step.
+    whole sample to the next), never by a jump of the command.  Called before a step, every step; the
+    sum is recomputed only when ``d`` changes (else the running sum is that window's already).
     """
+    same = int(g[G_DHAT]) == d
     g[G_DHAT] = d
     g[G_FHAT] = f
-    if int(g[G_KIND]) == LAW_PD_CTR:
+    if int(g[G_KIND]) == LAW_PD_CTR and not same:
         w1 = 0.0
         w2 = 0.0
         for j in range(d):
@@ -268,6 +270,8 @@ class Controller:
         width = max(width, split_delay(max_assumed_delay, self.period, name='max_assumed_delay')[0] + 2)
         self.history = np.zeros((self.batch, width, 2))
         self._one: Any = None  # step_one's kernel, bound to the arrays above
+        self._set: Any = None  # set_window's, per compensated run
+        self._tau_hat, self._window = math.nan, (0, 0.0)  # the last set_assumed_delay
 
     def set_assumed_delay(self, tau_hat: float) -> tuple[int, float]:
         """Move every compensated run's ``tau_hat`` to ``tau_hat`` (:func:`set_window`); returns ``(d, f)``.
@@ -276,13 +280,20 @@ class Controller:
             ConfigError: ``tau_hat`` is negative, not finite, or beyond the window (``max_assumed_delay``).
 
         """
+        if tau_hat == self._tau_hat:
+            return self._window
         d, f = split_delay(tau_hat, self.period, name='tau_hat')
         if d + 2 > self.history.shape[1]:
             raise ConfigError(f'tau_hat {tau_hat!r} s is beyond the window of {self.history.shape[1] - 2} samples '
                               '(max_assumed_delay)')
-        for b, spec in enumerate(self.specs):
-            if spec.compensated:
-                set_window(self.gains[b], self.state[b], self.history[b], d, f)
+        if self._set is None:
+            bind = getattr(set_window, 'bind', None)  # the C kernel on these arrays, checked once
+            self._set = [(bind(self.gains[b], self.state[b], self.history[b]) if bind is not None else
+                          (lambda d_, f_, b=b: set_window(self.gains[b], self.state[b], self.history[b], d_, f_)))
+                         for b, spec in enumerate(self.specs) if spec.compensated]
+        for fn in self._set:
+            fn(d, f)
+        self._tau_hat, self._window = tau_hat, (d, f)
         return d, f
 
     @property
