@@ -1,8 +1,10 @@
-"""Cost of the online delay estimator per control step: push alone, and averaged with its estimates.
+"""Cost of the online delay estimator per control step: push alone, averaged with its estimates, and in the loop.
 
 Prints microseconds per step (median of repeats) for the default configuration, tracking and
-searching the whole range, on a closed loop's kind of command.  The machine may be shared: the
-figures are only comparable within one run.
+searching the whole range, on a closed loop's kind of command; and the controller's step as the node
+takes it (``Controller.step_one``) beside the same step with estimation in the node's order
+(``set_assumed_delay``, the step, ``push``, ``follow``), interleaved repeats of one run.  The machine
+may be shared: the figures are only comparable within one run.
 """
 
 from __future__ import annotations
@@ -12,7 +14,9 @@ import time
 
 import numpy as np
 
-from delay_control.core.delay_estimator import DelayEstimator, EstimatorConfig
+from delay_control import params
+from delay_control.core.controllers import Controller
+from delay_control.core.delay_estimator import DelayEstimator, EstimatorConfig, follow
 
 
 def _signal(n: int) -> np.ndarray:
@@ -30,6 +34,30 @@ def _per_step(cfg: EstimatorConfig, u: np.ndarray, y: np.ndarray) -> float:
     return (time.perf_counter() - t0) / len(rows) * 1e6
 
 
+def _loop(steps: int, auto: bool) -> float:
+    """us per step of the controller (default spec), with or without the node's estimation around it."""
+    spec = params.controller_spec({})
+    ctl = Controller(spec, 1e-3, max_assumed_delay=0.3)
+    est = DelayEstimator(1e-3, EstimatorConfig(), limits=spec.torque_limit)
+    cfg = est.config
+    t = np.arange(steps) * 1e-3
+    q = 0.3 * np.sin(1.5 * t)
+    ref = 0.3 * np.sin(1.5 * (t + 0.01))
+    hist: list[tuple[float, float]] = []
+    tau_ns = 30_000_000
+    t0 = time.perf_counter()
+    for k in range(steps):
+        if auto:
+            ctl.set_assumed_delay(tau_ns * 1e-9)
+        u = ctl.step_one(k * 1e-3, q[k], q[k], 0.0, 0.0, ref[k], ref[k], 0.0, 0.0)
+        if auto:
+            y = hist[k - 51] if k >= 51 else (0.0, 0.0)  # the effort: the command 50 samples late
+            est.push(u[0], u[1], y[0], y[1], True)
+            tau_ns = round(follow(tau_ns * 1e-9, est.last, cfg, 1e-3) * 1e9)
+        hist.append(u)
+    return (time.perf_counter() - t0) / steps * 1e6
+
+
 def main() -> None:
     """Print the figures."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -43,6 +71,13 @@ def main() -> None:
                        ('push only (every = steps)', EstimatorConfig(every=a.steps + 1))):
         runs = sorted(_per_step(cfg, u, y) for _ in range(a.repeats))
         print(f'{label:28s} median {runs[len(runs) // 2]:6.2f} us/step  (min {runs[0]:.2f}, max {runs[-1]:.2f})')
+    plain, auto = [], []
+    for _ in range(a.repeats):
+        plain.append(_loop(a.steps, False))
+        auto.append(_loop(a.steps, True))
+    mp, ma = float(np.median(plain)), float(np.median(auto))
+    print(f'controller step alone        median {mp:6.2f} us/step; with estimation (node order) {ma:6.2f} us/step: '
+          f'+{ma - mp:.2f} us')
     est = DelayEstimator(1e-3, EstimatorConfig(track=0))
     for k in range(1000):
         est.push(*u[k], *y[k])
