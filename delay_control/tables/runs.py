@@ -58,11 +58,19 @@ def run_table(
 def auto_target(cells: Sequence[Cell], fixed: Sequence[RunResult], auto: Sequence[RunResult],
                 tolerance: float = 0.10) -> str:
     """Whether every compensated cell run with estimation completes within ``tolerance`` of its column's nominal
-    cell (``tau_hat = tau``, fixed) RMS on both links: the line ``sweep --assumed-delay auto`` prints."""
+    cell (``tau_hat = tau``, fixed) RMS on both links: the line ``sweep --assumed-delay auto`` prints.
+
+    Table 3's -100 % rows (the traditional laws; the CTR law from ``tau_hat = 0``) are outside the target's
+    -90..+100 %: the second is said beside it.
+    """
     nominal = {c.controller: r for c, r in zip(cells, fixed) if c.key == 0 and not c.variant}
-    worst, where, failed = 0.0, '', []
+    worst, where, failed, outside = 0.0, '', [], []
     for c, r in zip(cells, auto):
         if not r.experiment.controller.compensated or c.controller not in nominal:
+            continue
+        if c.key <= -100:
+            ratio = '/'.join(f'{r.rms_deg[j] / nominal[c.controller].rms_deg[j] - 1:+.0%}' for j in (0, 1))
+            outside.append(f'{LABELS[c.controller]} from tau_hat = 0: ' + ('aborted' if not r.ok else ratio))
             continue
         if not r.ok:
             failed.append(f'{LABELS[c.controller]} {c.key:+g}')
@@ -75,7 +83,8 @@ def auto_target(cells: Sequence[Cell], fixed: Sequence[RunResult], auto: Sequenc
     met = not failed and abs(worst) <= tolerance
     return (f'  target {"MET" if met else "NOT MET"}: with estimation every compensated cell completes within '
             f'{tolerance:.0%} of its nominal cell\'s RMS: worst {worst:+.3%} ({where or "-"}); '
-            f'failed: {", ".join(failed) or "none"}')
+            f'failed: {", ".join(failed) or "none"}' + (f' (outside the target: {"; ".join(outside)})' if outside
+                                                        else ''))
 
 
 def rows(
