@@ -90,3 +90,18 @@ def test_delay_line_bad_input() -> None:
     line = DelayLine(0.01, 1e-3)
     with pytest.raises(InputError, match='not finite'):
         line.push([math.nan, 0.0])
+
+
+def test_delay_schedule_steps_and_drift() -> None:
+    from delay_control.core.delay_line import DelaySchedule
+
+    steps = DelaySchedule(0.05, [5.0, 0.1, 10.0, 0.07])
+    assert [steps.at(t) for t in (0.0, 4.999, 5.0, 9.99, 10.0, 99.0)] == [0.05, 0.05, 0.1, 0.1, 0.07, 0.07]
+    assert steps.max_delay == 0.1
+    drift = DelaySchedule(0.05, [5.0, 0.1, 10.0, 0.07], drift=True)
+    assert [round(drift.at(t), 12) for t in (0.0, 2.5, 5.0, 7.5, 10.0, 99.0)] == [0.05, 0.075, 0.1, 0.085, 0.07, 0.07]
+    assert DelaySchedule(0.02, []).at(3.0) == 0.02
+    for bad, what in (([1.0], 'pairs'), ([2.0, 0.1, 1.0, 0.2], 'increase'), ([1.0, -0.1], '>= 0'),
+                      ([-1.0, 0.1], 'increase')):
+        with pytest.raises(ConfigError, match=what):
+            DelaySchedule(0.05, bad)

@@ -133,3 +133,31 @@ def test_overflow_refuses_newest(ros) -> None:
     assert relay.counters['overflow'] == 15 and len(relay._queue) == 115
     assert ros.spin_until(lambda: len(out) == 115, 5.0)
     assert [m.data[0] for _, m in out] == [float(i) for i in range(115)]
+
+
+def test_lockstep_steps_model_shifts_by_each_message_s_delay(ros) -> None:
+    """delay 3 samples, then 6 from t = 10 ms (input 10): nothing is reordered, the gap repeats the last output."""
+    relay, out = _lockstep_run(ros, {'delay': 0.003, 'delay_model': 'steps', 'delay_schedule': [0.010, 0.006]}, 24)
+    want, last = [], []
+    due = {}
+    prev = -1
+    for i in range(24):  # the relay's rule, written out: input i due at i + d_i, never before the one before
+        prev = max(i + (3 if i < 10 else 6), prev)
+        due.setdefault(prev, []).append(i)
+    for j in range(24):
+        if j in due:
+            last = [float(due[j][-1])]
+        want.append(last)
+    assert out == want
+    assert out[12] == [9.0] and out[15] == [9.0] and out[16] == [10.0]  # 3 samples, then the step's gap, then 6
+    assert relay.capacity == int(np.ceil(0.006 * relay.params['max_rate_hz'] * 1.5)) + 100
+
+
+def test_a_bad_delay_schedule_is_refused_naming_it(ros) -> None:
+    relay = ros.node(DelayRelay, {'delay': 0.05})
+    for bad in ([1.0], [2.0, 0.1, 1.0, 0.2]):  # odd; times not increasing
+        res = relay.set_parameters([Parameter('delay_schedule', value=bad)])[0]
+        assert not res.successful and 'delay_schedule' in res.reason
+    assert relay.set_parameters([Parameter('delay_model', value='drift'),
+                                 Parameter('delay_schedule', value=[1.0, 0.1])])[0].successful
+    assert relay.capacity == int(np.ceil(0.1 * relay.params['max_rate_hz'] * 1.5)) + 100
