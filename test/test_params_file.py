@@ -233,3 +233,15 @@ def test_a_stored_configuration_in_file_layout_reads_as_the_recorders() -> None:
     for node in NODES:
         assert params.config_values(junk, node) == params.config_values(plain, node)
     assert params.config_values(plain, 'predictor_controller')['pd_ctr.kb'] == [20.0, 2.0]
+
+
+def test_the_committed_path_trace_is_a_relay_trace() -> None:
+    """config/traces/loopback_udp_1khz.yaml: a measured trace the relay takes as it is (doc/delay_relay.md)."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / 'config' / 'traces' / 'loopback_udp_1khz.yaml'
+    relay = params.load_params_file(path)['delay_relay']
+    assert relay['delay_model'] == 'trace' and params.check('delay_relay', relay) == []
+    trace = relay['delay_trace']
+    assert len(trace) == 5000 and min(trace) > 0 and max(trace) < 0.1  # one-way delays of a local path, s
+    assert 'UDP over 127.0.0.1' in path.read_text(encoding='utf-8').splitlines()[0]
