@@ -243,6 +243,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         'ros_domain_id': outcome.domain_id,
         'controller': ctrl['controller'], 'delay_ms': relay['delay'] * 1e3,
         'assumed_delay_ms': ctrl['assumed_delay'] * 1e3, 'tau_hat_ms': tau_hat * 1e3,
+        'delay_estimation': ctrl.get('delay_estimation', 'off'),
         'duration_s': plan.duration, 'rate_hz': plan.rate_hz, 'steps': plan.steps if plan.lockstep else None,
         'connect_s': outcome.connect_s, 'run_s': outcome.run_s,
         'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by, 'realtime': outcome.realtime,
@@ -303,8 +304,10 @@ def _f(v: Any, digits: int = 4) -> str:
 
 def format_text(s: dict[str, Any]) -> str:
     """The summary as a few readable lines."""
-    head = (f'run {s["status"].upper()}: {s["controller"]}, delay {s["delay_ms"]:g} ms, predictor assumes '
-            f'{s["tau_hat_ms"]:g} ms, {s["duration_s"]:g} s, {s["clock"]} clock, plant {s["plant"]}, '
+    assumes = ('starts at' if s.get('delay_estimation') == 'auto' else 'assumes')
+    estimated = ' and follows the delay estimated online' if s.get('delay_estimation') == 'auto' else ''
+    head = (f'run {s["status"].upper()}: {s["controller"]}, delay {s["delay_ms"]:g} ms, predictor {assumes} '
+            f'{s["tau_hat_ms"]:g} ms{estimated}, {s["duration_s"]:g} s, {s["clock"]} clock, plant {s["plant"]}, '
             f'processes {s.get("processes", "one" if s["single_process"] else "node")}')
     lines = [head]
     if s['reason']:

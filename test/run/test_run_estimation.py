@@ -23,6 +23,8 @@ def test_a_lockstep_run_follows_a_step_of_the_delay_and_replays_command_for_comm
                                          str(STEPS / 1000.0), '--single-process', '--no-figures'])
     code, text = o.finish(timeout=180)
     assert code == 0, text
+    assert 'predictor starts at 30 ms and follows the delay estimated online' in text
+    assert o.summary()['delay_estimation'] == 'auto'
     rec = load_recording(o.out / 'bag', need=('joint_states', 'reference', 'command'), want=())
     records = replay.step_records(rec)
     assert records is not None and records.shape == (STEPS, step_log.WIDTH)
