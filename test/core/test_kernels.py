@@ -94,6 +94,41 @@ SIM_SENSING = SIM.replace(
 )
 
 
+SIM_AUTO = SIM.replace(
+    'for k, g, p in json.loads(sys.argv[1])]; ',
+    'for k, g, p in json.loads(sys.argv[1])]; '
+    'from dataclasses import replace; from delay_control.core.delay_estimator import EstimatorConfig; '
+    'from delay_control.core.delay_line import DelaySchedule; '
+    'est = EstimatorConfig(window=100, every=10, max_delay=0.05); '
+    'exps = [replace(e, duration=1.2, delay=0.02, estimation=est, '
+    '        delay_schedule=DelaySchedule(0.02, [0.6, 0.03]) if i % 2 else None) for i, e in enumerate(exps)]; ',
+).replace('"aborted": [r.aborted_at for r in res]', '"aborted": [r.aborted_at for r in res], '
+          '"tau": [r.trace["tau_hat"].tolist() for r in res]')
+
+
+def test_every_backend_runs_the_same_loop_with_the_delay_estimated() -> None:
+    """Estimation on (tau_hat moving, the window moved by set_window), a delay that steps: all backends agree."""
+    assert SIM_AUTO != SIM and '"tau"' in SIM_AUTO
+    cases = [[k, GAINS[k], 'abort'] for k in ('pd_ctr', 'pid_ctr')] * 2
+    runs = {}
+    for name in _available():
+        out = subprocess.run([sys.executable, '-c', SIM_AUTO, json.dumps(cases)], env=_backend_env(name),
+                             capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+        runs[name] = json.loads(out.stdout)
+        assert runs[name]['backend'] == name
+    ref = runs['python']
+    for tau in ref['tau']:
+        assert tau[0] == pytest.approx(0.0105) and abs(tau[-1] - tau[0]) > 0.005  # it moved
+    assert ref['tau'][1][-1] == pytest.approx(0.03, abs=1e-6)  # the stepped delay's run followed the step
+    for name, got in runs.items():
+        for key in ('q', 'u', 'rms'):
+            for a, b in zip(got[key], ref[key]):
+                np.testing.assert_allclose(np.array(a, dtype=float), np.array(b, dtype=float), rtol=1e-10, atol=1e-12,
+                                           err_msg=f'{name} vs python: {key}')  # fmt: skip
+        for a, b in zip(got['tau'], ref['tau']):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1.5e-9, err_msg=f'{name} vs python: tau_hat')
+
+
 def test_every_backend_runs_the_same_sensing_model() -> None:
     """Quantisation, backward difference and filter, ripple and noise: all backends agree; C equals numba."""
     assert SIM_SENSING != SIM
