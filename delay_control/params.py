@@ -335,12 +335,18 @@ def delay_schedule(values: Mapping[str, Any]) -> DelaySchedule:
 def estimator_config(values: Mapping[str, Any]) -> EstimatorConfig:
     """Build the online delay estimator's settings from ``predictor_controller`` parameter values."""
     v = merged('predictor_controller', values)
-    return EstimatorConfig(
+    cfg = EstimatorConfig(
         window=int(v['estimator.window']), every=int(v['estimator.every']), min_delay=float(v['estimator.min_delay']),
         max_delay=float(v['estimator.max_delay']), min_confidence=float(v['estimator.min_confidence']),
         min_excitation=float(v['estimator.min_excitation']), rate=float(v['estimator.rate']),
         track=int(v['estimator.track']),
     )
+    start = v['assumed_delay'] + v['loop_delay']
+    if v['delay_estimation'] == 'auto' and not cfg.min_delay <= v['assumed_delay'] <= start <= cfg.max_delay:
+        # tau_hat starts there and is bounded by them: outside, the first period would jump it to a bound
+        raise ConfigError(f'estimator.min_delay {cfg.min_delay:g} s and estimator.max_delay {cfg.max_delay:g} s must '
+                          f'bound the delay tau_hat starts from (assumed_delay + loop_delay = {start:g} s)')
+    return cfg
 
 
 def arm_params(values: Mapping[str, Any]) -> ArmParams:

@@ -21,11 +21,13 @@ import numpy as np
 
 from delay_control import step_log
 from delay_control.core.delay_estimator import DelayEstimator, EstimatorConfig
+from delay_control.core.errors import ConfigError
+from delay_control.params import estimator_config
 from delay_control.core.laws import LABELS
 from delay_control.figures import Trace, plot_traces
 
 from . import metrics
-from .configured import configured
+from .configured import configured, section
 from .errors import AnalysisError
 from .recording import Recording
 from .report_formats import FORMATS
@@ -183,7 +185,11 @@ def _online_estimate(rec: Recording, u: np.ndarray, effort: np.ndarray, period_n
         idx, found, held, tau = np.clip(pos, 0, None), pos >= 0, np.zeros(n, np.int64), None
     if not len(stamps) or not found.any():
         return 'no command is paired with a state'
-    est = DelayEstimator(period_ns * 1e-9, EstimatorConfig())
+    try:  # the run's own estimator settings when it stored them
+        cfg = estimator_config(section(rec.config, 'predictor_controller'))
+    except (ConfigError, TypeError, ValueError, KeyError):
+        cfg = EstimatorConfig()
+    est = DelayEstimator(period_ns * 1e-9, cfg)
     t_est, d_est, c_est = [], [], []
     last_state = -1
     prev = (0.0, 0.0)
@@ -205,7 +211,7 @@ def _online_estimate(rec: Recording, u: np.ndarray, effort: np.ndarray, period_n
         return (f'no estimate: {est.no_excitation} windows without excitation or too few valid samples '
                 f'({n} commands)')
     t, d, c = np.array(t_est), np.array(d_est), np.array(c_est)
-    sure = c >= EstimatorConfig().min_confidence
+    sure = c >= cfg.min_confidence
     sec = (t[sure] - stamps[0]) // 1_000_000_000  # 1 s windows from the first state
     windows = [{'t_s': float(w), 'n': int((sec == w).sum()), 'delay_ms': float(np.median(d[sure][sec == w]))}
                for w in np.unique(sec)]

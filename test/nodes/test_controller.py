@@ -15,6 +15,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from delay_control import params as schema
 from delay_control import step_log
 from delay_control.core.controllers import Controller
+from delay_control.core.errors import ConfigError
 from delay_control.nodes.diagnostics import WARN
 from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.stamps import set_stamp
@@ -289,3 +290,17 @@ def test_a_drive_without_effort_keeps_the_configured_delay_and_says_so(ros) -> N
     assert level == WARN and message == NO_EFFORT == 'no applied effort: estimation off'
     assert values['delay_estimation'] == NO_EFFORT and values['tau_hat_s'] == pytest.approx(0.01)
     assert 'delay_estimate_s' not in values
+
+
+def test_estimation_settings_are_checked_at_start_and_on_change(ros) -> None:
+    ctl = ros.node(PredictorController, {**AUTO, 'trigger': 'timer'})
+    res = ctl.set_parameters([Parameter('assumed_delay', value=0.2)])[0]  # beyond estimator.max_delay 0.05
+    assert not res.successful and 'estimator.max_delay' in res.reason
+    res = ctl.set_parameters([Parameter('estimator.rate', value=0.0)])[0]
+    assert not res.successful and 'estimator.rate' in res.reason
+    res = ctl.set_parameters([Parameter('estimator.min_delay', value=0.06)])[0]  # above max_delay
+    assert not res.successful and 'estimator' in res.reason
+    assert ctl.set_parameters([Parameter('estimator.window', value=200)])[0].successful
+    assert ctl.estimator.config.window == 200
+    with pytest.raises(ConfigError, match='estimator.max_delay'):
+        schema.estimator_config({**AUTO, 'assumed_delay': 0.06})
