@@ -215,7 +215,7 @@ def _online_estimate(rec: Recording, u: np.ndarray, effort: np.ndarray, period_n
     sec = (t[sure] - stamps[0]) // 1_000_000_000  # 1 s windows from the first state
     windows = [{'t_s': float(w), 'n': int((sec == w).sum()), 'delay_ms': float(np.median(d[sure][sec == w]))}
                for w in np.unique(sec)]
-    out: dict[str, Any] = {'estimates': int(t.size), 'confident': int(sure.sum()),
+    out: dict[str, Any] = {'estimates': int(t.size), 'confident': int(sure.sum()), 'min_confidence': cfg.min_confidence,
                            'p50_ms': float(np.median(d[sure])) if sure.any() else None,
                            'min_ms': float(d[sure].min()) if sure.any() else None,
                            'max_ms': float(d[sure].max()) if sure.any() else None,
@@ -350,12 +350,25 @@ def write_figures(reports: Sequence[BagReport], out: Path, ext: str = '.png') ->
     """Overlaid tracking error and torque per link of every bag; return the files."""
     links = max((rep.links for rep in reports), key=len)
     title = reports[0].data['name'] if len(reports) == 1 else f'{len(reports)} bags'
-    return [
+    paths = [
         plot_traces([r.error for r in reports], out / f'error{ext}', ylabel='error (deg)', links=links,
                     title=f'{title}: tracking error'),
         plot_traces([r.torque for r in reports], out / f'torque{ext}', ylabel='torque (N m)', links=links,
                     title=f'{title}: commanded torque'),
     ]
+    delays = []  # the delay estimated online over time, for the bags where it could run
+    for r in reports:
+        online = r.data['measured_delay'].get('online_estimate')
+        if online:
+            series = online['series']
+            sure = np.asarray(series['confidence']) >= online['min_confidence']  # the estimates a controller follows
+            delays.append(Trace(_label(r.data), np.asarray(series['t_s'])[sure],
+                                np.asarray(series['delay_ms'])[sure][:, None]))
+    if delays:
+        paths.append(plot_traces(delays, out / f'delay{ext}', ylabel='ms', links=['estimated delay'],
+                                 title=f'{title}: input delay estimated online (commands vs applied effort; '
+                                       'confident estimates)'))
+    return paths
 
 
 def write_report(reports: Sequence[BagReport], out: Path, fmt: str = 'md') -> Path:

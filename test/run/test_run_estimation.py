@@ -49,7 +49,9 @@ def test_a_lockstep_run_follows_a_step_of_the_delay_and_replays_command_for_comm
     np.testing.assert_allclose(rec.states.position, res_off.trace['q'], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(np.round(res_off.trace['tau_hat'] * 1e9), records[:, step_log.TAU_HAT])
     # report runs the same estimator over the bag: the delay over time, before and after the step
-    online = report.analyse(load_recording(o.out / 'bag')).data['measured_delay']['online_estimate']
+    bag_report = report.analyse(load_recording(o.out / 'bag'))
+    assert (tmp_path / 'rep' / 'delay.png') in report.write_figures([bag_report], tmp_path / 'rep')
+    online = bag_report.data['measured_delay']['online_estimate']
     by_second = {w['t_s']: w['delay_ms'] for w in online['windows']}
     assert by_second[1.0] == 50.0 and by_second[3.0] == 80.0
     assert online['tau_hat_ms'] == {'first': 30.0, 'last': 80.0}
