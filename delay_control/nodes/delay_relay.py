@@ -115,6 +115,8 @@ class DelayRelay(LoopNode):
     def _draw(self, i: int) -> tuple[bool, float]:
         """Return ``(dropped, delay_i)`` for input ``i``: one drop draw, then one delay draw."""
         v = self.params.values
+        if self._t_first is None and not self.lockstep:
+            self._t_first = self._now()  # the first input: the schedule's t = 0, whatever the model then
         dropped = bool(self._rng.random() < v['drop_probability'])
         model = v['delay_model']
         if model == 'uniform':
@@ -127,12 +129,8 @@ class DelayRelay(LoopNode):
         elif model in ('steps', 'drift'):
             if self._schedule is None:
                 self._schedule = schema.delay_schedule(v)
-            if self.lockstep:
-                t = i / self.rate_hz
-            else:  # the time since the first input
-                now = self._now()
-                self._t_first = now if i == 0 or self._t_first is None else self._t_first
-                t = (now - self._t_first) * 1e-9
+            # the time since the first input
+            t = i / self.rate_hz if self.lockstep else (self._now() - self._t_first) * 1e-9
             d = self._schedule.at(t)
         else:
             d = v['delay']
