@@ -12,8 +12,9 @@ In one run of this script, on this machine:
    and the median |estimate - measured| over the run;
 2. ``--cost-runs`` wall-clock runs at the default settings (config/default.yaml, constant 50 ms), a process
    per node, with ``--assumed-delay auto`` interleaved with as many without: the controller's CPU
-   microseconds per tick (the run summary's ``cpu_us_per_tick``) with and without the estimator, and the
-   median |estimate - measured command -> applied effort| of the auto runs.
+   microseconds per tick (the run summary's ``cpu_us_per_tick``) and its timer callback's execution time
+   per tick (the diagnostics' ``execution_time`` average, median over the windows) with and without the
+   estimator, and the median |estimate - measured command -> applied effort| of the auto runs.
 
     .venv/bin/python bench/bench_estimation_wall.py [--runs 2] [--duration 12] [--at 6] [--config FILE] [--out DIR]
 
@@ -141,8 +142,10 @@ def main() -> None:
         for auto in (True, False):
             name = f'cost_{"auto" if auto else "off"}_{i}'
             got = _run(out / name, None, a.cost_duration, auto, '--processes', 'node')
+            timing = got['summary'].get('timing', {}).get('predictor_controller', {})
             row = {'run': name, 'code': got['code'],
-                   'controller_cpu_us_per_tick': got['summary'].get('cpu_us_per_tick', {}).get('predictor_controller')}
+                   'controller_cpu_us_per_tick': got['summary'].get('cpu_us_per_tick', {}).get('predictor_controller'),
+                   'controller_execution_us_per_tick': timing.get('execution_time_us')}
             if auto and (out / name / 'bag').exists():
                 got_a = _analyse(out / name, a.cost_duration + 1.0, a.before)
                 row['median_abs_estimate_minus_measured_ms'] = got_a.get('median_abs_estimate_minus_measured_ms')

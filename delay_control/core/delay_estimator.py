@@ -210,30 +210,26 @@ class DelayEstimator:
             return None
         m = int(np.argmin(e_sum))
         s = lo + m
-        best = (math.inf, float(s), 0.0)
+        scale = np.array(scales)[:, None]  # per joint; 0 leaves a joint out
+        best = (math.inf, float(s))
         for s0 in (s - 1, s):  # the intervals [s0, s0 + 1] beside the best whole shift
             if s0 < lo or s0 + 1 > hi:
                 continue
-            p = q = r0 = 0.0
-            for j in range(2):
-                if not scales[j]:
-                    continue
-                a = useg[j, hi - s0:hi - s0 + n]  # u_{k-s0}
-                c = useg[j, hi - s0 - 1:hi - s0 - 1 + n]  # u_{k-s0-1}
-                ya = y[j] - w * a
-                dc = w * (c - a)
-                p += float(ya @ dc) * scales[j]
-                q += float(dc @ dc) * scales[j]
-                r0 += float(ya @ ya) * scales[j]
+            a = useg[:, hi - s0:hi - s0 + n]  # u_{k-s0}, both joints
+            c = useg[:, hi - s0 - 1:hi - s0 - 1 + n]  # u_{k-s0-1}
+            d0 = y - w * a  # the residual at f = 0
+            ya = d0 * scale
+            dc = w * (c - a)
+            p, q, r0 = float(np.vdot(ya, dc)), float(np.vdot(dc * scale, dc)), float(np.vdot(ya, d0))
             f = min(max(p / q, 0.0), 1.0) if q > 0 else 0.0
             res = r0 - 2.0 * f * p + f * f * q
             if res < best[0]:
-                best = (res, s0 + f, f)
-        res, shift, _ = best
+                best = (res, s0 + f)
+        res, shift = best
         if not math.isfinite(res):
             res, shift = float(e_sum[m]), float(s)
-        far = [e_sum[i] for i in range(e_sum.size) if abs(lo + i - shift) >= 2.0]
-        e_far = min(far) if far else float(e_sum.max())
+        far = np.abs(lo + np.arange(e_sum.size) - shift) >= 2.0
+        e_far = float(e_sum[far].min()) if far.any() else float(e_sum.max())
         conf = 1.0 - max(res, 0.0) / e_far if e_far > 0 else 0.0
         conf = min(max(conf, 0.0), 1.0)
         return Estimate(delay=(shift - LAG) * self.period, confidence=conf, shift=shift, valid=nvalid)
