@@ -94,6 +94,41 @@ SIM_SENSING = SIM.replace(
 )
 
 
+SIM_AUTO = SIM.replace(
+    'for k, g, p in json.loads(sys.argv[1])]; ',
+    'for k, g, p in json.loads(sys.argv[1])]; '
+    'from dataclasses import replace; from delay_control.core.delay_estimator import EstimatorConfig; '
+    'from delay_control.core.delay_line import DelaySchedule; '
+    'est = EstimatorConfig(window=100, every=10, max_delay=0.05); '
+    'exps = [replace(e, duration=1.2, delay=0.02, estimation=est, '
+    '        delay_schedule=DelaySchedule(0.02, [0.6, 0.03]) if i % 2 else None) for i, e in enumerate(exps)]; ',
+).replace('"aborted": [r.aborted_at for r in res]', '"aborted": [r.aborted_at for r in res], '
+          '"tau": [r.trace["tau_hat"].tolist() for r in res]')
+
+
+def test_every_backend_runs_the_same_loop_with_the_delay_estimated() -> None:
+    """Estimation on (tau_hat moving, the window moved by set_window), a delay that steps: all backends agree."""
+    assert SIM_AUTO != SIM and '"tau"' in SIM_AUTO
+    cases = [[k, GAINS[k], 'abort'] for k in ('pd_ctr', 'pid_ctr')] * 2
+    runs = {}
+    for name in _available():
+        out = subprocess.run([sys.executable, '-c', SIM_AUTO, json.dumps(cases)], env=_backend_env(name),
+                             capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+        runs[name] = json.loads(out.stdout)
+        assert runs[name]['backend'] == name
+    ref = runs['python']
+    for tau in ref['tau']:
+        assert tau[0] == pytest.approx(0.0105) and abs(tau[-1] - tau[0]) > 0.005  # it moved
+    assert ref['tau'][1][-1] == pytest.approx(0.03, abs=1e-6)  # the stepped delay's run followed the step
+    for name, got in runs.items():
+        for key in ('q', 'u', 'rms'):
+            for a, b in zip(got[key], ref[key]):
+                np.testing.assert_allclose(np.array(a, dtype=float), np.array(b, dtype=float), rtol=1e-10, atol=1e-12,
+                                           err_msg=f'{name} vs python: {key}')  # fmt: skip
+        for a, b in zip(got['tau'], ref['tau']):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1.5e-9, err_msg=f'{name} vs python: tau_hat')
+
+
 def test_every_backend_runs_the_same_sensing_model() -> None:
     """Quantisation, backward difference and filter, ripple and noise: all backends agree; C equals numba."""
     assert SIM_SENSING != SIM
@@ -205,7 +240,7 @@ def test_replay_loop_in_c_equals_python() -> None:
     """Every plan (zero, step, checked step, rebuild, skip), held periods and a stamp going back: all agree."""
     rng = np.random.default_rng(11)
     n, h = 600, 0.001
-    for kind in ('pd_ctr', 'pid_ctr'):
+    for kind, moving in (('pd_ctr', False), ('pid_ctr', False), ('pd_ctr', True), ('pid_ctr', True)):
         spec = ControllerSpec(kind, GAINS[kind], assumed_delay=0.01)
         g = spec.pack(h)
         stamps = (np.arange(n, dtype=np.int64) * 1_000_000) + 5_000_000_000
@@ -215,12 +250,16 @@ def test_replay_loop_in_c_equals_python() -> None:
                                    dtype=np.int8), n, p=[0.02, 0.03, 0.85, 0.08, 0.02])
         plan[:3] = replay.P_ZERO
         held = np.where(rng.random(n) > 0.95, rng.integers(1, 4, n), 0).astype(np.int64)
+        # estimation on: tau_hat moving from 10 to 30 ms over the run (a fraction every step); off: as built
+        tau = np.linspace(0.01, 0.03, n)
+        dhat = np.floor(tau / h).astype(np.int64) if moving else np.full(n, -1, dtype=np.int64)
+        fhat = tau / h - np.floor(tau / h) if moving else np.zeros(n)
         outs = []
         for fn in (replay.replay_loop, replay.replay_loop.__wrapped__):
-            s, hist = np.zeros(NS), np.zeros((spec.window_samples(h), 2))
+            s, hist, gg = np.zeros(NS), np.zeros((32, 2)), g.copy()
             out, status = np.zeros((n, 2)), np.zeros(n, dtype=np.int8)
-            resets = fn(g, s, hist, np.zeros_like(s), np.zeros_like(hist), h, stamps, q, dq, qr, dqr, plan, held,
-                        out, status)
+            resets = fn(gg, s, hist, np.zeros_like(s), np.zeros_like(hist), h, stamps, q, dq, qr, dqr, plan, held,
+                        dhat, fhat, out, status)
             outs.append((resets, out, status, s, hist))
         (ra, oa, sa, xa, ha), (rb, ob, sb, xb, hb) = outs
         assert ra == rb and ra > 0
