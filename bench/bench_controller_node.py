@@ -29,13 +29,13 @@ import numpy as np  # noqa: E402 -- after sys.path is set
 
 def _one(auto: bool, steps: int) -> float:
     import rclpy  # noqa: PLC0415 -- after the environment is set
-    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415 -- after the environment is set
 
-    from delay_control.nodes.parameters import overrides  # noqa: PLC0415
-    from delay_control.nodes.predictor_controller import PredictorController  # noqa: PLC0415
-    from delay_control.wire import JointStateEncoder, TrajectoryEncoder  # noqa: PLC0415
-    from delay_control.core.delay_line import ring_get  # noqa: PLC0415
-    from delay_control.core.laws import S_COUNT  # noqa: PLC0415
+    from delay_control.nodes.parameters import overrides  # noqa: PLC0415 -- after the environment is set
+    from delay_control.nodes.predictor_controller import PredictorController  # noqa: PLC0415 -- after the environment is set
+    from delay_control.wire import JointStateEncoder, TrajectoryEncoder  # noqa: PLC0415 -- after the environment is set
+    from delay_control.core.delay_line import ring_get  # noqa: PLC0415 -- after the environment is set
+    from delay_control.core.laws import S_COUNT  # noqa: PLC0415 -- after the environment is set
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -73,7 +73,7 @@ def main() -> None:
     ap.add_argument('--steps', type=int, default=20000)
     ap.add_argument('--repeats', type=int, default=5)
     a = ap.parse_args()
-    from delay_control.ros_env import claim_domain, ros_environ  # noqa: PLC0415
+    from delay_control.ros_env import claim_domain, ros_environ  # noqa: PLC0415 -- after the environment is set
 
     os.environ.update(ros_environ(claim_domain()))
     off, on = [], []
