@@ -340,19 +340,32 @@ def experiment(config: Mapping[str, Mapping[str, Any]]) -> Experiment:
     ``plant_sim``'s ``sensing.*`` (off: the ideal plant, the default ``Sensing()``), so
     ``resim`` and ``sweep --through-ros`` compare with what the nodes ran.
     """
-    plant = merged('plant_sim', config_values(config, 'plant_sim'))
+    return experiment_of({n: config_values(config, n) for n in OFFLINE_NODES})
+
+
+#: The sections an offline experiment reads.
+OFFLINE_NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator', 'experiment')
+
+
+def experiment_of(values: Mapping[str, Mapping[str, Any]]) -> Experiment:
+    """Build the offline experiment of per-node values already read (``{node: {name: value}}``, unchecked here).
+
+    :func:`experiment` reads a configuration into this form; a study (:mod:`delay_control.study`) changes
+    some values per run and builds each run's experiment here, so both build it one way.
+    """
+    plant = merged('plant_sim', values.get('plant_sim', {}))
     sensing = sensing_model.from_params(plant)
-    relay = merged('delay_relay', config_values(config, 'delay_relay'))
-    exp = merged('experiment', config_values(config, 'experiment'))
+    relay = merged('delay_relay', values.get('delay_relay', {}))
+    exp = merged('experiment', values.get('experiment', {}))
     if relay['delay_model'] != 'constant' or relay['drop_probability'] > 0:
         raise ConfigError('the offline simulator models a constant delay without drops (delay_relay.delay_model)')
     return Experiment(
-        controller=controller_spec(config_values(config, 'predictor_controller'), include_loop_delay=False),
+        controller=controller_spec(values.get('predictor_controller', {}), include_loop_delay=False),
         delay=relay['delay'],
         duration=exp['duration'],
         rate_hz=plant['rate_hz'],
         arm=arm_params(plant),
-        trajectory=trajectory(config_values(config, 'trajectory_generator')),
+        trajectory=trajectory(values.get('trajectory_generator', {})),
         disturbance=disturbance(plant),
         substeps=plant['substeps'],
         initial_state=(*plant['initial_position'], *plant['initial_velocity']),

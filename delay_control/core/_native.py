@@ -14,7 +14,9 @@ from __future__ import annotations
 import ctypes
 import importlib.machinery
 import os
-from collections.abc import Callable, Mapping
+import threading
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from concurrent.futures import ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
@@ -118,6 +120,18 @@ def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int 
 _WRITTEN = {'x', 's', 'hist', 's_bak', 'hist_bak', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out',
             'status', 'sstate'}
 _POOL: ThreadPoolExecutor | None = None
+_LOCAL = threading.local()
+
+
+@contextmanager
+def serial() -> Iterator[None]:
+    """Run this thread's batches one run after another (a study's task: its scheduler uses the cores)."""
+    before = getattr(_LOCAL, 'serial', False)
+    _LOCAL.serial = True
+    try:
+        yield
+    finally:
+        _LOCAL.serial = before
 
 
 def _pool() -> ThreadPoolExecutor:
@@ -211,8 +225,9 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
             nrec, _ptr(metrics, 'metrics', shape=(nb, nm)), _ptr(sense, 'sense', shape=(nb, nn)),
             _ptr(sstate, 'sstate', shape=(nb, nns)), _ptr(noise, 'noise', shape=(nb, None, 2)), noise.shape[1],
         )  # fmt: skip
-        # Runs are independent: one task each, spread over the cores (ctypes drops the GIL).
-        if nb == 1 or (os.cpu_count() or 1) == 1:
+        # Runs are independent: one task each, spread over the cores (ctypes drops the GIL), unless this
+        # thread is one of a scheduler's that spreads the work itself (serial()).
+        if nb == 1 or (os.cpu_count() or 1) == 1 or getattr(_LOCAL, 'serial', False):
             for b in range(nb):
                 c_run(b, *args)
         else:

@@ -11,6 +11,7 @@ available); ``NUMBA_DISABLE_JIT=1`` still turns numba off.  All three agree to r
 
 from __future__ import annotations
 
+import contextlib
 import os
 from typing import Any, Callable, TypeVar
 
@@ -96,3 +97,14 @@ if _NUMBA is not None:
     prange = _NUMBA.prange
 else:  # pragma: no cover
     prange = range
+
+
+def serial() -> Any:
+    """A context in which this thread's batched loops run their runs one after another, not over the cores.
+
+    For a scheduler that runs several batches at once on its own threads (a study's tasks); the
+    numbers are the same either way.  Only the native kernels spread runs themselves; else a no-op.
+    """
+    from delay_control.core import _native  # noqa: PLC0415 -- as in _select
+
+    return _native.serial() if _LIB is not None else contextlib.nullcontext()
