@@ -111,13 +111,15 @@ setup(
     # Only what apt provides too (python3-numpy, python3-yaml): colcon's
     # easy-install scripts check install_requires at start, so a requirement a
     # ROS user lacks would stop `ros2 run`.  The ROS wheels, bag I/O, numba and
-    # matplotlib are extras; code that needs one says so when it is missing.
+    # matplotlib are extras (so are dask and pyarrow, 'study'); code that needs one says so when it is missing.
     install_requires=['numpy>=1.24', 'PyYAML>=6'],
     extras_require={
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
         'bag': ['mcap>=1.1', 'rosbags>=0.10', 'zstandard'],
         'fast': ['numba>=0.58'],
         'plots': ['matplotlib>=3.6'],
+        # delay-control study (and sweep/tune beyond one chunk): the engine and the results' format
+        'study': ['dask[distributed]>=2024.1', 'pyarrow>=14'],
         'test': [
             'pytest>=7',
             'pytest-timeout',

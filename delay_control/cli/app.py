@@ -1,4 +1,4 @@
-"""``delay-control``: run, sweep, tune and analyse delay-compensation experiments.
+"""The parser and entry point of ``delay-control`` (run, sweep, study, tune and analyse experiments).
 
 One parser; each module here adds a group of subcommands, thin layers over library functions.
 An error the user can fix raises a DelayControlError: one line on stderr, exit 2; so does a missing
@@ -12,13 +12,14 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from delay_control.cli import bags, offline, run
+from delay_control.cli import bags, offline, run, study
 from delay_control.core.errors import DelayControlError
 
 #: Optional dependencies, by top-level module: what a command says when one is missing.
 OPTIONAL = {
     **dict.fromkeys(('mcap', 'rosbags', 'zstandard'), "the 'bag' extra: pip install mcap rosbags zstandard"),
     'matplotlib': "the 'plots' extra: pip install matplotlib",
+    **dict.fromkeys(('dask', 'distributed', 'pyarrow'), "the 'study' extra: pip install 'dask[distributed]' pyarrow"),
     **dict.fromkeys(('rclpy', 'rosidl_runtime_py', 'rosgraph_msgs', 'sensor_msgs', 'std_msgs', 'trajectory_msgs',
                      'diagnostic_msgs', 'builtin_interfaces', 'rcl_interfaces'),
                     'ROS 2 Jazzy: source /opt/ros/jazzy/setup.bash, or pip install the \'ros\' extra'),
@@ -27,10 +28,12 @@ OPTIONAL = {
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``delay-control``."""
-    parser = argparse.ArgumentParser(prog='delay-control', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog='delay-control',
+                                     description='run, sweep, study, tune and analyse delay-compensation experiments')
     sub = parser.add_subparsers(dest='command', required=True)
     run.add_subcommands(sub)
     offline.add_subcommands(sub)
+    study.add_subcommands(sub)
     bags.add_subcommands(sub)
     return parser
 

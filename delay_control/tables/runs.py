@@ -1,6 +1,7 @@
 """The paper's tables run offline: every cell batched, our rows beside the paper's, gain margins, figures.
 
-The ``sweep`` command prints them (:mod:`delay_control.tables.formats` lays them out).
+The ``sweep`` command prints them (:mod:`delay_control.tables.formats` lays them out).  The cells run on the
+study engine (:mod:`delay_control.study.engine`): a table is a list of runs, one chunk, inline.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from delay_control.core.experiments import Cell, table_cells
 from delay_control.core.laws import GAIN_NAMES, KINDS, LABELS
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import RunResult, simulate
+from delay_control.study.engine import Engine
 
 TITLES = {
     1: 'Table 1: RMS and max |error| per link (deg) by input delay; ours (paper)',
@@ -47,7 +49,7 @@ def run_table(
     exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
     if sensing is not None:
         exps = [replace(e, sensing=sensing) for e in exps]
-    return cells, simulate(exps)
+    return cells, Engine().simulate(exps)
 
 
 def rows(
@@ -83,7 +85,7 @@ def gain_margins(cells: Sequence[Cell], *, top: float = 16.0, points: int = 33) 
             gains = dict(spec.gains)
             gains[name] = tuple(f * v for v in gains[name])
             exps.append(c.experiment.with_controller(gains=gains, torque_policy='abort'))
-    res = simulate(exps)
+    res = Engine().simulate(exps)
     out = []
     for i in range(len(cells)):
         ok = [r.ok for r in res[i * points:(i + 1) * points]]
