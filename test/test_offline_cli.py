@@ -135,7 +135,8 @@ def test_tune_progress_goes_to_stderr_and_quiet_silences_it(capsys: pytest.Captu
     rows = json.loads(loud.out)['rows']  # stdout is the JSON alone
     lines = loud.err.splitlines()
     assert lines and all(line.startswith('tune: ') and 'tuning pd at 1 ms, best ' in line for line in lines)
-    assert lines[-1].startswith(f'tune: {rows[0]["evaluated_runs"] / 1000:.3g}k runs, ')
+    n = rows[0]['evaluated_runs']
+    assert lines[-1].startswith(f'tune: {n / 1000:.3g}k runs, ' if n >= 1000 else f'tune: {n} runs, ')
     assert lines[-1].endswith(f'best {rows[0]["score_deg"]:.4f} deg')
     main([*argv, '--quiet'])
     quiet = capsys.readouterr()

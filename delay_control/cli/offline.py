@@ -22,6 +22,7 @@ from delay_control.core.errors import DelayControlError
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import Experiment, RunResult, simulate
 from delay_control.progress import Progress
+from delay_control.study.engine import Engine
 
 
 def _experiment(args: argparse.Namespace) -> Experiment:
@@ -120,14 +121,17 @@ def cmd_tune(args: argparse.Namespace) -> int:
         def progress(runs: int, what: str, best: float) -> None:
             bar.update(runs, tuning=what, best=f'{best:.4f} deg' if math.isfinite(best) else 'none admissible yet')
 
-        if args.default:
-            if args.delays:
-                raise DelayControlError('tune --default is at 50 ms; --delays is for --table 1')
-            out = tuning.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write,
-                                             progress=progress)
-        else:
-            out = tuning.tune_table(args.table, controllers=args.controllers, delays_ms=args.delays,
-                                           rounds=args.rounds, write=args.write, progress=progress)
+        with Engine(args.scheduler) as engine:
+            if args.scheduler:
+                engine.client()  # an unreachable scheduler is one line before anything runs
+            if args.default:
+                if args.delays:
+                    raise DelayControlError('tune --default is at 50 ms; --delays is for --table 1')
+                out = tuning.tune_default(controllers=args.controllers, rounds=args.rounds, write=args.write,
+                                          progress=progress, engine=engine)
+            else:
+                out = tuning.tune_table(args.table, controllers=args.controllers, delays_ms=args.delays,
+                                        rounds=args.rounds, write=args.write, progress=progress, engine=engine)
     text = json.dumps({'rows': out}, indent=2)
     if args.json:
         Path(args.json).write_text(text, encoding='utf-8')
@@ -184,6 +188,8 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument('--rounds', type=int, default=2, help='coordinate-descent rounds (default 2)')
     p.add_argument('--write', action='store_true', help='update the gains in config/ (--default: default.yaml)')
     p.add_argument('--json', metavar='FILE', help='write the results here too')
+    p.add_argument('--scheduler', metavar='ADDRESS',
+                   help="run the candidates' batches on a Dask cluster (tcp://HOST:8786; default: in this process)")
     flags.add(p, 'quiet')
     p.set_defaults(func=cmd_tune)
 

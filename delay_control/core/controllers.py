@@ -38,6 +38,11 @@ B_CONFIG_Q2 = 0.0
 
 
 def _pair(name: str, value: object) -> tuple[float, float]:
+    if isinstance(value, (tuple, list)) and len(value) == 2 and all(type(v) in (float, int) for v in value):
+        a, b = float(value[0]), float(value[1])  # the common case, without numpy (a study builds 10^6 specs)
+        if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+            raise ConfigError(f'gain {name} must be positive and finite on both links, got {value!r}')
+        return a, b
     try:
         arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (2,))
     except (TypeError, ValueError) as err:

@@ -30,6 +30,11 @@ class Reference(NamedTuple):
 
 
 def _pair(name: str, value: object) -> tuple[float, float]:
+    if isinstance(value, (tuple, list)) and len(value) == 2 and all(type(v) in (float, int) for v in value):
+        a, b = float(value[0]), float(value[1])  # the common case, without numpy
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise ConfigError(f'trajectory {name} must be finite, got {value!r}')
+        return a, b
     vals = np.broadcast_to(np.asarray(value, dtype=np.float64), (2,))
     if not np.all(np.isfinite(vals)):
         raise ConfigError(f'trajectory {name} must be finite, got {value!r}')

@@ -9,6 +9,7 @@ saturate.  Gains that merely minimise the error sit on a stability edge, so
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -20,6 +21,16 @@ from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment, RunResult, simulate
 
 Condition = Callable[[Experiment], Experiment]
+#: Candidates whose checks run in one batch (the best-scoring first): more wastes runs, fewer waits more.
+CHECK_BATCH = 6
+#: Candidates run whole in one batch, in the order of their bounds (see ``search`` in :func:`tune`).
+SCORE_BATCH = 12
+#: The share of a run that gives a candidate's lower bound.
+PREFIX = 0.5
+
+
+def _key(gains: dict[str, list[float]]) -> tuple[Any, ...]:
+    return tuple((n, tuple(v)) for n, v in sorted(gains.items()))
 
 
 @dataclass(frozen=True)
@@ -114,6 +125,7 @@ def tune(
     checked: Sequence[Condition] = (),
     rounds: int = 2,
     progress: Callable[[int, str, float], None] | None = None,
+    run: Callable[[list[Experiment]], list[RunResult]] = simulate,
 ) -> TuneResult:
     """Tune ``base.controller``'s gains at ``base.delay``.  For one controller at one delay:
 
@@ -139,8 +151,12 @@ def tune(
        The same admissibility and score pick the start in step 1.
     3. Repeat step 2 for ``rounds`` rounds.
 
-    Every run of a step is one batched :func:`~delay_control.core.simulate.simulate`
-    call.  The result is deterministic: same inputs, same gains.
+    A step runs the scored conditions of every grid point first, then the checks of the points
+    that would win, best first, until one passes them all: the same point a scan of every run of
+    the grid would choose, for about a quarter of the runs (``search`` below); a run made once
+    (the same gains under the same condition) is not made again.  Each batch is one call of
+    ``run`` (the core's batched :func:`~delay_control.core.simulate.simulate`, or the study
+    engine's, which can send it to a cluster).  The result is deterministic: same inputs, same gains.
 
     Args:
         base: The experiment; its controller's kind and assumed delay are kept.
@@ -150,6 +166,7 @@ def tune(
         rounds: Coordinate-descent rounds over the two links.
         progress: ``progress(runs, what, best)`` after each batch: the runs it simulated, what is tuned
             (controller and delay) and the best admissible score so far, deg (inf: none yet).
+        run: Simulates a list of experiments, results in order.
 
     """
     grid = grid or Grid()
@@ -166,7 +183,6 @@ def tune(
     lowest: dict[str, list[float]] = {names[0]: [grid.k[0][0], grid.k[1][0]], names[1]: [grid.alpha[0]] * 2}
     if is_pid:
         lowest[names[2]] = [grid.alpha2[0]] * 2
-    per = len(score_conds) + len(check_conds)
     evaluated = 0
     history: list[tuple[int, dict[str, tuple[float, float]], float]] = []
 
@@ -175,24 +191,77 @@ def tune(
 
     Scored = tuple[float, dict[str, list[float]]]
 
-    def search(candidates: list[dict[str, list[float]]], best: Scored) -> Scored:
-        """Run every candidate under every condition; return the best admissible (or ``best``)."""
+    cache: dict[tuple[Any, int], RunResult] = {}
+
+    def runs_of(points: list[dict[str, list[float]]], conds: Sequence[Condition], offset: int) -> list[list[RunResult]]:
+        """Every point under every condition (``offset``: the conditions' index in the cache), each run once."""
         nonlocal evaluated
-        exps: list[Experiment] = []
-        for g in candidates:
+        keys = [_key(g) for g in points]
+        todo: dict[tuple[Any, int], Experiment] = {}
+        for g, key in zip(points, keys):
             exp = base.with_controller(gains={n: tuple(v) for n, v in g.items()})
-            exps += [c(exp) for c in score_conds] + [c(exp) for c in check_conds]
-        res = simulate(exps)
-        evaluated += len(exps)
-        for i, g in enumerate(candidates):
-            runs = res[i * per:(i + 1) * per]
-            if all(r.ok for r in runs):
-                score = float(np.mean([sum(r.rms_deg) for r in runs[: len(score_conds)]]))
-                if score < best[0]:
-                    best = (score, g)
+            for j, c in enumerate(conds):
+                if (key, offset + j) not in cache:
+                    todo.setdefault((key, offset + j), c(exp))
+        if todo:
+            for k, r in zip(todo, run(list(todo.values()))):
+                cache[k] = r
+            evaluated += len(todo)
+        return [[cache[(key, offset + j)] for j in range(len(conds))] for key in keys]
+
+    prefix = [lambda e, c=c: replace(c(e), duration=c(e).duration * PREFIX) for c in score_conds]
+
+    def search(candidates: list[dict[str, list[float]]], best: Scored) -> Scored:
+        """The best admissible candidate (or ``best``): the one a run of every candidate under every condition
+        would pick (lowest score, the earlier candidate on a tie, ``best`` unless beaten), for fewer runs.
+
+        A score is ``rms1 + rms2`` over a run; the first :data:`PREFIX` of that run is the same run cut short,
+        and its squared errors are part of the whole run's, so the prefix gives a lower bound of the score
+        (and a prefix that aborts, a whole run that aborts).  Candidates are run whole in the order of their
+        bounds, and checked lowest score first; one whose bound is above the best admissible score so far
+        cannot win and is never run whole.  Runs already made are not made again.
+        """
+        before = evaluated
+        total = [c(base).steps for c in score_conds]
+        bounds = []
+        for runs in runs_of(candidates, prefix, -len(score_conds)):
+            if all(not r.aborted for r in runs):
+                # sqrt(S_prefix / N_whole) per link, a hair low for the rounding of rms**2 * n
+                lb = np.mean([sum(math.sqrt(v * v * r.steps / n) for v in r.rms_deg) for r, n in zip(runs, total)])
+                bounds.append(float(lb) * (1.0 - 1e-9))
+            else:
+                bounds.append(np.inf)
+        order = sorted((i for i, lb in enumerate(bounds) if math.isfinite(lb)), key=lambda i: (bounds[i], i))
+        scores: dict[int, float] = {}
+        failed: set[int] = set()
+        winner = (best[0], -1)
+        at = 0
+        while True:
+            batch = []
+            while at < len(order) and len(batch) < SCORE_BATCH and bounds[order[at]] <= winner[0]:
+                batch.append(order[at])
+                at += 1
+            for i, runs in zip(batch, runs_of([candidates[i] for i in batch], score_conds, 0)):
+                ok = all(r.ok for r in runs)
+                scores[i] = float(np.mean([sum(r.rms_deg) for r in runs])) if ok else np.inf
+            beat = sorted((i for i, sc in scores.items() if i not in failed and (sc, i) < winner and
+                           (winner[1] >= 0 or sc < winner[0])), key=lambda i: (scores[i], i))[:CHECK_BATCH]
+            if not beat:
+                if batch:
+                    continue
+                break
+            checks = runs_of([candidates[i] for i in beat], check_conds, len(score_conds))
+            for i, runs in zip(beat, checks):
+                if all(r.ok for r in runs):
+                    winner = (scores[i], i)
+                    break
+                failed.add(i)
+            # a candidate scored below the new winner may still be waiting: the loop checks it next
+        if winner[1] >= 0:
+            best = (winner[0], candidates[winner[1]])
         overall[0] = min(overall[0], best[0])
         if progress:
-            progress(len(exps), what, overall[0])
+            progress(evaluated - before, what, overall[0])
         return best
 
     def note(link: int, best: tuple[float, dict[str, list[float]]]) -> None:
@@ -230,7 +299,7 @@ def tune(
     best_score, gains = min(results, key=lambda r: r[0])
     admissible = bool(np.isfinite(best_score))
     final = {n: (float(v[0]), float(v[1])) for n, v in gains.items()}
-    nominal = simulate(base.with_controller(gains=final))[0] if admissible else None
+    nominal = run([base.with_controller(gains=final)])[0] if admissible else None
     return TuneResult(final, best_score, nominal, admissible, evaluated, history)
 
 

@@ -5,7 +5,9 @@ The search itself is :mod:`delay_control.core.tune`; ``delay-control tune`` call
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from delay_control import configs, params
@@ -13,6 +15,7 @@ from delay_control.core.laws import KINDS
 from delay_control.core.experiments import robust_conditions
 from delay_control.core.simulate import Experiment
 from delay_control.core.tune import LOOP_SPREAD, TuneResult, loop_conditions, tune, tuned_row
+from delay_control.study.engine import Engine
 
 
 TUNE_HEADER = """{title}
@@ -40,6 +43,29 @@ def _gains_params(kind: str, res: TuneResult) -> dict[str, list[float]]:
     return {f'{kind}.{g}': [round(v, 6) for v in vals] for g, vals in res.gains.items()}
 
 
+def _tune_all(jobs: Sequence[tuple[Experiment, Sequence[Any]]], rounds: int, progress: Any, engine: Engine | None,
+              ) -> list[TuneResult]:
+    """Tune every ``(base, checked)`` job, side by side: each is a chain of small batches, so one alone
+    leaves cores idle between its batches; the results are the same in any order."""
+    eng = engine or Engine()
+    lock = threading.Lock()
+
+    def report(runs: int, what: str, best: float) -> None:
+        if progress:
+            with lock:
+                progress(runs, what, best)
+
+    def one(job: tuple[Experiment, Sequence[Any]]) -> TuneResult:
+        return tune(job[0], checked=job[1], rounds=rounds, progress=report, run=eng.simulate)
+
+    with ThreadPoolExecutor(max_workers=min(len(jobs), PARALLEL_TUNES) or 1) as pool:
+        return list(pool.map(one, jobs))
+
+
+#: Tunings run side by side (threads: the simulations drop the GIL; with a cluster, their batches are its tasks).
+PARALLEL_TUNES = 4
+
+
 def tune_table(
     table: int,
     *,
@@ -48,8 +74,12 @@ def tune_table(
     rounds: int = 2,
     write: bool = False,
     progress: Callable[[int, str, float], None] | None = None,
+    engine: Engine | None = None,
 ) -> list[dict[str, Any]]:
-    """Tune the gains of ``table``'s cells; with ``write``, update the files in ``config/``."""
+    """Tune the gains of ``table``'s cells; with ``write``, update the files in ``config/``.
+
+    The cells are tuned side by side on ``engine`` (default: this process).
+    """
     out: list[dict[str, Any]] = []
 
     def base_exp(kind: str, delay: float, path: Any) -> Experiment:
@@ -63,12 +93,14 @@ def tune_table(
         return configs.experiment(cfg)
 
     if table == 1:
-        for ms in delays_ms or configs.table1_delays_ms():
+        cells = [(ms, kind) for ms in delays_ms or configs.table1_delays_ms() for kind in controllers or KINDS]
+        jobs = [(base_exp(kind, ms / 1000.0, configs.table_config(1, ms)), ()) for ms, kind in cells]
+        done = dict(zip(cells, _tune_all(jobs, rounds, progress, engine)))
+        for ms in dict.fromkeys(ms for ms, _ in cells):
             path = configs.table_config(1, ms)
-            delay = ms / 1000.0
-            cfg = _template(delay, 'pd_ctr')
+            cfg = _template(ms / 1000.0, 'pd_ctr')
             for kind in controllers or KINDS:
-                res = tune(base_exp(kind, delay, path), rounds=rounds, progress=progress)
+                res = done[(ms, kind)]
                 out.append({'table': 1, 'controller': kind, 'delay_ms': ms, **tuned_row(res)})
                 if res.admissible:
                     cfg['predictor_controller'].update(_gains_params(kind, res))
@@ -80,8 +112,8 @@ def tune_table(
         delay = 0.1
         kinds = controllers or (['pd_ctr'] if table == 2 else ['pd_ctr', 'pid_ctr'])
         cfg = _template(delay, kinds[0])
-        for kind in kinds:
-            res = tune(base_exp(kind, delay, path), checked=robust_conditions(table), rounds=rounds, progress=progress)
+        jobs = [(base_exp(kind, delay, path), robust_conditions(table)) for kind in kinds]
+        for kind, res in zip(kinds, _tune_all(jobs, rounds, progress, engine)):
             out.append({'table': table, 'controller': kind, 'delay_ms': 100, **tuned_row(res)})
             if res.admissible:
                 cfg['predictor_controller'].update(_gains_params(kind, res))
@@ -115,6 +147,7 @@ def tune_default(
     progress: Callable[[int, str, float], None] | None = None,
     spread: float = LOOP_SPREAD,
     duration: float = 40.0,
+    engine: Engine | None = None,
 ) -> list[dict[str, Any]]:
     """Tune the gains of the default configuration (50 ms, for loops through ROS); with ``write``, update it.
 
@@ -129,9 +162,10 @@ def tune_default(
     checked = list(loop_conditions(spread, duration).values())
     out: list[dict[str, Any]] = []
     loaded = configs.override(configs.load(path), 'delay_relay', delay=delay)
-    for kind in controllers or KINDS:
-        exp = configs.experiment(configs.override(loaded, 'predictor_controller', controller=kind, assumed_delay=delay))
-        res = tune(exp, checked=checked, rounds=rounds, progress=progress)
+    kinds = list(controllers or KINDS)
+    jobs = [(configs.experiment(configs.override(loaded, 'predictor_controller', controller=kind,
+                                                 assumed_delay=delay)), checked) for kind in kinds]
+    for kind, res in zip(kinds, _tune_all(jobs, rounds, progress, engine)):
         out.append({'table': 'default', 'controller': kind, 'delay_ms': 50, **tuned_row(res)})
         if res.admissible:
             cfg['predictor_controller'].update(_gains_params(kind, res))

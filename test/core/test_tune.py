@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import pytest
@@ -82,3 +83,26 @@ def test_tune_reports_every_run_it_simulates_and_the_best_score_so_far() -> None
     assert {what for _, what, _ in calls} == {'pd_ctr at 10 ms'}
     best = [b for _, _, b in calls]
     assert all(b <= a for a, b in zip(best, best[1:])) and best[-1] == res.score
+
+
+def test_the_pruned_search_ends_where_a_scan_of_every_candidate_would() -> None:
+    """The last step of the winning descent is link 2's (k, alpha) grid: no admissible point of it, run whole under
+    every condition, scores below the result (the bound from a run's first half prunes nothing that could win)."""
+    base = replace(configs.table_base(1)('pd_ctr', 0.05), duration=4.0).with_controller(torque_policy='abort')
+    grid = Grid(k=((20.0, 80.0, 320.0, 1280.0), (2.0, 8.0, 32.0, 128.0)), alpha=(2.0, 8.0, 32.0), ratios=(0.1,))
+    res = tune(base, grid=grid, rounds=1)
+    assert res.admissible
+    points = []
+    for k, alpha in itertools.product(grid.k[1], grid.alpha):
+        gains = {'kb': (res.gains['kb'][0], k), 'alpha': (res.gains['alpha'][0], alpha)}
+        points.append(base.with_controller(gains=gains))
+    conds = [lambda e: e, *margin_conditions(base.period).values()]
+    runs = simulate([c(e) for e in points for c in conds])
+    scores = []
+    for i in range(len(points)):
+        mine = runs[i * len(conds):(i + 1) * len(conds)]
+        if all(r.ok for r in mine):
+            scores.append(sum(mine[0].rms_deg))
+    assert min(scores) == res.score
+    # and it made fewer runs than the scan would: 12 tied candidates, then 2 starts x 2 links x 12, 4 runs each
+    assert res.evaluated < 4 * (12 + 2 * 2 * 12)
