@@ -20,6 +20,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def build_parser() -> Any:
     """The argument parser of ``delay-control``."""
-    from delay_control.cli import app  # noqa: PLC0415
+    from delay_control.cli import app  # noqa: PLC0415 -- as in main
 
     return app.build_parser()

@@ -37,7 +37,7 @@ def _doc(args: argparse.Namespace) -> dict[str, Any]:
 def cmd_study(args: argparse.Namespace) -> int:
     """Run a study, or summarise one (``study summary DIR``)."""
     from delay_control.study import engine, plan, results  # noqa: PLC0415 -- dask and pyarrow load on use
-    from delay_control.study import spec as study_spec  # noqa: PLC0415
+    from delay_control.study import spec as study_spec  # noqa: PLC0415 -- as above
 
     if args.target[0] == 'summary':
         if len(args.target) != 2:

@@ -39,7 +39,7 @@ def simulate_chunk(plan: Any, chunk: int, *, serial: bool = True) -> tuple[dict[
     """
 
     from delay_control.core import backend  # noqa: PLC0415 -- loads the kernels, on the worker
-    from delay_control.core.simulate import simulate  # noqa: PLC0415
+    from delay_control.core.simulate import simulate  # noqa: PLC0415 -- as above
 
     start, stop = bounds(chunk, plan.chunk_size, plan.runs)
     runs = plan.experiments(start, stop)
@@ -72,7 +72,7 @@ def run_chunk(plan: Any, chunk: int, out_dir: str | None, *, serial: bool = True
         summary['results'] = results
         return summary
     import pyarrow as pa  # noqa: PLC0415 -- the 'study' extra, on the worker
-    import pyarrow.parquet as pq  # noqa: PLC0415
+    import pyarrow.parquet as pq  # noqa: PLC0415 -- as above
 
     path = chunk_path(Path(out_dir), chunk)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -93,7 +93,7 @@ class Engine:
             if done:
                 done(summary)
             return [summary]
-        from distributed import as_completed  # noqa: PLC0415
+        from distributed import as_completed  # noqa: PLC0415 -- the study extra, as above
 
         client = self.client()
         [shared] = client.scatter([plan], broadcast=True, hash=False)

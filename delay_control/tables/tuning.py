@@ -49,17 +49,33 @@ def _tune_all(jobs: Sequence[tuple[Experiment, Sequence[Any]]], rounds: int, pro
     leaves cores idle between its batches; the results are the same in any order."""
     eng = engine or Engine()
     lock = threading.Lock()
+    stop = threading.Event()
 
     def report(runs: int, what: str, best: float) -> None:
         if progress:
             with lock:
                 progress(runs, what, best)
 
-    def one(job: tuple[Experiment, Sequence[Any]]) -> TuneResult:
-        return tune(job[0], checked=job[1], rounds=rounds, progress=report, run=eng.simulate)
+    def run(exps: list[Experiment]) -> list[Any]:
+        if stop.is_set():  # Ctrl-C in the main thread: end this tuning at its next batch
+            raise _Stopped
+        return eng.simulate(exps)
 
-    with ThreadPoolExecutor(max_workers=min(len(jobs), PARALLEL_TUNES) or 1) as pool:
+    def one(job: tuple[Experiment, Sequence[Any]]) -> TuneResult:
+        return tune(job[0], checked=job[1], rounds=rounds, progress=report, run=run)
+
+    pool = ThreadPoolExecutor(max_workers=min(len(jobs), PARALLEL_TUNES) or 1)
+    try:
         return list(pool.map(one, jobs))
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)  # the batches in flight end first: they write our arrays
+
+
+class _Stopped(Exception):
+    """A tuning ended early because another failed or was interrupted."""
 
 
 #: Tunings run side by side (threads: the simulations drop the GIL; with a cluster, their batches are its tasks).
