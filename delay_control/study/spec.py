@@ -317,7 +317,7 @@ def from_dict(doc: Any, *, base_dir: Path | None = None, max_runs: int | None = 
             why = t.check(v)
             if why:
                 raise ConfigError(f'grid axis {name}: {why}')
-        if t.param.kind in ('float', 'float[]') and t.index is not None or t.param.kind == 'float':
+        if t.param.kind == 'float' or (t.param.kind == 'float[]' and t.index is not None):
             values = tuple(float(v) for v in values)  # one column type in every chunk
         grid.append((t, values))
     draws: list[tuple[Target, Draw]] = []

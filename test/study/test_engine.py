@@ -155,11 +155,11 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path: Path, capsys:
 
 
 def test_a_killed_worker_s_chunk_runs_again_and_nothing_is_lost_or_doubled(tmp_path: Path, cluster: Any) -> None:
-    doc = {**MC, 'duration': 2.0, 'chunk_size': 2, 'montecarlo': {**MC['montecarlo'], 'count': 10}}
+    doc = {**MC, 'duration': 30.0, 'chunk_size': 8, 'montecarlo': {**MC['montecarlo'], 'count': 16}}
     spec = study_spec.from_dict(doc)
     out = tmp_path / 'killed'
     todo = results.prepare(out, spec, resume=False)
-    pids = list(cluster.run(os.getpid).values())
+    pid_of = cluster.run(os.getpid)  # worker address -> pid
     summaries: list[dict[str, Any]] = []
     failure: list[BaseException] = []
 
@@ -174,19 +174,20 @@ def test_a_killed_worker_s_chunk_runs_again_and_nothing_is_lost_or_doubled(tmp_p
     t.start()
     deadline = time.monotonic() + 60
     while not list((out / 'chunks').glob('chunk-*.parquet')) and time.monotonic() < deadline:
-        time.sleep(0.02)
-    victim = pids[0]
-    os.kill(victim, signal.SIGKILL)
+        time.sleep(0.01)
+    busy = [addr for addr, keys in cluster.processing().items() if keys]
+    assert busy, 'no worker had a chunk running: the study ended before the kill'
+    victim = pid_of[busy[0]]
+    os.kill(victim, signal.SIGKILL)  # mid-chunk: that chunk's result is lost with the worker
     t.join(timeout=240)
     assert not t.is_alive() and not failure, failure
     assert sorted(s['chunk'] for s in summaries) == list(range(spec.chunks))
-    assert {s['pid'] for s in summaries} - {victim}  # the other workers ran what the victim did not finish
     assert all(chunk_path(out, c).is_file() for c in range(spec.chunks))
     got = results.read(out)
     assert list(got['run']) == list(range(spec.runs))  # each run once
     with engine.Engine() as eng:
         _same(got, _run(doc, tmp_path / 'ref', eng))
-    # the nanny brought a worker back: the cluster has two again
+    # the nanny brought a worker back: the cluster has two again, the victim not among them
     deadline = time.monotonic() + 60
     while len(cluster.scheduler_info()['workers']) < 2 and time.monotonic() < deadline:
         time.sleep(0.1)
