@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ from delay_control import configs
 from delay_control.cli import main
 from delay_control.core.experiments import paper_tables
 from delay_control.core.simulate import simulate
+from delay_control.core.tune import Grid, tune
 from delay_control.study import engine, results
 from delay_control.study import spec as study_spec
 from delay_control.study.chunks import chunk_path
@@ -103,6 +105,21 @@ def test_a_study_equals_sweep_table_2_on_its_cells(tmp_path: Path, cluster: Any)
     assert [[a, b] for a, b in zip(got['rms_deg_1'], got['rms_deg_2'])] == [r['rms_deg'] for r in rows]
     assert [[a, b] for a, b in zip(got['max_deg_1'], got['max_deg_2'])] == [r['max_deg'] for r in rows]
     assert list(got['failed']) == [not r['ok'] for r in rows]
+
+
+def test_tune_on_the_cluster_chooses_what_it_chooses_in_process(cluster: Any) -> None:
+    base = replace(configs.table_base(1)('pd_ctr', 0.05), duration=3.0)
+    grid = Grid(k=((20.0, 80.0, 320.0), (2.0, 8.0, 32.0)), alpha=(2.0, 8.0), ratios=(0.1,))
+    here = tune(base, grid=grid, rounds=1)
+    with engine.Engine(client=cluster) as eng:
+        there = tune(base, grid=grid, rounds=1, run=lambda exps: eng.simulate(exps, chunk_size=5))
+    assert there.admissible and (there.gains, there.score, there.evaluated) == (here.gains, here.score, here.evaluated)
+
+
+def test_the_core_the_tables_and_the_cli_import_neither_dask_nor_pyarrow() -> None:
+    code = ('import sys; import delay_control.cli.app, delay_control.tables.runs, delay_control.tables.tuning; '
+            'bad = [m for m in ("dask", "distributed", "pyarrow") if m in sys.modules]; assert not bad, bad')
+    subprocess.run([sys.executable, '-c', code], cwd=REPO, check=True)
 
 
 def _write_spec(tmp_path: Path, doc: dict[str, Any]) -> Path:
