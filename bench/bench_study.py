@@ -72,6 +72,12 @@ def local_cluster(n: int) -> tuple[object, object]:
     return lc, Client(lc)
 
 
+def cpu() -> float:
+    """CPU seconds of this process so far, every thread."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -89,10 +95,15 @@ def main() -> int:
         doc = grid_doc(args.runs, chunk=max(100, args.runs // 16))  # enough chunks for 2 workers
         with engine.Engine() as eng:
             run_study(grid_doc(8, 1.0, 4), eng, tmp)  # warm: imports, kernels, the embedded cluster
+            c0 = cpu()
             emb, n = run_study(doc, eng, tmp)
+            emb_cpu = cpu() - c0
+        c0 = cpu()
         bat, _ = batched(doc)
+        bat_cpu = cpu() - c0
         print(f'1. {n} runs of 20 s: embedded engine {n / emb:.1f} runs/s ({emb:.1f} s), batched core '
-              f'{n / bat:.1f} runs/s ({bat:.1f} s): overhead {emb / bat:.3f}x')
+              f'{n / bat:.1f} runs/s ({bat:.1f} s): overhead {emb / bat:.3f}x; CPU {emb_cpu:.1f} s against '
+              f'{bat_cpu:.1f} s: {emb_cpu / bat_cpu:.3f}x (less sensitive to what else runs)')
         walls = {}
         for workers in (1, 2):
             lc, client = local_cluster(workers)
