@@ -98,3 +98,13 @@ def test_draws_and_seeds_depend_on_the_run_index_only() -> None:
     other = SpecPlan.of(_spec(montecarlo={'count': 50, 'seed': 8, 'draws': {
         'plant_sim.p1': {'dist': 'uniform', 'low': 3.0, 'high': 4.0}}})).experiments(0, 50)
     assert [r['plant_sim.p1'] for r, _, _ in other] != p1
+
+
+def test_the_readme_s_example_spec_and_doc_s_study_are_valid() -> None:
+    root = Path(__file__).resolve().parents[2]
+    text = (root / 'README.md').read_text(encoding='utf-8')
+    block = text[text.index('```yaml\nname: PD+CTR, delay x B error') + len('```yaml\n'):]
+    s = study_spec.from_dict(yaml.safe_load(block[:block.index('```')]))
+    assert s.shape == (1, 19, 19, 100) and s.fixed[0][0].label == 'plant_sim.fd[0]'
+    doc = study_spec.load(root / 'doc' / 'study_delay_b.yaml')
+    assert doc.runs == 361 and doc.axes == ['controller', 'delay_relay.delay', 'predictor_controller.b_scale_percent']
