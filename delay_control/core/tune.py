@@ -86,6 +86,34 @@ def loop_conditions(spread: float = LOOP_SPREAD, duration: float = 40.0) -> dict
     }
 
 
+def gain_margins(
+    experiments: Sequence[Experiment], *, top: float = 16.0, points: int = 33,
+    run: Callable[[list[Experiment]], list[RunResult]] = simulate,
+) -> list[float]:
+    """Per run, the largest factor on its main gain (``ka``/``kb``, both links) with which it still finishes.
+
+    A trial near its stability limit is where hardware shows large errors; this says how near
+    each run of our model is (``inf``: beyond ``top``; 0: it fails as it is).  The factors are
+    ``points`` steps from 1 to ``top``, geometric; the margin is the last before the first that fails.
+    """
+    factors = np.geomspace(1.0, top, points)
+    exps = []
+    for e in experiments:
+        spec = e.controller
+        name = GAIN_NAMES[spec.kind][0]
+        for f in factors:
+            gains = dict(spec.gains)
+            gains[name] = tuple(f * v for v in gains[name])
+            exps.append(e.with_controller(gains=gains, torque_policy='abort'))
+    res = run(exps)
+    out = []
+    for i in range(len(experiments)):
+        ok = [r.ok for r in res[i * points:(i + 1) * points]]
+        bad = next((j for j, o in enumerate(ok) if not o), None)
+        out.append(math.inf if bad is None else (0.0 if bad == 0 else float(factors[bad - 1])))
+    return out
+
+
 def _double_gain(exp: Experiment) -> Experiment:
     spec = exp.controller
     name = GAIN_NAMES[spec.kind][0]

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-#: The metric columns of every row, after run, seed and the axes.
+#: The metric columns of every row, after run, seed and the axes (and ``gain_margin`` when the spec asks).
 METRICS = ('rms_deg_1', 'rms_deg_2', 'max_deg_1', 'max_deg_2', 'peak_torque_1', 'peak_torque_2', 'failed',
            'failed_at', 'aborted', 'limit_hits', 'steps')
 
@@ -40,11 +40,13 @@ def simulate_chunk(plan: Any, chunk: int, *, serial: bool = True) -> tuple[dict[
 
     from delay_control.core import backend  # noqa: PLC0415 -- loads the kernels, on the worker
     from delay_control.core.simulate import simulate  # noqa: PLC0415 -- as above
+    from delay_control.core.tune import gain_margins  # noqa: PLC0415 -- as above
 
     start, stop = bounds(chunk, plan.chunk_size, plan.runs)
     runs = plan.experiments(start, stop)
     with backend.serial() if serial else contextlib.nullcontext():
         results = simulate([exp for _, _, exp in runs])
+        margins = gain_margins([exp for _, _, exp in runs]) if getattr(plan, 'margins', False) else None
     cols: dict[str, list[Any]] = {'run': list(range(start, stop)), 'seed': [s for _, s, _ in runs]}
     for name in plan.axes:
         cols[name] = [row[name] for row, _, _ in runs]
@@ -56,6 +58,8 @@ def simulate_chunk(plan: Any, chunk: int, *, serial: bool = True) -> tuple[dict[
     cols['aborted'] = [r.aborted for r in results]
     cols['limit_hits'] = [r.limit_hits for r in results]
     cols['steps'] = [r.steps for r in results]
+    if margins is not None:
+        cols['gain_margin'] = margins
     return cols, results
 
 

@@ -72,6 +72,11 @@ class SpecPlan:
         """The columns a row has beside run, seed and metrics."""
         return self.spec.axes
 
+    @property
+    def margins(self) -> bool:
+        """Whether rows carry the gain margin."""
+        return self.spec.margins
+
     def _follows(self) -> bool:
         """Whether the assumed delay follows a varied delay (as ``sim --delay`` does): nothing sets it."""
         names = {t if isinstance(t, str) else t.label for t, _ in self.spec.grid}

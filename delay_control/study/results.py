@@ -131,7 +131,11 @@ def summary(out: Path) -> str:
             for link in ('1', '2'):
                 v = cols[f'rms_deg_{link}'][ok]
                 parts.append('/'.join(f'{x:.4g}' for x in np.quantile(v, QUANTILES)) if v.size else 'all failed')
-            lines.append(f'  {_key(key):>24} {int(sel.sum()):>7} {fail:>7.1f}%   {parts[0]:<32}  {parts[1]}')
+            margin = ''
+            if 'gain_margin' in cols:
+                m = cols['gain_margin'][sel]
+                margin = f'   gain margin min/p50 {m.min():.3g}/{np.quantile(m, 0.5):.3g}'
+            lines.append(f'  {_key(key):>24} {int(sel.sum()):>7} {fail:>7.1f}%   {parts[0]:<32}  {parts[1]}{margin}')
     lines.append('\n(quantiles over the runs that did not fail)')
     return '\n'.join(lines)
 

@@ -48,7 +48,7 @@ DISTRIBUTIONS = {'uniform': ('low', 'high'), 'loguniform': ('low', 'high'), 'nor
 MAX_RUNS = 1_000_000
 DEFAULT_CHUNK = 500
 KEYS = ('name', 'config', 'controllers', 'duration', 'torque_policy', 'set', 'grid', 'montecarlo', 'chunk_size',
-        'max_runs', 'seed')
+        'max_runs', 'seed', 'margins')
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,7 @@ class StudySpec:
         samples: Monte Carlo draws per grid point (1 without ``montecarlo``).
         seed: Root of every run's seed (``SeedSequence(seed, spawn_key=(run,))``).
         chunk_size: Runs per task.
+        margins: Also find each run's gain margin (column ``gain_margin``; up to 33 runs more per run).
         source: The spec as read (for the hash).
 
     """
@@ -127,6 +128,7 @@ class StudySpec:
     samples: int = 1
     seed: int = 0
     chunk_size: int = DEFAULT_CHUNK
+    margins: bool = False
     source: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -336,10 +338,13 @@ def from_dict(doc: Any, *, base_dir: Path | None = None, max_runs: int | None = 
     dup = next((x for x in labels if labels.count(x) > 1), None)
     if dup:
         raise ConfigError(f'{dup} is set twice (an axis or set appears once)')
+    margins = doc.get('margins', False)
+    if not isinstance(margins, bool):
+        raise ConfigError(f'margins must be true or false, got {margins!r}')
     spec = StudySpec(
         name=str(doc.get('name', '')), config=path, controllers=tuple(ctrls), duration=duration, torque_policy=policy,
         fixed=tuple(fixed), grid=tuple(grid), draws=tuple(draws), samples=samples, seed=seed,
-        chunk_size=_positive_int('chunk_size', doc.get('chunk_size', DEFAULT_CHUNK), 100_000),
+        chunk_size=_positive_int('chunk_size', doc.get('chunk_size', DEFAULT_CHUNK), 100_000), margins=margins,
         source=json.loads(json.dumps(dict(doc), default=str)),
     )
     limit = max_runs if max_runs is not None else _positive_int('max_runs', doc.get('max_runs', MAX_RUNS), 10**12)

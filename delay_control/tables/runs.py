@@ -6,20 +6,19 @@ study engine (:mod:`delay_control.study.engine`): a table is a list of runs, one
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from delay_control import configs
 from delay_control import figures as fig
 from delay_control.core.experiments import Cell, table_cells
-from delay_control.core.laws import GAIN_NAMES, KINDS, LABELS
+from delay_control.core.laws import KINDS, LABELS
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import RunResult, simulate
+from delay_control.core.tune import gain_margins as core_margins
 from delay_control.study.engine import Engine
 
 TITLES = {
@@ -71,27 +70,8 @@ def rows(
 
 
 def gain_margins(cells: Sequence[Cell], *, top: float = 16.0, points: int = 33) -> list[float]:
-    """Per cell, the largest factor on its main gain (``ka``/``kb``, both links) with which it still finishes.
-
-    A trial near its stability limit is where hardware shows large errors; this says how near
-    each cell of our model is (``inf``: beyond ``top``; 0: it fails as it is).
-    """
-    factors = np.geomspace(1.0, top, points)
-    exps = []
-    for c in cells:
-        spec = c.experiment.controller
-        name = GAIN_NAMES[spec.kind][0]
-        for f in factors:
-            gains = dict(spec.gains)
-            gains[name] = tuple(f * v for v in gains[name])
-            exps.append(c.experiment.with_controller(gains=gains, torque_policy='abort'))
-    res = Engine().simulate(exps)
-    out = []
-    for i in range(len(cells)):
-        ok = [r.ok for r in res[i * points:(i + 1) * points]]
-        bad = next((j for j, o in enumerate(ok) if not o), None)
-        out.append(math.inf if bad is None else (0.0 if bad == 0 else float(factors[bad - 1])))
-    return out
+    """Per cell, its gain margin (:func:`delay_control.core.tune.gain_margins`), run on the study engine."""
+    return core_margins([c.experiment for c in cells], top=top, points=points, run=Engine().simulate)
 
 
 def figures(out_dir: Any, table: int, rows_: Sequence[dict[str, Any]]) -> list[Any]:

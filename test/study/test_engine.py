@@ -30,6 +30,7 @@ from delay_control.study import engine, results
 from delay_control.study import spec as study_spec
 from delay_control.study.chunks import chunk_path
 from delay_control.study.plan import SpecPlan
+from delay_control.tables import runs as table_runs
 
 distributed = pytest.importorskip('distributed')
 REPO = Path(__file__).resolve().parents[2]
@@ -97,7 +98,7 @@ def test_a_study_equals_sweep_table_2_on_its_cells(tmp_path: Path, cluster: Any)
     js = tmp_path / 't2.json'
     assert main(['sweep', '--table', '2', '--json', str(js), '--quiet']) == 0
     rows = json.loads(js.read_text())['rows']
-    doc = {'config': str(configs.table_config(2)), 'controllers': ['pd_ctr'],
+    doc = {'config': str(configs.table_config(2)), 'controllers': ['pd_ctr'], 'margins': True,
            'grid': {'b_scale_percent': paper_tables()['table2']['percent_change']}, 'chunk_size': 4}
     with engine.Engine(client=cluster) as eng:
         got = _run(doc, tmp_path / 'study', eng)
@@ -105,6 +106,9 @@ def test_a_study_equals_sweep_table_2_on_its_cells(tmp_path: Path, cluster: Any)
     assert [[a, b] for a, b in zip(got['rms_deg_1'], got['rms_deg_2'])] == [r['rms_deg'] for r in rows]
     assert [[a, b] for a, b in zip(got['max_deg_1'], got['max_deg_2'])] == [r['max_deg'] for r in rows]
     assert list(got['failed']) == [not r['ok'] for r in rows]
+    # and the gain margins sweep --margins prints for the table
+    cells, _ = table_runs.run_table(2)
+    assert list(got['gain_margin']) == table_runs.gain_margins(cells)
 
 
 def test_tune_on_the_cluster_chooses_what_it_chooses_in_process(cluster: Any) -> None:
