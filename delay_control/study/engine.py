@@ -96,7 +96,12 @@ class Engine:
         from distributed import as_completed  # noqa: PLC0415 -- the study extra, as above
 
         client = self.client()
-        [shared] = client.scatter([plan], broadcast=True, hash=False)
+        where = self.address or 'the embedded scheduler'
+        try:
+            [shared] = client.scatter([plan], broadcast=True, hash=False, timeout=CONNECT_TIMEOUT)
+        except TimeoutError:
+            raise ConfigError(f'the Dask scheduler at {where} has no workers (start some: dask worker {where})'
+                              ) from None
         futures = [client.submit(run_chunk, shared, c, out_dir, pure=False, key=f'chunk-{c}-{os.urandom(4).hex()}')
                    for c in chunks]
         out = []
@@ -106,6 +111,13 @@ class Engine:
                 out.append(summary)
                 if done:
                     done(summary)
+        except (ModuleNotFoundError, RuntimeError) as err:
+            client.cancel(futures, force=True)
+            if isinstance(err, ModuleNotFoundError) or 'deserializ' in str(err):
+                first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+                raise ConfigError(f'the scheduler or a worker at {where} cannot load delay_control\'s tasks ({first}); '
+                                  'install this package, the same version, on the scheduler and every worker') from None
+            raise
         except BaseException:
             client.cancel(futures, force=True)
             raise

@@ -175,6 +175,20 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path: Path, capsys:
     assert err[-1].startswith('delay-control study: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9')
 
 
+def test_a_scheduler_without_workers_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(engine, 'CONNECT_TIMEOUT', 1.0)
+    lc = distributed.LocalCluster(n_workers=0, processes=True, host='127.0.0.1', dashboard_address='127.0.0.1:0')
+    try:
+        spec_path = _write_spec(tmp_path, MC)
+        assert main(['study', str(spec_path), '--out', str(tmp_path / 'o'), '--scheduler', lc.scheduler_address]) == 2
+    finally:
+        lc.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (f'delay-control study: error: the Dask scheduler at {lc.scheduler_address} has no workers '
+                       f'(start some: dask worker {lc.scheduler_address})')
+
+
 def test_a_killed_worker_s_chunk_runs_again_and_nothing_is_lost_or_doubled(tmp_path: Path, cluster: Any) -> None:
     doc = {**MC, 'duration': 30.0, 'chunk_size': 8, 'montecarlo': {**MC['montecarlo'], 'count': 16}}
     spec = study_spec.from_dict(doc)
