@@ -7,6 +7,7 @@ of declarations are :data:`delay_control.params.NODE_PARAMS`; this module has no
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +27,8 @@ class Param:
         length: Required list length (``None``: any; ``-1``: as many as ``joint_names``).
         allow_empty: A list may also be empty (meaning "use the default rule").
         read_only: May not change once the node runs.
+        pattern: A string must match this regular expression in full (``pattern_help`` says what it means).
+        pattern_help: What a value matching ``pattern`` is, in words (the refusal names it).
 
     """
 
@@ -38,6 +41,8 @@ class Param:
     length: int | None = None
     allow_empty: bool = False
     read_only: bool = False
+    pattern: str | None = None
+    pattern_help: str = ''
 
     @property
     def kind(self) -> str:
@@ -66,6 +71,8 @@ class Param:
                 return f'{name} must be a string, got {value!r}'
             if self.choices is not None and value not in self.choices:
                 return f'{name} must be one of {", ".join(self.choices)}, got {value!r}'
+            if self.pattern is not None and not re.fullmatch(self.pattern, value):
+                return f'{name} must be {self.pattern_help or "of the form " + self.pattern}, got {value!r}'
             return None
         if kind == 'str[]':
             if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) and v for v in value):

@@ -21,7 +21,7 @@ from delay_control.core import sensing as sensing_model
 from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment
 from delay_control.core.trajectory import SineProfile
-from delay_control import param_files
+from delay_control import param_files, sources
 from delay_control.param_spec import INF, Param
 
 #: Parameters every rclpy node declares itself (a file may set them for any node).
@@ -59,6 +59,16 @@ def realtime_values(node: str, on: bool = True) -> dict[str, Any]:
 def realtime_by_default() -> bool:
     """Whether nodes default to real time: unless :data:`REALTIME_ENV` is ``off``."""
     return os.environ.get(REALTIME_ENV, '').strip().lower() != 'off'
+
+
+def _source_params(node: str) -> tuple[Param, ...]:
+    """The expected publisher of each subscription ``node`` watches (delay_control.sources)."""
+    return tuple(
+        Param(w.param, w.default, f'the only node that may publish on {w.topic.name} (a node name, in this '
+              'node\'s namespace, or fully qualified); another publisher there is refused and stops the loop '
+              "safely; empty: any publisher (as ros2_control)", pattern=sources.NAME_PATTERN,
+              pattern_help='empty, a node name or a fully qualified node name')
+        for w in sources.watched(node))
 
 
 def _realtime_params(node: str) -> tuple[Param, ...]:
@@ -124,6 +134,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('sensing.ripple_cycles', [0.0, 0.0], 'torque ripple cycles per revolution per link (n)', lo=-1e6, hi=1e6),
         Param('sensing.seed', 0, 'seed of the torque noise', lo=0, hi=2**31 - 1, read_only=True),
         PAUSED,
+        *_source_params('plant_sim'),
         *_realtime_params('plant_sim'),
     ),
     'delay_relay': (
@@ -143,6 +154,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0,
               read_only=True),
         PAUSED,
+        *_source_params('delay_relay'),
         *_realtime_params('delay_relay'),
     ),
     'predictor_controller': (
@@ -173,6 +185,7 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('trigger', 'timer', 'timer: step at rate_hz; joint_states: step on each new state (lockstep)',
               choices=('timer', 'joint_states'), read_only=True),
         PAUSED,
+        *_source_params('predictor_controller'),
         *_realtime_params('predictor_controller'),
     ),
     'trajectory_generator': (

@@ -9,11 +9,12 @@ from rclpy.node import Node
 
 from delay_control import topics
 from delay_control.diagnostic_names import TASKS
-from delay_control.nodes.diagnostics import Diagnostics
+from delay_control.nodes.diagnostics import ERROR, Diagnostics
 from delay_control.nodes.gate import CountedPublisher, RunGate
 from delay_control.nodes.pacing import LoopStats, Pacer
 from delay_control.nodes.parameters import SchemaParams, accepted_by
 from delay_control.nodes.qos import profile
+from delay_control.nodes.sources import Sources
 from delay_control.nodes.stamps import now_ns
 
 #: How often the same warning may be logged, s.
@@ -41,10 +42,13 @@ class LoopNode(Node):
         self._now = now_ns(self)
         #: Lockstep: the sim time of the newest sample handled, ns (0 before the first, as sim time starts).
         self.sample_ns = 0
+        #: The watched subscriptions (:meth:`Sources.subscription`): who may publish what this node takes.
+        self.sources = Sources(self)
 
     def hold(self, counters: Callable[[], Mapping[str, Any]], **kwargs: Any) -> RunGate:
         """Make :attr:`gate`, paused as ``start_paused`` says (``kwargs``: :class:`RunGate`'s)."""
-        self.gate = RunGate(self, bool(self.params['start_paused']), counters=counters, **kwargs)
+        self.gate = RunGate(self, bool(self.params['start_paused']),
+                            counters=lambda: {**counters(), **self.sources.values()}, **kwargs)
         return self.gate
 
     def publisher(self, msg_type: Any, name: str, qos: topics.Qos) -> CountedPublisher:
@@ -69,7 +73,7 @@ class LoopNode(Node):
 
     def start_diagnostics(self) -> None:
         """Publish ``_status()`` on ``/diagnostics`` every ``diagnostics_period``."""
-        self.diag = Diagnostics(self, self.params['diagnostics_period'], self._status, gate=self.gate,
+        self.diag = Diagnostics(self, self.params['diagnostics_period'], self._watched_status, gate=self.gate,
                                 task=TASKS[self.kind], stamp=self._stamp_ns)
 
     def _stamp_ns(self) -> int:
@@ -83,6 +87,15 @@ class LoopNode(Node):
             return self.sample_ns
         return clock.now().nanoseconds
 
+    def _watched_status(self) -> tuple[int, str, dict[str, Any]]:
+        """``_status()`` with the watches' values; a foreign publisher is an ERROR that stops a run (its message)."""
+        level, message, values = self._status()
+        values = {**values, **self.sources.values()}
+        if self.sources.blocked:
+            level = ERROR
+            message = f'aborted: {self.sources.blocked}; {self.sources.refused} messages refused'
+        return level, message, values
+
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         """``(level, message, values)`` of the diagnostics."""
         raise NotImplementedError
@@ -91,6 +104,7 @@ class LoopNode(Node):
         """Accepted parameter changes (``diagnostics_period`` is handled in the base)."""
 
     def _changed(self, changed: set[str]) -> None:
+        self.sources.changed(changed)
         self._on_params(changed)
         if 'diagnostics_period' in changed:
             self.diag.set_period(self.params['diagnostics_period'])

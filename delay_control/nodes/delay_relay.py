@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 
-from delay_control import topics
+from delay_control import sources, topics
 from delay_control.nodes.base import THROTTLE, LoopNode
 from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.messages import message_class
@@ -76,8 +76,8 @@ class DelayRelay(LoopNode):
         self.hold(lambda: dict(self.counters), lock=self._lock)
         # the relay's own topics take the QoS of the loop's (topics.COMMAND in, topics.APPLIED out)
         self._pub = self.publisher(self.msg_type, topics.RELAY_OUTPUT, topics.APPLIED.qos(self.lockstep))
-        self._sub = self.create_subscription(self.msg_type, topics.RELAY_INPUT, self._on_input,
-                                             profile(topics.COMMAND.sub_qos(self.lockstep)), raw=True)
+        self._sub = self.sources.subscription(sources.watched(self.kind)[0], self.msg_type, topics.RELAY_INPUT,
+                                              self._on_input, profile(topics.COMMAND.sub_qos(self.lockstep)), raw=True)
         self._stop = False
         self._thread: threading.Thread | None = None
         if self.lockstep:

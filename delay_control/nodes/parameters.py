@@ -31,6 +31,8 @@ def _descriptor(p: schema.Param) -> ParameterDescriptor:
     notes = []
     if p.choices:
         notes.append(f'one of: {", ".join(p.choices)}')
+    if p.pattern is not None:
+        notes.append(p.pattern_help or f'matches {p.pattern}')
     if kind in ('float[]', 'str[]'):
         length = 'as many as joint_names' if p.length == -1 else p.length
         if length is not None:

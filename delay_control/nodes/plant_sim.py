@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from delay_control import params as schema
-from delay_control import topics
+from delay_control import sources, topics
 from delay_control.core.integrate import rk4_hold
 from delay_control.core.sensing import PlantSensing, from_params
 from delay_control.nodes.base import THROTTLE, LoopNode
@@ -71,8 +71,10 @@ class PlantSim(LoopNode):
 
         lock = self.lockstep
         self._state_pub = self.publisher(JointState, topics.JOINT_STATES.name, topics.JOINT_STATES.qos(lock))
-        self._cmd_sub = self.create_subscription(Float64MultiArray, topics.APPLIED.name, self._on_command,
-                                                 profile(topics.APPLIED.sub_qos(lock)), raw=True)
+        self._cmd_sub = self.sources.subscription(sources.watched(self.kind)[0], Float64MultiArray,
+                                                  topics.APPLIED.name, self._on_command,
+                                                  profile(topics.APPLIED.sub_qos(lock)), raw=True,
+                                                  on_block=self._zero_torque)
         if self.lockstep:
             self.running = False
             self._ready_since: float | None = None
@@ -126,8 +128,12 @@ class PlantSim(LoopNode):
             return None
         return u1, u2
 
+    def _zero_torque(self, reason: str) -> None:  # noqa: ARG002 -- SourceWatch's on_block signature
+        """A foreign command publisher: zero torque from this period on (also across a stall)."""
+        self._held = (0.0, 0.0)
+
     def _limited(self, u: tuple[float, float]) -> tuple[float, float]:
-        if self.aborted:
+        if self.aborted or self.sources.blocked:  # a foreign publisher: zero torque (nodes/sources.py)
             return 0.0, 0.0
         u1, u2 = u
         l1, l2 = self._limit

@@ -19,7 +19,7 @@ from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
-from delay_control import step_log, topics
+from delay_control import sources, step_log, topics
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
 from delay_control.nodes.base import THROTTLE, LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
@@ -96,10 +96,14 @@ class PredictorController(LoopNode):
         # what each command was computed from, for replay (delay_control.step_log: batched, ~0 per step)
         self.step_log = step_log.StepLog(self.publisher(Int64MultiArray, step_log.TOPIC, topics.STEP_INFO.qos(lock)),
                                          Int64MultiArray(), MultiArrayDimension)
-        self._state_sub = self.create_subscription(JointState, topics.JOINT_STATES.name, self._on_state,
-                                                   profile(topics.JOINT_STATES.sub_qos(lock)), raw=True)
-        self._ref_sub = self.create_subscription(JointTrajectory, topics.REFERENCE.name, self._on_reference,
-                                                 profile(topics.REFERENCE.sub_qos(lock)), raw=True)
+        # a foreign publisher: its messages are refused and the inputs' error makes every command zero
+        state_src, ref_src = sources.watched(self.kind)
+        self._state_sub = self.sources.subscription(state_src, JointState, topics.JOINT_STATES.name, self._on_state,
+                                                    profile(topics.JOINT_STATES.sub_qos(lock)), raw=True,
+                                                    on_block=self._input_blocked)
+        self._ref_sub = self.sources.subscription(ref_src, JointTrajectory, topics.REFERENCE.name, self._on_reference,
+                                                  profile(topics.REFERENCE.sub_qos(lock)), raw=True,
+                                                  on_block=self._input_blocked)
         if self.lockstep:
             self._pending: deque[_Sample | None] = deque()
             self._refs: OrderedDict[int, _Sample] = OrderedDict()
@@ -173,6 +177,9 @@ class PredictorController(LoopNode):
         dt = (msg.stamp_ns - prev[0]) * 1e-9
         self.counters['estimated_velocities'] += 1
         return tuple((a - b) / dt for a, b in zip(msg.position, prev[1]))
+
+    def _input_blocked(self, reason: str) -> None:
+        self._state_error = self._problem = reason  # zero commands: no message reaches _on_state to clear it
 
     def _on_state(self, data: bytes) -> None:
         if self.gate.stopped:

@@ -27,6 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 from delay_control.nodes.parameters import overrides
 from delay_control.nodes.process import make_executor
 from delay_control.ros_env import ros_environ
+from delay_control.sources import watched
 
 ROOT = Path(__file__).resolve().parents[2]
 _counter = itertools.count()
@@ -49,10 +50,19 @@ class Ros:
         self.executor.add_node(node)
         return node
 
-    def node(self, cls: Callable[..., Node], params: dict[str, Any] | None = None, **kwargs: Any) -> Any:
-        """Make a node of ``cls`` in this test's namespace with parameter ``params``."""
+    def node(self, cls: Callable[..., Node], params: dict[str, Any] | None = None, *, any_source: bool = True,
+             **kwargs: Any) -> Any:
+        """Make a node of ``cls`` in this test's namespace with parameter ``params``.
+
+        ``any_source``: the probe feeds it, so every watched subscription takes any publisher (its
+        ``*_source`` parameters empty, unless ``params`` sets them); test_sources.py tests the watch.
+        """
         kwargs.setdefault('namespace', self.namespace)
-        return self.add(cls(context=self.context, parameter_overrides=overrides(params or {}), **kwargs))
+        values = dict(params or {})
+        if any_source:
+            for w in watched(getattr(cls, 'kind', '')):
+                values.setdefault(w.param, '')
+        return self.add(cls(context=self.context, parameter_overrides=overrides(values), **kwargs))
 
     def spin_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
         """Spin until ``predicate()``; False if ``timeout`` wall seconds pass first."""

@@ -23,7 +23,7 @@ TYPES = {'bool': ParameterType.PARAMETER_BOOL, 'int': ParameterType.PARAMETER_IN
 
 @pytest.mark.parametrize('kind', list(NODES))
 def test_declared_parameters_are_the_schema(ros, kind) -> None:
-    node = ros.node(NODES[kind])
+    node = ros.node(NODES[kind], any_source=False)  # the declared defaults, as a node started by hand has them
     declared = set(node._parameters) - {'use_sim_time', 'start_type_description_service'}  # rclpy's own
     table = {p.name: p for p in schema.NODE_PARAMS[kind]}
     assert declared == set(table)
@@ -42,6 +42,8 @@ def test_declared_parameters_are_the_schema(ros, kind) -> None:
             assert all(c in d.additional_constraints for c in p.choices), name
         if p.length is not None:
             assert str(p.length) in d.additional_constraints, name
+        if p.pattern is not None:
+            assert p.pattern_help in d.additional_constraints, name
 
 
 def test_bad_start_values_are_refused_naming_them(ros) -> None:

@@ -1,0 +1,148 @@
+"""A node's watch over the publishers of the subscriptions it takes commands or state from.
+
+The verdict is :class:`delay_control.sources.SourceCheck`'s; this is the rclpy side.  A graph query
+(``get_publishers_info_by_topic``, about 50 us) runs when the subscription's matched-publisher count
+changes (read before every message: under 1 us; a writer is matched before its first message can
+arrive), when rmw reports a match (a publisher replaced by another keeps the count), and every
+:data:`PERIOD` as a backstop.  Once a foreign publisher is found every message is refused: nothing
+tells its messages from the source's (:mod:`delay_control.sources`).  The block holds until the
+source parameter changes to one under which no publisher is foreign.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+
+from delay_control import sources
+from delay_control.nodes.stamps import steady_clock
+
+#: Backstop graph query period, s.
+PERIOD = 0.5
+
+
+class SourceWatch:
+    """Watches one subscription's publishers against the parameter ``watched.param`` names.
+
+    Args:
+        node: The subscribing node (its ``params`` hold the source).
+        watched: Which subscription (:data:`delay_control.sources.WATCHED`).
+        on_block: Called once with the reason when messages start being refused.
+    """
+
+    def __init__(self, node: Any, watched: sources.Watched, on_block: Callable[[str], None] | None = None) -> None:
+        self.node = node
+        self.watched = watched
+        self.on_block = on_block
+        self.sub: Any = None
+        self.refused = 0
+        self.checks = 0
+        self.blocked: str | None = None  # the reason, while refusing
+        self._known = -1  # matched publishers at the last check
+        self._check = sources.SourceCheck(self._source())
+        self._timer = node.create_timer(PERIOD, self.check, clock=steady_clock())
+
+    def _source(self) -> str:
+        return sources.qualify(self.node.params[self.watched.param], self.node.get_namespace())
+
+    def events(self) -> SubscriptionEventCallbacks:
+        """The subscription's event callbacks: a match re-checks at once."""
+        return SubscriptionEventCallbacks(matched=lambda _event: self.check())
+
+    def guard(self, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """``callback`` behind the watch: a message is passed on only while no foreign publisher is known."""
+
+        def guarded(data: Any) -> None:
+            sub = self.sub
+            if sub is not None and (sub.get_publisher_count() != self._known or self._check.pending):
+                self.check()
+            if self.blocked is not None or self._check.pending:
+                self.refused += 1
+                return
+            callback(data)
+
+        return guarded
+
+    def check(self) -> None:
+        """Query the graph and judge the subscription's publishers now."""
+        sub = self.sub
+        if sub is None:
+            return
+        try:
+            infos = self.node.get_publishers_info_by_topic(sub.topic_name)
+            self._known = sub.get_publisher_count()
+        except Exception:  # noqa: BLE001 - the context is shutting down: nothing to judge
+            return
+        self.checks += 1
+        found = self._check.update([sources.endpoint(i.node_name, i.node_namespace, i.endpoint_gid) for i in infos])
+        if found and self.blocked is None:
+            self.blocked = sources.describe(sub.topic_name, self._check.source, found)
+            self.node.get_logger().error(f'{self.blocked}: its messages cannot be told from the source\'s, '
+                                         'refusing every message on the topic')
+            if self.on_block is not None:
+                self.on_block(self.blocked)
+
+    def source_changed(self) -> None:
+        """The parameter changed: judge afresh; the block lifts if nothing is foreign now."""
+        self._check = sources.SourceCheck(self._source())
+        self.blocked = None
+        self._known = -1
+        self.check()
+        if self.blocked is None:
+            self.node.get_logger().info(f'{self.watched.param} = {self._check.source or "any"}: no foreign '
+                                        f'publisher on {self.sub.topic_name if self.sub else self.watched.topic.name}')
+
+    def values(self) -> dict[str, Any]:
+        """Diagnostics values, keyed by the parameter."""
+        key = self.watched.param
+        return {key: self._check.source or 'any',
+                f'{key}.foreign': '; '.join(map(str, self._check.foreign)) or 'none',
+                f'{key}.refused': self.refused}
+
+
+class Sources:
+    """Every watch of one node (``node.sources``): subscriptions made through :meth:`subscription`."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.watches: dict[str, SourceWatch] = {}
+        #: Why messages are refused (the first watch that refused), or ``None``: read on the hot path.
+        self.blocked: str | None = None
+
+    def subscription(self, watched: sources.Watched, msg_type: Any, topic: str, callback: Callable[[Any], None],
+                     qos: Any, on_block: Callable[[str], None] | None = None, **kwargs: Any) -> Any:
+        """``create_subscription`` with its publishers watched (``topic``: as the node names it)."""
+        def block(reason: str) -> None:
+            if self.blocked is None:
+                self.blocked = reason
+            if on_block is not None:
+                on_block(reason)
+
+        watch = SourceWatch(self.node, watched, block)
+        sub = self.node.create_subscription(msg_type, topic, watch.guard(callback), qos,
+                                            event_callbacks=watch.events(), **kwargs)
+        watch.sub = sub
+        watch.check()
+        self.watches[watched.param] = watch
+        return sub
+
+    @property
+    def refused(self) -> int:
+        """Messages refused, all watches."""
+        return sum(w.refused for w in self.watches.values())
+
+    def changed(self, params: set[str]) -> None:
+        """Accepted parameter changes: a watch whose source changed judges afresh."""
+        for name in params & set(self.watches):
+            self.watches[name].source_changed()
+        self.blocked = next((w.blocked for w in self.watches.values() if w.blocked), None)
+
+    def values(self) -> dict[str, Any]:
+        """Every watch's diagnostics values."""
+        out: dict[str, Any] = {}
+        for w in self.watches.values():
+            out.update(w.values())
+        return out
