@@ -158,6 +158,13 @@ def expected_sources(config: Mapping[str, Mapping[str, Any]] | None, namespace: 
     return out
 
 
+def reported_sources(config: Mapping[str, Mapping[str, Any]] | None, namespace: str = '/') -> dict[str, str]:
+    """:func:`expected_sources`, where an empty source (any accepted) is the registry's publisher: what a run
+    reports as foreign is every publisher but the node it started (or was told of)."""
+    defaults = {t.resolved: qualify(t.publisher, namespace) for t in LOOP_TOPICS}
+    return {t: src or defaults[t] for t, src in expected_sources(config, namespace).items()}
+
+
 def foreign_by_topic(publishers: Mapping[str, Sequence[Endpoint]], expected: Mapping[str, str]
                      ) -> dict[str, list[Endpoint]]:
     """The foreign publishers of each topic (those with any), all endpoints at once (a bag's record)."""

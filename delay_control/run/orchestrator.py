@@ -18,7 +18,7 @@ import delay_control
 from delay_control import failures, realtime, topics
 from delay_control.progress import Progress
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
-from delay_control.run import connect, procs, shm
+from delay_control.run import connect, graph_watch, procs, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.outcome import Outcome, cpu_seconds
 from delay_control.run.plan import (NODES, RunPlan, realtime_asked, realtime_refused, realtime_text,
@@ -92,6 +92,7 @@ class Orchestrator:
         self._owner: dict[str, procs.Child] = {}  # node name -> its process
         self._signals = _Signals()
         self.sup: Any = None
+        self.watch: graph_watch.GraphWatch | None = None
         self._cpu_at_start: dict[str, float | None] = {}
 
     # --- set-up -----------------------------------------------------------------------
@@ -154,7 +155,9 @@ class Orchestrator:
     # --- watching ---------------------------------------------------------------------
 
     def _check(self) -> None:
-        """Raise if a process died, a node aborted, or the user interrupted."""
+        """Raise if a process died, a node aborted, or the user interrupted (and watch the graph)."""
+        if self.watch is not None:
+            self.watch.poll()
         for child in self.children:
             if not child.alive():
                 names = [n for n, c in self._owner.items() if c is child]
@@ -166,6 +169,10 @@ class Orchestrator:
                 raise NodeFailed(who, reason, child.tail())
         if self.sup is not None and self.sup.aborts:
             node, message = self.sup.aborts[0]
+            if self.watch is not None:
+                self.watch.poll(force=True)  # an abort may be an intruder's doing: name it now, before it leaves
+                if 'foreign publisher' in message:
+                    self.watch.witness(self.sup.spin)
             child = self._owner.get(node)
             raise NodeFailed(node, f'aborted the run: {message}', child.tail() if child else '')
         if self._signals.count:
@@ -325,6 +332,8 @@ class Orchestrator:
         dds_files = shm.held_by([os.getpid(), *(c.pid for c in self.children if c.alive())])
         if self.sup is not None:
             try:
+                if self.watch is not None:
+                    self.watch.settle(self.sup.spin)
                 self._stop_nodes(failed)
                 self._drain(failed)
             except Exception as err:  # noqa: BLE001 - whatever happens, the processes are stopped below
@@ -338,6 +347,9 @@ class Orchestrator:
             if out.status == 'completed':  # the bag may not be complete: not a completed run
                 out.status = 'failed'
                 out.error = NodeFailed('recorder', f'{rec.death()} while closing the bag', rec.tail())
+        if self.watch is not None:
+            out.foreign = list(self.watch.found)
+            out.foreign_counts = self.watch.counts(out.published)
         if self.sup is not None:
             self.sup.close()
             self.sup = None
@@ -356,6 +368,8 @@ class Orchestrator:
         with self._signals:
             try:
                 self.sup = Supervisor()
+                self.watch = graph_watch.GraphWatch(self.sup, graph_watch.expected(plan.config, plan.lockstep),
+                                                    self.log)
                 self.log(f'run: {plan.clock} clock, plant {plan.plant}, '
                          f'processes: {plan.describe_processes()}; ROS domain '
                          f'{out.domain_id}; logs in {plan.out / "logs"}')
@@ -374,6 +388,7 @@ class Orchestrator:
                 self.log(f'run: connected after {out.connect_s:.2f} s; starting {what}')
                 self._start_nodes()
                 t_start = time.monotonic()
+                self.watch.started()
                 cpu0 = {c.name: cpu_seconds(c.pid) for c in self.children}
                 self._cpu_at_start = cpu0
                 self._wait_done(t_start)

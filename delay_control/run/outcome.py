@@ -29,6 +29,8 @@ class Outcome:
         stopped_by: How each process ended (SIGINT, ...).
         realtime: Per process, what it asked for and what it got (``asked``, ``applied``).
         shm_removed: Fast DDS files in /dev/shm of the run's dead processes removed at its end.
+        foreign: Every publisher on a loop topic the plan did not expect (run.graph_watch), as found.
+        foreign_counts: Per topic with one, its messages by writer from the find on (``GraphWatch.counts``).
 
     """
 
@@ -47,6 +49,8 @@ class Outcome:
     recorder_ok: bool = True
     realtime: dict[str, dict[str, Any]] = field(default_factory=dict)
     shm_removed: int = 0
+    foreign: list[dict[str, Any]] = field(default_factory=list)
+    foreign_counts: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def exit_code(self) -> int:

@@ -226,6 +226,21 @@ def messages(outcome: Outcome, excluded: Sequence[str] = ()) -> dict[str, dict[s
     return out
 
 
+def foreign(outcome: Outcome) -> dict[str, Any]:
+    """Who else published on the loop's topics: each foreign publisher, its messages, what the nodes refused.
+
+    ``publishers``: as the orchestrator found them, each with the messages of foreign writers counted on
+    its topic from the find on (several foreign publishers on one topic share that count);
+    ``by_topic``: the count by writer (:meth:`delay_control.run.graph_watch.GraphWatch.counts`);
+    ``refused``: per node and watched subscription, messages refused (nodes/sources.py).
+    """
+    counts = outcome.foreign_counts
+    pubs = [{**f, 'messages': (counts.get(f['topic']) or {}).get('foreign')} for f in outcome.foreign]
+    refused = {n: {k.split('.')[0]: v for k, v in (r.get('counters') or {}).items() if k.endswith('.refused') and v}
+               for n, r in outcome.node_reports.items()}
+    return {'publishers': pubs, 'by_topic': counts, 'refused': {n: v for n, v in refused.items() if v}}
+
+
 def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
     """The summary of a run (``summary.json``)."""
     from delay_control.bag import bag_info, open_bag  # noqa: PLC0415 -- the 'bag' extra
@@ -255,6 +270,10 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
     msgs = messages(outcome, plan.exclude_topics)
     checked = [m for m in msgs.values() if m['lost'] is not None]
     summary['messages'] = msgs
+    summary['foreign'] = foreign(outcome)
+    for topic, c in summary['foreign']['by_topic'].items():  # the recorded count, split where the watch counted
+        if topic in msgs:
+            msgs[topic]['by_writer'] = {'source': c['source'], 'foreign': c['foreign']}
     summary['lossless'] = bool(checked) and all(m['lost'] == 0 for m in checked) and outcome.recorder_ok
     reports = outcome.node_reports
     summary['dropped'] = {n: {k: reports[n].get('counters', {}).get(k) for k in keys}
@@ -368,6 +387,13 @@ def format_text(s: dict[str, Any]) -> str:
         text = ', '.join(f'{t} not recorded (--exclude-topics)' if m.get('excluded') else
                          f'{t} {m["recorded"]}/{_f(m["published"])}' for t, m in msgs.items())
         lines.append(f'  recorded/published  {text}: ' + ('no message lost' if s['lossless'] else 'LOSS'))
+    fo = s.get('foreign') or {}
+    for f in fo.get('publishers', []):
+        lines.append(f'  FOREIGN         {f["node"]} (gid {f["gid"]}) published on {f["topic"]} (expected '
+                     f'{f["expected"]}), found {f["found_s"]:.2f} s into the run: {_f(f["messages"])} messages counted')
+    if fo.get('refused'):
+        lines.append('  refused         ' + '; '.join(f'{n}: ' + ', '.join(f'{k} {v}' for k, v in d.items())
+                                                    for n, d in fo['refused'].items()))
     drops = s.get('dropped', {})
     if drops:
         lines.append('  dropped         ' + '; '.join(

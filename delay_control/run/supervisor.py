@@ -24,8 +24,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
-from delay_control import topics
+from delay_control import sources, topics
 from delay_control.diagnostic_names import node_of
+from delay_control.nodes.messages import message_class
 
 NODE_NAME = '_delay_control_run'
 
@@ -56,6 +57,8 @@ class Supervisor:
         self.status: dict[str, Status] = {}
         self.aborts: list[tuple[str, str]] = []
         self._clients: dict[str, Any] = {}
+        #: Per topic counted (:meth:`count`): the publication sequence numbers of its messages, in arrival order.
+        self.seqs: dict[str, list[int]] = {}
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, self._on_diagnostics, qos)
 
@@ -82,6 +85,25 @@ class Supervisor:
     def count_publishers(self, topic: str) -> int:
         """Publishers of ``topic`` in the graph."""
         return self.node.count_publishers(topic)
+
+    def publishers(self, topic: str) -> list[sources.Endpoint]:
+        """Every publisher of ``topic`` in the graph: node and endpoint GID."""
+        return [sources.endpoint(i.node_name, i.node_namespace, i.endpoint_gid)
+                for i in self.node.get_publishers_info_by_topic(topic)]
+
+    def count(self, topic: str, msgtype: str) -> None:
+        """From now on, keep the publication sequence number of every message on ``topic`` (best effort: any writer).
+
+        This executor (SingleThreadedExecutor) passes rclpy's MessageInfo, which the nodes' EventsExecutor
+        cannot: the numbers of two writers interleave (:func:`delay_control.sources.writer_chains` splits them).
+        """
+        if topic in self.seqs:
+            return
+        seqs: list[int] = []
+        self.seqs[topic] = seqs
+        self.node.create_subscription(message_class(msgtype), topic,
+                                      lambda _data, info: seqs.append(info['publication_sequence_number']),
+                                      QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
 
     def count_subscribers(self, topic: str) -> int:
         """Subscribers of ``topic`` in the graph."""

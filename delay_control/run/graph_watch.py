@@ -1,0 +1,107 @@
+"""The orchestrator's watch over the run's graph: every publisher on a loop topic the plan did not expect.
+
+Each loop topic of the run is judged by :class:`delay_control.sources.SourceCheck` against the plan's
+expected source (the subscriber's ``*_source`` parameter, else the registry's publisher: the plan
+started it).  A foreign publisher is logged at once, kept for the summary, and from then on the
+orchestrator's own node counts the topic's messages by writer (:meth:`Supervisor.count`).  This only
+reports; the nodes keep the intruder out (:mod:`delay_control.nodes.sources`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from delay_control import sources, topics
+
+#: Graph query period of the watch, s.
+PERIOD = 0.2
+#: After a node refused a foreign publisher, how long its messages are counted before the run stops, s.
+COUNT_WINDOW = 0.5
+
+
+def expected(plan_config: Mapping[str, Mapping[str, Any]], lockstep: bool) -> dict[str, str]:
+    """``{topic: expected node}`` of a run's loop topics (:func:`delay_control.sources.reported_sources`)."""
+    names = {t.resolved for t in topics.of_run(lockstep)}
+    return {t: src for t, src in sources.reported_sources(plan_config).items() if t in names}
+
+
+class GraphWatch:
+    """Polls the loop topics' publishers (:meth:`poll`); :attr:`found` lists every foreign one."""
+
+    def __init__(self, sup: Any, expected: Mapping[str, str], log: Callable[[str], None]) -> None:
+        self.sup = sup
+        self.log = log
+        self.checks = {t: sources.SourceCheck(src) for t, src in expected.items()}
+        self.types = {t.resolved: t.type for t in sources.LOOP_TOPICS}
+        #: ``{"topic", "node", "gid", "expected", "found_s"}`` per foreign publisher, in the order found.
+        self.found: list[dict[str, Any]] = []
+        self.t0 = time.monotonic()
+        self._last = -1e9
+
+    def started(self) -> None:
+        """The experiment starts now: ``found_s`` counts from here (before it: negative)."""
+        self.t0 = time.monotonic()
+
+    def poll(self, force: bool = False) -> None:
+        """Judge every loop topic's publishers, at most every :data:`PERIOD` unless ``force``."""
+        now = time.monotonic()
+        if not force and now - self._last < PERIOD:
+            return
+        self._last = now
+        for topic, check in self.checks.items():
+            try:
+                eps = self.sup.publishers(topic)
+            except Exception:  # noqa: BLE001 - the context is going: nothing to judge
+                return
+            for ep in check.update(eps):
+                entry = {'topic': topic, **ep.as_dict(), 'expected': check.source, 'found_s': round(now - self.t0, 3)}
+                self.found.append(entry)
+                self.log(f'run: FOREIGN publisher on {topic}: {ep} (the run expects only {check.source}), '
+                         f'{entry["found_s"]:.2f} s into the run')
+                self.sup.count(topic, self.types[topic])
+
+    def witness(self, spin: Callable[[float], None], window: float = COUNT_WINDOW, timeout: float = 3.0) -> None:
+        """A node refused a foreign publisher: find it here too and count its messages for ``window`` s.
+
+        The node's find may come before this process's graph shows the publisher; the arm is at zero
+        torque meanwhile, so the stop can wait that long (``timeout`` at most).
+        """
+        end = time.monotonic() + timeout
+        while not self.found and time.monotonic() < end:
+            self.poll(force=True)
+            spin(0.02)
+        counted = [self.sup.seqs[t] for t in dict.fromkeys(f['topic'] for f in self.found) if t in self.sup.seqs]
+        while counted and not all(counted) and time.monotonic() < end:  # its subscription takes discovery
+            spin(0.02)
+        t1 = min(time.monotonic() + window, end)
+        while time.monotonic() < t1:
+            spin(0.02)
+
+    def settle(self, spin: Callable[[float], None], timeout: float = 1.0) -> None:
+        """Poll until no endpoint's node is still unknown to the graph (at most ``timeout``): before the end."""
+        end = time.monotonic() + timeout
+        self.poll(force=True)
+        while any(c.pending for c in self.checks.values()) and time.monotonic() < end:
+            spin(0.05)
+            self.poll(force=True)
+
+    def counts(self, published: Mapping[str, int]) -> dict[str, dict[str, Any]]:
+        """Per counted topic: messages by writer, and the foreign ones (``published``: the source's exact counts).
+
+        The source's writer is the chain whose last number is its published count (a writer numbers its
+        messages 1, 2, ...); without that count, the longest chain.  Counted from the first find on.
+        """
+        out: dict[str, dict[str, Any]] = {}
+        for topic, seqs in self.sup.seqs.items():
+            chains = sources.writer_chains(seqs)
+            own = published.get(topic)
+            mine = next((c for c in chains if own is not None and c[1] == own), None)
+            how = 'its published count'
+            if mine is None and chains:
+                mine, how = max(chains, key=lambda c: c[2]), 'the longest run of numbers'
+            foreign = sum(c[2] for c in chains if c is not mine)
+            out[topic] = {'counted': len(seqs), 'writers': len(chains), 'source': mine[2] if mine else 0,
+                          'foreign': foreign, 'source_told_by': how}
+        return out
