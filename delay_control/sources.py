@@ -16,6 +16,7 @@ command the arm").
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -74,7 +75,7 @@ class Endpoint:
         return UNKNOWN_NODE not in self.node
 
     def __str__(self) -> str:
-        return f'{self.node} (gid {self.gid})'
+        return f'{self.node if self.known else "a node not named yet"} (gid {self.gid})'
 
     def as_dict(self) -> dict[str, str]:
         """For JSON (summary, bag metadata)."""
@@ -108,7 +109,8 @@ class SourceCheck:
         source: The expected node's fully qualified name; ``''``: any publisher is accepted.
 
     ``update`` takes the topic's publishers now; ``foreign`` keeps every foreign one ever seen
-    (in order), ``pending`` says an endpoint's node is not known yet (judged at the next update).
+    (in order; named once the graph names it), ``pending`` says an endpoint's node is not known yet
+    while no source is accepted (judged at the next update).
     """
 
     def __init__(self, source: str) -> None:
@@ -125,10 +127,18 @@ class SourceCheck:
         if self.accepted is not None and self.accepted not in endpoints:
             self.accepted = None  # the source left (a restart): its next endpoint is accepted
         new: list[Endpoint] = []
+        known = {f.gid: i for i, f in enumerate(self.foreign)}
         for ep in endpoints:
             if ep == self.accepted or ep in self.foreign:
                 continue
-            if not ep.known:
+            if ep.gid in known:  # a foreign one the graph names now
+                if ep.known:
+                    self.foreign[known[ep.gid]] = ep
+                continue
+            if not ep.known and self.accepted is not None:
+                self.foreign.append(ep)  # the source owns one endpoint: a second one is foreign, named or not
+                new.append(ep)
+            elif not ep.known:
                 self.pending = True
             elif ep.node == self.source and self.accepted is None:
                 self.accepted = ep
@@ -198,3 +208,52 @@ def writer_chains(seqs: Iterable[int], gap: int = 1000) -> list[list[int]]:
             best[1] = s
             best[2] += 1
     return chains
+
+
+#: The bag's ``custom_data`` key of the recorder's record of every publisher of the loop topics.
+PUBLISHERS_KEY = 'delay_control.publishers'
+
+
+def publishers_record(seen: Mapping[str, Mapping[str, tuple[str, int]]],
+                      config: Mapping[str, Mapping[str, Any]] | None) -> str:
+    """The bag's record (JSON) of every publisher seen: ``{topic: {gid: (node, first seen, ns)}}``, judged."""
+    expected = reported_sources(config)
+    out: dict[str, Any] = {}
+    for topic, by_gid in seen.items():
+        check = SourceCheck(expected.get(topic, ''))
+        eps = [Endpoint(node, gid) for gid, (node, _) in sorted(by_gid.items(), key=lambda kv: kv[1][1])]
+        foreign = set(check.update(eps))
+        out[topic] = [{'node': ep.node, 'gid': ep.gid, 'first_seen_ns': by_gid[ep.gid][1], 'foreign': ep in foreign}
+                      for ep in eps]
+    return json.dumps({'expected': expected, 'topics': out}, sort_keys=True)
+
+
+def foreign_in_record(text: str | None) -> list[dict[str, Any]] | None:
+    """The foreign publishers a bag's record names (``None``: the bag has no record)."""
+    if not text:
+        return None
+    try:
+        record = json.loads(text)
+        expected = record.get('expected', {})
+        return [{'topic': topic, **{k: p[k] for k in ('node', 'gid', 'first_seen_ns')},
+                 'expected': expected.get(topic, '')}
+                for topic, pubs in record['topics'].items() for p in pubs if p.get('foreign')]
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def merged_record(text: str | None, found: Sequence[Mapping[str, Any]], config: Mapping[str, Mapping[str, Any]] | None
+                  ) -> str:
+    """The bag's record with the foreign publishers ``run`` found added (``seen_by: run``) where the recorder
+    had not seen them (its discovery may lag the run's end)."""
+    try:
+        record = json.loads(text) if text else None
+    except ValueError:
+        record = None
+    if not isinstance(record, dict) or not isinstance(record.get('topics'), dict):
+        record = {'expected': reported_sources(config), 'topics': {}}
+    for f in found:
+        pubs = record['topics'].setdefault(f['topic'], [])
+        if not any(p.get('gid') == f['gid'] for p in pubs):
+            pubs.append({'node': f['node'], 'gid': f['gid'], 'first_seen_ns': None, 'foreign': True, 'seen_by': 'run'})
+    return json.dumps(record, sort_keys=True)

@@ -82,3 +82,40 @@ def test_writer_chains_split_interleaved_sequence_numbers() -> None:
     chains = sources.writer_chains(seqs)
     assert sorted((c[0], c[1], c[2]) for c in chains) == [(1, 13, 13), (1, 20, 20)]
     assert sources.writer_chains([5, 6, 9, 10]) == [[5, 10, 4]]  # a lost message leaves a gap, one writer
+
+
+def test_the_orchestrator_tells_the_source_s_writer_by_its_published_count() -> None:
+    from delay_control.run.graph_watch import GraphWatch
+
+    class Sup:
+        seqs = {'/effort_controller/commands': [1094, 1, 1095, 2, 1096, 3, 4, 1097]}
+
+    watch = GraphWatch(Sup(), {}, print)
+    got = watch.counts({'/effort_controller/commands': 1100})['/effort_controller/commands']
+    assert (got['source'], got['foreign'], got['writers']) == (4, 4, 2)
+    # the source's count far from every run of numbers: none is taken for it, all are foreign
+    assert watch.counts({'/effort_controller/commands': 5000})['/effort_controller/commands']['foreign'] == 8
+
+
+def test_the_bag_s_record_judges_every_publisher_and_takes_what_the_run_found() -> None:
+    seen = {'/effort_controller/commands': {'01': ('/delay_relay', 10), '02': ('/rogue', 20)}}
+    text = sources.publishers_record(seen, None)
+    assert sources.foreign_in_record(text) == [{'topic': '/effort_controller/commands', 'node': '/rogue', 'gid': '02',
+                                                'first_seen_ns': 20, 'expected': '/delay_relay'}]
+    # the recorder had not seen a second one the run found: added, once
+    found = [{'topic': '/joint_states', 'node': '/other', 'gid': '03'}, {'topic': '/effort_controller/commands',
+                                                                          'node': '/rogue', 'gid': '02'}]
+    merged = sources.foreign_in_record(sources.merged_record(text, found, None))
+    assert [(f['topic'], f['node']) for f in merged] == [('/effort_controller/commands', '/rogue'),
+                                                         ('/joint_states', '/other')]
+    assert sources.foreign_in_record(None) is None and sources.foreign_in_record('not json') is None
+
+
+def test_an_unnamed_second_endpoint_is_foreign_at_once_and_named_later() -> None:
+    check = SourceCheck('/delay_relay')
+    relay = ep('/delay_relay', 1)
+    check.update([relay])
+    unnamed = Endpoint(sources.qualify(sources.UNKNOWN_NODE), '0202')
+    assert check.update([relay, unnamed]) == [unnamed] and not check.pending
+    named = Endpoint('/rogue', '0202')
+    assert check.update([relay, named]) == [] and check.foreign == [named]

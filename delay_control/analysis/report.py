@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from delay_control import step_log
+from delay_control import sources, step_log
 from delay_control.core.laws import LABELS
 from delay_control.figures import Trace, plot_traces
 
@@ -244,6 +244,8 @@ def analyse(rec: Recording, options: ReportOptions | None = None) -> BagReport:
             **({'applied': metrics.gap_stats(rec.applied.log_time, period_ns)} if rec.applied is not None else {}),
         },
         'recovery': _recovery(rec),
+        # who else published on the loop's topics (the recorder's record of the graph; None: not recorded)
+        'foreign_publishers': sources.foreign_in_record(rec.bag.custom(sources.PUBLISHERS_KEY)),
         'load_seconds': rec.load_seconds,
     }
     error = Trace(_label(data), (err.t_ns - t0) * 1e-9, err.error_rad * metrics.RAD2DEG)

@@ -82,6 +82,16 @@ def _delay_rows(d: dict[str, Any], conf: dict[str, Any], period_ms: float) -> li
     return rows
 
 
+def _foreign_text(found: list[dict[str, Any]] | None) -> str:
+    """Who else published on the loop's topics, as the recorder saw the graph."""
+    if found is None:
+        return '- publishers: not recorded in this bag'
+    if not found:
+        return '- publishers: only the expected ones on every loop topic'
+    return '- FOREIGN publishers: ' + '; '.join(
+        f'{f["node"]} (gid {f["gid"]}) on {f["topic"]} (expected {f["expected"]})' for f in found)
+
+
 def format_markdown(reports: Sequence[BagReport]) -> str:
     """Readable report of every bag, then the comparison table (several bags)."""
     lines: list[str] = []
@@ -97,7 +107,8 @@ def format_markdown(reports: Sequence[BagReport]) -> str:
             lines.append('- controller: unknown (no configuration stored in the bag)')
         lines.append(f'- rate {d["rate"]}, {d["duration_s"]:.3f} s of joint_states')
         topics = ', '.join(f'{role}={name or "-"} ({d["counts"][role]})' for role, name in d['topics'].items())
-        lines += [f'- topics: {topics}', f'- joints ({d["joints_from"]}): {", ".join(d["joints"])}', '']
+        lines += [f'- topics: {topics}', f'- joints ({d["joints_from"]}): {", ".join(d["joints"])}']
+        lines += [_foreign_text(d.get('foreign_publishers')), '']
         lines += ['## Delay', '']
         rows = _delay_rows(d['measured_delay'], conf, d['period_ms'])
         if rows:

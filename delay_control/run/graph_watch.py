@@ -19,6 +19,8 @@ from delay_control import sources, topics
 PERIOD = 0.2
 #: After a node refused a foreign publisher, how long its messages are counted before the run stops, s.
 COUNT_WINDOW = 0.5
+#: How far below its published count the source's last counted number may be (messages not counted at the stop).
+SOURCE_GAP = 200
 
 
 def expected(plan_config: Mapping[str, Mapping[str, Any]], lockstep: bool) -> dict[str, str]:
@@ -55,7 +57,13 @@ class GraphWatch:
                 eps = self.sup.publishers(topic)
             except Exception:  # noqa: BLE001 - the context is going: nothing to judge
                 return
-            for ep in check.update(eps):
+            new = check.update(eps)
+            names = {f.gid: f.node for f in check.foreign}
+            for entry in self.found:  # named late by the graph
+                if entry['topic'] == topic and names.get(entry['gid'], entry['node']) != entry['node']:
+                    entry['node'] = names[entry['gid']]
+                    self.log(f'run: the foreign publisher on {topic} (gid {entry["gid"]}) is node {entry["node"]}')
+            for ep in new:
                 entry = {'topic': topic, **ep.as_dict(), 'expected': check.source, 'found_s': round(now - self.t0, 3)}
                 self.found.append(entry)
                 self.log(f'run: FOREIGN publisher on {topic}: {ep} (the run expects only {check.source}), '
@@ -72,36 +80,47 @@ class GraphWatch:
         while not self.found and time.monotonic() < end:
             self.poll(force=True)
             spin(0.02)
-        counted = [self.sup.seqs[t] for t in dict.fromkeys(f['topic'] for f in self.found) if t in self.sup.seqs]
-        while counted and not all(counted) and time.monotonic() < end:  # its subscription takes discovery
-            spin(0.02)
+        topics_found = [t for t in dict.fromkeys(f['topic'] for f in self.found) if t in self.sup.seqs]
+        while not all(self.sup.counting_all(t) for t in topics_found) and time.monotonic() < end:
+            spin(0.02)  # its subscription is matched to every writer after discovery
         t1 = min(time.monotonic() + window, end)
         while time.monotonic() < t1:
             spin(0.02)
+        self.sup.stop_counting()
+
+    def unnamed(self) -> bool:
+        """Whether a foreign publisher found is not named by the graph yet."""
+        return any(not sources.Endpoint(f['node'], f['gid']).known for f in self.found)
 
     def settle(self, spin: Callable[[float], None], timeout: float = 1.0) -> None:
         """Poll until no endpoint's node is still unknown to the graph (at most ``timeout``): before the end."""
         end = time.monotonic() + timeout
         self.poll(force=True)
-        while any(c.pending for c in self.checks.values()) and time.monotonic() < end:
+        while (any(c.pending for c in self.checks.values()) or self.unnamed()) and time.monotonic() < end:
             spin(0.05)
             self.poll(force=True)
 
     def counts(self, published: Mapping[str, int]) -> dict[str, dict[str, Any]]:
         """Per counted topic: messages by writer, and the foreign ones (``published``: the source's exact counts).
 
-        The source's writer is the chain whose last number is its published count (a writer numbers its
-        messages 1, 2, ...); without that count, the longest chain.  Counted from the first find on.
+        A writer numbers its messages 1, 2, ...: the source's run of numbers ends at (or, when its last
+        messages were not counted before the stop, just below) its published count; every other run is a
+        foreign writer's.  Without that count, the longest run is taken for the source's.  Counted from the
+        first find on.
         """
         out: dict[str, dict[str, Any]] = {}
         for topic, seqs in self.sup.seqs.items():
             chains = sources.writer_chains(seqs)
             own = published.get(topic)
-            mine = next((c for c in chains if own is not None and c[1] == own), None)
-            how = 'its published count'
-            if mine is None and chains:
-                mine, how = max(chains, key=lambda c: c[2]), 'the longest run of numbers'
+            if own is not None:
+                near = [c for c in chains if 0 <= own - c[1] <= SOURCE_GAP]
+                mine = min(near, key=lambda c: own - c[1]) if near else None
+                how = 'its published count'
+            else:
+                mine = max(chains, key=lambda c: c[2]) if chains else None
+                how = 'the longest run of numbers (no published count)'
             foreign = sum(c[2] for c in chains if c is not mine)
             out[topic] = {'counted': len(seqs), 'writers': len(chains), 'source': mine[2] if mine else 0,
-                          'foreign': foreign, 'source_told_by': how}
+                          'foreign': foreign, 'source_told_by': how, 'source_published': own,
+                          'chains': [{'first': c[0], 'last': c[1], 'messages': c[2]} for c in chains]}
         return out

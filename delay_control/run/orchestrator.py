@@ -334,6 +334,7 @@ class Orchestrator:
             try:
                 if self.watch is not None:
                     self.watch.settle(self.sup.spin)
+                self.sup.stop_counting()
                 self._stop_nodes(failed)
                 self._drain(failed)
             except Exception as err:  # noqa: BLE001 - whatever happens, the processes are stopped below
@@ -350,10 +351,29 @@ class Orchestrator:
         if self.watch is not None:
             out.foreign = list(self.watch.found)
             out.foreign_counts = self.watch.counts(out.published)
+            if out.foreign:
+                self._foreign_into_bag(out.foreign)
         if self.sup is not None:
             self.sup.close()
             self.sup = None
         out.shm_removed = len(shm.remove_dead(dds_files))  # what killed children left in /dev/shm
+
+    def _foreign_into_bag(self, found: list[dict[str, Any]]) -> None:
+        """Add what the watch found to the bag's record of publishers (metadata.yaml) where the recorder missed it."""
+        from delay_control import sources  # noqa: PLC0415 -- only when there is something to add
+        from delay_control.bag.storage.metadata import read_metadata_file, write_metadata_file  # noqa: PLC0415
+
+        try:
+            info = read_metadata_file(self.plan.bag)
+            if info is None:
+                return
+            custom = info.setdefault('custom_data', {}) or {}
+            info['custom_data'] = custom
+            custom[sources.PUBLISHERS_KEY] = sources.merged_record(custom.get(sources.PUBLISHERS_KEY), found,
+                                                                   self.plan.config)
+            write_metadata_file(self.plan.bag, info)
+        except Exception as err:  # noqa: BLE001 - the summary still names them
+            self.log(f'run: the foreign publishers could not be added to the bag\'s metadata: {err}')
 
     # --- the whole run ------------------------------------------------------------------
 

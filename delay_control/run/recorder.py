@@ -27,7 +27,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
-from delay_control import realtime, topics
+from delay_control import realtime, sources, topics
 from delay_control.bag import BagWriter, Qos
 from delay_control.nodes.qos import profile
 from delay_control.nodes.messages import message_class
@@ -42,6 +42,8 @@ NODE_NAME = 'delay_control_recorder'
 SHUTDOWN_GRACE = 1.5
 #: How often topics not yet registered are checked for their matched publishers, s (steady clock).
 REGISTER_PERIOD = 0.1
+#: How often the loop topics' publishers are read from the graph for the bag's record of them, s.
+PUBLISHERS_PERIOD = 0.2
 
 
 def topic_spec(name: str, msgtype: str, qos: topics.Qos, publishers: int = 1) -> dict[str, Any]:
@@ -75,10 +77,37 @@ class Recorder(Node):
             qos = profile(topics.Qos(t['reliable'], t['transient_local']), depth=DEPTH)
             self._subs[t['name']] = self.create_subscription(
                 message_class(t['type']), t['name'], self._writer(t['name'], now), qos, raw=True)
+        #: Every publisher seen on a loop topic: ``{topic: {gid: (node, first seen, log-time ns)}}``.
+        self.seen_publishers: dict[str, dict[str, tuple[str, int]]] = {}
+        self._config = spec.get('config')
+        self._now = now
+        loop = {t.resolved for t in sources.LOOP_TOPICS}
+        self._loop_topics = [t['name'] for t in spec['topics'] if t['name'] in loop]
         self.create_service(Trigger, '~/status', self._on_status)
         # steady: in lockstep the node's clock stands still until the run starts
         self._timer = self.create_timer(REGISTER_PERIOD, self.register_matched,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(PUBLISHERS_PERIOD, self.note_publishers, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def note_publishers(self) -> None:
+        """Keep the identity (node, endpoint GID) of every publisher the graph shows on a loop topic."""
+        for topic in self._loop_topics:
+            try:
+                infos = self.get_publishers_info_by_topic(topic)
+            except Exception:  # noqa: BLE001 - context shut down at exit
+                return
+            seen = self.seen_publishers.setdefault(topic, {})
+            for i in infos:
+                ep = sources.endpoint(i.node_name, i.node_namespace, i.endpoint_gid)
+                old = seen.get(ep.gid)
+                if old is None:
+                    seen[ep.gid] = (ep.node, self._now())
+                elif ep.known and not sources.Endpoint(old[0], ep.gid).known:  # named late by the graph
+                    seen[ep.gid] = (ep.node, old[1])
+
+    def publishers_record(self) -> str:
+        """The bag's record of them (:func:`delay_control.sources.publishers_record`)."""
+        return sources.publishers_record(self.seen_publishers, self._config)
 
     def offered_qos(self, topic: str) -> list[Qos]:
         """One profile per publisher of ``topic`` the graph shows, as rmw reports it (as rosbag2 stores them).
@@ -191,6 +220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if node is not None:
             node.register_all()
+            node.note_publishers()
+            node.bag.custom[sources.PUBLISHERS_KEY] = node.publishers_record()
             node.bag.close()  # first: the bag is complete even if the ROS shutdown below hangs
             print(f'recorder: bag closed: {json.dumps(node.bag.counts)}', flush=True)
             # the bag is complete: a ROS shutdown that hangs (seen once under load) must not make it a failure

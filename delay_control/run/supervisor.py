@@ -59,6 +59,7 @@ class Supervisor:
         self._clients: dict[str, Any] = {}
         #: Per topic counted (:meth:`count`): the publication sequence numbers of its messages, in arrival order.
         self.seqs: dict[str, list[int]] = {}
+        self._counting: dict[str, Any] = {}
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, self._on_diagnostics, qos)
 
@@ -101,9 +102,20 @@ class Supervisor:
             return
         seqs: list[int] = []
         self.seqs[topic] = seqs
-        self.node.create_subscription(message_class(msgtype), topic,
+        self._counting[topic] = self.node.create_subscription(message_class(msgtype), topic,
                                       lambda _data, info: seqs.append(info['publication_sequence_number']),
                                       QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+
+    def stop_counting(self) -> None:
+        """End every :meth:`count` subscription (the counts stay): 1 kHz in this executor slows its service calls."""
+        for sub in self._counting.values():
+            self.node.destroy_subscription(sub)
+        self._counting.clear()
+
+    def counting_all(self, topic: str) -> bool:
+        """Whether :meth:`count`'s subscription on ``topic`` has matched every publisher the graph shows."""
+        sub = self._counting.get(topic)
+        return sub is not None and sub.get_publisher_count() >= self.node.count_publishers(topic)
 
     def count_subscribers(self, topic: str) -> int:
         """Subscribers of ``topic`` in the graph."""

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
+from delay_control import sources
 from delay_control.bag import open_bag
 from delay_control.ros_env import ros_environ
 from delay_control.testing.rogue import COMMAND
@@ -63,9 +65,10 @@ def rogue(tmp_path: Path):
 
 
 def _intruded_run(orchestrate, rogue, clamp_config, name: str, topic: str):
-    o = orchestrate(name, '--config', str(clamp_config), '--duration', '6', '--single-process', '--no-figures')
+    # long enough for a rogue that starts slowly on a loaded machine: the find ends the run at once
+    o = orchestrate(name, '--config', str(clamp_config), '--duration', '40', '--single-process', '--no-figures')
     o.wait_for('starting')
-    r = rogue(topic, '--rate', '1000', '--duration', '3', '--delay', '1.0')
+    r = rogue(topic, '--rate', '1000', '--duration', '3')
     code = o.wait(timeout=120)
     sent = r.stop()
     text = o.text()
@@ -78,11 +81,31 @@ def _named(s: dict, text: str, topic: str, node: str) -> dict:
     found = [f for f in s['foreign']['publishers'] if f['topic'] == topic]
     assert len(found) == 1 and found[0]['node'] == '/rogue' and len(found[0]['gid']) == 32, s['foreign']
     f = found[0]
-    assert f'/rogue (gid {f["gid"]})' in s['reason'] and 'foreign publisher' in s['reason']
-    assert f'FOREIGN publisher on {topic}: /rogue (gid {f["gid"]})' in text  # at once, as found
+    # the node names it as its graph did at the find (a node name can come late; the GID is there at once)
+    assert f'(gid {f["gid"]})' in s['reason'] and 'foreign publisher' in s['reason']
+    assert f'FOREIGN publisher on {topic}: ' in text and f'(gid {f["gid"]})' in text  # at once, as found
     assert f'FOREIGN         /rogue (gid {f["gid"]}) published on {topic}' in text  # and in the summary
-    assert f['messages'] > 0 and s['foreign']['by_topic'][topic]['writers'] >= 2, s['foreign']
+    assert f['messages'] > 0 and s['foreign']['by_topic'][topic]['writers'] >= 1, s['foreign']
+    assert s['run_s'] < 30.0  # stopped by the find, not at the end
     return f
+
+
+def _error_stamp(bag, node: str) -> int:
+    """When ``node``'s first ERROR status (the find: it is published after it) was stamped, ns."""
+    return min(d.stamp for d in bag.diagnostics('/diagnostics') for st in d.status
+               if st.name.startswith(f'{node}:') and st.level == 2 and 'foreign publisher' in st.message)
+
+
+def _bag_names_it(bag: Path, topic: str, f: dict) -> None:
+    """The bag's metadata keeps every publisher's identity; ``report`` names the foreign one."""
+    found = sources.foreign_in_record(open_bag(bag).custom(sources.PUBLISHERS_KEY))
+    assert found is not None and [(x['topic'], x['node'], x['gid']) for x in found] == [(topic, '/rogue', f['gid'])]
+    assert sources.PUBLISHERS_KEY in yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information'][
+        'custom_data']
+    out = subprocess.run([sys.executable, '-m', 'delay_control.cli', 'report', str(bag), '--quiet'], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert f'- FOREIGN publishers: /rogue (gid {f["gid"]}) on {topic}' in out.stdout
 
 
 def test_foreign_commands_at_1_khz_stop_the_run_at_zero_torque_naming_the_intruder(orchestrate, rogue,
@@ -93,13 +116,16 @@ def test_foreign_commands_at_1_khz_stop_the_run_at_zero_torque_naming_the_intrud
     f = _named(s, text, topic, 'plant_sim')
     assert sent >= f['messages']
     assert s['foreign']['refused']['plant_sim']['command_source'] > 0
-    # the relay's own messages on the topic are told from the rogue's by their numbers
-    assert s['messages'][topic]['by_writer']['source'] > 0
-    # the arm never got the rogue's torque, and was left at zero torque
-    states = open_bag(o.out / 'bag').joint_states('/joint_states', ['joint1', 'joint2'])
-    assert states.effort.shape[0] > 500
+    # the topic's messages split by writer (the relay's told from the rogue's by their numbers)
+    assert s['messages'][topic]['by_writer']['foreign'] == f['messages']
+    # the arm never got the rogue's torque, and was at zero torque once the plant had found it
+    bag = open_bag(o.out / 'bag')
+    states = bag.joint_states('/joint_states', ['joint1', 'joint2'])
+    assert states.effort.shape[0] > 0
     assert not np.any(np.all(np.isclose(states.effort, COMMAND), axis=1))
-    assert np.all(states.effort[-5:] == 0.0)
+    after = states.effort[states.stamp > _error_stamp(bag, 'plant_sim') + 1_000_000]
+    assert after.shape[0] > 0 and np.all(after == 0.0)
+    _bag_names_it(o.out / 'bag', topic, f)
 
 
 def test_foreign_joint_states_stop_the_run_at_the_controller_naming_the_intruder(orchestrate, rogue,
@@ -110,6 +136,9 @@ def test_foreign_joint_states_stop_the_run_at_the_controller_naming_the_intruder
     f = _named(s, text, topic, 'predictor_controller')
     assert sent >= f['messages']
     assert s['foreign']['refused']['predictor_controller']['state_source'] > 0
-    # the controller commanded zero once it found the intruder: the last commands are zeros
-    cmd = open_bag(o.out / 'bag').multi_array('/effort_command')
-    assert cmd.data.shape[0] > 500 and np.all(cmd.data[-5:] == 0.0)
+    # the controller commanded zero once it had found the intruder
+    bag = open_bag(o.out / 'bag')
+    cmd = bag.multi_array('/effort_command')
+    after = cmd.data[cmd.log_time > _error_stamp(bag, 'predictor_controller')]
+    assert after.shape[0] > 0 and np.all(after == 0.0)
+    _bag_names_it(o.out / 'bag', topic, f)

@@ -30,6 +30,8 @@ ROSBAG2_RECORD = 'rosbag2'  # MCAP metadata record of rosbag2_storage_mcap
 DISTRO_KEY = 'ROS_DISTRO'  # its key for the distribution (older files of this package wrote 'ros_distro')
 CONFIG_RECORD = 'delay_control'  # MCAP metadata record holding CONFIG_KEY, written first
 RECOVERY_RECORD = 'delay_control.recovery'  # MCAP metadata record written by recover_bag
+#: MCAP metadata record of the further custom_data a writer was given (``BagWriter.custom``), written at close.
+CUSTOM_RECORD = 'delay_control.custom'
 
 
 @dataclass

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Self
 
 from ..errors import EmptyBagError, TopicNotFoundError
-from .metadata import CONFIG_KEY, CONFIG_RECORD, RECOVERY_RECORD, TopicEntry, topics_from_metadata
+from .metadata import CONFIG_KEY, CONFIG_RECORD, CUSTOM_RECORD, RECOVERY_RECORD, TopicEntry, topics_from_metadata
 from .qos import qos_from_yaml
 from .records import RawMessages
 
@@ -133,6 +133,17 @@ class RawBag:
             return json.loads(texts[0])
         except (TypeError, ValueError):
             return texts[0]
+
+    def custom(self, key: str) -> str | None:
+        """One ``custom_data`` entry a writer added (``BagWriter.custom``): metadata.yaml's (written last, and
+        ``run`` may add to it), else the MCAP record (a bag whose metadata.yaml was lost)."""
+        value = ((self.metadata_yaml or {}).get('custom_data') or {}).get(key)
+        if isinstance(value, str):
+            return value
+        for rec in self.metadata_records(CUSTOM_RECORD):
+            if key in rec:
+                return rec[key]
+        return None
 
     @property
     def recovery(self) -> dict[str, str] | None:

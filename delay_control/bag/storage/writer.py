@@ -29,6 +29,7 @@ from ..errors import BagWriteError
 from .metadata import (
     CONFIG_KEY,
     CONFIG_RECORD,
+    CUSTOM_RECORD,
     ROSBAG2_RECORD,
     FileEntry,
     TopicEntry,
@@ -128,6 +129,8 @@ class BagWriter:
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
         self.compression = key
         self.config = dict(config) if config is not None else None
+        #: Further ``custom_data`` (text by key), set any time before :meth:`close` (e.g. who published what).
+        self.custom: dict[str, str] = {}
         self._chunk_size = int(chunk_size)
         self._interval = float(flush_interval)
         self._fsync = fsync
@@ -308,6 +311,7 @@ class BagWriter:
             TopicEntry(e.name, e.msgtype, self._counts[cid], e.qos, e.type_hash) for cid, e in self._entries.items()
         ]
         custom = {CONFIG_KEY: config_json(self.config)} if self.config is not None else {}
+        custom.update(self.custom)
         return build_metadata(
             topics=topics,
             files=[FileEntry(self.mcap_path.name, start, duration, count)],
@@ -327,6 +331,8 @@ class BagWriter:
         if self._thread is not threading.current_thread():
             self._thread.join()
         info = self.metadata()
+        if self.custom:
+            self._mcap.add_metadata(CUSTOM_RECORD, dict(self.custom))
         self._mcap.add_metadata(ROSBAG2_RECORD, rosbag2_record(info))
         self._mcap.finish()
         self._file.flush()
