@@ -242,16 +242,24 @@ def foreign_in_record(text: str | None) -> list[dict[str, Any]] | None:
         return None
 
 
-def merged_record(text: str | None, found: Sequence[Mapping[str, Any]], config: Mapping[str, Mapping[str, Any]] | None
-                  ) -> str:
-    """The bag's record with the foreign publishers ``run`` found added (``seen_by: run``) where the recorder
-    had not seen them (its discovery may lag the run's end)."""
+def merged_record(text: str | None, found: Sequence[Mapping[str, Any]], expected: Mapping[str, str]) -> str:
+    """The bag's record judged again against ``expected`` (what the run expected in the end: an external
+    drive's source is found at start, after the recorder got its configuration), with the foreign
+    publishers the run found added (``seen_by: run``) where the recorder had not seen them (its discovery
+    may lag the run's end)."""
     try:
         record = json.loads(text) if text else None
     except ValueError:
         record = None
     if not isinstance(record, dict) or not isinstance(record.get('topics'), dict):
-        record = {'expected': reported_sources(config), 'topics': {}}
+        record = {'topics': {}}
+    record['expected'] = {**record.get('expected', {}), **expected}
+    for topic, pubs in record['topics'].items():
+        if topic in expected:
+            order = sorted(pubs, key=lambda p: p.get('first_seen_ns') or 0)
+            foreign = set(SourceCheck(expected[topic]).update([Endpoint(p['node'], p['gid']) for p in order]))
+            for p in pubs:
+                p['foreign'] = Endpoint(p['node'], p['gid']) in foreign
     for f in found:
         pubs = record['topics'].setdefault(f['topic'], [])
         if not any(p.get('gid') == f['gid'] for p in pubs):

@@ -105,7 +105,7 @@ def test_the_bag_s_record_judges_every_publisher_and_takes_what_the_run_found() 
     # the recorder had not seen a second one the run found: added, once
     found = [{'topic': '/joint_states', 'node': '/other', 'gid': '03'}, {'topic': '/effort_controller/commands',
                                                                           'node': '/rogue', 'gid': '02'}]
-    merged = sources.foreign_in_record(sources.merged_record(text, found, None))
+    merged = sources.foreign_in_record(sources.merged_record(text, found, {}))
     assert [(f['topic'], f['node']) for f in merged] == [('/effort_controller/commands', '/rogue'),
                                                          ('/joint_states', '/other')]
     assert sources.foreign_in_record(None) is None and sources.foreign_in_record('not json') is None
@@ -119,3 +119,10 @@ def test_an_unnamed_second_endpoint_is_foreign_at_once_and_named_later() -> None
     assert check.update([relay, unnamed]) == [unnamed] and not check.pending
     named = Endpoint('/rogue', '0202')
     assert check.update([relay, named]) == [] and check.foreign == [named]
+
+    # judged again as the run expected in the end (an external drive's source, found at start)
+    drive = {'/joint_states': {'04': ('/joint_state_broadcaster', 5)}}
+    text = sources.publishers_record(drive, {'predictor_controller': {'state_source': ''}})
+    assert sources.foreign_in_record(text)[0]['node'] == '/joint_state_broadcaster'  # against plant_sim
+    rejudged = sources.merged_record(text, [], {'/joint_states': '/joint_state_broadcaster'})
+    assert sources.foreign_in_record(rejudged) == []

@@ -28,7 +28,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     plan = make_plan(config=args.config, **flags.experiment_flags(args), clock=args.clock, plant=args.plant,
                      processes=args.processes, realtime=args.realtime, out=args.out,
-                     discovery=args.discovery, exclude_topics=args.exclude_topics)
+                     discovery=args.discovery, exclude_topics=args.exclude_topics, state_source=args.state_source)
     outcome = Orchestrator(plan, startup_timeout=args.startup_timeout, quiet=args.quiet).run()
     s = summ.build(plan, outcome)
     print(summ.format_text(s))
@@ -76,6 +76,10 @@ def add_subcommands(sub: Any) -> None:
     p.add_argument('--plant', choices=('sim', 'external'), default='sim',
                    help='sim: plant_sim; external: a drive that publishes joint_states and takes '
                         'effort_controller/commands (ros2_control)')
+    p.add_argument('--state-source', metavar='NODE',
+                   help='the only node whose joint_states the controller takes (predictor_controller.state_source; '
+                        "'' takes any); default plant_sim, with --plant external the one node publishing "
+                        'joint_states once the drive is up (found at start)')
     p.add_argument('--discovery', choices=('local', 'user'),
                    help="local: this machine only, a ROS domain of the run's own; user: the environment's "
                         'ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_STATIC_PEERS, as any ROS tool, for a '

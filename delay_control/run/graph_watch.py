@@ -41,6 +41,11 @@ class GraphWatch:
         self.found: list[dict[str, Any]] = []
         self.t0 = time.monotonic()
         self._last = -1e9
+        self._at_stop: dict[str, int] = {}  # the sources' published counts when the counting ended
+
+    def expect(self, topic: str, source: str) -> None:
+        """Judge ``topic`` against ``source`` from now on."""
+        self.checks[topic] = sources.SourceCheck(source)
 
     def started(self) -> None:
         """The experiment starts now: ``found_s`` counts from here (before it: negative)."""
@@ -86,14 +91,35 @@ class GraphWatch:
         t1 = min(time.monotonic() + window, end)
         while time.monotonic() < t1:
             spin(0.02)
+        self.stop_counting()
+
+    def stop_counting(self) -> None:
+        """End the counting; ask each counted topic's source how many it has published by now (its ~/status).
+
+        Its run of numbers ends just below that count (:meth:`counts`); the nodes go on publishing until
+        stopped, so their final counts are later than the counting's end.
+        """
+        if not self.sup.seqs or self._at_stop:
+            self.sup.stop_counting()
+            return
         self.sup.stop_counting()
+        for topic in self.sup.seqs:
+            source = self.checks[topic].source if topic in self.checks else ''
+            reply = self.sup.call(f'{source}/status', 1.0) if source else None
+            count = ((reply or {}).get('published') or {}).get(topic)
+            if count is not None:
+                self._at_stop[topic] = int(count)
 
     def unnamed(self) -> bool:
         """Whether a foreign publisher found is not named by the graph yet."""
         return any(not sources.Endpoint(f['node'], f['gid']).known for f in self.found)
 
-    def settle(self, spin: Callable[[float], None], timeout: float = 1.0) -> None:
-        """Poll until no endpoint's node is still unknown to the graph (at most ``timeout``): before the end."""
+    def settle(self, spin: Callable[[float], None], timeout: float = 3.0) -> None:
+        """Poll until no endpoint's node is still unknown to the graph (at most ``timeout``): before the end.
+
+        The arm is safe meanwhile (a node that found a foreign publisher holds it at zero torque); a name
+        can come seconds after the endpoint (``ros_discovery_info``), and a publisher is then named by GID.
+        """
         end = time.monotonic() + timeout
         self.poll(force=True)
         while (any(c.pending for c in self.checks.values()) or self.unnamed()) and time.monotonic() < end:
@@ -111,7 +137,7 @@ class GraphWatch:
         out: dict[str, dict[str, Any]] = {}
         for topic, seqs in self.sup.seqs.items():
             chains = sources.writer_chains(seqs)
-            own = published.get(topic)
+            own = self._at_stop.get(topic, published.get(topic))
             if own is not None:
                 near = [c for c in chains if 0 <= own - c[1] <= SOURCE_GAP]
                 mine = min(near, key=lambda c: own - c[1]) if near else None

@@ -197,6 +197,31 @@ class Orchestrator:
         raise NodeFailed(blame, f'not up and connected after {self.startup_timeout:g} s: ' + '; '.join(missing),
                          child.tail() if child else '')
 
+    def _find_state_source(self) -> None:
+        """``--plant external`` without ``--state-source``: the one node publishing joint_states is the drive's.
+
+        Found once, now (the drive is up and matched), and set as the controller's ``state_source``: from
+        then on a second publisher there is foreign.
+        """
+        topic = topics.JOINT_STATES.resolved
+        end = time.monotonic() + 5.0
+        while True:
+            eps = self.sup.publishers(topic)
+            if eps and all(ep.known for ep in eps) or time.monotonic() > end:
+                break
+            self.sup.spin(0.05)
+        nodes = sorted({ep.node for ep in eps})
+        if len(nodes) != 1:
+            raise NodeFailed('predictor_controller', f'{topic} has {len(nodes)} publishing nodes '
+                             f'({", ".join(map(str, eps)) or "none"}): the drive\'s cannot be told; name it with '
+                             '--state-source NODE (or --state-source "" to take any)')
+        problem = self.sup.set_string('predictor_controller', 'state_source', nodes[0], 5.0)
+        if problem is not None:
+            raise NodeFailed('predictor_controller', f'state_source not set to {nodes[0]}: {problem}')
+        self.watch.expect(topic, nodes[0])
+        self.outcome.state_source = nodes[0]
+        self.log(f'run: {topic} comes from {nodes[0]} (found at start): the controller takes it from no other')
+
     # --- the experiment ---------------------------------------------------------------
 
     def _start_nodes(self) -> None:
@@ -334,7 +359,7 @@ class Orchestrator:
             try:
                 if self.watch is not None:
                     self.watch.settle(self.sup.spin)
-                self.sup.stop_counting()
+                    self.watch.stop_counting()
                 self._stop_nodes(failed)
                 self._drain(failed)
             except Exception as err:  # noqa: BLE001 - whatever happens, the processes are stopped below
@@ -351,15 +376,14 @@ class Orchestrator:
         if self.watch is not None:
             out.foreign = list(self.watch.found)
             out.foreign_counts = self.watch.counts(out.published)
-            if out.foreign:
-                self._foreign_into_bag(out.foreign)
+            self._publishers_into_bag(out.foreign)
         if self.sup is not None:
             self.sup.close()
             self.sup = None
         out.shm_removed = len(shm.remove_dead(dds_files))  # what killed children left in /dev/shm
 
-    def _foreign_into_bag(self, found: list[dict[str, Any]]) -> None:
-        """Add what the watch found to the bag's record of publishers (metadata.yaml) where the recorder missed it."""
+    def _publishers_into_bag(self, found: list[dict[str, Any]]) -> None:
+        """The bag's record of publishers (metadata.yaml) judged as the run expected, with what the watch found."""
         from delay_control import sources  # noqa: PLC0415 -- only when there is something to add
         from delay_control.bag.storage.metadata import read_metadata_file, write_metadata_file  # noqa: PLC0415
 
@@ -369,11 +393,11 @@ class Orchestrator:
                 return
             custom = info.setdefault('custom_data', {}) or {}
             info['custom_data'] = custom
-            custom[sources.PUBLISHERS_KEY] = sources.merged_record(custom.get(sources.PUBLISHERS_KEY), found,
-                                                                   self.plan.config)
+            expected = {t: c.source for t, c in self.watch.checks.items()} if self.watch is not None else {}
+            custom[sources.PUBLISHERS_KEY] = sources.merged_record(custom.get(sources.PUBLISHERS_KEY), found, expected)
             write_metadata_file(self.plan.bag, info)
         except Exception as err:  # noqa: BLE001 - the summary still names them
-            self.log(f'run: the foreign publishers could not be added to the bag\'s metadata: {err}')
+            self.log(f'run: the publishers could not be judged in the bag\'s metadata: {err}')
 
     # --- the whole run ------------------------------------------------------------------
 
@@ -388,8 +412,10 @@ class Orchestrator:
         with self._signals:
             try:
                 self.sup = Supervisor()
-                self.watch = graph_watch.GraphWatch(self.sup, graph_watch.expected(plan.config, plan.lockstep),
-                                                    self.log)
+                expected = graph_watch.expected(plan.config, plan.lockstep)
+                if plan.find_state_source:  # judged once found (_find_state_source)
+                    expected.pop(topics.JOINT_STATES.resolved, None)
+                self.watch = graph_watch.GraphWatch(self.sup, expected, self.log)
                 self.log(f'run: {plan.clock} clock, plant {plan.plant}, '
                          f'processes: {plan.describe_processes()}; ROS domain '
                          f'{out.domain_id}; logs in {plan.out / "logs"}')
@@ -398,6 +424,8 @@ class Orchestrator:
                 finally:
                     self._write_pids()
                 self._wait_connected()
+                if plan.find_state_source:
+                    self._find_state_source()
                 granted = self._query_realtime(timeout=2.0)
                 self.log(f'run: real time granted: {realtime_text(granted)}')
                 refused = realtime_refused(granted)

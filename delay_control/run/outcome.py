@@ -30,6 +30,7 @@ class Outcome:
         realtime: Per process, what it asked for and what it got (``asked``, ``applied``).
         shm_removed: Fast DDS files in /dev/shm of the run's dead processes removed at its end.
         foreign: Every publisher on a loop topic the plan did not expect (run.graph_watch), as found.
+        state_source: With ``--plant external``, the drive's joint_states publisher found at start.
         foreign_counts: Per topic with one, its messages by writer from the find on (``GraphWatch.counts``).
 
     """
@@ -51,6 +52,7 @@ class Outcome:
     shm_removed: int = 0
     foreign: list[dict[str, Any]] = field(default_factory=list)
     foreign_counts: dict[str, dict[str, Any]] = field(default_factory=dict)
+    state_source: str | None = None
 
     @property
     def exit_code(self) -> int:

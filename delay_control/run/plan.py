@@ -38,6 +38,9 @@ PROCESS_SHAPES = ('one', 'control', 'node')
 DEFAULT_SHAPE = 'one'
 #: The nodes of the control side (shape ``control``; with an external drive ``one`` is the same).
 CONTROL_SIDE = ('delay_relay', 'predictor_controller', 'trajectory_generator')
+#: ``predictor_controller.state_source`` of an external drive's run until the orchestrator has found the drive's
+#: publisher of ``joint_states`` (empty: any, for the moment between its start and the find).
+FIND_SOURCE = ''
 #: ``--realtime``: by role (on), none (off), or as the configuration says (config).
 REALTIME_MODES = ('on', 'off', 'config')
 #: The recorder's SCHED_FIFO priority (on): below the loop's nodes (theirs: params.REALTIME_PRIORITY);
@@ -96,6 +99,11 @@ class RunPlan:
     def nodes(self) -> tuple[str, ...]:
         """The nodes this run starts (no plant_sim with an external drive)."""
         return tuple(n for n in NODES if not (n == 'plant_sim' and self.plant == 'external'))
+
+    @property
+    def find_state_source(self) -> bool:
+        """Whether the orchestrator finds the drive's ``joint_states`` publisher at start (external, none named)."""
+        return self.plant == 'external' and self.config['predictor_controller'].get('state_source') == FIND_SOURCE
 
     @property
     def single_process(self) -> bool:
@@ -159,6 +167,7 @@ def make_plan(
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
     discovery: str | None = None,
     exclude_topics: Sequence[str] = (),
+    state_source: str | None = None,
 ) -> RunPlan:
     """Merge ``config`` (default: configs.default_config()) with the flags and check it all.
 
@@ -167,6 +176,9 @@ def make_plan(
         processes: One of :data:`PROCESS_SHAPES` (default :data:`DEFAULT_SHAPE`).
         discovery: ``local`` or ``user``; default ``user`` for ``plant='external'``, else ``local``.
         exclude_topics: Topics not to record, each of :data:`delay_control.topics.EXCLUDABLE`.
+        state_source: The node whose ``joint_states`` the controller takes (``predictor_controller.state_source``);
+            default: ``plant_sim``, or with ``plant='external'`` the one node the graph shows publishing them
+            once the drive is up (:data:`FIND_SOURCE`: the orchestrator finds it and sets the parameter).
 
     Raises:
         ConfigError: A value is refused (the message names it); nothing has been started.
@@ -178,7 +190,8 @@ def make_plan(
     processes = processes or DEFAULT_SHAPE
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
              'duration': duration, 'clock': clock, 'plant': plant, 'processes': processes,
-             'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics)}
+             'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics),
+             'state_source': state_source}
     if realtime not in REALTIME_MODES:
         raise ConfigError(f'--realtime must be one of {", ".join(REALTIME_MODES)}, got {realtime!r}')
     if processes not in PROCESS_SHAPES:
@@ -198,6 +211,10 @@ def make_plan(
                              duration=duration, clock=clock)
     for node, values in (overrides or {}).items():
         cfg = _set(cfg, node, **dict(values))
+    if state_source is not None:
+        cfg = _set(cfg, 'predictor_controller', state_source=state_source)
+    elif plant == 'external' and 'state_source' not in cfg.get('predictor_controller', {}):
+        cfg = _set(cfg, 'predictor_controller', state_source=FIND_SOURCE)
     cfg = {n: params.merged(n, cfg.get(n, {})) for n in (*NODES, 'experiment')}
     mode = cfg['experiment']['clock']
     if plant == 'external' and mode == 'lockstep':

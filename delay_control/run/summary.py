@@ -271,6 +271,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
     checked = [m for m in msgs.values() if m['lost'] is not None]
     summary['messages'] = msgs
     summary['foreign'] = foreign(outcome)
+    summary['state_source'] = outcome.state_source or plan.config['predictor_controller'].get('state_source')
     for topic, c in summary['foreign']['by_topic'].items():  # the recorded count, split where the watch counted
         if topic in msgs:
             msgs[topic]['by_writer'] = {'source': c['source'], 'foreign': c['foreign']}

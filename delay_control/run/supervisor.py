@@ -128,6 +128,31 @@ class Supervisor:
             self._clients[service] = self.node.create_client(Trigger, service)
         return self._clients[service]
 
+    def set_string(self, node: str, name: str, value: str, timeout: float) -> str | None:
+        """Set ``node``'s string parameter ``name``; ``None`` when done, else why not."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: PLC0415
+        from rcl_interfaces.srv import SetParameters  # noqa: PLC0415
+
+        key = f'/{node}/set_parameters'
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(SetParameters, key)
+        client = self._clients[key]
+        end = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() > end:
+                return f'{key} is not available'
+            self.spin(0.01)
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
+            type=ParameterType.PARAMETER_STRING, string_value=value))])
+        future = client.call_async(req)
+        while not future.done():
+            if time.monotonic() > end:
+                client.remove_pending_request(future)
+                return f'{key} did not answer in {timeout:g} s'
+            self.spin(0.01)
+        result = future.result().results[0]
+        return None if result.successful else (result.reason or 'refused')
+
     def ready(self, service: str) -> bool:
         """Whether ``service`` has a server."""
         return bool(self._client(service).service_is_ready())

@@ -18,7 +18,9 @@ from delay_control.bag import open_bag
 from delay_control.ros_env import ros_environ
 from delay_control.testing.rogue import COMMAND
 
-from run_procs import ROOT, clamp_config, orchestrate  # noqa: F401 - fixtures
+from run_procs import ROOT, Drive, clamp_config, orchestrate  # noqa: F401 - fixtures
+
+UNNAMED = sources.qualify(sources.UNKNOWN_NODE)
 
 
 class Rogue:
@@ -79,12 +81,13 @@ def _named(s: dict, text: str, topic: str, node: str) -> dict:
     """The summary and the output name the intruder (node and GID) and count its messages."""
     assert s['status'] == 'failed' and s['failed_node'] == node, s['reason']
     found = [f for f in s['foreign']['publishers'] if f['topic'] == topic]
-    assert len(found) == 1 and found[0]['node'] == '/rogue' and len(found[0]['gid']) == 32, s['foreign']
+    # named as the graph names it; on a loaded machine the name can come after the run's end: the GID identifies it
+    assert len(found) == 1 and found[0]['node'] in ('/rogue', UNNAMED) and len(found[0]['gid']) == 32, s['foreign']
     f = found[0]
     # the node names it as its graph did at the find (a node name can come late; the GID is there at once)
     assert f'(gid {f["gid"]})' in s['reason'] and 'foreign publisher' in s['reason']
     assert f'FOREIGN publisher on {topic}: ' in text and f'(gid {f["gid"]})' in text  # at once, as found
-    assert f'FOREIGN         /rogue (gid {f["gid"]}) published on {topic}' in text  # and in the summary
+    assert f'FOREIGN         {f["node"]} (gid {f["gid"]}) published on {topic}' in text  # and in the summary
     assert f['messages'] > 0 and s['foreign']['by_topic'][topic]['writers'] >= 1, s['foreign']
     assert s['run_s'] < 30.0  # stopped by the find, not at the end
     return f
@@ -99,13 +102,13 @@ def _error_stamp(bag, node: str) -> int:
 def _bag_names_it(bag: Path, topic: str, f: dict) -> None:
     """The bag's metadata keeps every publisher's identity; ``report`` names the foreign one."""
     found = sources.foreign_in_record(open_bag(bag).custom(sources.PUBLISHERS_KEY))
-    assert found is not None and [(x['topic'], x['node'], x['gid']) for x in found] == [(topic, '/rogue', f['gid'])]
+    assert found is not None and [(x['topic'], x['gid']) for x in found] == [(topic, f['gid'])]
     assert sources.PUBLISHERS_KEY in yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information'][
         'custom_data']
     out = subprocess.run([sys.executable, '-m', 'delay_control.cli', 'report', str(bag), '--quiet'], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert f'- FOREIGN publishers: /rogue (gid {f["gid"]}) on {topic}' in out.stdout
+    assert f'- FOREIGN publishers: {found[0]["node"]} (gid {f["gid"]}) on {topic}' in out.stdout
 
 
 def test_foreign_commands_at_1_khz_stop_the_run_at_zero_torque_naming_the_intruder(orchestrate, rogue,
@@ -142,3 +145,26 @@ def test_foreign_joint_states_stop_the_run_at_the_controller_naming_the_intruder
     after = cmd.data[cmd.log_time > _error_stamp(bag, 'predictor_controller')]
     assert after.shape[0] > 0 and np.all(after == 0.0)
     _bag_names_it(o.out / 'bag', topic, f)
+
+
+def test_an_external_drive_s_publisher_is_found_at_start_and_a_second_one_is_foreign(orchestrate, rogue,
+                                                                                      clamp_config, tmp_path) -> None:
+    drive = Drive(tmp_path)
+    try:
+        drive.wait_up()
+        o = orchestrate('external', '--config', str(clamp_config), '--plant', 'external', '--duration', '40',
+                        '--single-process', '--no-figures')
+        o.wait_for('run: /joint_states comes from /joint_state_broadcaster (found at start)')
+        rogue('/joint_states', '--rate', '1000', '--duration', '3')
+        code = o.wait(timeout=120)
+        text = o.text()
+        assert code == 1, text
+        s = o.summary()
+        assert s['state_source'] == '/joint_state_broadcaster'
+        f = _named(s, text, '/joint_states', 'predictor_controller')
+        assert f['expected'] == '/joint_state_broadcaster'
+        # the bag's record judges as the run did: the drive is the source, the rogue foreign
+        found = sources.foreign_in_record(open_bag(o.out / 'bag').custom(sources.PUBLISHERS_KEY))
+        assert [(x['node'], x['gid']) for x in found] == [(f['node'], f['gid'])]
+    finally:
+        drive.stop()
