@@ -28,7 +28,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     plan = make_plan(config=args.config, **flags.experiment_flags(args), clock=args.clock, plant=args.plant,
                      processes=args.processes, realtime=args.realtime, out=args.out,
-                     discovery=args.discovery, exclude_topics=args.exclude_topics, state_source=args.state_source)
+                     discovery=args.discovery, exclude_topics=args.exclude_topics, state_source=args.state_source,
+                     security=args.security)
     outcome = Orchestrator(plan, startup_timeout=args.startup_timeout, quiet=args.quiet).run()
     s = summ.build(plan, outcome)
     print(summ.format_text(s))
@@ -80,6 +81,10 @@ def add_subcommands(sub: Any) -> None:
                    help='the only node whose joint_states the controller takes (predictor_controller.state_source; '
                         "'' takes any); default plant_sim, with --plant external the one node publishing "
                         'joint_states once the drive is up (found at start)')
+    p.add_argument('--security', type=Path, metavar='KEYSTORE',
+                   help='SROS2: every process in its enclave /delay_control/<process> of this keystore (made by '
+                        "ros2 security), ROS_SECURITY_ENABLE=true, ROS_SECURITY_STRATEGY=Enforce; needs a Fast DDS "
+                        'with its security plugins (README, "Who may command the arm")')
     p.add_argument('--discovery', choices=('local', 'user'),
                    help="local: this machine only, a ROS domain of the run's own; user: the environment's "
                         'ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_STATIC_PEERS, as any ROS tool, for a '

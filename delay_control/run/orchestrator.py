@@ -18,7 +18,7 @@ import delay_control
 from delay_control import failures, realtime, topics
 from delay_control.progress import Progress
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
-from delay_control.run import connect, graph_watch, procs, shm
+from delay_control.run import connect, graph_watch, procs, security, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.outcome import Outcome, cpu_seconds
 from delay_control.run.plan import (NODES, RunPlan, realtime_asked, realtime_refused, realtime_text,
@@ -120,6 +120,9 @@ class Orchestrator:
         self.outcome.domain_id = dom
         apply_to_this_process(dom, plan.discovery)  # this process's own node (rclpy reads it at init)
         env = ros_environ(dom, discovery=plan.discovery)
+        if plan.security is not None:  # SROS2: every process in its enclave, enforced (run/security.py)
+            env.update(security.environ(plan.security))
+            os.environ.update(security.environ(plan.security))  # this process's own node too
         env[realtime.PARENT_ENV] = str(os.getpid())  # every child ends with this process (PR_SET_PDEATHSIG)
         # the children import the very delay_control this process runs (a checkout or the install)
         root = str(Path(delay_control.__file__).resolve().parent.parent)
@@ -130,18 +133,23 @@ class Orchestrator:
         plan = self.plan
         logs = plan.out / 'logs'
         common = ['--ros-args', '--params-file', str(plan.params_file.resolve())]
+
+        def enclave(process: str) -> list[str]:
+            return security.ros_args(process) if plan.security is not None else []
+
         self.recorder = procs.start('recorder', procs.python_module(
-            'delay_control.run.recorder', '--spec', str((plan.out / 'recorder.json').resolve())),
+            'delay_control.run.recorder', '--spec', str((plan.out / 'recorder.json').resolve()),
+            *(['--ros-args', *enclave('recorder')] if plan.security is not None else [])),
             env, logs / 'recorder.log')
         self.children.append(self.recorder)
         self._owner[RECORDER] = self.recorder
         for name, group in plan.groups:
             if len(group) == 1:
                 remaps = list(topics.RELAY_REMAPS) if name == 'delay_relay' else []
-                argv = procs.python_module(f'delay_control.nodes.{name}', *common, *remaps)
+                argv = procs.python_module(f'delay_control.nodes.{name}', *common, *remaps, *enclave(name))
             else:  # composed: one executor for the group (nodes/compose.py names the node that fails)
                 without = [a for n in NODES if n not in group for a in ('--without', n)]
-                argv = procs.python_module('delay_control.nodes.compose', *without, *common)
+                argv = procs.python_module('delay_control.nodes.compose', *without, *common, *enclave(name))
             child = procs.start(name, argv, env, logs / f'{name}.log')
             self.children.append(child)
             for n in group:
@@ -411,7 +419,7 @@ class Orchestrator:
         t_start = time.monotonic()
         with self._signals:
             try:
-                self.sup = Supervisor()
+                self.sup = Supervisor(security.ros_args(security.ORCHESTRATOR) if plan.security is not None else ())
                 expected = graph_watch.expected(plan.config, plan.lockstep)
                 if plan.find_state_source:  # judged once found (_find_state_source)
                     expected.pop(topics.JOINT_STATES.resolved, None)

@@ -62,6 +62,7 @@ class RunPlan:
         flags: The command-line choices, as given (stored in the bag).
         discovery: ``local`` or ``user`` (see the module doc).
         exclude_topics: Topics the recorder leaves out (of :data:`delay_control.topics.EXCLUDABLE`).
+        security: An SROS2 keystore: every process in its enclave, security enforced (run/security.py).
 
     """
 
@@ -74,6 +75,7 @@ class RunPlan:
     flags: dict[str, Any] = field(default_factory=dict)
     discovery: str = 'local'
     exclude_topics: tuple[str, ...] = ()
+    security: Path | None = None
 
     @property
     def duration(self) -> float:
@@ -168,6 +170,7 @@ def make_plan(
     discovery: str | None = None,
     exclude_topics: Sequence[str] = (),
     state_source: str | None = None,
+    security: Path | None = None,
 ) -> RunPlan:
     """Merge ``config`` (default: configs.default_config()) with the flags and check it all.
 
@@ -179,6 +182,7 @@ def make_plan(
         state_source: The node whose ``joint_states`` the controller takes (``predictor_controller.state_source``);
             default: ``plant_sim``, or with ``plant='external'`` the one node the graph shows publishing them
             once the drive is up (:data:`FIND_SOURCE`: the orchestrator finds it and sets the parameter).
+        security: An SROS2 keystore with an enclave per process (:mod:`delay_control.run.security`).
 
     Raises:
         ConfigError: A value is refused (the message names it); nothing has been started.
@@ -191,7 +195,7 @@ def make_plan(
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
              'duration': duration, 'clock': clock, 'plant': plant, 'processes': processes,
              'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics),
-             'state_source': state_source}
+             'state_source': state_source, 'security': None if security is None else str(security)}
     if realtime not in REALTIME_MODES:
         raise ConfigError(f'--realtime must be one of {", ".join(REALTIME_MODES)}, got {realtime!r}')
     if processes not in PROCESS_SHAPES:
@@ -227,8 +231,13 @@ def make_plan(
         c = cfg['predictor_controller']
         delay_ms = cfg['delay_relay']['delay'] * 1e3
         out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{delay_ms:g}ms_{mode}')
-    return RunPlan(cfg, mode, plant, processes, Path(out), path, flags, discovery,
-                   tuple(dict.fromkeys(exclude_topics)))
+    plan = RunPlan(cfg, mode, plant, processes, Path(out), path, flags, discovery,
+                   tuple(dict.fromkeys(exclude_topics)), None if security is None else Path(security))
+    if plan.security is not None:
+        from delay_control.run import security as sec  # noqa: PLC0415 -- only for a secured run
+
+        sec.check_keystore(plan.security, sec.enclaves(['recorder', *(name for name, _ in plan.groups)]))
+    return plan
 
 
 def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:

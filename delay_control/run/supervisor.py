@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,9 +48,11 @@ class Status:
 class Supervisor:
     """The orchestrator's node (see module doc); :meth:`close` it."""
 
-    def __init__(self) -> None:
+    def __init__(self, ros_args: Sequence[str] = ()) -> None:
+        """``ros_args``: after ``--ros-args`` (an SROS2 enclave)."""
         self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=['run', '--ros-args', *ros_args] if ros_args else None, context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node(NODE_NAME, context=self.context, start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
