@@ -18,7 +18,9 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault('DELAY_CONTROL_REALTIME', 'off')
@@ -44,7 +46,11 @@ from delay_control.wire import Float64ArrayEncoder, JointStateEncoder, Trajector
 RATE_HZ = 1000.0
 
 
-def best_ns(fn, arg, calls: int, repeat: int) -> float:
+def noop(_data: Any) -> None:
+    """The node's code, as cheap as it gets: what the watch adds is all that is timed."""
+
+
+def best_ns(fn: Callable[[Any], Any], arg: Any, calls: int, repeat: int) -> float:
     """Best-of-``repeat`` ns per call of ``fn(arg)``."""
     best = float('inf')
     for _ in range(repeat):
@@ -56,6 +62,7 @@ def best_ns(fn, arg, calls: int, repeat: int) -> float:
 
 
 def main() -> int:
+    """Time it on each node; print the figures."""
     p = argparse.ArgumentParser()
     p.add_argument('--calls', type=int, default=20000)
     p.add_argument('--repeat', type=int, default=7)
@@ -100,7 +107,6 @@ def main() -> int:
         tick_ns = 0.0
         for param, data in per_tick:
             watch = node.sources.watches[param]
-            noop = (lambda _d: None)
             guarded = watch.guard(noop)
             bare = best_ns(noop, data, args.calls, args.repeat)
             with_watch = best_ns(guarded, data, args.calls, args.repeat)
