@@ -168,3 +168,21 @@ def test_an_external_drive_s_publisher_is_found_at_start_and_a_second_one_is_for
         assert [(x['node'], x['gid']) for x in found] == [(f['node'], f['gid'])]
     finally:
         drive.stop()
+
+
+def test_two_runs_at_once_each_on_its_own_domain_see_no_foreign_publisher(orchestrate) -> None:
+    """Two runs started side by side without ROS_DOMAIN_ID (as two users would): no cross-talk."""
+    env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
+    runs = [orchestrate(name, '--clock', 'lockstep', '--duration', '1', '--single-process', '--no-figures', env=env)
+            for name in ('first', 'second')]
+    codes = [o.wait(timeout=180) for o in runs]
+    assert codes == [0, 0], [o.text() for o in runs]
+    sums = [o.summary() for o in runs]
+    assert sums[0]['ros_domain_id'] != sums[1]['ros_domain_id']
+    for o, s in zip(runs, sums):
+        assert s['foreign']['publishers'] == [] and 'FOREIGN' not in o.text()
+        record = json.loads(open_bag(o.out / 'bag').custom(sources.PUBLISHERS_KEY))
+        # every loop topic had one publisher, the run's own node
+        assert {t: [p['node'] for p in pubs] for t, pubs in record['topics'].items()} == {
+            t: [record['expected'][t]] for t in record['topics']}
+        assert '/effort_controller/commands' in record['topics'] and '/clock' in record['topics']
