@@ -31,11 +31,14 @@ class SourceWatch:
         node: The subscribing node (its ``params`` hold the source).
         watched: Which subscription (:data:`delay_control.sources.WATCHED`).
         on_block: Called once with the reason when messages start being refused.
+        source: Returns the source (default: the node's parameter); the test drive's is an option.
     """
 
-    def __init__(self, node: Any, watched: sources.Watched, on_block: Callable[[str], None] | None = None) -> None:
+    def __init__(self, node: Any, watched: sources.Watched, on_block: Callable[[str], None] | None = None,
+                 source: Callable[[], str] | None = None) -> None:
         self.node = node
         self.watched = watched
+        self._given = source
         self.on_block = on_block
         self.sub: Any = None
         self.refused = 0
@@ -46,7 +49,8 @@ class SourceWatch:
         self._timer = node.create_timer(PERIOD, self.check, clock=steady_clock())
 
     def _source(self) -> str:
-        return sources.qualify(self.node.params[self.watched.param], self.node.get_namespace())
+        value = self._given() if self._given is not None else self.node.params[self.watched.param]
+        return sources.qualify(value, self.node.get_namespace())
 
     def events(self) -> SubscriptionEventCallbacks:
         """The subscription's event callbacks: a match re-checks at once."""
@@ -113,7 +117,8 @@ class Sources:
         self.blocked: str | None = None
 
     def subscription(self, watched: sources.Watched, msg_type: Any, topic: str, callback: Callable[[Any], None],
-                     qos: Any, on_block: Callable[[str], None] | None = None, **kwargs: Any) -> Any:
+                     qos: Any, on_block: Callable[[str], None] | None = None, source: Callable[[], str] | None = None,
+                     **kwargs: Any) -> Any:
         """``create_subscription`` with its publishers watched (``topic``: as the node names it)."""
         def block(reason: str) -> None:
             if self.blocked is None:
@@ -121,7 +126,7 @@ class Sources:
             if on_block is not None:
                 on_block(reason)
 
-        watch = SourceWatch(self.node, watched, block)
+        watch = SourceWatch(self.node, watched, block, source)
         sub = self.node.create_subscription(msg_type, topic, watch.guard(callback), qos,
                                             event_callbacks=watch.events(), **kwargs)
         watch.sub = sub

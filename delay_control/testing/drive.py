@@ -22,6 +22,8 @@ import numpy as np
 from delay_control.core.arm import NJ, ArmParams, Disturbance
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import rk4_hold
+from delay_control import topics
+from delay_control.sources import Watched, check_name
 
 #: How the drive's arm differs from the nominal model by default (the issue asks for 10-20 % higher).
 MASS_SCALE = FRICTION_SCALE = 1.15
@@ -42,6 +44,8 @@ class DriveConfig:
         mass_scale: Factor on p1, p2, p3 of the nominal arm.
         friction_scale: Factor on both friction terms of the nominal arm.
         duration: Stop after this many seconds (0: run until signalled).
+        command_source: The only node whose commands it takes (``''``: any, as ros2_control); with one, a
+            second publisher is refused with every command from then on (delay_control.nodes.sources).
 
     """
 
@@ -53,11 +57,15 @@ class DriveConfig:
     mass_scale: float = MASS_SCALE
     friction_scale: float = FRICTION_SCALE
     duration: float = 0.0
+    command_source: str = ''
     report: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         """Refuse what no drive could be, naming the option."""
         errors = []
+        bad_source = check_name(self.command_source)
+        if bad_source:
+            errors.append(f'--command-source: {bad_source}')
         if len(self.joints) != NJ or len(set(self.joints)) != NJ or not all(self.joints):
             errors.append(f'--joints must be {NJ} distinct names, got {list(self.joints)}')
         missing = [j for j in self.joints if j not in self.state_order]
@@ -196,6 +204,7 @@ def _ros_main(cfg: DriveConfig, ros_args: list[str]) -> int:
     from std_msgs.msg import Float64MultiArray
 
     from delay_control.nodes.pacing import Pacer
+    from delay_control.nodes.sources import Sources
     from delay_control.nodes.process import make_executor, shutdown_executor, spin, stop_on_signals
     from delay_control.nodes.stamps import set_stamp
 
@@ -217,7 +226,10 @@ def _ros_main(cfg: DriveConfig, ros_args: list[str]) -> int:
         if why is not None:
             controller.get_logger().warning(f'command dropped: {why}', throttle_duration_sec=1.0)
 
-    controller.create_subscription(Float64MultiArray, '~/commands', on_command, qos_commands)
+    watches = Sources(controller)
+    watch = Watched('drive', 'command_source', topics.APPLIED)
+    watches.subscription(watch, Float64MultiArray, '~/commands', on_command, qos_commands,
+                         source=lambda: cfg.command_source)
     pacer = Pacer(cfg.rate_hz, max_burst=1_000_000)  # never skip: the arm keeps to the wall clock
     timer = None
 
@@ -253,6 +265,7 @@ def _ros_main(cfg: DriveConfig, ros_args: list[str]) -> int:
     finally:
         report = drive.report()
         report['missed_deadlines'] = pacer.missed
+        report['sources'] = watches.values()
         shutdown_executor(executor, nodes)
         rclpy.try_shutdown()
         if cfg.report:
@@ -288,6 +301,10 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[DriveConfig, list[str
     p.add_argument('--friction-scale', type=float, default=d.friction_scale, metavar='X',
                    help='friction (fd, fs) against the nominal arm (default %(default)s)')
     p.add_argument('--duration', type=float, default=0.0, metavar='S', help='stop after S seconds (default: never)')
+    p.add_argument('--command-source', default='', metavar='NODE',
+                   help='the only node whose commands it takes (e.g. delay_relay); another publisher is refused with '
+                        'every command from then on, zero torque after --command-timeout (default: any, as '
+                        'ros2_control)')
     p.add_argument('--report', metavar='FILE', help='write the counts here (JSON) on exit')
     a = p.parse_args(argv)
     order = a.state_order
@@ -295,7 +312,8 @@ def parse_args(argv: Sequence[str] | None = None) -> tuple[DriveConfig, list[str
         order = (a.joints[-1], 'gripper', *reversed(a.joints[:-1])) if len(a.joints) == NJ else a.joints
     cfg = DriveConfig(joints=a.joints, state_order=order, positions_only=a.positions_only,
                       command_timeout=a.command_timeout, rate_hz=a.rate, mass_scale=a.mass_scale,
-                      friction_scale=a.friction_scale, duration=a.duration, report=a.report)
+                      friction_scale=a.friction_scale, duration=a.duration, command_source=a.command_source,
+                      report=a.report)
     return cfg, ros_args
 
 

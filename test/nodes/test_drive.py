@@ -125,3 +125,38 @@ def test_a_positions_only_drive_publishes_an_empty_velocity_array(ros, procs, tm
         assert list(m.name) == ['elbow', 'gripper', 'shoulder'] and len(m.velocity) == 0 and len(m.position) == 3
         assert math.isnan(m.effort[1])
     assert procs.stop(proc) == 'SIGINT'
+
+
+def test_a_drive_given_its_command_source_refuses_a_second_publisher(ros, procs, tmp_path) -> None:
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+
+    report = tmp_path / 'drive.json'
+    proc = procs.start([DRIVE, '--report', str(report), '--command-source', 'delay_relay', '--ros-args', '-r',
+                        f'__ns:={ros.namespace}'])
+    got: list[JointState] = []
+    ros.probe.create_subscription(JointState, 'joint_states', got.append, 1000)
+    relay = ros.add(Node('delay_relay', namespace=ros.namespace, context=ros.context))
+    pub = relay.create_publisher(Float64MultiArray, 'effort_controller/commands', 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and len(got) > 0, timeout=30), procs.log(proc)
+    end = time.monotonic() + 10
+    while _effort(got[-1])['joint1'] != 3.0 and time.monotonic() < end:
+        pub.publish(Float64MultiArray(data=[3.0, 0.5]))
+        ros.spin_for(0.005)
+    assert _effort(got[-1])['joint1'] == 3.0, procs.log(proc)
+    rogue = ros.add(Node('rogue', namespace=ros.namespace, context=ros.context))
+    bad = rogue.create_publisher(Float64MultiArray, 'effort_controller/commands', qos_profile_sensor_data)
+    assert ros.spin_until(lambda: bad.get_subscription_count() > 0, timeout=30)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:  # both publish; the rogue's torque must never reach the arm
+        pub.publish(Float64MultiArray(data=[3.0, 0.5]))
+        bad.publish(Float64MultiArray(data=[30.0, 5.0]))
+        ros.spin_for(0.005)
+    assert ros.spin_until(lambda: _effort(got[-1])['joint1'] == 0.0, timeout=5), 'no zero torque after the refusal'
+    assert all(_effort(m)['joint1'] != 30.0 for m in got)
+    assert procs.stop(proc) == 'SIGINT'
+    s = json.loads(report.read_text())['sources']
+    assert s['command_source'] == f'{ros.namespace}/delay_relay' and s['command_source.refused'] > 0
+    assert s['command_source.foreign'].startswith(f'{ros.namespace}/rogue (gid ') or 'not named yet' in \
+        s['command_source.foreign']
+    assert 'foreign publisher on' in procs.log(proc)
