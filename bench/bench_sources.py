@@ -30,18 +30,18 @@ from delay_control.ros_env import apply_to_this_process, claim_domain
 
 apply_to_this_process(claim_domain())
 
-import rclpy  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+import rclpy  # noqa: E402 -- after the environment is set
+from rclpy.node import Node  # noqa: E402 -- after the environment is set
+from std_msgs.msg import Float64MultiArray  # noqa: E402 -- after the environment is set
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402 -- after the environment is set
 
-from delay_control.nodes import sources as node_sources  # noqa: E402
-from delay_control.nodes.delay_relay import DelayRelay  # noqa: E402
-from delay_control.nodes.parameters import overrides  # noqa: E402
-from delay_control.nodes.plant_sim import PlantSim  # noqa: E402
-from delay_control.nodes.predictor_controller import PredictorController  # noqa: E402
-from delay_control.nodes.process import make_executor  # noqa: E402
-from delay_control.wire import Float64ArrayEncoder, JointStateEncoder, TrajectoryEncoder  # noqa: E402
+from delay_control.nodes import sources as node_sources  # noqa: E402 -- after the environment is set
+from delay_control.nodes.delay_relay import DelayRelay  # noqa: E402 -- after the environment is set
+from delay_control.nodes.parameters import overrides  # noqa: E402 -- after the environment is set
+from delay_control.nodes.plant_sim import PlantSim  # noqa: E402 -- after the environment is set
+from delay_control.nodes.predictor_controller import PredictorController  # noqa: E402 -- after the environment is set
+from delay_control.nodes.process import make_executor  # noqa: E402 -- after the environment is set
+from delay_control.wire import Float64ArrayEncoder, JointStateEncoder, TrajectoryEncoder  # noqa: E402 -- after the environment is set
 
 RATE_HZ = 1000.0
 
@@ -91,7 +91,7 @@ def main() -> int:
     # the feeders are named /feed/...: make each watch accept them as its source
     for node, names in ((plant, {'command_source': '/feed/delay_relay'}), (relay, {'input_source': '/feed/'
                         'predictor_controller'}), (ctrl, {'reference_source': '/feed/trajectory_generator'})):
-        from rclpy.parameter import Parameter  # noqa: PLC0415
+        from rclpy.parameter import Parameter  # noqa: PLC0415 -- only when it runs
 
         assert all(r.successful for r in node.set_parameters([Parameter(k, value=v) for k, v in names.items()]))
     assert not any(n.sources.blocked for n in (plant, relay, ctrl)), 'a watch judged a feeder foreign'

@@ -393,7 +393,7 @@ class Orchestrator:
     def _publishers_into_bag(self, found: list[dict[str, Any]]) -> None:
         """The bag's record of publishers (metadata.yaml) judged as the run expected, with what the watch found."""
         from delay_control import sources  # noqa: PLC0415 -- only when there is something to add
-        from delay_control.bag.storage.metadata import read_metadata_file, write_metadata_file  # noqa: PLC0415
+        from delay_control.bag.storage.metadata import read_metadata_file, write_metadata_file  # noqa: PLC0415 -- only when it runs
 
         try:
             info = read_metadata_file(self.plan.bag)

@@ -132,8 +132,8 @@ class Supervisor:
 
     def set_string(self, node: str, name: str, value: str, timeout: float) -> str | None:
         """Set ``node``'s string parameter ``name``; ``None`` when done, else why not."""
-        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: PLC0415
-        from rcl_interfaces.srv import SetParameters  # noqa: PLC0415
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: PLC0415 -- only when it runs
+        from rcl_interfaces.srv import SetParameters  # noqa: PLC0415 -- only when it runs
 
         key = f'/{node}/set_parameters'
         if key not in self._clients:

@@ -32,9 +32,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     import rclpy  # noqa: PLC0415 -- only when it runs
-    from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: PLC0415
-    from sensor_msgs.msg import JointState  # noqa: PLC0415
-    from std_msgs.msg import Float64MultiArray  # noqa: PLC0415
+    from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: PLC0415 -- only when it runs
+    from sensor_msgs.msg import JointState  # noqa: PLC0415 -- only when it runs
+    from std_msgs.msg import Float64MultiArray  # noqa: PLC0415 -- only when it runs
 
     rclpy.init()
     node = rclpy.create_node(args.name)
