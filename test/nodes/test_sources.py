@@ -144,3 +144,24 @@ def test_a_source_that_is_not_a_node_name_is_refused_naming_the_parameter(ros) -
     assert plant.params['command_source'] == ''
     with pytest.raises(ConfigError, match='command_source'):
         ros.node(PlantSim, {'command_source': 'a/b c'}, node_name='plant2')
+
+
+def test_relay_refuses_a_foreign_input_publisher_and_relays_nothing_from_then_on(ros) -> None:
+    from delay_control.nodes.delay_relay import DelayRelay
+
+    out: list[list[float]] = []
+    ros.probe.create_subscription(Float64MultiArray, 'output', lambda m: out.append(list(m.data)), 1000)
+    relay = ros.node(DelayRelay, {'delay': 0.0}, any_source=False)
+    assert relay.params['input_source'] == 'predictor_controller'
+    _sender(ros, 'predictor_controller', 'input', lambda: Float64MultiArray(data=[1.0, 2.0]))
+    assert ros.spin_until(lambda: len(out) > 20, 5.0)
+    _sender(ros, 'rogue', 'input', lambda: Float64MultiArray(data=[30.0, 5.0]), qos=qos_profile_sensor_data)
+    assert ros.spin_until(lambda: relay.sources.blocked is not None, 5.0)
+    ros.spin_for(0.1)  # whatever was relayed before the find has arrived
+    n, relayed = len(out), relay.counters['relayed']
+    watch = relay.sources.watches['input_source']
+    refused = watch.refused
+    assert ros.spin_until(lambda: watch.refused > refused + 50, 5.0)
+    assert relay.counters['relayed'] == relayed and len(out) == n  # nothing relayed since
+    assert [30.0, 5.0] not in out
+    assert _gid(ros, 'input', 'rogue') in relay.sources.blocked or 'not named yet' in relay.sources.blocked
