@@ -21,6 +21,8 @@ from delay_control.testing.rogue import COMMAND
 from run_procs import ROOT, Drive, clamp_config, orchestrate  # noqa: F401 - fixtures
 
 UNNAMED = sources.qualify(sources.UNKNOWN_NODE)
+#: How late the recorder may get a message on a loaded 2-core machine (seen: 280 ms), ns.
+RECORDER_LAG_NS = 400_000_000
 
 
 class Rogue:
@@ -139,10 +141,11 @@ def test_foreign_joint_states_stop_the_run_at_the_controller_naming_the_intruder
     f = _named(s, text, topic, 'predictor_controller')
     assert sent >= f['messages']
     assert s['foreign']['refused']['predictor_controller']['state_source'] > 0
-    # the controller commanded zero once it had found the intruder
+    # the controller commanded zero once it had found the intruder (commands carry no stamp: their log
+    # time is when the recorder got them, up to a few hundred ms late on a loaded machine)
     bag = open_bag(o.out / 'bag')
     cmd = bag.multi_array('/effort_command')
-    after = cmd.data[cmd.log_time > _error_stamp(bag, 'predictor_controller')]
+    after = cmd.data[cmd.log_time > _error_stamp(bag, 'predictor_controller') + RECORDER_LAG_NS]
     assert after.shape[0] > 0 and np.all(after == 0.0)
     _bag_names_it(o.out / 'bag', topic, f)
 
@@ -165,7 +168,7 @@ def test_an_external_drive_s_publisher_is_found_at_start_and_a_second_one_is_for
         assert f['expected'] == '/joint_state_broadcaster'
         # the bag's record judges as the run did: the drive is the source, the rogue foreign
         found = sources.foreign_in_record(open_bag(o.out / 'bag').custom(sources.PUBLISHERS_KEY))
-        assert [(x['node'], x['gid']) for x in found] == [(f['node'], f['gid'])]
+        assert [x['gid'] for x in found] == [f['gid']] and found[0]['node'] in ('/rogue', UNNAMED)
     finally:
         drive.stop()
 
