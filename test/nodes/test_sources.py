@@ -116,8 +116,9 @@ def test_controller_refuses_foreign_joint_states_and_commands_zero(ros) -> None:
         return JointTrajectory(header=_header(ctrl), joint_names=['joint1', 'joint2'],
                                points=[JointTrajectoryPoint(positions=[0.1, 0.1], velocities=[0.0, 0.0])])
 
-    ctrl = ros.node(PredictorController, {'controller': 'pd', 'state_timeout': 1.0, 'reference_timeout': 1.0},
-                    any_source=False)
+    # stepped by its timer: it goes on publishing, zeros (stepped by arriving states it would send none)
+    ctrl = ros.node(PredictorController, {'controller': 'pd', 'state_timeout': 1.0, 'reference_timeout': 1.0,
+                                          'trigger': 'timer'}, any_source=False)
     _sender(ros, 'plant_sim', 'joint_states', state)
     _sender(ros, 'trajectory_generator', 'reference', reference)
     assert ros.spin_until(lambda: cmds and cmds[-1] != [0.0, 0.0], 5.0)

@@ -21,7 +21,8 @@ from delay_control.testing.rogue import COMMAND
 from run_procs import ROOT, Drive, clamp_config, orchestrate  # noqa: F401 - fixtures
 
 UNNAMED = sources.qualify(sources.UNKNOWN_NODE)
-#: How late the recorder may get a message on a loaded 2-core machine (seen: 280 ms), ns.
+#: How late the recorder may get a message, and the relay and the plant act, on a loaded 2-core machine, ns
+#: (seen: 280 ms; beside the relay's 50 ms and the plant's command_timeout of 50 ms).
 RECORDER_LAG_NS = 400_000_000
 
 
@@ -141,11 +142,15 @@ def test_foreign_joint_states_stop_the_run_at_the_controller_naming_the_intruder
     f = _named(s, text, topic, 'predictor_controller')
     assert sent >= f['messages']
     assert s['foreign']['refused']['predictor_controller']['state_source'] > 0
-    # the controller commanded zero once it had found the intruder (commands carry no stamp: their log
-    # time is when the recorder got them, up to a few hundred ms late on a loaded machine)
+    # once the controller had found the intruder it commanded zero (or nothing: a controller stepped by
+    # arriving states gets none), and the arm was at zero torque; commands carry no stamp (their log time
+    # is when the recorder got them, up to a few hundred ms late on a loaded machine), states do
     bag = open_bag(o.out / 'bag')
+    late = _error_stamp(bag, 'predictor_controller') + RECORDER_LAG_NS
     cmd = bag.multi_array('/effort_command')
-    after = cmd.data[cmd.log_time > _error_stamp(bag, 'predictor_controller') + RECORDER_LAG_NS]
+    assert np.all(cmd.data[cmd.log_time > late] == 0.0)
+    states = bag.joint_states('/joint_states', ['joint1', 'joint2'])
+    after = states.effort[states.stamp > late]
     assert after.shape[0] > 0 and np.all(after == 0.0)
     _bag_names_it(o.out / 'bag', topic, f)
 
