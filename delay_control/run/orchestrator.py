@@ -93,6 +93,9 @@ class Orchestrator:
         self._signals = _Signals()
         self.sup: Any = None
         self.watch: graph_watch.GraphWatch | None = None
+        #: A node refused a foreign publisher: the loop is safe (zero torque), so the run stops as cleanly as a
+        #: completed one (its counts answered, the bag drained), not with a failure's short timeouts.
+        self._foreign_stop = False
         self._cpu_at_start: dict[str, float | None] = {}
 
     # --- set-up -----------------------------------------------------------------------
@@ -180,6 +183,7 @@ class Orchestrator:
             if self.watch is not None:
                 self.watch.poll(force=True)  # an abort may be an intruder's doing: name it now, before it leaves
                 if 'foreign publisher' in message:
+                    self._foreign_stop = True
                     self.watch.witness(self.sup.spin)
             child = self._owner.get(node)
             raise NodeFailed(node, f'aborted the run: {message}', child.tail() if child else '')
@@ -360,7 +364,7 @@ class Orchestrator:
     def _shutdown(self) -> None:
         # a failed run ends at once (short timeouts); a completed or interrupted one cleanly,
         # unless the user presses Ctrl-C again
-        failed = self.outcome.status == 'failed' or self._signals.count > 1
+        failed = (self.outcome.status == 'failed' and not self._foreign_stop) or self._signals.count > 1
         # Fast DDS files of the run (this process maps its children's too: those of one dead already)
         dds_files = shm.held_by([os.getpid(), *(c.pid for c in self.children if c.alive())])
         if self.sup is not None:

@@ -232,12 +232,16 @@ def foreign(outcome: Outcome) -> dict[str, Any]:
     ``publishers``: as the orchestrator found them, each with the messages of foreign writers counted on
     its topic from the find on (several foreign publishers on one topic share that count);
     ``by_topic``: the count by writer (:meth:`delay_control.run.graph_watch.GraphWatch.counts`);
-    ``refused``: per node and watched subscription, messages refused (nodes/sources.py).
+    ``refused``: per node and watched subscription, messages refused (nodes/sources.py): from the node's
+    stop reply, else its newest diagnostics.
     """
     counts = outcome.foreign_counts
     pubs = [{**f, 'messages': (counts.get(f['topic']) or {}).get('foreign')} for f in outcome.foreign]
-    refused = {n: {k.split('.')[0]: v for k, v in (r.get('counters') or {}).items() if k.endswith('.refused') and v}
-               for n, r in outcome.node_reports.items()}
+    # the stop replies' counts (exact), else the newest diagnostics' (a failed run's stop may go unanswered)
+    sources_of = {n: (outcome.node_reports.get(n) or {}).get('counters') or outcome.diagnostics.get(n) or {}
+                  for n in {*outcome.node_reports, *outcome.diagnostics}}
+    refused = {n: {k.split('.')[0]: int(float(v)) for k, v in c.items() if k.endswith('.refused') and float(v)}
+               for n, c in sources_of.items()}
     return {'publishers': pubs, 'by_topic': counts, 'refused': {n: v for n, v in refused.items() if v}}
 
 
