@@ -93,8 +93,13 @@ def test_the_orchestrator_tells_the_source_s_writer_by_its_published_count() -> 
     watch = GraphWatch(Sup(), {}, print)
     got = watch.counts({'/effort_controller/commands': 1100})['/effort_controller/commands']
     assert (got['source'], got['foreign'], got['writers']) == (4, 4, 2)
-    # the source's count far from every run of numbers: none is taken for it, all are foreign
-    assert watch.counts({'/effort_controller/commands': 5000})['/effort_controller/commands']['foreign'] == 8
+    # its count came late (the machine was loaded): the run closest below it is still the source's
+    late = watch.counts({'/effort_controller/commands': 1700})['/effort_controller/commands']
+    assert (late['source'], late['foreign']) == (4, 4) and 'closest below' in late['source_told_by']
+    # a run numbered beyond the source's count cannot be the source's
+    low = watch.counts({'/effort_controller/commands': 1000})['/effort_controller/commands']
+    assert (low['source'], low['foreign'], low['chains'][0]['first']) == (4, 4, 1094)
+    assert watch.counts({'/effort_controller/commands': 0})['/effort_controller/commands']['foreign'] == 8
 
 
 def test_the_bag_s_record_judges_every_publisher_and_takes_what_the_run_found() -> None:

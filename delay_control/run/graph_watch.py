@@ -19,7 +19,8 @@ from delay_control import sources, topics
 PERIOD = 0.2
 #: After a node refused a foreign publisher, how long its messages are counted before the run stops, s.
 COUNT_WINDOW = 0.5
-#: How far below its published count the source's last counted number may be (messages not counted at the stop).
+#: How far below its published count the source's last counted number is, at most, for ``source_told_by`` to say
+#: "its published count" (further: "closest below"; a loaded machine answered ~/status 0.6 s late).
 SOURCE_GAP = 200
 
 
@@ -129,19 +130,21 @@ class GraphWatch:
     def counts(self, published: Mapping[str, int]) -> dict[str, dict[str, Any]]:
         """Per counted topic: messages by writer, and the foreign ones (``published``: the source's exact counts).
 
-        A writer numbers its messages 1, 2, ...: the source's run of numbers ends at (or, when its last
-        messages were not counted before the stop, just below) its published count; every other run is a
-        foreign writer's.  Without that count, the longest run is taken for the source's.  Counted from the
-        first find on.
+        A writer numbers its messages 1, 2, ...: the source's run of numbers ends at (or, when its count
+        came a little after the counting ended, just below) its published count: the run closest below it
+        is the source's, every other run a foreign writer's (a foreign writer numbering ahead of the source
+        but below that count would be taken for it).  Without that count, the longest run is taken for the
+        source's.  Counted from the first find on.
         """
         out: dict[str, dict[str, Any]] = {}
         for topic, seqs in self.sup.seqs.items():
             chains = sources.writer_chains(seqs)
             own = self._at_stop.get(topic, published.get(topic))
             if own is not None:
-                near = [c for c in chains if 0 <= own - c[1] <= SOURCE_GAP]
-                mine = min(near, key=lambda c: own - c[1]) if near else None
-                how = 'its published count'
+                below = [c for c in chains if c[1] <= own]
+                mine = max(below, key=lambda c: c[1]) if below else None
+                how = 'its published count' if mine is not None and own - mine[1] <= SOURCE_GAP else \
+                    'the run of numbers closest below its published count'
             else:
                 mine = max(chains, key=lambda c: c[2]) if chains else None
                 how = 'the longest run of numbers (no published count)'
