@@ -1,24 +1,26 @@
 """The paper's tables run offline: every cell batched, our rows beside the paper's, gain margins, figures.
 
-The ``sweep`` command prints them (:mod:`delay_control.tables.formats` lays them out).
+The ``sweep`` command prints them (:mod:`delay_control.tables.formats` lays them out).  The cells run on the
+study engine (:mod:`delay_control.study.engine`): a table is a list of runs, one chunk, inline.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from delay_control import configs
 from delay_control import figures as fig
+from delay_control.core.delay_estimator import EstimatorConfig
 from delay_control.core.experiments import Cell, table_cells
-from delay_control.core.laws import GAIN_NAMES, KINDS, LABELS
+from delay_control.core.laws import KINDS, LABELS
 from delay_control.core.sensing import Sensing
 from delay_control.core.simulate import RunResult, simulate
+from delay_control.core.tune import gain_margins as core_margins
+from delay_control.study.engine import Engine
 
 TITLES = {
     1: 'Table 1: RMS and max |error| per link (deg) by input delay; ours (paper)',
@@ -29,7 +31,7 @@ TITLES = {
 
 def run_table(
     table: int, *, torque_policy: str = 'abort', gains: str = 'table', variants: bool = False,
-    sensing: Sensing | None = None,
+    sensing: Sensing | None = None, estimation: EstimatorConfig | None = None,
 ) -> tuple[list[Cell], list[RunResult]]:
     """Simulate every cell of ``table`` with the gains in ``config/``, batched.
 
@@ -40,6 +42,8 @@ def run_table(
             fixed for the whole table.
         variants: Table 3: add the other reading of its -100 % row (the CTR law with ``tau_hat = 0``).
         sensing: Run every cell with this sensing model (``None``: as the configuration says; off there).
+        estimation: Run every compensated cell with the predictor following the online delay estimate, starting
+            from the cell's assumed delay (Table 3: the row's wrong one).
 
     """
     base = configs.table_base(table, gains)
@@ -47,7 +51,41 @@ def run_table(
     exps = [c.experiment.with_controller(torque_policy=torque_policy) for c in cells]
     if sensing is not None:
         exps = [replace(e, sensing=sensing) for e in exps]
-    return cells, simulate(exps)
+    if estimation is not None:
+        exps = [replace(e, estimation=estimation) for e in exps]
+    return cells, Engine().simulate(exps)
+
+
+def auto_target(cells: Sequence[Cell], fixed: Sequence[RunResult], auto: Sequence[RunResult],
+                tolerance: float = 0.10) -> str:
+    """Whether every compensated cell run with estimation completes within ``tolerance`` of its column's nominal
+    cell (``tau_hat = tau``, fixed) RMS on both links: the line ``sweep --assumed-delay auto`` prints.
+
+    Table 3's -100 % rows (the traditional laws; the CTR law from ``tau_hat = 0``) are outside the target's
+    -90..+100 %: the second is said beside it.
+    """
+    nominal = {c.controller: r for c, r in zip(cells, fixed) if c.key == 0 and not c.variant}
+    worst, where, failed, outside = 0.0, '', [], []
+    for c, r in zip(cells, auto):
+        if not r.experiment.controller.compensated or c.controller not in nominal:
+            continue
+        if c.key <= -100:
+            ratio = '/'.join(f'{r.rms_deg[j] / nominal[c.controller].rms_deg[j] - 1:+.0%}' for j in (0, 1))
+            outside.append(f'{LABELS[c.controller]} from tau_hat = 0: ' + ('aborted' if not r.ok else ratio))
+            continue
+        if not r.ok:
+            failed.append(f'{LABELS[c.controller]} {c.key:+g}')
+            continue
+        for link in (0, 1):
+            off = r.rms_deg[link] / nominal[c.controller].rms_deg[link] - 1.0
+            if abs(off) > abs(worst):
+                worst, where = off, f'{LABELS[c.controller]} {c.key:+g}{" (" + c.variant + ")" if c.variant else ""} ' \
+                                    f'link{link + 1}'
+    met = not failed and abs(worst) <= tolerance
+    return (f'  target {"MET" if met else "NOT MET"}: with estimation every compensated cell completes within '
+            f'{tolerance:.0%} of its nominal cell\'s RMS: worst {worst:+.3%} ({where or "-"}); '
+            f'failed: {", ".join(failed) or "none"}' + (f' (outside the target: {"; ".join(outside)})' if outside
+                                                        else ''))
 
 
 def rows(
@@ -69,27 +107,8 @@ def rows(
 
 
 def gain_margins(cells: Sequence[Cell], *, top: float = 16.0, points: int = 33) -> list[float]:
-    """Per cell, the largest factor on its main gain (``ka``/``kb``, both links) with which it still finishes.
-
-    A trial near its stability limit is where hardware shows large errors; this says how near
-    each cell of our model is (``inf``: beyond ``top``; 0: it fails as it is).
-    """
-    factors = np.geomspace(1.0, top, points)
-    exps = []
-    for c in cells:
-        spec = c.experiment.controller
-        name = GAIN_NAMES[spec.kind][0]
-        for f in factors:
-            gains = dict(spec.gains)
-            gains[name] = tuple(f * v for v in gains[name])
-            exps.append(c.experiment.with_controller(gains=gains, torque_policy='abort'))
-    res = simulate(exps)
-    out = []
-    for i in range(len(cells)):
-        ok = [r.ok for r in res[i * points:(i + 1) * points]]
-        bad = next((j for j, o in enumerate(ok) if not o), None)
-        out.append(math.inf if bad is None else (0.0 if bad == 0 else float(factors[bad - 1])))
-    return out
+    """Per cell, its gain margin (:func:`delay_control.core.tune.gain_margins`), run on the study engine."""
+    return core_margins([c.experiment for c in cells], top=top, points=points, run=Engine().simulate)
 
 
 def figures(out_dir: Any, table: int, rows_: Sequence[dict[str, Any]]) -> list[Any]:

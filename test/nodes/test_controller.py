@@ -15,10 +15,11 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from delay_control import params as schema
 from delay_control import step_log
 from delay_control.core.controllers import Controller
+from delay_control.core.errors import ConfigError
 from delay_control.nodes.diagnostics import WARN
 from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.stamps import set_stamp
-from delay_control.nodes.predictor_controller import PredictorController
+from delay_control.nodes.predictor_controller import NO_EFFORT, PredictorController
 
 NAN = math.nan
 
@@ -115,7 +116,8 @@ def test_step_info_says_what_each_command_came_from(ros) -> None:
     cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
     rows: list[list[int]] = []
     ros.probe.create_subscription(Int64MultiArray, 'predictor_controller/step_info',
-                                  lambda m: rows.extend(np.asarray(m.data).reshape(-1, 5).tolist()), QOS_LOCKSTEP)
+                                  lambda m: rows.extend(np.asarray(m.data).reshape(-1, step_log.WIDTH).tolist()),
+                                  QOS_LOCKSTEP)
     ctl = ros.node(PredictorController, {'trigger': 'joint_states', 'controller': 'pd'})
     assert _connected(ros, ctl, state_pub, ref_pub)
     ms = 1_000_000
@@ -132,13 +134,75 @@ def test_step_info_says_what_each_command_came_from(ros) -> None:
     assert [r[step_log.SEQ] for r in rows] == list(range(n))
     for k, r in enumerate(rows):
         if k == 7:  # the NaN state: a zero without a step
-            assert r[1:] == [-1, -1, 0, step_log.ZERO] and cmds[k] == [0.0, 0.0]
+            assert r[1:] == [-1, -1, 0, step_log.ZERO, step_log.AS_BUILT] and cmds[k] == [0.0, 0.0]
         else:
-            assert r[1:] == [(k + 1) * ms, (k + 1) * ms, 0, 0] and cmds[k] != [0.0, 0.0]
+            assert r[1:] == [(k + 1) * ms, (k + 1) * ms, 0, 0, step_log.AS_BUILT] and cmds[k] != [0.0, 0.0]
+
+
+def test_arrival_mode_steps_once_per_state_with_its_samples_reference(ros) -> None:
+    """The wall-clock default: a step per state as it comes, on the reference of its sample; gaps held.
+
+    A state whose reference is older than half a period waits for it, until the next state; states
+    that never came are held periods; a drive gone quiet gets one zero command per state_timeout.
+    """
+    values = {'controller': 'pd', 'state_timeout': 0.5, 'reference_timeout': 5.0, 'torque_policy': 'clamp'}
+    cmds, state_pub, ref_pub = _wire(ros, 100)
+    ctl = ros.node(PredictorController, values)
+    assert ctl.on_arrival and not ctl.lockstep  # the default trigger
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    ms = 1_000_000
+    t0 = ctl.get_clock().now().nanoseconds
+    rng = np.random.default_rng(5)
+    q, dq, qr, dqr = (rng.normal(size=(8, 2)) * 0.2 for _ in range(4))
+    core = Controller(schema.controller_spec(values), 1e-3)
+    want = []
+
+    def expect(k_state, k_ref):
+        want.append(core.step(k_state * 1e-3, q[k_state], dq[k_state], qr[k_ref], dqr[k_ref])[0].tolist())
+
+    def settled(n):
+        assert ros.spin_until(lambda: len(cmds) >= n, 3.0)
+        ros.spin_for(0.02)
+        assert len(cmds) == n
+
+    ref_pub.publish(_ref(t0, qr[0], dqr[0]))
+    assert ros.spin_until(lambda: ctl._ref is not None, 3.0)
+    state_pub.publish(_reordered(t0, q[0], dq[0]))
+    expect(0, 0)
+    settled(1)
+    state_pub.publish(_reordered(t0 + ms, q[1], dq[1]))  # its reference is a period old: it waits ...
+    ros.spin_for(0.05)
+    assert len(cmds) == 1
+    ref_pub.publish(_ref(t0 + ms + ms // 5, qr[1], dqr[1]))  # ... for this one
+    expect(1, 1)
+    settled(2)
+    ref_pub.publish(_ref(t0 + 3 * ms, qr[3], dqr[3]))  # state 2 never comes: a held period
+    assert ros.spin_until(lambda: ctl._ref.stamp == t0 + 3 * ms, 3.0)
+    state_pub.publish(_reordered(t0 + 3 * ms, q[3], dq[3]))
+    core.hold(1)
+    expect(3, 3)
+    settled(3)
+    assert ctl.counters['held_periods'] == 1
+    state_pub.publish(_reordered(t0 + 4 * ms, q[4], dq[4]))  # waits; its reference never comes ...
+    ros.spin_for(0.05)
+    state_pub.publish(_reordered(t0 + 5 * ms, q[5], dq[5]))  # ... so the next state steps it on the newest
+    expect(4, 3)
+    settled(4)
+    ref_pub.publish(_ref(t0 + 5 * ms, qr[5], dqr[5]))
+    expect(5, 5)
+    settled(5)
+    assert cmds == want  # bit for bit the core's
+    assert ctl.counters['steps'] == 5 and ctl.counters['zero_commands'] == 0
+    # the drive goes quiet: a zero command once state_timeout has passed, said in the diagnostics
+    assert ros.spin_until(lambda: len(cmds) == 6, 3.0)
+    assert cmds[-1] == [0.0, 0.0] and ctl.counters['stale_states'] == 1
+    level, message, values = ctl._status()
+    assert level == WARN and 'no joint_states' in message and values['trigger'] == 'arrival'
 
 
 def test_timer_mode_matches_core_and_handles_bad_inputs(ros) -> None:
-    values = {'controller': 'pd', 'state_timeout': 0.3, 'reference_timeout': 5.0, 'diagnostics_period': 0.1}
+    values = {'trigger': 'timer', 'controller': 'pd', 'state_timeout': 0.3, 'reference_timeout': 5.0,
+              'diagnostics_period': 0.1}
     cmds, state_pub, ref_pub = _wire(ros, 100)
     ctl = ros.node(PredictorController, values)
     assert _connected(ros, ctl, state_pub, ref_pub)
@@ -220,3 +284,85 @@ def test_positions_only_drive_gets_backward_difference_velocities(ros) -> None:
     assert ctl.velocity_source == 'backward_difference' and ctl.counters['estimated_velocities'] == 19
     assert ros.spin_until(lambda: ctl.diag.last is not None and any(
         kv.key == 'velocity_source' and kv.value == 'backward_difference' for kv in ctl.diag.last.values), 2.0)
+
+
+def _state_with_effort(stamp_ns, q, dq, effort):
+    m = JointState(name=['joint1', 'joint2'], position=[float(v) for v in q], velocity=[float(v) for v in dq],
+                   effort=[float(v) for v in effort])
+    set_stamp(m.header.stamp, stamp_ns)
+    return m
+
+
+AUTO = {'trigger': 'joint_states', 'controller': 'pd_ctr', 'assumed_delay': 0.01, 'delay_estimation': 'auto',
+        'estimator.window': 100, 'estimator.every': 10, 'estimator.max_delay': 0.05, 'estimator.rate': 0.5}
+
+
+def _steps_with_effort(ros, values, n, effort_of):
+    """Lockstep steps on random states whose effort is ``effort_of(commands so far, k)``: commands and records."""
+    cmds, state_pub, ref_pub = _wire(ros, QOS_LOCKSTEP)
+    rows: list[list[int]] = []
+    ros.probe.create_subscription(Int64MultiArray, 'predictor_controller/step_info',
+                                  lambda m: rows.extend(np.asarray(m.data).reshape(-1, step_log.WIDTH).tolist()),
+                                  QOS_LOCKSTEP)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    rng = np.random.default_rng(8)
+    q, dq = rng.normal(size=(n, 2)) * 0.05, rng.normal(size=(n, 2)) * 0.2
+    qr, dqr = rng.normal(size=(n, 2)) * 0.05, rng.normal(size=(n, 2)) * 0.2
+    for k in range(n):
+        stamp = (k + 1) * 1_000_000
+        ref_pub.publish(_ref(stamp, qr[k], dqr[k]))
+        state_pub.publish(_state_with_effort(stamp, q[k], dq[k], effort_of(cmds, k)))
+        assert ros.spin_until(lambda k=k: len(cmds) == k + 1, 5.0)
+    stop = ros.probe.create_client(Trigger, 'predictor_controller/stop')
+    assert stop.wait_for_service(timeout_sec=5.0)
+    reply = stop.call_async(Trigger.Request())
+    assert ros.spin_until(lambda: reply.done() and len(rows) == n, 5.0), len(rows)
+    return ctl, np.array(cmds), np.array(rows), (q, dq, qr, dqr)
+
+
+def test_lockstep_estimation_moves_tau_hat_to_the_effort_s_delay_and_records_it(ros) -> None:
+    """The effort is the command 20 samples late: tau_hat goes from 10 ms to 20 ms, each step's in its record."""
+    d = 20
+
+    def effort(cmds, k):  # applied over the period that ended at sample k: u_{k-1-d}
+        return cmds[k - 1 - d] if k - 1 - d >= 0 else [0.0, 0.0]
+
+    n = 400
+    ctl, cmds, rows, (q, dq, qr, dqr) = _steps_with_effort(ros, AUTO, n, effort)
+    tau = rows[:, step_log.TAU_HAT]
+    assert tau[0] == 10_000_000 and tau[-1] == 20_000_000
+    assert np.abs(np.diff(tau)).max() <= 0.5 * 1e-3 * 1e9 + 1  # 0.5 s/s at 1 kHz
+    status = ctl._status()
+    assert status[2]['delay_estimation'] == 'auto' and status[2]['tau_hat_s'] == pytest.approx(0.02)
+    assert status[2]['delay_estimate_s'] == pytest.approx(0.02, abs=1e-9) and status[2]['delay_confidence'] > 0.99
+    # the records are all it takes to compute the commands again: the core, its window moved to each record's tau_hat
+    core = Controller(schema.controller_spec(AUTO), 1e-3, max_assumed_delay=0.05)
+    want = []
+    for k in range(n):
+        core.set_assumed_delay(tau[k] * 1e-9)
+        want.append(core.step(k * 1e-3, q[k], dq[k], qr[k], dqr[k])[0].tolist())
+    assert cmds.tolist() == want
+
+
+def test_a_drive_without_effort_keeps_the_configured_delay_and_says_so(ros) -> None:
+    ctl, _, rows, _ = _steps_with_effort(ros, AUTO, 150, lambda *_: [])
+    assert (rows[:, step_log.TAU_HAT] == 10_000_000).all()
+    level, message, values = ctl._status()
+    assert level == WARN and message == NO_EFFORT == 'no applied effort: estimation off'
+    assert values['delay_estimation'] == NO_EFFORT and values['tau_hat_s'] == pytest.approx(0.01)
+    assert 'delay_estimate_s' not in values
+
+
+def test_estimation_settings_are_checked_at_start_and_on_change(ros) -> None:
+    ctl = ros.node(PredictorController, {**AUTO, 'trigger': 'timer'})
+    res = ctl.set_parameters([Parameter('assumed_delay', value=0.2)])[0]  # beyond estimator.max_delay 0.05
+    assert not res.successful and 'estimator.max_delay' in res.reason
+    res = ctl.set_parameters([Parameter('estimator.rate', value=0.0)])[0]
+    assert not res.successful and 'estimator.rate' in res.reason
+    res = ctl.set_parameters([Parameter('estimator.min_delay', value=0.06)])[0]  # above max_delay
+    assert not res.successful and 'estimator' in res.reason
+    assert ctl.set_parameters([Parameter('estimator.window', value=200)])[0].successful
+    assert ctl.estimator.config.window == 200
+    with pytest.raises(ConfigError, match='estimator.max_delay'):
+        schema.estimator_config({**AUTO, 'assumed_delay': 0.06})
