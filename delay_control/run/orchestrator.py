@@ -18,7 +18,7 @@ import delay_control
 from delay_control import failures, realtime, topics
 from delay_control.progress import Progress
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
-from delay_control.run import connect, procs, shm
+from delay_control.run import connect, graph_watch, procs, security, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.outcome import Outcome, cpu_seconds
 from delay_control.run.plan import (NODES, RunPlan, realtime_asked, realtime_refused, realtime_text,
@@ -92,6 +92,10 @@ class Orchestrator:
         self._owner: dict[str, procs.Child] = {}  # node name -> its process
         self._signals = _Signals()
         self.sup: Any = None
+        self.watch: graph_watch.GraphWatch | None = None
+        #: A node refused a foreign publisher: the loop is safe (zero torque), so the run stops as cleanly as a
+        #: completed one (its counts answered, the bag drained), not with a failure's short timeouts.
+        self._foreign_stop = False
         self._cpu_at_start: dict[str, float | None] = {}
 
     # --- set-up -----------------------------------------------------------------------
@@ -119,6 +123,9 @@ class Orchestrator:
         self.outcome.domain_id = dom
         apply_to_this_process(dom, plan.discovery)  # this process's own node (rclpy reads it at init)
         env = ros_environ(dom, discovery=plan.discovery)
+        if plan.security is not None:  # SROS2: every process in its enclave, enforced (run/security.py)
+            env.update(security.environ(plan.security))
+            os.environ.update(security.environ(plan.security))  # this process's own node too
         env[realtime.PARENT_ENV] = str(os.getpid())  # every child ends with this process (PR_SET_PDEATHSIG)
         # the children import the very delay_control this process runs (a checkout or the install)
         root = str(Path(delay_control.__file__).resolve().parent.parent)
@@ -129,18 +136,23 @@ class Orchestrator:
         plan = self.plan
         logs = plan.out / 'logs'
         common = ['--ros-args', '--params-file', str(plan.params_file.resolve())]
+
+        def enclave(process: str) -> list[str]:
+            return security.ros_args(process) if plan.security is not None else []
+
         self.recorder = procs.start('recorder', procs.python_module(
-            'delay_control.run.recorder', '--spec', str((plan.out / 'recorder.json').resolve())),
+            'delay_control.run.recorder', '--spec', str((plan.out / 'recorder.json').resolve()),
+            *(['--ros-args', *enclave('recorder')] if plan.security is not None else [])),
             env, logs / 'recorder.log')
         self.children.append(self.recorder)
         self._owner[RECORDER] = self.recorder
         for name, group in plan.groups:
             if len(group) == 1:
                 remaps = list(topics.RELAY_REMAPS) if name == 'delay_relay' else []
-                argv = procs.python_module(f'delay_control.nodes.{name}', *common, *remaps)
+                argv = procs.python_module(f'delay_control.nodes.{name}', *common, *remaps, *enclave(name))
             else:  # composed: one executor for the group (nodes/compose.py names the node that fails)
                 without = [a for n in NODES if n not in group for a in ('--without', n)]
-                argv = procs.python_module('delay_control.nodes.compose', *without, *common)
+                argv = procs.python_module('delay_control.nodes.compose', *without, *common, *enclave(name))
             child = procs.start(name, argv, env, logs / f'{name}.log')
             self.children.append(child)
             for n in group:
@@ -154,7 +166,9 @@ class Orchestrator:
     # --- watching ---------------------------------------------------------------------
 
     def _check(self) -> None:
-        """Raise if a process died, a node aborted, or the user interrupted."""
+        """Raise if a process died, a node aborted, or the user interrupted (and watch the graph)."""
+        if self.watch is not None:
+            self.watch.poll()
         for child in self.children:
             if not child.alive():
                 names = [n for n, c in self._owner.items() if c is child]
@@ -166,6 +180,11 @@ class Orchestrator:
                 raise NodeFailed(who, reason, child.tail())
         if self.sup is not None and self.sup.aborts:
             node, message = self.sup.aborts[0]
+            if self.watch is not None:
+                self.watch.poll(force=True)  # an abort may be an intruder's doing: name it now, before it leaves
+                if 'foreign publisher' in message:
+                    self._foreign_stop = True
+                    self.watch.witness(self.sup.spin)
             child = self._owner.get(node)
             raise NodeFailed(node, f'aborted the run: {message}', child.tail() if child else '')
         if self._signals.count:
@@ -189,6 +208,31 @@ class Orchestrator:
         child = self._owner.get(blame) if blame else None
         raise NodeFailed(blame, f'not up and connected after {self.startup_timeout:g} s: ' + '; '.join(missing),
                          child.tail() if child else '')
+
+    def _find_state_source(self) -> None:
+        """``--plant external`` without ``--state-source``: the one node publishing joint_states is the drive's.
+
+        Found once, now (the drive is up and matched), and set as the controller's ``state_source``: from
+        then on a second publisher there is foreign.
+        """
+        topic = topics.JOINT_STATES.resolved
+        end = time.monotonic() + 5.0
+        while True:
+            eps = self.sup.publishers(topic)
+            if eps and all(ep.known for ep in eps) or time.monotonic() > end:
+                break
+            self.sup.spin(0.05)
+        nodes = sorted({ep.node for ep in eps})
+        if len(nodes) != 1:
+            raise NodeFailed('predictor_controller', f'{topic} has {len(nodes)} publishing nodes '
+                             f'({", ".join(map(str, eps)) or "none"}): the drive\'s cannot be told; name it with '
+                             '--state-source NODE (or --state-source "" to take any)')
+        problem = self.sup.set_string('predictor_controller', 'state_source', nodes[0], 5.0)
+        if problem is not None:
+            raise NodeFailed('predictor_controller', f'state_source not set to {nodes[0]}: {problem}')
+        self.watch.expect(topic, nodes[0])
+        self.outcome.state_source = nodes[0]
+        self.log(f'run: {topic} comes from {nodes[0]} (found at start): the controller takes it from no other')
 
     # --- the experiment ---------------------------------------------------------------
 
@@ -320,11 +364,14 @@ class Orchestrator:
     def _shutdown(self) -> None:
         # a failed run ends at once (short timeouts); a completed or interrupted one cleanly,
         # unless the user presses Ctrl-C again
-        failed = self.outcome.status == 'failed' or self._signals.count > 1
+        failed = (self.outcome.status == 'failed' and not self._foreign_stop) or self._signals.count > 1
         # Fast DDS files of the run (this process maps its children's too: those of one dead already)
         dds_files = shm.held_by([os.getpid(), *(c.pid for c in self.children if c.alive())])
         if self.sup is not None:
             try:
+                if self.watch is not None:
+                    self.watch.settle(self.sup.spin)
+                    self.watch.stop_counting()
                 self._stop_nodes(failed)
                 self._drain(failed)
             except Exception as err:  # noqa: BLE001 - whatever happens, the processes are stopped below
@@ -338,10 +385,31 @@ class Orchestrator:
             if out.status == 'completed':  # the bag may not be complete: not a completed run
                 out.status = 'failed'
                 out.error = NodeFailed('recorder', f'{rec.death()} while closing the bag', rec.tail())
+        if self.watch is not None:
+            out.foreign = list(self.watch.found)
+            out.foreign_counts = self.watch.counts(out.published)
+            self._publishers_into_bag(out.foreign)
         if self.sup is not None:
             self.sup.close()
             self.sup = None
         out.shm_removed = len(shm.remove_dead(dds_files))  # what killed children left in /dev/shm
+
+    def _publishers_into_bag(self, found: list[dict[str, Any]]) -> None:
+        """The bag's record of publishers (metadata.yaml) judged as the run expected, with what the watch found."""
+        from delay_control import sources  # noqa: PLC0415 -- only when there is something to add
+        from delay_control.bag.storage.metadata import read_metadata_file, write_metadata_file  # noqa: PLC0415 -- only when it runs
+
+        try:
+            info = read_metadata_file(self.plan.bag)
+            if info is None:
+                return
+            custom = info.setdefault('custom_data', {}) or {}
+            info['custom_data'] = custom
+            expected = {t: c.source for t, c in self.watch.checks.items()} if self.watch is not None else {}
+            custom[sources.PUBLISHERS_KEY] = sources.merged_record(custom.get(sources.PUBLISHERS_KEY), found, expected)
+            write_metadata_file(self.plan.bag, info)
+        except Exception as err:  # noqa: BLE001 - the summary still names them
+            self.log(f'run: the publishers could not be judged in the bag\'s metadata: {err}')
 
     # --- the whole run ------------------------------------------------------------------
 
@@ -355,7 +423,11 @@ class Orchestrator:
         t_start = time.monotonic()
         with self._signals:
             try:
-                self.sup = Supervisor()
+                self.sup = Supervisor(security.ros_args(security.ORCHESTRATOR) if plan.security is not None else ())
+                expected = graph_watch.expected(plan.config, plan.lockstep)
+                if plan.find_state_source:  # judged once found (_find_state_source)
+                    expected.pop(topics.JOINT_STATES.resolved, None)
+                self.watch = graph_watch.GraphWatch(self.sup, expected, self.log)
                 self.log(f'run: {plan.clock} clock, plant {plan.plant}, '
                          f'processes: {plan.describe_processes()}; ROS domain '
                          f'{out.domain_id}; logs in {plan.out / "logs"}')
@@ -364,6 +436,8 @@ class Orchestrator:
                 finally:
                     self._write_pids()
                 self._wait_connected()
+                if plan.find_state_source:
+                    self._find_state_source()
                 granted = self._query_realtime(timeout=2.0)
                 self.log(f'run: real time granted: {realtime_text(granted)}')
                 refused = realtime_refused(granted)
@@ -374,6 +448,7 @@ class Orchestrator:
                 self.log(f'run: connected after {out.connect_s:.2f} s; starting {what}')
                 self._start_nodes()
                 t_start = time.monotonic()
+                self.watch.started()
                 cpu0 = {c.name: cpu_seconds(c.pid) for c in self.children}
                 self._cpu_at_start = cpu0
                 self._wait_done(t_start)

@@ -38,6 +38,9 @@ PROCESS_SHAPES = ('one', 'control', 'node')
 DEFAULT_SHAPE = 'one'
 #: The nodes of the control side (shape ``control``; with an external drive ``one`` is the same).
 CONTROL_SIDE = ('delay_relay', 'predictor_controller', 'trajectory_generator')
+#: ``predictor_controller.state_source`` of an external drive's run until the orchestrator has found the drive's
+#: publisher of ``joint_states`` (empty: any, for the moment between its start and the find).
+FIND_SOURCE = ''
 #: ``--realtime``: by role (on), none (off), or as the configuration says (config).
 REALTIME_MODES = ('on', 'off', 'config')
 #: The recorder's SCHED_FIFO priority (on): below the loop's nodes (theirs: params.REALTIME_PRIORITY);
@@ -59,6 +62,7 @@ class RunPlan:
         flags: The command-line choices, as given (stored in the bag).
         discovery: ``local`` or ``user`` (see the module doc).
         exclude_topics: Topics the recorder leaves out (of :data:`delay_control.topics.EXCLUDABLE`).
+        security: An SROS2 keystore: every process in its enclave, security enforced (run/security.py).
 
     """
 
@@ -71,6 +75,7 @@ class RunPlan:
     flags: dict[str, Any] = field(default_factory=dict)
     discovery: str = 'local'
     exclude_topics: tuple[str, ...] = ()
+    security: Path | None = None
 
     @property
     def duration(self) -> float:
@@ -96,6 +101,11 @@ class RunPlan:
     def nodes(self) -> tuple[str, ...]:
         """The nodes this run starts (no plant_sim with an external drive)."""
         return tuple(n for n in NODES if not (n == 'plant_sim' and self.plant == 'external'))
+
+    @property
+    def find_state_source(self) -> bool:
+        """Whether the orchestrator finds the drive's ``joint_states`` publisher at start (external, none named)."""
+        return self.plant == 'external' and self.config['predictor_controller'].get('state_source') == FIND_SOURCE
 
     @property
     def single_process(self) -> bool:
@@ -159,6 +169,8 @@ def make_plan(
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
     discovery: str | None = None,
     exclude_topics: Sequence[str] = (),
+    state_source: str | None = None,
+    security: Path | None = None,
 ) -> RunPlan:
     """Merge ``config`` (default: configs.default_config()) with the flags and check it all.
 
@@ -167,6 +179,10 @@ def make_plan(
         processes: One of :data:`PROCESS_SHAPES` (default :data:`DEFAULT_SHAPE`).
         discovery: ``local`` or ``user``; default ``user`` for ``plant='external'``, else ``local``.
         exclude_topics: Topics not to record, each of :data:`delay_control.topics.EXCLUDABLE`.
+        state_source: The node whose ``joint_states`` the controller takes (``predictor_controller.state_source``);
+            default: ``plant_sim``, or with ``plant='external'`` the one node the graph shows publishing them
+            once the drive is up (:data:`FIND_SOURCE`: the orchestrator finds it and sets the parameter).
+        security: An SROS2 keystore with an enclave per process (:mod:`delay_control.run.security`).
 
     Raises:
         ConfigError: A value is refused (the message names it); nothing has been started.
@@ -178,7 +194,8 @@ def make_plan(
     processes = processes or DEFAULT_SHAPE
     flags = {'config': str(path), 'controller': controller, 'delay': delay, 'assumed_delay': assumed_delay,
              'duration': duration, 'clock': clock, 'plant': plant, 'processes': processes,
-             'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics)}
+             'realtime': realtime, 'discovery': discovery, 'exclude_topics': list(exclude_topics),
+             'state_source': state_source, 'security': None if security is None else str(security)}
     if realtime not in REALTIME_MODES:
         raise ConfigError(f'--realtime must be one of {", ".join(REALTIME_MODES)}, got {realtime!r}')
     if processes not in PROCESS_SHAPES:
@@ -198,6 +215,10 @@ def make_plan(
                              duration=duration, clock=clock)
     for node, values in (overrides or {}).items():
         cfg = _set(cfg, node, **dict(values))
+    if state_source is not None:
+        cfg = _set(cfg, 'predictor_controller', state_source=state_source)
+    elif plant == 'external' and 'state_source' not in cfg.get('predictor_controller', {}):
+        cfg = _set(cfg, 'predictor_controller', state_source=FIND_SOURCE)
     cfg = {n: params.merged(n, cfg.get(n, {})) for n in (*NODES, 'experiment')}
     mode = cfg['experiment']['clock']
     if plant == 'external' and mode == 'lockstep':
@@ -210,8 +231,13 @@ def make_plan(
         c = cfg['predictor_controller']
         delay_ms = cfg['delay_relay']['delay'] * 1e3
         out = Path('runs') / time.strftime(f'%Y%m%d-%H%M%S_{c["controller"]}_{delay_ms:g}ms_{mode}')
-    return RunPlan(cfg, mode, plant, processes, Path(out), path, flags, discovery,
-                   tuple(dict.fromkeys(exclude_topics)))
+    plan = RunPlan(cfg, mode, plant, processes, Path(out), path, flags, discovery,
+                   tuple(dict.fromkeys(exclude_topics)), None if security is None else Path(security))
+    if plan.security is not None:
+        from delay_control.run import security as sec  # noqa: PLC0415 -- only for a secured run
+
+        sec.check_keystore(plan.security, sec.enclaves(['recorder', *(name for name, _ in plan.groups)]))
+    return plan
 
 
 def _mode(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, Any]]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,8 +24,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
-from delay_control import topics
+from delay_control import sources, topics
 from delay_control.diagnostic_names import node_of
+from delay_control.nodes.messages import message_class
 
 NODE_NAME = '_delay_control_run'
 
@@ -47,15 +48,20 @@ class Status:
 class Supervisor:
     """The orchestrator's node (see module doc); :meth:`close` it."""
 
-    def __init__(self) -> None:
+    def __init__(self, ros_args: Sequence[str] = ()) -> None:
+        """``ros_args``: after ``--ros-args`` (an SROS2 enclave)."""
         self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=['run', '--ros-args', *ros_args] if ros_args else None, context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node(NODE_NAME, context=self.context, start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.status: dict[str, Status] = {}
         self.aborts: list[tuple[str, str]] = []
         self._clients: dict[str, Any] = {}
+        #: Per topic counted (:meth:`count`): the publication sequence numbers of its messages, in arrival order.
+        self.seqs: dict[str, list[int]] = {}
+        self._counting: dict[str, Any] = {}
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS.name, self._on_diagnostics, qos)
 
@@ -83,6 +89,36 @@ class Supervisor:
         """Publishers of ``topic`` in the graph."""
         return self.node.count_publishers(topic)
 
+    def publishers(self, topic: str) -> list[sources.Endpoint]:
+        """Every publisher of ``topic`` in the graph: node and endpoint GID."""
+        return [sources.endpoint(i.node_name, i.node_namespace, i.endpoint_gid)
+                for i in self.node.get_publishers_info_by_topic(topic)]
+
+    def count(self, topic: str, msgtype: str) -> None:
+        """From now on, keep the publication sequence number of every message on ``topic`` (best effort: any writer).
+
+        This executor (SingleThreadedExecutor) passes rclpy's MessageInfo, which the nodes' EventsExecutor
+        cannot: the numbers of two writers interleave (:func:`delay_control.sources.writer_chains` splits them).
+        """
+        if topic in self.seqs:
+            return
+        seqs: list[int] = []
+        self.seqs[topic] = seqs
+        self._counting[topic] = self.node.create_subscription(message_class(msgtype), topic,
+                                      lambda _data, info: seqs.append(info['publication_sequence_number']),
+                                      QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+
+    def stop_counting(self) -> None:
+        """End every :meth:`count` subscription (the counts stay): 1 kHz in this executor slows its service calls."""
+        for sub in self._counting.values():
+            self.node.destroy_subscription(sub)
+        self._counting.clear()
+
+    def counting_all(self, topic: str) -> bool:
+        """Whether :meth:`count`'s subscription on ``topic`` has matched every publisher the graph shows."""
+        sub = self._counting.get(topic)
+        return sub is not None and sub.get_publisher_count() >= self.node.count_publishers(topic)
+
     def count_subscribers(self, topic: str) -> int:
         """Subscribers of ``topic`` in the graph."""
         return self.node.count_subscribers(topic)
@@ -93,6 +129,31 @@ class Supervisor:
         if service not in self._clients:
             self._clients[service] = self.node.create_client(Trigger, service)
         return self._clients[service]
+
+    def set_string(self, node: str, name: str, value: str, timeout: float) -> str | None:
+        """Set ``node``'s string parameter ``name``; ``None`` when done, else why not."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: PLC0415 -- only when it runs
+        from rcl_interfaces.srv import SetParameters  # noqa: PLC0415 -- only when it runs
+
+        key = f'/{node}/set_parameters'
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(SetParameters, key)
+        client = self._clients[key]
+        end = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() > end:
+                return f'{key} is not available'
+            self.spin(0.01)
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
+            type=ParameterType.PARAMETER_STRING, string_value=value))])
+        future = client.call_async(req)
+        while not future.done():
+            if time.monotonic() > end:
+                client.remove_pending_request(future)
+                return f'{key} did not answer in {timeout:g} s'
+            self.spin(0.01)
+        result = future.result().results[0]
+        return None if result.successful else (result.reason or 'refused')
 
     def ready(self, service: str) -> bool:
         """Whether ``service`` has a server."""
