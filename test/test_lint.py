@@ -1,4 +1,4 @@
-"""The tree is ruff-clean under ``ruff.toml``, and every ``# noqa`` says why."""
+"""The tree is ruff-clean under ``ruff.toml``, every ``# noqa`` says why, and test modules have names of their own."""
 
 from __future__ import annotations
 
@@ -55,3 +55,12 @@ def test_the_noqa_pattern_tells_a_reason_from_none() -> None:
     for bad in ('import x  # noqa', 'import x  # noqa: E402', 'import x  # noqa: E402, F401 '):
         m = NOQA.search(bad)
         assert not m['codes'] or len(m['rest'].strip(' -#')) < 8, bad
+
+
+def test_every_test_module_has_a_name_of_its_own() -> None:
+    """pytest imports test modules by their basename (no packages here): two of one name fail the whole collection."""
+    seen: dict[str, list[str]] = {}
+    for path in sorted((ROOT / 'test').rglob('test_*.py')):
+        if 'node_modules' not in path.parts:
+            seen.setdefault(path.name, []).append(str(path.relative_to(ROOT)))
+    assert not {name: paths for name, paths in seen.items() if len(paths) > 1}

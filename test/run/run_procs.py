@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -191,3 +193,32 @@ class Drive:
             return json.loads(self.report_path.read_text(encoding='utf-8'))
         except (OSError, ValueError):
             return {}
+
+
+#: argv prefix that runs a command as the account ``{user}``: setpriv keeps only CAP_DAC_READ_SEARCH (the
+#: interpreter may live under /root, which the account could not read otherwise), so it has no real-time rights.
+AS_USER = ['setpriv', '--reuid={user}', '--regid={user}', '--clear-groups', '--inh-caps=+dac_read_search',
+           '--ambient-caps=+dac_read_search']
+
+
+@pytest.fixture
+def normal_user() -> Iterator[str]:
+    """A second Unix account (no home, no login, no real-time rights), removed after the test; skips without root."""
+    if os.geteuid() != 0:
+        pytest.skip('making a user account needs root')
+    if not (shutil.which('useradd') and shutil.which('setpriv')):
+        pytest.skip('useradd and setpriv (util-linux) are needed')
+    name = f'dcrt{os.getpid() % 100000}'
+    subprocess.run(['useradd', '--no-create-home', '--shell', '/usr/sbin/nologin', name], check=True,
+                   capture_output=True)
+    try:
+        yield name
+    finally:
+        subprocess.run(['userdel', name], check=False, capture_output=True)
+
+
+def user_dir(prefix: str) -> Path:
+    """A directory any account may write (a second user's home, logs and run output), removed by the caller."""
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    path.chmod(0o777)
+    return path

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -18,7 +19,7 @@ from delay_control.bag import open_bag
 from delay_control.ros_env import ros_environ
 from delay_control.testing.rogue import COMMAND
 
-from run_procs import ROOT, Drive, clamp_config, orchestrate  # noqa: F401 - fixtures
+from run_procs import AS_USER, ROOT, Drive, clamp_config, normal_user, orchestrate, user_dir  # noqa: F401 - fixtures
 
 UNNAMED = sources.qualify(sources.UNKNOWN_NODE)
 #: How late the recorder may get a message, and the relay and the plant act, on a loaded 2-core machine, ns
@@ -178,19 +179,35 @@ def test_an_external_drive_s_publisher_is_found_at_start_and_a_second_one_is_for
         drive.stop()
 
 
-def test_two_runs_at_once_each_on_its_own_domain_see_no_foreign_publisher(orchestrate) -> None:
-    """Two runs started side by side without ROS_DOMAIN_ID (as two users would): no cross-talk."""
+def test_two_users_runs_at_once_each_on_its_own_domain_see_no_foreign_publisher(orchestrate, normal_user) -> None:
+    """Two users' runs side by side, neither naming a ROS_DOMAIN_ID: the second by another Unix account.
+
+    Each claims its own domain (the shared lock directory), and neither's graph shows a publisher of
+    the other: no cross-talk.
+    """
     env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
-    runs = [orchestrate(name, '--clock', 'lockstep', '--duration', '1', '--single-process', '--no-figures', env=env)
-            for name in ('first', 'second')]
-    codes = [o.wait(timeout=180) for o in runs]
-    assert codes == [0, 0], [o.text() for o in runs]
-    sums = [o.summary() for o in runs]
-    assert sums[0]['ros_domain_id'] != sums[1]['ros_domain_id']
-    for o, s in zip(runs, sums):
-        assert s['foreign']['publishers'] == [] and 'FOREIGN' not in o.text()
-        record = json.loads(open_bag(o.out / 'bag').custom(sources.PUBLISHERS_KEY))
-        # every loop topic had one publisher, the run's own node
-        assert {t: [p['node'] for p in pubs] for t, pubs in record['topics'].items()} == {
-            t: [record['expected'][t]] for t in record['topics']}
-        assert '/effort_controller/commands' in record['topics'] and '/clock' in record['topics']
+    home = user_dir('dc_other_home_')  # the other account's home, ROS logs and run output
+    other = dict(env, HOME=str(home), ROS_HOME=str(home), ROS_LOG_DIR=str(home), PYTHONPATH=str(ROOT),
+                 MPLCONFIGDIR=str(home))
+    runs = []
+    try:
+        runs.append(orchestrate('first', '--clock', 'lockstep', '--duration', '1', '--single-process', '--no-figures',
+                                env=env))
+        runs.append(orchestrate(str(home / 'second'), '--clock', 'lockstep', '--duration', '1', '--single-process',
+                                '--no-figures', env=other, prefix=[a.format(user=normal_user) for a in AS_USER]))
+        codes = [o.wait(timeout=180) for o in runs]
+        assert codes == [0, 0], [o.text() for o in runs]
+        sums = [o.summary() for o in runs]
+        assert (runs[1].out / 'summary.json').stat().st_uid != os.getuid()  # the second run was the other user's
+        assert sums[0]['ros_domain_id'] != sums[1]['ros_domain_id']
+        for o, s in zip(runs, sums):
+            assert s['foreign']['publishers'] == [] and 'FOREIGN' not in o.text()
+            record = json.loads(open_bag(o.out / 'bag').custom(sources.PUBLISHERS_KEY))
+            # every loop topic had one publisher, the run's own node
+            assert {t: [p['node'] for p in pubs] for t, pubs in record['topics'].items()} == {
+                t: [record['expected'][t]] for t in record['topics']}
+            assert '/effort_controller/commands' in record['topics'] and '/clock' in record['topics']
+    finally:
+        for o in runs:
+            o.close()
+        shutil.rmtree(home, ignore_errors=True)

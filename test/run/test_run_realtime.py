@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import signal
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,7 +21,7 @@ from delay_control.run import procs
 from delay_control.run.procs import running
 from delay_control.run.summary import diagnostics_by_node
 
-from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
+from run_procs import AS_USER, clamp_config, normal_user, orchestrate, user_dir  # noqa: F401 - fixtures
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason='SCHED_FIFO needs root or an rtprio limit')
@@ -69,45 +68,19 @@ def test_what_was_granted_is_said_before_the_experiment_starts(orchestrate, clam
     assert got['delay_control_recorder']['applied']['refused'] == []
 
 
-#: A normal user the test makes, with only the capability to read the root-owned interpreter and checkout.
-_AS_USER = ['setpriv', '--reuid={user}', '--regid={user}', '--clear-groups', '--inh-caps=+dac_read_search',
-            '--ambient-caps=+dac_read_search']
-
-
-@pytest.fixture
-def normal_user() -> str:
-    """A user account made for the test (removed after it)."""
-    import shutil
-    import subprocess
-
-    if os.geteuid() != 0:
-        pytest.skip('making a user account needs root')
-    if not (shutil.which('useradd') and shutil.which('setpriv')):
-        pytest.skip('useradd and setpriv (util-linux) are needed')
-    name = f'dcrt{os.getpid() % 100000}'
-    subprocess.run(['useradd', '--no-create-home', '--shell', '/usr/sbin/nologin', name], check=True,
-                   capture_output=True)
-    try:
-        yield name
-    finally:
-        subprocess.run(['userdel', name], check=False, capture_output=True)
-
-
 def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_runs_on(normal_user, tmp_path) -> None:
     import shutil
     import sys
-    import tempfile
 
     from delay_control.ros_env import ros_environ
     from run_procs import ROOT
 
-    home = Path(tempfile.mkdtemp(prefix='dcrt_home_'))  # the user's: logs of rcl
-    home.chmod(0o777)
+    home = user_dir('dcrt_home_')  # the user's: logs of rcl
     env = ros_environ(int(os.environ['ROS_DOMAIN_ID']))
     env.pop('DELAY_CONTROL_REALTIME')  # the node's own defaults: SCHED_FIFO 45, memory locked
     env.update(HOME=str(home), ROS_LOG_DIR=str(home), PYTHONPATH=str(ROOT))
     log_path = tmp_path / 'generator.log'
-    prefix = [a.format(user=normal_user) for a in _AS_USER]
+    prefix = [a.format(user=normal_user) for a in AS_USER]
     try:
         node = procs.start('trajectory_generator',
                            [*prefix, sys.executable, '-m', 'delay_control.nodes.trajectory_generator'], env, log_path)
