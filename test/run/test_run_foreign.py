@@ -164,6 +164,7 @@ def test_an_external_drive_s_publisher_is_found_at_start_and_a_second_one_is_for
         o = orchestrate('external', '--config', str(clamp_config), '--plant', 'external', '--duration', '40',
                         '--single-process', '--no-figures')
         o.wait_for('run: /joint_states comes from /joint_state_broadcaster (found at start)')
+        o.wait_for('starting')  # the rogue while the run runs (connecting takes seconds: it could be gone by then)
         rogue('/joint_states', '--rate', '1000', '--duration', '3')
         code = o.wait(timeout=120)
         text = o.text()
