@@ -8,8 +8,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from delay_control.cli import flags
 from delay_control.core.errors import ConfigError
 from delay_control.core.laws import KINDS
@@ -18,13 +16,10 @@ from delay_control.progress import Progress
 
 def _doc(args: argparse.Namespace) -> dict[str, Any]:
     """The spec file's document with the flags' overrides (they count in its hash)."""
+    from delay_control.study.spec import read  # noqa: PLC0415 -- the study package loads on use
+
     path = Path(args.target[0])
-    if not path.is_file():
-        raise ConfigError(f'study spec {path} does not exist')
-    try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
-    except yaml.YAMLError as err:
-        raise ConfigError(f'{path}: not YAML: {err}') from None
+    doc = read(path)
     if not isinstance(doc, dict):
         raise ConfigError(f'{path}: a study spec is a mapping, got {type(doc).__name__}')
     for key in ('controllers', 'duration', 'torque_policy', 'chunk_size', 'config'):

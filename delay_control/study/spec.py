@@ -354,15 +354,21 @@ def from_dict(doc: Any, *, base_dir: Path | None = None, max_runs: int | None = 
     return spec
 
 
-def load(path: str | Path, *, max_runs: int | None = None) -> StudySpec:
-    """Read and check a study spec file."""
+def read(path: str | Path) -> Any:
+    """The YAML document of a study spec file (unchecked); a missing file or bad YAML is a ConfigError naming it."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f'study spec {path} does not exist')
     try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        return yaml.safe_load(path.read_text(encoding='utf-8'))
     except yaml.YAMLError as err:
         raise ConfigError(f'{path}: not YAML: {err}') from None
+
+
+def load(path: str | Path, *, max_runs: int | None = None) -> StudySpec:
+    """Read and check a study spec file."""
+    path = Path(path)
+    doc = read(path)
     try:
         return from_dict(doc, base_dir=path.parent, max_runs=max_runs)
     except ConfigError as err:
