@@ -145,7 +145,9 @@ def test_arrival_mode_steps_once_per_state_with_its_samples_reference(ros) -> No
     A state whose reference is older than half a period waits for it, until the next state; states
     that never came are held periods; a drive gone quiet gets one zero command per state_timeout.
     """
-    values = {'controller': 'pd', 'state_timeout': 0.5, 'reference_timeout': 5.0, 'torque_policy': 'clamp'}
+    # no periodic status during the test: the one asked for at the end reports what happened since the start
+    values = {'controller': 'pd', 'state_timeout': 0.5, 'reference_timeout': 5.0, 'torque_policy': 'clamp',
+              'diagnostics_period': 60.0}
     cmds, state_pub, ref_pub = _wire(ros, 100)
     ctl = ros.node(PredictorController, values)
     assert ctl.on_arrival and not ctl.lockstep  # the default trigger
