@@ -264,7 +264,7 @@ class PredictorController(LoopNode):
             return
         self._ref, self._ref_error = got, None
         if self.on_arrival and self._waiting is not None and self._ref_covers(self._waiting):
-            self._step_arrived(self._waiting)
+            self._step_arrived(self._waiting, self._now())
 
     # --- stepping ---------------------------------------------------------------------------
 
@@ -396,15 +396,14 @@ class PredictorController(LoopNode):
         if not self.gate.running:
             return
         if self._waiting is not None:
-            self._step_arrived(self._waiting)  # its reference did not come in time: the newest there is
+            self._step_arrived(self._waiting, now)  # its reference did not come in time: the newest there is
         if state is not None and self._ref is not None and not self._ref_covers(state):
             self._waiting = state
             return
-        self._step_arrived(state)
+        self._step_arrived(state, now)
 
-    def _step_arrived(self, state: _Sample | None) -> None:
+    def _step_arrived(self, state: _Sample | None, now: int) -> None:
         self._waiting = None
-        now = self._now()
         if state is not None:
             last = self._stepped
             if last is not None and state.stamp <= last and state.stamp > last - self.params['state_timeout'] * 1e9:

@@ -68,11 +68,7 @@ def heatmaps(out: Path, fig_dir: Path) -> list[Path]:
             ax.set_ylabel(ya)
             ax.set_title(f'{kind}, link {link + 1}')
     fig.suptitle(f'{man.get("name") or out.name}: RMS tracking error over the grid')
-    fig.tight_layout()
-    path = Path(fig_dir) / 'study_heatmap.png'
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return [_save(plt, fig, Path(fig_dir) / 'study_heatmap.png')]
 
 
 def _lognorm(grid: np.ndarray) -> Any:
@@ -111,11 +107,15 @@ def distributions(out: Path, fig_dir: Path) -> list[Path]:
         for ax in axes[:, link]:
             ax.legend(fontsize=7)
     fig.suptitle(f'{man.get("name") or out.name}: {len(cols["run"])} runs')
+    return [_save(plt, fig, Path(fig_dir) / 'study_distribution.png')]
+
+
+def _save(plt: Any, fig: Any, path: Path) -> Path:
+    """Lay out, write and close ``fig``; its path."""
     fig.tight_layout()
-    path = Path(fig_dir) / 'study_distribution.png'
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return [path]
+    return path
 
 
 def along(out: Path, fig_dir: Path) -> list[Path]:
@@ -141,11 +141,7 @@ def along(out: Path, fig_dir: Path) -> list[Path]:
         axes[link].set_xlabel(xa)
         axes[link].set_ylabel(f'RMS error link {link + 1}, deg')
         axes[link].legend(fontsize=7)
-    fig.tight_layout()
-    path = Path(fig_dir) / 'study_along.png'
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return [_save(plt, fig, Path(fig_dir) / 'study_along.png')]
 
 
 def draw(out: Path, fig_dir: Path) -> list[Path]:

@@ -154,6 +154,17 @@ def clamp_config(tmp_path: Path) -> Path:
     return write_config(tmp_path / 'clamp.yaml', predictor_controller={'torque_policy': 'clamp'})
 
 
+def interrupt(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """End a child as Ctrl-C would (SIGINT), SIGKILL if it is not gone within ``timeout`` s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 class Drive:
     """The ros2_control test drive (delay_control.testing.drive) as a child of a test; :meth:`stop` ends it by pid."""
 
@@ -182,13 +193,7 @@ class Drive:
 
     def stop(self) -> dict:
         """SIGINT (SIGKILL after 10 s) by pid; the drive's report (empty if it wrote none)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        interrupt(self.proc)
         try:
             return json.loads(self.report_path.read_text(encoding='utf-8'))
         except (OSError, ValueError):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ from delay_control.bag import open_bag
 from delay_control.ros_env import ros_environ
 from delay_control.testing.rogue import COMMAND
 
-from run_procs import AS_USER, ROOT, Drive, clamp_config, normal_user, orchestrate, user_dir  # noqa: F401 - fixtures
+from run_procs import AS_USER, ROOT, Drive, clamp_config, interrupt, normal_user, orchestrate, user_dir  # noqa: F401 - fixtures
 
 UNNAMED = sources.qualify(sources.UNKNOWN_NODE)
 #: How late the recorder may get a message, and the relay and the plant act, on a loaded 2-core machine, ns
@@ -41,13 +40,7 @@ class Rogue:
 
     def stop(self) -> int:
         """End it (SIGINT, then SIGKILL); the messages it sent."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        interrupt(self.proc)
         try:
             return int(json.loads(self.report.read_text())['sent'])
         except (OSError, ValueError, KeyError):
