@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +20,10 @@ if TYPE_CHECKING:
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
+#: The nodes of a process take turns: the n-th status is published ``PHASES[n % 4]`` of a period late.
+PHASES = (0.0, 0.5, 0.25, 0.75)
+_made = itertools.count()
+
 
 def _fmt(value: Any) -> str:
     if isinstance(value, float):
@@ -32,7 +37,9 @@ class Diagnostics:
     ``build()`` returns ``(level, message, values)``; it runs on a steady-clock timer, so
     diagnostics keep coming under sim time and while a lockstep loop waits.  The status is
     named as diagnostic_updater names it (``"<node>: <task>"``, the node's hardware_id; see
-    :mod:`delay_control.diagnostic_names`).
+    :mod:`delay_control.diagnostic_names`).  Several nodes in one process (``loop``) publish at
+    phases a quarter period apart: each report runs in the loop's one thread, and four at once
+    would hold it for a millisecond.
     """
 
     def __init__(self, node: Node, period: float, build: Callable[[], tuple[int, str, Mapping[str, Any]]],
@@ -50,13 +57,27 @@ class Diagnostics:
         if gate is not None:
             gate.before_stop(self.publish)  # the run's last window, in the bag too
         self._clock = steady_clock()
-        self._timer = node.create_timer(period, self.publish, clock=self._clock)
+        self._phase = PHASES[next(_made) % len(PHASES)]
+        self._timer = self._starter = None
         self.last: DiagnosticStatus | None = None
+        self.set_period(period)
 
     def set_period(self, period: float) -> None:
-        """Change the publishing period."""
-        self._node.destroy_timer(self._timer)
-        self._timer = self._node.create_timer(period, self.publish, clock=self._clock)
+        """Publish every ``period``, the first at this status's phase of a period from now."""
+        for timer in (self._timer, self._starter):
+            if timer is not None:
+                self._node.destroy_timer(timer)
+        self._timer = self._starter = None
+        if not self._phase:
+            self._timer = self._node.create_timer(period, self.publish, clock=self._clock)
+            return
+
+        def first() -> None:
+            self._starter.cancel()  # not destroyed in its own callback: at the next set_period, or with the node
+            self._timer = self._node.create_timer(period, self.publish, clock=self._clock)
+            self.publish()
+
+        self._starter = self._node.create_timer(period * self._phase, first, clock=self._clock)
 
     def publish(self) -> None:
         """Build and publish the status now (nothing while a :class:`RunGate` holds the node)."""

@@ -73,8 +73,8 @@ class LoopStats:
     """
 
     def __init__(self) -> None:
-        self._ticks: list[int] = []
-        self._exec: list[int] = []
+        self._ticks: list[int] = []  # periods, ns
+        self._exec: list[int] = []  # execution times, ns
         self._last_tick: int | None = None
         self._started: int | None = None
         self._steps = 0
@@ -103,18 +103,16 @@ class LoopStats:
         """Return the window's numbers and start a new window.
 
         Besides this project's keys (``loop_rate_hz``, ``period_*_ms``), controller_manager's
-        (``periodicity.*`` in Hz, one per period; ``execution_time.*`` in us).
+        (``periodicity.*`` in Hz, one per period; ``execution_time.*`` in us).  One sort per
+        series (:func:`quantiles`): the report runs in the loop's thread.
         """
         now = time.monotonic_ns()
         elapsed = max(now - self._window_start, 1) * 1e-9
         out: dict[str, Any] = {'loop_rate_hz': self._steps / elapsed, 'steps': self.total_steps}
-        if self._ticks:
-            d = np.asarray(self._ticks, dtype=np.float64) * 1e-6
-            out.update(period_p50_ms=float(np.percentile(d, 50)), period_p99_ms=float(np.percentile(d, 99)),
-                       period_max_ms=float(d.max()))
-        else:
-            out.update(period_p50_ms=math.nan, period_p99_ms=math.nan, period_max_ms=math.nan)
-        ticks = np.asarray(self._ticks, dtype=np.float64)
+        ticks = np.sort(np.asarray(self._ticks, dtype=np.float64))
+        p50, p99 = quantiles(ticks, (50.0, 99.0))
+        out.update(period_p50_ms=p50 * 1e-6, period_p99_ms=p99 * 1e-6,
+                   period_max_ms=ticks[-1] * 1e-6 if ticks.size else math.nan)
         out.update(_stats('periodicity', 1e9 / ticks[ticks > 0]))
         out.update(_stats('execution_time', np.asarray(self._exec, dtype=np.float64) * 1e-3))
         self._ticks = []
@@ -122,6 +120,24 @@ class LoopStats:
         self._steps = 0
         self._window_start = now
         return out
+
+
+def quantiles(ordered: np.ndarray, qs: tuple[float, ...]) -> tuple[float, ...]:
+    """``np.percentile(values, qs)`` (its linear method) of values already sorted; NaN when empty.
+
+    A numpy percentile costs about 45 us a call; indexing a sorted window costs a few.
+    """
+    n = ordered.size
+    if not n:
+        return tuple(math.nan for _ in qs)
+    out = []
+    for q in qs:
+        pos = q / 100.0 * (n - 1)
+        lo = int(pos)
+        hi = min(lo + 1, n - 1)
+        a, b = float(ordered[lo]), float(ordered[hi])
+        out.append(a + (b - a) * (pos - lo))
+    return tuple(out)
 
 
 def _stats(name: str, values: np.ndarray) -> dict[str, float]:
@@ -133,8 +149,8 @@ def _stats(name: str, values: np.ndarray) -> dict[str, float]:
 
 
 def percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float]:
-    """Return mean, p99 and max of a list of nanosecond values, in ms (NaN when empty)."""
-    if not values_ns:
+    """Return mean, p99 and max of nanosecond values, in ms (NaN when empty)."""
+    if not len(values_ns):
         return {'mean_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan}
-    d = np.asarray(values_ns, dtype=np.float64) * 1e-6
-    return {'mean_ms': float(d.mean()), 'p99_ms': float(np.percentile(d, 99)), 'max_ms': float(d.max())}
+    d = np.sort(np.asarray(values_ns, dtype=np.float64)) * 1e-6
+    return {'mean_ms': float(d.mean()), 'p99_ms': quantiles(d, (99.0,))[0], 'max_ms': float(d[-1])}
