@@ -224,6 +224,10 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('phase', [0.0, 0.0], 'phase per joint, rad', lo=-100.0, hi=100.0),
         Param('clock_mode', 'wall', 'wall: timer; lockstep: one reference per /clock tick',
               choices=('wall', 'lockstep'), read_only=True),
+        Param('lead', 0.001, 'wall clock: publish each sample this long before its time, s (rounded to whole '
+              'periods; the controller steps on each joint state at once with the reference of its time, where a '
+              'generator on its own timer phase would make it wait for up to a period); lockstep: unused',
+              lo=0.0, hi=1.0, read_only=True),
         PAUSED,
         *_realtime_params('trajectory_generator'),
     ),

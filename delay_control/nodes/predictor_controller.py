@@ -38,6 +38,8 @@ _TAU_PARAMS = {'assumed_delay', 'loop_delay', 'delay_estimation'}
 NO_EFFORT = 'no applied effort: estimation off'
 #: References kept while waiting for the matching state (lockstep).
 _REF_BUFFER = 100
+#: Wall clock: the newest references kept, of which a step takes the one nearest its state's time.
+_WALL_REFS = 8
 
 
 class _Bad:
@@ -83,7 +85,8 @@ class PredictorController(LoopNode):
         Controller(self.spec, 1.0 / self.rate_hz).step(0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))  # warm-up
         self._state: _Sample | None = None
         self._state_error: str | None = None  # the newest state could not be used (missing joint)
-        self._ref: _Sample | None = None
+        self._ref: _Sample | None = None  # the newest reference
+        self._wall_refs: deque[_Sample] = deque(maxlen=_WALL_REFS)  # wall: the newest few, oldest first
         self._ref_error: str | None = None
         self._last_t: int | None = None
         self._ages: list[int] = []  # wall: age of the state each step used, ns
@@ -262,6 +265,9 @@ class PredictorController(LoopNode):
                 self._refs.popitem(last=False)
             self._drain()
             return
+        if self._wall_refs and got.stamp <= self._wall_refs[-1].stamp:
+            self._wall_refs.clear()  # the generator restarted (or went back): its older samples are not of this run
+        self._wall_refs.append(got)
         self._ref, self._ref_error = got, None
         if self.on_arrival and self._waiting is not None and self._ref_covers(self._waiting):
             self._step_arrived(self._waiting, self._now())
@@ -379,8 +385,20 @@ class PredictorController(LoopNode):
         self.stats.done()
 
     def _ref_covers(self, state: _Sample) -> bool:
-        """Whether the newest reference is of ``state``'s sample: stamped at most half a period before it."""
+        """Whether the reference of ``state``'s sample is here: the newest is at most half a period before it.
+
+        (References come on a grid one period apart: none that comes later can be nearer.)
+        """
         return self._ref is not None and self._ref.stamp >= state.stamp - 5e8 / self.rate_hz
+
+    def _ref_for(self, state: _Sample) -> _Sample | None:
+        """The reference nearest ``state``'s time (the generator's ``lead`` sends it ahead of that time)."""
+        best = None
+        for ref in reversed(self._wall_refs):
+            if best is not None and abs(ref.stamp - state.stamp) >= abs(best.stamp - state.stamp):
+                break
+            best = ref
+        return best
 
     def _on_arrival(self, state: _Sample | None) -> None:
         """Wall clock, ``trigger: arrival``: one step per new state (``None``: an unusable one, a zero command).
@@ -441,9 +459,10 @@ class PredictorController(LoopNode):
             self._publish(None)
 
     def _timer_step(self, now: int, state: _Sample | None = None) -> tuple[float, float] | None:
-        """A wall-clock step on ``state`` (default the newest) and the newest reference; ``None``: command zero."""
+        """A wall-clock step on ``state`` (default the newest) and the reference nearest its time; ``None``: zero."""
         v = self.params.values
-        state, ref = state or self._state, self._ref
+        state = state or self._state
+        ref = self._ref_for(state) if state is not None else self._ref
         if self._state_error or self._ref_error:
             return None
         if state is None or ref is None:

@@ -1,6 +1,7 @@
 """The desired trajectory as a ROS node: ``reference`` (trajectory_msgs/JointTrajectory), one point each.
 
-Wall clock: a paced timer, ``t = 0`` at the first tick; lockstep: one reference per ``/clock``.
+Wall clock: a paced timer, ``t = 0`` at the first tick, each sample published ``lead`` ahead of its
+time; lockstep: one reference per ``/clock``.
 Topics, parameters and modes: doc/trajectory_generator.md.
 """
 
@@ -36,6 +37,7 @@ class TrajectoryGenerator(LoopNode):
         self.joint_names = list(v['joint_names'])
         self.lockstep = v['clock_mode'] == 'lockstep'
         self.profile = schema.trajectory(v)
+        self._lead = round(v['lead'] * self.rate_hz)  # wall: samples published ahead of their time
         self.t0_ns: int | None = None
         self.published = 0
         self._encoder = TrajectoryEncoder(self.joint_names)  # serialized: no message objects per tick
@@ -73,10 +75,12 @@ class TrajectoryGenerator(LoopNode):
         if not self.gate.running:
             return
         due = self.due(self._now())
+        lead = self._lead
         if self.t0_ns is None:
             self.t0_ns = self.pacer.t0_ns
+            due = range(due.start - lead, due.stop)  # the first tick: the samples up to its lead too
         for k in due:
-            self._send(self.pacer.time_ns(k), *self._sample(k))
+            self._send(self.pacer.time_ns(k + lead), *self._sample(k + lead))
         self.stats.steps(len(due))
         self.stats.done()
 

@@ -142,7 +142,8 @@ def test_step_info_says_what_each_command_came_from(ros) -> None:
 def test_arrival_mode_steps_once_per_state_with_its_samples_reference(ros) -> None:
     """The wall-clock default: a step per state as it comes, on the reference of its sample; gaps held.
 
-    A state whose reference is older than half a period waits for it, until the next state; states
+    A state whose reference is older than half a period waits for it, until the next state; of
+    references sent ahead, the step takes the one nearest the state's time; states
     that never came are held periods; a drive gone quiet gets one zero command per state_timeout.
     """
     # no periodic status during the test: the one asked for at the end reports what happened since the start
@@ -193,10 +194,18 @@ def test_arrival_mode_steps_once_per_state_with_its_samples_reference(ros) -> No
     ref_pub.publish(_ref(t0 + 5 * ms, qr[5], dqr[5]))
     expect(5, 5)
     settled(5)
+    # a generator's lead: references of the next two samples before state 6, on a phase of their own;
+    # the step takes the one nearest the state's time, not the newest
+    ref_pub.publish(_ref(t0 + 6 * ms + 3 * ms // 10, qr[6], dqr[6]))
+    ref_pub.publish(_ref(t0 + 7 * ms + 3 * ms // 10, qr[7], dqr[7]))
+    assert ros.spin_until(lambda: ctl._ref.stamp == t0 + 7 * ms + 3 * ms // 10, 3.0)
+    state_pub.publish(_reordered(t0 + 6 * ms, q[6], dq[6]))
+    expect(6, 6)
+    settled(6)
     assert cmds == want  # bit for bit the core's
-    assert ctl.counters['steps'] == 5 and ctl.counters['zero_commands'] == 0
+    assert ctl.counters['steps'] == 6 and ctl.counters['zero_commands'] == 0
     # the drive goes quiet: a zero command once state_timeout has passed, said in the diagnostics
-    assert ros.spin_until(lambda: len(cmds) == 6, 3.0)
+    assert ros.spin_until(lambda: len(cmds) == 7, 3.0)
     assert cmds[-1] == [0.0, 0.0] and ctl.counters['stale_states'] == 1
     level, message, values = ctl._status()
     assert level == WARN and 'no joint_states' in message and values['trigger'] == 'arrival'

@@ -38,7 +38,9 @@ def test_wall_reference_equals_core_trajectory_at_stamps(ros) -> None:
     assert (steps > 0).all() and (steps % 1_000_000 == 0).all(), steps  # on the 1 kHz grid, in order
     # none lost unsaid: a gap is only a stall longer than the pacer's burst, which it counts as skipped
     assert int((steps // 1_000_000 - 1).sum()) <= gen.pacer.skipped, (steps.max(), gen.pacer.skipped)
-    assert (stamps[0] - gen.t0_ns) % 1_000_000 == 0
+    assert stamps[0] == gen.t0_ns  # t = 0: the first tick's ...
+    # ... which, as every tick, also sent the sample one period (the default lead) ahead of it
+    assert gen.published == gen.pacer.next_k - gen.pacer.skipped + 1
     _check(got, profile, gen.t0_ns)
     assert np.ptp([m.points[0].positions[0] for m in got]) > 0.01  # it moves
     # a profile change applies from the next sample, time goes on
