@@ -43,7 +43,7 @@ from delay_control import params  # noqa: E402 -- after sys.path is set
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.run.outcome import cpu_seconds, steal_ms  # noqa: E402 -- after sys.path is set
-from delay_control.run.plan import RECORDER_PRIORITY  # noqa: E402 -- after sys.path is set
+from delay_control.run.plan import CONTROL_SIDE, RECORDER_PRIORITY  # noqa: E402 -- after sys.path is set
 from delay_control.run.summary import diagnostics_by_node  # noqa: E402 -- after sys.path is set
 
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')
@@ -65,21 +65,34 @@ def _real_node(node: str) -> list[str]:
     return [sys.executable, '-m', f'delay_control.nodes.{node}', '--ros-args', *rt, *remap]
 
 
-def floor(api: str, seconds: float, rt: bool, real: str | None = None,
-          timing: dict[str, dict[str, float]] | None = None) -> dict[str, float]:
-    """CPU us per tick of each floor role, the five running together as the loop does.
+def floor_groups(shape: str) -> list[tuple[str, ...]]:
+    """The floor's processes for a ``run --processes`` shape: the nodes of each (the recorder alone)."""
+    if shape == 'one':
+        return [NODES, ('recorder',)]
+    if shape == 'control':
+        return [('plant_sim',), CONTROL_SIDE, ('recorder',)]
+    return [(n,) for n in FLOOR_ROLE]
 
-    With ``real``, that role is the project's node instead (fed by the floor's others): its cost
-    in the same topology, beside the floor role's.  ``timing`` gets each timer role's lateness.
+
+def floor(api: str, seconds: float, rt: bool, real: str | None = None,
+          timing: dict[str, dict[str, float]] | None = None, shape: str = 'node') -> dict[str, float]:
+    """CPU us per tick of each floor process, the five roles running together as the loop does.
+
+    ``shape``: the roles grouped into processes as ``run --processes`` groups the nodes (one
+    executor a process); the CPU is per process, named by its first node.  With ``real`` (shape
+    ``node``), that role is the project's node instead (fed by the floor's others): its cost in the
+    same topology, beside the floor role's.  ``timing`` gets each timer role's lateness, by node.
     """
     env = _env()
     procs = {}
     reports = {}
-    for node, role in FLOOR_ROLE.items():
-        reports[node] = Path(tempfile.mkstemp(prefix=f'floor_{role}_', suffix='.json')[1])
-        argv = [sys.executable, str(ROOT / 'bench' / 'floor_nodes.py'), role, '--api', api,
-                '--realtime', str(PRIO[node] if rt else 0), '--report', str(reports[node])]
-        if node == real:
+    for group in floor_groups(shape):
+        node = group[0]
+        reports[node] = Path(tempfile.mkstemp(prefix=f'floor_{FLOOR_ROLE[node]}_', suffix='.json')[1])
+        argv = [sys.executable, str(ROOT / 'bench' / 'floor_nodes.py'), *(FLOOR_ROLE[n] for n in group),
+                '--api', api, '--realtime', str(max(PRIO[n] for n in group) if rt else 0),
+                '--report', str(reports[node])]
+        if node == real and len(group) == 1:
             argv = _real_node(node)
         procs[node] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                        start_new_session=True)
@@ -99,11 +112,12 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
-    for node, path in reports.items():
+    by_role = {role: node for node, role in FLOOR_ROLE.items()}
+    for path in reports.values():
         text = path.read_text()
         path.unlink()
         if timing is not None and text:
-            timing[node] = json.loads(text)
+            timing.update({by_role[role]: t for role, t in json.loads(text).items()})
     return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in procs if c0[n] is not None and c1[n] is not None}
 
 

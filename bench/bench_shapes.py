@@ -11,9 +11,10 @@ shape once before the next repetition starts):
 * shapes (``run --processes``): ``one``, ``control``, ``node``.
 
 For each mode and shape it prints runs completed of runs started, missed deadlines against
-rclpy's floor (bench/floor_nodes.py, minimal nodes, same topology, measured in the same run and
-mode), period p99 of the worst window, the relay's applied-delay error p99 (worst window) and max
-against the floor timer's lateness p99, RMS against a lockstep run, CPU per tick, and VM steal.
+rclpy's floor (bench/floor_nodes.py: minimal nodes, same topology, measured in the same run and
+mode, its roles grouped into processes as the shape groups the nodes), period p99 of the worst
+window, the relay's applied-delay error p99 (worst window) and max against the floor timer's
+lateness p99, RMS against a lockstep run, CPU per tick, and VM steal.
 
     .venv/bin/python bench/bench_shapes.py [--runs 3] [--duration 30] [--modes root load user userload hand]
                                            [--shapes one control node] [--out DIR]
@@ -130,16 +131,21 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
           f'(worst {dev:.0f} %) | {cores:.2f} | {steal} |' + ('  ' + '; '.join(fails) if fails else ''))
 
 
-def floor_of(mode: str, seconds: float) -> dict[str, Any]:
-    """rclpy's floor in ``mode``'s conditions: its worst role's missed deadlines and lateness p99."""
+def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
+    """rclpy's floor in ``mode``'s conditions and ``shape``'s processes.
+
+    Its worst role's missed deadlines (the controller's by the real one's rule: a state stepped more
+    than a period after its stamp), and the worst timer's lateness p99 (plant, generator).
+    """
     timing: dict[str, dict[str, float]] = {}
     with busy_loops(mode in ('load', 'userload'), seconds + 30.0):
-        floor('raw', seconds, rt=mode in ('root', 'load'), timing=timing)
-    roles = [t for t in timing.values() if t.get('samples')]
+        floor('raw', seconds, rt=mode in ('root', 'load'), timing=timing, shape=shape)
+    roles = {n: t for n, t in timing.items() if t.get('samples')}
     if not roles:
         return {}
-    return {'missed_pct': max(t['missed'] / t['samples'] * 100 for t in roles),
-            'lateness_p99_ms': max(t['lateness_p99_ms'] for t in roles)}
+    timers = [t for n, t in roles.items() if n != 'predictor_controller'] or list(roles.values())
+    return {'missed_pct': max(t['missed'] / t['samples'] * 100 for t in roles.values()),
+            'lateness_p99_ms': max(t['lateness_p99_ms'] for t in timers)}
 
 
 def main() -> int:
@@ -162,7 +168,7 @@ def main() -> int:
     lock_rms = lock['error_deg']['rms']
     print(f'lockstep reference ({args.duration:g} s): RMS {lock_rms[0]:.4f} / {lock_rms[1]:.4f} deg')
     run_modes = [m for m in args.modes if m != 'hand']
-    floors = {m: floor_of(m, args.floor_duration) for m in run_modes}
+    floors = {(m, shape): floor_of(m, shape, args.floor_duration) for m in run_modes for shape in args.shapes}
     results: dict[tuple[str, str], list[dict[str, Any]]] = {}
     hands: list[tuple[str, bool, dict[str, Any]]] = []
     for i in range(args.runs):
@@ -176,14 +182,14 @@ def main() -> int:
                 for rt in (False, True):
                     hands.append((shape, rt, by_hand(out / f'hand_{shape}_{i}_{"rt" if rt else "nort"}',
                                                      args.hand_duration, rt, shape)))
-    print('\nfloor (raw minimal nodes, same mode): ' + '; '.join(
-        f'{m} missed {f.get("missed_pct", math.nan):.2f} %, lateness p99 {f.get("lateness_p99_ms", math.nan):.2f} ms'
-        for m, f in floors.items()))
+    print('\nfloor (raw minimal nodes, same mode and shape): ' + '; '.join(
+        f'{m} {shape} missed {f.get("missed_pct", math.nan):.2f} %, timer lateness p99 '
+        f'{f.get("lateness_p99_ms", math.nan):.2f} ms' for (m, shape), f in floors.items()))
     print('\n| mode | shape | completed | missed deadlines, worst node | period p99, worst window | relay error p99 / '
           'max | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run |')
     print('|---|---|---|---|---|---|---|---|---|')
     for (mode, shape), runs in results.items():
-        report(mode, shape, runs, lock_rms, floors.get(mode, {}))
+        report(mode, shape, runs, lock_rms, floors.get((mode, shape), {}))
     print('\nby hand (the executables of each shape, defaults and remaps only; commands per joint state in 1 s '
           'windows, seen from outside):')
     for shape, rt, h in hands:

@@ -6,10 +6,15 @@ bookkeeping: what it costs per tick is what rclpy and DDS cost.  ``--api plain``
 message objects (as a minimal example node would); ``--api raw`` publishes and takes
 serialized bytes (as the project's nodes do).
 
-    python bench/floor_nodes.py ROLE [--api plain|raw] [--realtime PRIO] [--report FILE]
+    python bench/floor_nodes.py ROLE [ROLE ...] [--api plain|raw] [--controller timer|arrival]
+                                [--realtime PRIO] [--report FILE]
 
-ROLE: plant, relay, controller, generator, recorder.  Runs until SIGINT/SIGTERM; with ``--report``, a
-timer role then writes how late its ticks ran (the nodes' Pacer rule: late by more than a period is missed).
+ROLE: plant, relay, controller, generator, recorder; several roles share one process and one executor,
+as ``run --processes one`` composes the loop's nodes.  Runs until SIGINT/SIGTERM; with ``--report``, it
+then writes how late each role's ticks ran, ``{role: {...}}`` (the nodes' Pacer rule: late by more than
+a period is missed).  The controller steps on each joint state as it arrives (``--controller arrival``,
+the real node's default ``trigger``), missing a deadline when the state is more than a period old, as
+the real node counts; ``--controller timer`` gives it a timer of its own.
 """
 
 from __future__ import annotations
@@ -59,25 +64,29 @@ def _reference() -> JointTrajectory:
 class Floor(Node):
     """One role of the loop, minimal."""
 
-    def __init__(self, role: str, raw: bool) -> None:
+    def __init__(self, role: str, raw: bool, arrival: bool = True) -> None:
         super().__init__(f'floor_{role}')
         self.raw = raw
         pub = {'plant': ('/joint_states', _joint_state), 'generator': ('/reference', _reference),
                'controller': ('/effort_command', lambda: Float64MultiArray(data=[1.0, 2.0]))}
         subs = {'plant': ['/effort_controller/commands'], 'controller': ['/joint_states', '/reference'],
                 'relay': ['/effort_command']}
+        arrival = arrival and role == 'controller'
         if role in pub:
             topic, make = pub[role]
             self._pub = self.create_publisher(TOPICS[topic], topic, QOS_PUB)
             self._make = make
             self._bytes = bytearray(serialize_message(make()))
             self._stamped = hasattr(make(), 'header')
-            self._timer = self.create_timer(0.001, self._tick)
+            if not arrival:
+                self._timer = self.create_timer(0.001, self._tick)
         self.pacer = Pacer(1000.0)
         self.lateness_ns = np.zeros(1 << 20, dtype=np.int64)  # 17 min of ticks; later ones are not kept
         self.ticks = 0
         for topic in subs.get(role, []):
-            self.create_subscription(TOPICS[topic], topic, self._take, QOS_SUB, raw=raw)
+            on_state = arrival and topic == '/joint_states'
+            self.create_subscription(TOPICS[topic], topic, self._arrived if on_state else self._take, QOS_SUB,
+                                     raw=raw or on_state)
         if role == 'relay':
             self._pub = self.create_publisher(Float64MultiArray, '/effort_controller/commands', QOS_PUB)
             self.create_subscription(Float64MultiArray, '/effort_command', self._forward, QOS_SUB, raw=True)
@@ -109,6 +118,18 @@ class Floor(Node):
     def _take(self, msg: object) -> None:
         pass
 
+    def _arrived(self, data: bytes) -> None:
+        # the real controller's trigger: a step per joint state; late when the state is a period old
+        now = time.time_ns()
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        if self.ticks < self.lateness_ns.size:
+            self.lateness_ns[self.ticks] = now - (sec * 1_000_000_000 + nsec)
+        self.ticks += 1
+        if self.raw:
+            self._pub.publish(bytes(self._bytes))
+        else:
+            self._pub.publish(self._make())
+
     def _forward(self, data: bytes) -> None:
         self._pub.publish(data)
 
@@ -124,8 +145,9 @@ class Floor(Node):
 def main() -> int:
     """Run one role until a signal."""
     p = argparse.ArgumentParser()
-    p.add_argument('role', choices=('plant', 'relay', 'controller', 'generator', 'recorder'))
+    p.add_argument('role', nargs='+', choices=('plant', 'relay', 'controller', 'generator', 'recorder'))
     p.add_argument('--api', choices=('plain', 'raw'), default='plain')
+    p.add_argument('--controller', choices=('timer', 'arrival'), default='arrival')
     p.add_argument('--realtime', type=int, default=0, metavar='PRIO', help='SCHED_FIFO priority (0: none)')
     p.add_argument('--report', type=Path, help='on exit, write the timer\'s lateness here (JSON)')
     p.add_argument('--warmup', type=float, default=4.0, help='seconds of ticks the report leaves out')
@@ -133,19 +155,23 @@ def main() -> int:
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
     realtime.die_with_parent(stop.set)
-    node = Floor(args.role, args.api == 'raw')
+    nodes = [Floor(role, args.api == 'raw', args.controller == 'arrival') for role in args.role]
     executor = make_executor()
-    executor.add_node(node)
+    for node in nodes:
+        executor.add_node(node)
+    node = nodes[0]
     settings = (realtime.Settings(policy='fifo', priority=args.realtime, lock_memory=True, gc='freeze')
                 if args.realtime else realtime.Settings())
     go_realtime(settings, node.get_logger())
     try:
         spin(executor, stop=stop)
-        if args.report and node.ticks:
-            args.report.write_text(json.dumps(node.timing(args.warmup)))
+        if args.report:
+            args.report.write_text(json.dumps({role: n.timing(args.warmup) for role, n in zip(args.role, nodes)
+                                               if n.ticks}))
     finally:
         executor.shutdown()
-        node.destroy_node()
+        for n in nodes:
+            n.destroy_node()
         rclpy.try_shutdown()
     return 0
 
