@@ -125,8 +125,9 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
     cores = float(np.median([sum(r['cpu_us_per_tick'].values()) for r in done])) / 1000
     steal = ', '.join(f'{r.get("steal_ms", math.nan):.0f}' for r in runs)
     fm, fl_late = fl.get('missed_pct', math.nan), fl.get('lateness_p99_ms', math.nan)
-    print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {p99:.2f} ms | '
-          f'{re_p99:.2f} / {re_max:.1f} ms (floor late p99 {fl_late:.2f}) | '
+    fl_late_w, fl_p99 = fl.get('lateness_p99_worst_window_ms', math.nan), fl.get('period_p99_worst_window_ms', math.nan)
+    print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {p99:.2f} ms (floor {fl_p99:.2f}) | '
+          f'{re_p99:.2f} / {re_max:.1f} ms (floor late p99 {fl_late:.2f}, worst window {fl_late_w:.2f}) | '
           f'{rms[:, 0].min():.3f}-{rms[:, 0].max():.3f} / {rms[:, 1].min():.3f}-{rms[:, 1].max():.3f} '
           f'(worst {dev:.0f} %) | {cores:.2f} | {steal} |' + ('  ' + '; '.join(fails) if fails else ''))
 
@@ -145,7 +146,9 @@ def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
         return {}
     timers = [t for n, t in roles.items() if n != 'predictor_controller'] or list(roles.values())
     return {'missed_pct': max(t['missed'] / t['samples'] * 100 for t in roles.values()),
-            'lateness_p99_ms': max(t['lateness_p99_ms'] for t in timers)}
+            'lateness_p99_ms': max(t['lateness_p99_ms'] for t in timers),
+            'lateness_p99_worst_window_ms': max(t['lateness_p99_worst_window_ms'] for t in timers),
+            'period_p99_worst_window_ms': max(t['period_p99_worst_window_ms'] for t in timers)}
 
 
 def main() -> int:

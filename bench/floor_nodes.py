@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import struct
 import sys
 import time
@@ -134,12 +135,25 @@ class Floor(Node):
         self._pub.publish(data)
 
     def timing(self, warmup_s: float) -> dict[str, float]:
-        """Samples after the first ``warmup_s`` (discovery): how many, missed, and lateness p99 / max."""
+        """Samples after the first ``warmup_s`` (discovery): how many, missed, lateness p99 / max.
+
+        Beside the whole run's p99, the worst 1 s window's (1000 samples) of the lateness and of the
+        period between ticks: the statistic the real nodes' diagnostics report (a window a second).
+        """
         late = self.lateness_ns[int(warmup_s * 1000):min(self.ticks, self.lateness_ns.size)]
         if not late.size:
             return {'samples': 0}
+        # a tick's time, by its first sample (a late tick runs the samples it caught up on at once)
+        ran = np.arange(late.size) * self.pacer.period_ns + late
+        periods = np.diff(ran)
+        window = 1000
+        worst_late = max(np.percentile(late[i:i + window], 99) for i in range(0, late.size, window))
+        worst_period = max((np.percentile(w[w > 0], 99) for i in range(0, periods.size, window)
+                            if (w := periods[i:i + window])[w > 0].size), default=math.nan)
         return {'samples': int(late.size), 'missed': int((late > self.pacer.period_ns).sum()),
-                'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6}
+                'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6,
+                'lateness_p99_worst_window_ms': float(worst_late) / 1e6,
+                'period_p99_worst_window_ms': float(worst_period) / 1e6}
 
 
 def main() -> int:
