@@ -10,6 +10,8 @@ from __future__ import annotations
 import fcntl
 import os
 import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 from delay_control.core.errors import DelayControlError
@@ -153,6 +155,59 @@ def ros_environ(domain_id: int, base: dict[str, str] | None = None, discovery: s
         env.pop('ROS_STATIC_PEERS', None)
     env.setdefault('PYTHONUNBUFFERED', '1')
     return env
+
+
+#: Fast DDS's variable naming an XML profiles file (read once, when a process makes its first participant).
+FASTDDS_PROFILES_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+#: How often a run's participants announce themselves, s (Fast DDS's default: 3 s).
+ANNOUNCEMENT_PERIOD = 0.2
+_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- a delay_control run's participants: delay_control.ros_env.discovery_profile -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="delay_control_run" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>{nanosec}</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+
+def discovery_profile(path: Path, base: dict[str, str] | None = None) -> dict[str, str]:
+    """Write the run's Fast DDS participant profile to ``path``; the variables that make a process read it.
+
+    A participant finds a newcomer's endpoints only seconds late, up to its own announcement period
+    (3 s by default; measured with 2-5 participants on localhost: 9 of 12 saw a new publisher 0.2-2.6 s
+    after it existed, 3 within 5 ms), and a foreign publisher can come and go in that time: its
+    messages are counted, and it is judged, only once the watching process has found it.  Announcing
+    every :data:`ANNOUNCEMENT_PERIOD` (the rest of Fast DDS's defaults kept, rmw's transports too) makes
+    it 12 of 12 within 10 ms.  ``{}`` when the environment names a profiles file of its own (the user's
+    settings win; that process then finds newcomers as they say).
+    """
+    env = os.environ if base is None else base
+    if env.get(FASTDDS_PROFILES_ENV):
+        return {}
+    path.write_text(_PROFILE.format(nanosec=int(ANNOUNCEMENT_PERIOD * 1e9)), encoding='utf-8')
+    return {FASTDDS_PROFILES_ENV: str(path.resolve())}
+
+
+@contextmanager
+def environ(values: Mapping[str, str]) -> Iterator[None]:
+    """``values`` in ``os.environ`` for the block (a participant made in it reads them), as they were after."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def apply_to_this_process(domain_id: int, discovery: str = 'local') -> None:

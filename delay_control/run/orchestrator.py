@@ -17,7 +17,8 @@ from typing import Any
 import delay_control
 from delay_control import failures, realtime, topics
 from delay_control.progress import Progress
-from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ, user_domain
+from delay_control.ros_env import (apply_to_this_process, claim_domain, discovery_profile, environ, ros_environ,
+                                   user_domain)
 from delay_control.run import connect, graph_watch, procs, security, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
 from delay_control.run.outcome import Outcome, cpu_seconds
@@ -93,6 +94,7 @@ class Orchestrator:
         self._signals = _Signals()
         self.sup: Any = None
         self.watch: graph_watch.GraphWatch | None = None
+        self._dds_profile: dict[str, str] = {}  # the run's Fast DDS profile (ros_env.discovery_profile)
         #: A node refused a foreign publisher: the loop is safe (zero torque), so the run stops as cleanly as a
         #: completed one (its counts answered, the bag drained), not with a failure's short timeouts.
         self._foreign_stop = False
@@ -123,6 +125,9 @@ class Orchestrator:
         self.outcome.domain_id = dom
         apply_to_this_process(dom, plan.discovery)  # this process's own node (rclpy reads it at init)
         env = ros_environ(dom, discovery=plan.discovery)
+        # every process of the run finds a newcomer (an intruder) within ANNOUNCEMENT_PERIOD; this one too (run())
+        self._dds_profile = discovery_profile(plan.out / 'fastdds_profile.xml')
+        env.update(self._dds_profile)
         if plan.security is not None:  # SROS2: every process in its enclave, enforced (run/security.py)
             env.update(security.environ(plan.security))
             os.environ.update(security.environ(plan.security))  # this process's own node too
@@ -423,7 +428,8 @@ class Orchestrator:
         t_start = time.monotonic()
         with self._signals:
             try:
-                self.sup = Supervisor(security.ros_args(security.ORCHESTRATOR) if plan.security is not None else ())
+                with environ(self._dds_profile):  # read as the participant is made: not left for later ones
+                    self.sup = Supervisor(security.ros_args(security.ORCHESTRATOR) if plan.security is not None else ())
                 expected = graph_watch.expected(plan.config, plan.lockstep)
                 if plan.find_state_source:  # judged once found (_find_state_source)
                     expected.pop(topics.JOINT_STATES.resolved, None)

@@ -7,16 +7,23 @@ children would get, and the test process's own environment is restored after eac
 from __future__ import annotations
 
 import os
+import xml.etree.ElementTree as ET
 
 import pytest
 
 from delay_control.cli import main as cli_main
 from delay_control.core.errors import ConfigError
-from delay_control.ros_env import DomainError, ros_environ, user_domain
+from delay_control.ros_env import ANNOUNCEMENT_PERIOD, FASTDDS_PROFILES_ENV, DomainError, ros_environ, user_domain
 from delay_control.run.orchestrator import Orchestrator
 from delay_control.run.plan import make_plan
 
 PEER = '127.0.0.1'  # a static peer that stays on this machine
+
+
+@pytest.fixture(autouse=True)
+def _no_profile(monkeypatch):
+    """No Fast DDS profiles file of the user's (each test sets its own); restored after."""
+    monkeypatch.delenv(FASTDDS_PROFILES_ENV, raising=False)
 
 
 def _child_env(tmp_path, name, **plan):
@@ -79,3 +86,23 @@ def test_an_unset_domain_is_the_ros_default_zero_and_local_environ_keeps_its_mea
     assert local['ROS_DOMAIN_ID'] == '5' and local['X'] == '1'
     user = ros_environ(5, base, 'user')
     assert user['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET' and user['ROS_STATIC_PEERS'] == PEER
+
+
+def test_every_process_of_a_run_gets_its_fast_dds_profile_announcing_often_and_the_users_own_wins(
+        tmp_path, monkeypatch) -> None:
+    """A newcomer (an intruder) is found within the announcement period: the run's processes announce often."""
+    for name, plan in (('sim', {}), ('ext', {'plant': 'external'})):
+        env, _ = _child_env(tmp_path, name, **plan)
+        path = tmp_path / name / 'fastdds_profile.xml'
+        assert env[FASTDDS_PROFILES_ENV] == str(path.resolve())
+        assert FASTDDS_PROFILES_ENV not in os.environ  # this process's participant reads it as it is made (run())
+        ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+        profile = ET.parse(path).getroot().find('f:participant', ns)
+        assert profile.get('is_default_profile') == 'true'
+        period = profile.find('f:rtps/f:builtin/f:discovery_config/f:leaseAnnouncement', ns)
+        sec, nanosec = (int(period.find(f'f:{k}', ns).text) for k in ('sec', 'nanosec'))
+        assert sec + nanosec * 1e-9 == pytest.approx(ANNOUNCEMENT_PERIOD)
+    own = tmp_path / 'users.xml'
+    monkeypatch.setenv(FASTDDS_PROFILES_ENV, str(own))
+    env, _ = _child_env(tmp_path, 'users', plant='external')
+    assert env[FASTDDS_PROFILES_ENV] == str(own) and not (tmp_path / 'users' / 'fastdds_profile.xml').exists()
