@@ -45,6 +45,7 @@ class SourceWatch:
         self.checks = 0
         self.blocked: str | None = None  # the reason, while refusing
         self._known = -1  # matched publishers at the last check
+        self._unsettled = False  # messages refused until the next check settles it (SourceCheck.pending, unseen)
         self._check = sources.SourceCheck(self._source())
         self._timer = node.create_timer(PERIOD, self.check, clock=steady_clock())
 
@@ -61,9 +62,9 @@ class SourceWatch:
 
         def guarded(data: Any) -> None:
             sub = self.sub
-            if sub is not None and (sub.get_publisher_count() != self._known or self._check.pending):
+            if sub is not None and (sub.get_publisher_count() != self._known or self._unsettled):
                 self.check()
-            if self.blocked is not None or self._check.pending:
+            if self.blocked is not None or self._unsettled:
                 self.refused += 1
                 return
             callback(data)
@@ -76,12 +77,16 @@ class SourceWatch:
         if sub is None:
             return
         try:
+            # the count first: a writer matched after it changes it again, and the next message checks anew
+            matched = sub.get_publisher_count()
             infos = self.node.get_publishers_info_by_topic(sub.topic_name)
-            self._known = sub.get_publisher_count()
         except Exception:  # noqa: BLE001 - the context is shutting down: nothing to judge
             return
+        self._known = matched
         self.checks += 1
         found = self._check.update([sources.endpoint(i.node_name, i.node_namespace, i.endpoint_gid) for i in infos])
+        # a source is named and a writer is matched that the graph does not show yet: its messages wait for it
+        self._unsettled = self._check.pending or bool(self._check.source and matched > len(infos))
         if found and self.blocked is None:
             self.blocked = sources.describe(sub.topic_name, self._check.source, found)
             self.node.get_logger().error(f'{self.blocked}: its messages cannot be told from the source\'s, '
