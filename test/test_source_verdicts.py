@@ -102,6 +102,48 @@ def test_the_orchestrator_tells_the_source_s_writer_by_its_published_count() -> 
     assert watch.counts({'/effort_controller/commands': 0})['/effort_controller/commands']['foreign'] == 8
 
 
+def test_the_orchestrator_s_witness_counts_until_every_writer_the_graph_shows_was_heard() -> None:
+    """Its counting subscription matched is not enough: a writer sends to it once its own side matched it."""
+    from delay_control.run.graph_watch import GraphWatch
+
+    topic = '/joint_states'
+
+    class Sup:
+        def __init__(self) -> None:
+            self.seqs: dict[str, list[int]] = {}
+            self.spins = 0
+
+        def publishers(self, _topic: str) -> list[sources.Endpoint]:
+            return [ep('/joint_state_broadcaster', 1), ep('/rogue', 2)]
+
+        def count(self, t: str, _msgtype: str) -> None:
+            self.seqs.setdefault(t, [])
+
+        def count_publishers(self, _topic: str) -> int:
+            return 2
+
+        def spin(self, _seconds: float) -> None:  # the drive's messages at once, the rogue's from the 5th spin on
+            self.spins += 1
+            self.seqs[topic].append(7000 + self.spins)
+            if self.spins >= 5:
+                self.seqs[topic].append(self.spins - 4)
+
+        def stop_counting(self) -> None:
+            pass
+
+        def call(self, _service: str, _timeout: float) -> None:
+            return None
+
+    sup = Sup()
+    watch = GraphWatch(sup, {topic: '/joint_state_broadcaster'}, lambda _line: None)
+    watch.poll(force=True)
+    assert not watch.heard_all(topic)
+    watch.witness(sup.spin, window=0.05)
+    assert watch.heard_all(topic)
+    got = watch.counts({})[topic]
+    assert got['writers'] == 2 and got['foreign'] > 0
+
+
 def test_the_bag_s_record_judges_every_publisher_and_takes_what_the_run_found() -> None:
     seen = {'/effort_controller/commands': {'01': ('/delay_relay', 10), '02': ('/rogue', 20)}}
     text = sources.publishers_record(seen, None)

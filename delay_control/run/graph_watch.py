@@ -79,20 +79,28 @@ class GraphWatch:
     def witness(self, spin: Callable[[float], None], window: float = COUNT_WINDOW, timeout: float = 3.0) -> None:
         """A node refused a foreign publisher: find it here too and count its messages for ``window`` s.
 
-        The node's find may come before this process's graph shows the publisher; the arm is at zero
-        torque meanwhile, so the stop can wait that long (``timeout`` at most).
+        The node's find may come before this process's graph shows the publisher, and its first message
+        here later still; the arm is at zero torque meanwhile, so the stop can wait that long (``timeout``
+        at most for each).
         """
         end = time.monotonic() + timeout
         while not self.found and time.monotonic() < end:
             self.poll(force=True)
             spin(0.02)
         topics_found = [t for t in dict.fromkeys(f['topic'] for f in self.found) if t in self.sup.seqs]
-        while not all(self.sup.counting_all(t) for t in topics_found) and time.monotonic() < end:
-            spin(0.02)  # its subscription is matched to every writer after discovery
-        t1 = min(time.monotonic() + window, end)
+        # until a message of every writer the graph shows has come (the counting subscription matched is not
+        # enough: a writer sends to it only once its side has matched it, seconds later on a loaded machine)
+        heard = time.monotonic() + timeout
+        while not all(self.heard_all(t) for t in topics_found) and time.monotonic() < heard:
+            spin(0.1)
+        t1 = time.monotonic() + window
         while time.monotonic() < t1:
             spin(0.02)
         self.stop_counting()
+
+    def heard_all(self, topic: str) -> bool:
+        """Whether the counted messages of ``topic`` come from as many writers as the graph shows publishers."""
+        return len(sources.writer_chains(self.sup.seqs.get(topic, ()))) >= self.sup.count_publishers(topic)
 
     def stop_counting(self) -> None:
         """End the counting; ask each counted topic's source how many it has published by now (its ~/status).

@@ -114,11 +114,6 @@ class Supervisor:
             self.node.destroy_subscription(sub)
         self._counting.clear()
 
-    def counting_all(self, topic: str) -> bool:
-        """Whether :meth:`count`'s subscription on ``topic`` has matched every publisher the graph shows."""
-        sub = self._counting.get(topic)
-        return sub is not None and sub.get_publisher_count() >= self.node.count_publishers(topic)
-
     def count_subscribers(self, topic: str) -> int:
         """Subscribers of ``topic`` in the graph."""
         return self.node.count_subscribers(topic)
