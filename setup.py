@@ -123,7 +123,6 @@ setup(
         'test': [
             'pytest>=7',
             'pytest-timeout',
-            'pytest-rerunfailures',
             'ruff>=0.6',
             'mcap-ros2-support>=0.5',
             'colcon-core',

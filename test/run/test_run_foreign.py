@@ -149,10 +149,6 @@ def test_foreign_joint_states_stop_the_run_at_the_controller_naming_the_intruder
     _bag_names_it(o.out / 'bag', topic, f)
 
 
-# Known defect, issue 21 left open: in about 1 run of 6 as root (2 of 4 as a normal user) the controller's watch
-# never judges the rogue (refusing its messages as 'pending' or passing them) while the orchestrator names it as a
-# node not named yet; rerun so that CI tells this defect from the rest until it is found (three misses in a row fail).
-@pytest.mark.flaky(reruns=2)
 def test_an_external_drive_s_publisher_is_found_at_start_and_a_second_one_is_foreign(orchestrate, rogue,
                                                                                       clamp_config, tmp_path) -> None:
     drive = Drive(tmp_path)
