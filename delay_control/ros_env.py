@@ -180,12 +180,12 @@ _PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 def discovery_profile(path: Path, base: dict[str, str] | None = None) -> dict[str, str]:
     """Write the run's Fast DDS participant profile to ``path``; the variables that make a process read it.
 
-    A participant finds a newcomer's endpoints only seconds late, up to its own announcement period
-    (3 s by default; measured with 2-5 participants on localhost: 9 of 12 saw a new publisher 0.2-2.6 s
-    after it existed, 3 within 5 ms), and a foreign publisher can come and go in that time: its
-    messages are counted, and it is judged, only once the watching process has found it.  Announcing
-    every :data:`ANNOUNCEMENT_PERIOD` (the rest of Fast DDS's defaults kept, rmw's transports too) makes
-    it 12 of 12 within 10 ms.  ``{}`` when the environment names a profiles file of its own (the user's
+    A participant finds a newcomer's endpoints up to its own announcement period late (3 s by
+    default), and a foreign publisher can come and go in that time: its messages are counted, and it
+    is judged, only once the watching process has found it.  ``bench/bench_discovery.py`` (4 watchers,
+    a newcomer with default settings, 16 sightings each way): defaults 10 of 16 within 400 ms, worst
+    2.75 s; every :data:`ANNOUNCEMENT_PERIOD` (the rest of Fast DDS's defaults kept, rmw's transports
+    too) 16 of 16, worst 0.38 s.  ``{}`` when the environment names a profiles file of its own (the user's
     settings win; that process then finds newcomers as they say).
     """
     env = os.environ if base is None else base
