@@ -15,7 +15,8 @@ compiler is at hand.  The extension is optional: without a compiler the install
 still succeeds and the core runs the same loops with numba or as plain Python.
 It uses no Python API (ctypes loads it), so Python headers are not needed.  Its
 constants (the packed rows, the law codes) come from a header that ``build_ext``
-generates from ``delay_control/core/laws.py`` and ``replay.py``, where they are declared.
+generates from ``delay_control/core/laws.py``, ``replay.py`` and ``delay_estimator.py``, where they
+are declared.
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ if launchers:
 kernels = Extension(
     f'{PACKAGE}.core._kernels',
     sources=[f'{PACKAGE}/core/_kernels.c'],
-    depends=[f'{PACKAGE}/core/{name}.py' for name in ('laws', 'replay', 'layout_header')],  # the generated header's
+    # the generated header's sources
+    depends=[f'{PACKAGE}/core/{name}.py' for name in ('laws', 'replay', 'delay_estimator', 'layout_header')],
     extra_compile_args=['-O2', '-std=c99', '-ffp-contract=off', '-fno-fast-math'],
     libraries=['m'],
     optional=True,

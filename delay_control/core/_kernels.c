@@ -1,13 +1,17 @@
 /*
  * The core's hot loops, compiled: a line-for-line transcription of the Python kernels
  *
- *   arm.accel, integrate._deriv / rk4_hold / advance, delay_line.ring_push / ring_get,
- *   laws.law_command / law_pushed / law_sent, controllers.law_step / hold_periods,
- *   sensing.quantise / lowpass / measure / actuate, simulate._run_one, replay.replay_loop
+ *   arm.accel, integrate._deriv / rk4_hold / advance, delay_line.ring_push / ring_get / split_samples,
+ *   laws.law_command / law_pushed / law_sent, controllers.law_step / hold_periods / set_window,
+ *   sensing.quantise / lowpass / measure / actuate, delay_estimator._push / _estimate / _fit / _follow,
+ *   simulate._run_one / _run_auto, replay.replay_loop
  *
  * with the same operations in the same order, so that the three ways of running them
  * (this file, numba, plain Python) give the same numbers to rounding; the tests check
  * it.  The Python functions stay the reference and the documentation: read them first.
+ * One exception to "the same order": the delay estimator's reference is numpy, whose dot products
+ * and correlations sum in BLAS's order; here every sum runs k = 0, 1, ... (several shifts at once),
+ * so the two agree to rounding (about 1e-16 relative), not bit for bit.
  *
  * No Python API is used: the library is loaded with ctypes (delay_control.core._native),
  * so it builds without Python headers, and ctypes releases the GIL around every call,
@@ -19,9 +23,10 @@
 #include <math.h>
 #include <stdint.h>
 
-/* The packed gain and state rows (G_*, S_*, NG, NS), the law codes (LAW_*) and the replay
- * plan and status codes (P_*, ...), generated at build time from delay_control/core/laws.py
- * and replay.py, where they are declared (setup.py, core/layout_header.py). */
+/* The packed gain and state rows (G_*, S_*, NG, NS), the law codes (LAW_*), the replay
+ * plan and status codes (P_*, ...) and the delay estimator's rows (E_*, ES_*, EB_*, LAG), generated
+ * at build time from delay_control/core/laws.py, replay.py and delay_estimator.py, where they are
+ * declared (setup.py, core/layout_header.py). */
 #include "dc_layout.h"
 
 /* Metrics row (simulate.M_*). */
@@ -30,7 +35,7 @@ enum { M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N, NM };
 enum { N_ON, N_LSB, N_FILT, N_NOISE, N_RA1, N_RA2, N_RN1, N_RN2, NN };
 enum { N_Q1, N_Q2, N_V1, N_V2, N_STARTED, NNS };
 
-#define DC_ABI 5
+#define DC_ABI 6
 
 typedef struct {
     double a, b;
@@ -158,6 +163,21 @@ static inline dc_pair ring_get(const double *hist, int64_t H, const double *coun
     out.a = hist[2 * i];
     out.b = hist[2 * i + 1];
     return out;
+}
+
+/* delay_line.split_samples */
+static inline void split_samples(double samples, double snap, int64_t *d, double *f)
+{
+    double dd = floor(samples);
+    double ff = samples - dd;
+    if (ff < snap) {
+        ff = 0.0;
+    } else if (ff > 1.0 - snap) {
+        dd += 1.0;
+        ff = 0.0;
+    }
+    *d = (int64_t)dd;
+    *f = ff;
 }
 
 /* --- laws.law_command / law_pushed / law_sent, controllers.law_step / hold_periods --- */
@@ -338,6 +358,231 @@ static inline dc_pair actuate(const double *sp, double q1, double q2, double u1,
     return out;
 }
 
+/* --- delay_estimator: _push, _estimate, _fit, _follow, estimator_step ------------- */
+
+typedef struct {
+    int ok;
+    double delay, conf, shift, valid;
+} dc_fit;
+
+static inline double dot(const double *a, const double *b, int64_t n)
+{
+    double acc = 0.0;
+    for (int64_t k = 0; k < n; ++k)
+        acc += a[k] * b[k];
+    return acc;
+}
+
+/* numpy.correlate(u, y, 'valid') and correlate(u * u, w, 'valid') at shifts m0 .. m0 + nb - 1 (nb <= LAGS):
+ * one pass over the window for LAGS shifts, each its own sum in the order k = 0, 1, ... */
+enum { LAGS = 8 };
+
+static void correlate_lags(const double *u, const double *y, const double *w, int64_t n, int64_t m0, int64_t nb,
+                           double *cross, double *energy)
+{
+    double c[LAGS] = {0.0}, e[LAGS] = {0.0};
+    if (nb == LAGS) {
+        for (int64_t k = 0; k < n; ++k) {
+            const double yk = y[k], wk = w[k];
+            const double *uk = u + m0 + k;
+            for (int64_t b = 0; b < LAGS; ++b) {
+                const double v = uk[b];
+                c[b] += v * yk;
+                e[b] += v * v * wk;
+            }
+        }
+    } else {
+        for (int64_t k = 0; k < n; ++k) {
+            const double yk = y[k], wk = w[k];
+            const double *uk = u + m0 + k;
+            for (int64_t b = 0; b < nb; ++b) {
+                const double v = uk[b];
+                c[b] += v * yk;
+                e[b] += v * v * wk;
+            }
+        }
+    }
+    for (int64_t b = 0; b < nb; ++b) {
+        cross[b] = c[b];
+        energy[b] = e[b];
+    }
+}
+
+static dc_fit est_fit(const double *ep, const double *es, double *eb, int64_t lo, int64_t hi)
+{
+    dc_fit out = {0, 0.0, 0.0, 0.0, 0.0};
+    const int64_t n = (int64_t)ep[E_WINDOW], size = (int64_t)ep[E_SIZE], L = 2 * size;
+    const int64_t end = (int64_t)es[ES_COUNT] % size + size; /* one past the newest sample */
+    const double *w = eb + EB_W * L + end - n;
+    double nv = 0.0;
+    for (int64_t k = 0; k < n; ++k)
+        nv += w[k];
+    const int64_t nvalid = (int64_t)nv;
+    if (nvalid < n / 2)
+        return out;
+    const int64_t M = hi - lo; /* e_sum[i] <-> shift lo + i */
+    double *e_sum = eb + EB_SCRATCH * L;
+    for (int64_t i = 0; i <= M; ++i)
+        e_sum[i] = 0.0;
+    const double *useg[2], *y[2];
+    double scale[2];
+    int any = 0;
+    for (int64_t j = 0; j < 2; ++j) {
+        useg[j] = eb + (EB_U1 + j) * L + end - n - hi; /* u_{k-s} for s in [lo, hi] */
+        y[j] = eb + (EB_Y1 + j) * L + end - n;
+    }
+    for (int64_t j = 0; j < 2; ++j) {
+        const double *uj = useg[j], *uw = useg[j] + M;
+        double x = 0.0;
+        for (int64_t k = 0; k + 1 < n; ++k) {
+            const double du = uw[k + 1] - uw[k];
+            x += du * du;
+        }
+        if (x <= ep[E_MINEXC] * ep[E_MINEXC] * (double)(n - 1)) {
+            scale[j] = 0.0;
+            continue;
+        }
+        const double a = dot(y[j], y[j], n);
+        for (int64_t m0 = 0; m0 <= M; m0 += LAGS) {
+            const int64_t nb = M + 1 - m0 < LAGS ? M + 1 - m0 : LAGS;
+            double cross[LAGS], energy[LAGS];
+            correlate_lags(uj, y[j], w, n, m0, nb, cross, energy);
+            for (int64_t b = 0; b < nb; ++b)
+                e_sum[M - (m0 + b)] += (a - 2.0 * cross[b] + energy[b]) / x;
+        }
+        scale[j] = 1.0 / x;
+        any = 1;
+    }
+    if (!any)
+        return out;
+    int64_t mi = 0;
+    for (int64_t i = 1; i <= M; ++i)
+        if (e_sum[i] < e_sum[mi])
+            mi = i;
+    const int64_t s = lo + mi;
+    double res = INFINITY, shift = (double)s;
+    for (int64_t s0 = s - 1; s0 <= s; ++s0) { /* the intervals [s0, s0 + 1] beside the best whole shift */
+        if (s0 < lo || s0 + 1 > hi)
+            continue;
+        double p = 0.0, q = 0.0, r0 = 0.0;
+        for (int64_t j = 0; j < 2; ++j) {
+            const double *a = useg[j] + hi - s0, *c = useg[j] + hi - s0 - 1;
+            for (int64_t k = 0; k < n; ++k) {
+                const double d0 = y[j][k] - w[k] * a[k];
+                const double ya = d0 * scale[j];
+                const double dc = w[k] * (c[k] - a[k]);
+                p += ya * dc;
+                q += dc * scale[j] * dc;
+                r0 += ya * d0;
+            }
+        }
+        const double f = q > 0.0 ? py_min(py_max(p / q, 0.0), 1.0) : 0.0;
+        const double r = r0 - 2.0 * f * p + f * f * q;
+        if (r < res) {
+            res = r;
+            shift = (double)s0 + f;
+        }
+    }
+    if (!isfinite(res)) {
+        res = e_sum[mi];
+        shift = (double)s;
+    }
+    double e_far = 0.0, e_max = e_sum[0];
+    int far = 0;
+    for (int64_t i = 0; i <= M; ++i) {
+        e_max = py_max(e_max, e_sum[i]);
+        if (fabs((double)(lo + i) - shift) >= 2.0 && (!far || e_sum[i] < e_far)) {
+            e_far = e_sum[i];
+            far = 1;
+        }
+    }
+    if (!far)
+        e_far = e_max;
+    double conf = e_far > 0.0 ? 1.0 - py_max(res, 0.0) / e_far : 0.0;
+    conf = py_min(py_max(conf, 0.0), 1.0);
+    out.ok = 1;
+    out.delay = (shift - (double)LAG) * ep[E_PERIOD];
+    out.conf = conf;
+    out.shift = shift;
+    out.valid = (double)nvalid;
+    return out;
+}
+
+static int est_estimate(const double *ep, double *es, double *eb)
+{
+    const int64_t smin = (int64_t)ep[E_SMIN], top = (int64_t)ep[E_SMAX], track = (int64_t)ep[E_TRACK];
+    if ((int64_t)es[ES_COUNT] < (int64_t)ep[E_WINDOW] + top)
+        return 0;
+    int64_t lo = smin, hi = top;
+    if (track && es[ES_HAVE] > 0.0 && es[ES_CONF] >= ep[E_MINCONF]) {
+        const int64_t c = (int64_t)nearbyint(es[ES_SHIFT]);
+        lo = c - track > smin ? c - track : smin;
+        hi = c + track < top ? c + track : top;
+    }
+    dc_fit got = est_fit(ep, es, eb, lo, hi);
+    if (got.ok && (lo != smin || hi != top)) {
+        const int64_t r = (int64_t)nearbyint(got.shift);
+        if (!(lo < r && r < hi))
+            got = est_fit(ep, es, eb, smin, top); /* the best is on the edge: it may lie outside */
+    }
+    es[ES_ESTIMATES] += 1.0;
+    if (!got.ok) {
+        es[ES_NOEXC] += 1.0;
+        es[ES_HAVE] = 0.0;
+    } else {
+        es[ES_HAVE] = 1.0;
+        es[ES_DELAY] = got.delay;
+        es[ES_CONF] = got.conf;
+        es[ES_SHIFT] = got.shift;
+        es[ES_VALID] = got.valid;
+    }
+    return 1;
+}
+
+static int est_push(const double *ep, double *es, double *eb, double u1, double u2, double y1, double y2, int valid)
+{
+    const int ok = valid && isfinite(y1) && isfinite(y2) && fabs(y1) < ep[E_LIM1] && fabs(y2) < ep[E_LIM2];
+    const int64_t size = (int64_t)ep[E_SIZE], L = 2 * size;
+    int64_t count = (int64_t)es[ES_COUNT];
+    const int64_t i = count % size, j = i + size;
+    eb[EB_U1 * L + i] = eb[EB_U1 * L + j] = u1;
+    eb[EB_U2 * L + i] = eb[EB_U2 * L + j] = u2;
+    eb[EB_Y1 * L + i] = eb[EB_Y1 * L + j] = ok ? y1 : 0.0;
+    eb[EB_Y2 * L + i] = eb[EB_Y2 * L + j] = ok ? y2 : 0.0;
+    eb[EB_W * L + i] = eb[EB_W * L + j] = ok ? 1.0 : 0.0;
+    count += 1;
+    es[ES_COUNT] = (double)count;
+    if (count % (int64_t)ep[E_EVERY] || count < (int64_t)ep[E_WINDOW] + (int64_t)ep[E_SMAX])
+        return 0;
+    return est_estimate(ep, es, eb);
+}
+
+static inline double follow_law(double tau_hat, int have, double confidence, double delay, double min_confidence,
+                                double rate, double lo, double hi, double elapsed)
+{
+    const double target = have && confidence >= min_confidence ? delay : tau_hat;
+    const double step = rate * elapsed;
+    const double moved = tau_hat + py_min(py_max(target - tau_hat, -step), step);
+    return py_min(py_max(moved, lo), hi);
+}
+
+int64_t dc_estimator_push(const double *ep, double *es, double *eb, double u1, double u2, double y1, double y2,
+                          int64_t valid)
+{
+    return est_push(ep, es, eb, u1, u2, y1, y2, valid != 0);
+}
+
+int64_t dc_estimator_estimate(const double *ep, double *es, double *eb) { return est_estimate(ep, es, eb); }
+
+int64_t dc_estimator_step(const double *ep, double *es, double *eb, double u1, double u2, double y1, double y2,
+                          int64_t valid, int64_t tau_ns, double elapsed)
+{
+    est_push(ep, es, eb, u1, u2, y1, y2, valid != 0);
+    const double moved = follow_law((double)tau_ns * 1e-9, es[ES_HAVE] > 0.0, es[ES_CONF], es[ES_DELAY],
+                                    ep[E_MINCONF], ep[E_RATE], ep[E_MIN_DELAY], ep[E_MAX_DELAY], elapsed);
+    return (int64_t)nearbyint(moved * 1e9);
+}
+
 /* --- simulate._run_one: run b of a batch, to its end or its abort ---------------- */
 
 void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, const double *dist,
@@ -405,6 +650,87 @@ void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, c
         }
         dc_advance(p, dist, x, t, h, f, c.a, c.b, a.a, a.b, substeps);
     }
+}
+
+/* --- simulate._run_auto: one run whose predictor follows the delay estimate, or whose delay follows a schedule */
+
+int64_t dc_run_auto(int64_t nsteps, const double *ref, const double *p, const double *dist, const double *plim,
+                    double *x, double *g, double *s, double *chist, int64_t Hc, double *dstate, double *dhist,
+                    int64_t Hd, int64_t d, double f, const int64_t *due, int64_t ndue, double *sent, double h,
+                    int64_t substeps, double *rec, double *m, const double *sp, double *ss, const double *noise,
+                    const double *ep, double *es, double *eb, int64_t tau_ns, int64_t estimating, double snap)
+{
+    double applied1 = 0.0, applied2 = 0.0, o1 = 0.0, o2 = 0.0;
+    int64_t next = 0;
+    for (int64_t k = 0; k < nsteps; ++k) {
+        const double t = (double)k * h;
+        const double *r = ref + 4 * k;
+        double *o = rec + 11 * k;
+        const double qd1 = r[0], qd2 = r[1];
+        const double e1 = qd1 - x[0];
+        const double e2 = qd2 - x[1];
+        dc_quad y = {x[0], x[1], x[2], x[3]};
+        if (sp[N_ON] > 0.0)
+            y = measure(sp, ss, h, x[0], x[1], x[2], x[3]);
+        o[8] = (double)tau_ns * 1e-9;
+        if (estimating) {
+            int64_t wd;
+            double wf;
+            split_samples((double)tau_ns * 1e-9 / h, snap, &wd, &wf);
+            dc_set_window(g, s, chist, Hc, wd, wf);
+        }
+        const dc_pair u = dc_law_step(g, s, chist, Hc, h, t, y.q1, y.q2, y.v1, y.v2, qd1, qd2, r[2], r[3]);
+        m[M_SQ1] += e1 * e1;
+        m[M_SQ2] += e2 * e2;
+        m[M_MAX1] = py_max(m[M_MAX1], fabs(e1));
+        m[M_MAX2] = py_max(m[M_MAX2], fabs(e2));
+        m[M_N] += 1.0;
+        if (estimating)
+            tau_ns = dc_estimator_step(ep, es, eb, u.a, u.b, applied1, applied2, 1, tau_ns, h);
+        if (s[S_ABORTED] > 0.0)
+            return tau_ns;
+        m[M_PK1] = py_max(m[M_PK1], fabs(u.a));
+        m[M_PK2] = py_max(m[M_PK2], fabs(u.b));
+        dc_pair a, c;
+        double frac;
+        if (ndue == 0) {
+            ring_push(dhist, Hd, dstate, u.a, u.b);
+            a = ring_get(dhist, Hd, dstate, d);
+            c = ring_get(dhist, Hd, dstate, d + 1);
+            frac = f;
+        } else {
+            sent[2 * k] = u.a;
+            sent[2 * k + 1] = u.b;
+            while (next <= k && due[next] <= k) {
+                o1 = sent[2 * next];
+                o2 = sent[2 * next + 1];
+                next += 1;
+            }
+            a.a = c.a = o1;
+            a.b = c.b = o2;
+            frac = 0.0;
+        }
+        a.a = clamp(a.a, plim[0]);
+        a.b = clamp(a.b, plim[1]);
+        c.a = clamp(c.a, plim[0]);
+        c.b = clamp(c.b, plim[1]);
+        if (sp[N_ON] > 0.0) {
+            double n1 = 0.0, n2 = 0.0;
+            if (sp[N_NOISE] > 0.0) {
+                n1 = noise[2 * k];
+                n2 = noise[2 * k + 1];
+            }
+            a = actuate(sp, x[0], x[1], a.a, a.b, n1, n2);
+            c = actuate(sp, x[0], x[1], c.a, c.b, n1, n2);
+        }
+        o[0] = x[0], o[1] = x[1], o[2] = x[2], o[3] = x[3];
+        o[4] = u.a, o[5] = u.b, o[6] = a.a, o[7] = a.b;
+        o[9] = es[ES_HAVE] > 0.0 ? es[ES_DELAY] : NAN;
+        dc_advance(p, dist, x, t, h, frac, c.a, c.b, a.a, a.b, substeps);
+        applied1 = frac * c.a + (1.0 - frac) * a.a;
+        applied2 = frac * c.b + (1.0 - frac) * a.b;
+    }
+    return tau_ns;
 }
 
 /* --- replay.replay_loop ---------------------------------------------------------- */

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.machinery
+import math
 import os
 import threading
 from collections.abc import Callable, Iterator, Mapping
@@ -26,7 +27,7 @@ import numpy as np
 from delay_control.core import layout_header
 from delay_control.core.errors import InputError
 
-ABI = 5
+ABI = 6
 
 _D = ctypes.c_double
 _I = ctypes.c_int64
@@ -82,6 +83,15 @@ def load(path: Path | None = None) -> ctypes.CDLL | None:
     lib.dc_set_window.restype = None
     lib.dc_replay_loop.argtypes = [_P, _P, _P, _P, _P, _I, _D, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.dc_replay_loop.restype = _I
+    lib.dc_estimator_push.argtypes = [_P, _P, _P, _D, _D, _D, _D, _I]
+    lib.dc_estimator_push.restype = _I
+    lib.dc_estimator_estimate.argtypes = [_P, _P, _P]
+    lib.dc_estimator_estimate.restype = _I
+    lib.dc_estimator_step.argtypes = [_P, _P, _P, _D, _D, _D, _D, _I, _I, _D]
+    lib.dc_estimator_step.restype = _I
+    lib.dc_run_auto.argtypes = [_I, _P, _P, _P, _P, _P, _P, _P, _P, _I, _P, _P, _I, _I, _D, _P, _I, _P, _D, _I, _P,
+                                _P, _P, _P, _P, _P, _P, _P, _I, _I, _D]
+    lib.dc_run_auto.restype = _I
     got = layout(lib)
     if got.get('ABI') != ABI:
         raise OSError(f'{path}: kernel ABI {got.get("ABI")}, this module expects {ABI}; rebuild the package')
@@ -120,7 +130,7 @@ def _ptr(arr: np.ndarray, name: str, dtype: type = np.float64, shape: tuple[int 
 
 
 _WRITTEN = {'x', 's', 'hist', 's_bak', 'hist_bak', 'cstate', 'chist', 'dstate', 'dhist', 'rec', 'metrics', 'out',
-            'status', 'sstate'}
+            'status', 'sstate', 'g', 'es', 'eb', 'sent', 'm', 'ss'}
 _POOL: ThreadPoolExecutor | None = None
 _LOCAL = threading.local()
 
@@ -164,8 +174,84 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
     """Return the wrapped kernels by the name of the Python function each replaces."""
     lay = layout(lib)
     ng, ns, nm, nn, nns = lay['NG'], lay['NS'], lay['NM'], lay['NN'], lay['NNS']
+    ne, nes, neb, e_size = lay['NE'], lay['NES'], lay['NEB'], lay['E_SIZE']
     c_rk4, c_adv, c_law = lib.dc_rk4_hold, lib.dc_advance, lib.dc_law_step
     c_run, c_replay, c_window = lib.dc_run_one, lib.dc_replay_loop, lib.dc_set_window
+    c_push, c_estimate, c_est_step, c_auto = (lib.dc_estimator_push, lib.dc_estimator_estimate, lib.dc_estimator_step,
+                                              lib.dc_run_auto)
+
+    def est_ptrs(ep: np.ndarray, es: np.ndarray, eb: np.ndarray) -> tuple[int, int, int]:
+        # the buffers must hold what the settings say: 2 * size samples a row
+        pe, ps, pb = _ptr(ep, 'ep', shape=(ne,)), _ptr(es, 'es', shape=(nes,)), _ptr(eb, 'eb', shape=(neb, None))
+        size = ep[e_size]
+        if not (size >= 1 and eb.shape[1] == 2 * int(size) and ep[lay['E_WINDOW']] + ep[lay['E_SMAX']] + 2 <= size):
+            raise InputError(f'estimator buffers of {eb.shape[1]} samples a row do not fit settings of size {size}')
+        return pe, ps, pb
+
+    def estimator_push(ep: np.ndarray, es: np.ndarray, eb: np.ndarray, u1: float, u2: float, y1: float, y2: float,
+                       valid: bool) -> bool:
+        return bool(c_push(*est_ptrs(ep, es, eb), u1, u2, y1, y2, bool(valid)))
+
+    def estimator_estimate(ep: np.ndarray, es: np.ndarray, eb: np.ndarray) -> bool:
+        return bool(c_estimate(*est_ptrs(ep, es, eb)))
+
+    def estimator_step(ep: np.ndarray, es: np.ndarray, eb: np.ndarray, u1: float, u2: float, y1: float, y2: float,
+                       valid: bool, tau_ns: int, elapsed: float) -> int:
+        return int(c_est_step(*est_ptrs(ep, es, eb), u1, u2, y1, y2, bool(valid), tau_ns, elapsed))
+
+    def bind_push(ep: np.ndarray, es: np.ndarray, eb: np.ndarray) -> Callable[..., bool]:
+        # estimator_push on fixed arrays, checked once: a node enters a sample 1000 times a second
+        pe, ps, pb = est_ptrs(ep, es, eb)
+
+        def push(u1: float, u2: float, y1: float, y2: float, valid: bool) -> bool:
+            return bool(c_push(pe, ps, pb, u1, u2, y1, y2, valid))
+
+        push.arrays = (ep, es, eb)  # type: ignore[attr-defined] # the pointers stay valid while they live
+        return push
+
+    def bind_step(ep: np.ndarray, es: np.ndarray, eb: np.ndarray) -> Callable[..., int]:
+        pe, ps, pb = est_ptrs(ep, es, eb)
+
+        def step(u1: float, u2: float, y1: float, y2: float, valid: bool, tau_ns: int, elapsed: float) -> int:
+            return c_est_step(pe, ps, pb, u1, u2, y1, y2, valid, tau_ns, elapsed)  # type: ignore[no-any-return]
+
+        step.arrays = (ep, es, eb)  # type: ignore[attr-defined] # as above
+        return step
+
+    estimator_push.bind = bind_push  # type: ignore[attr-defined]
+    estimator_step.bind = bind_step  # type: ignore[attr-defined]
+
+    def run_auto(  # type: ignore[no-untyped-def]
+        ref: np.ndarray, p: np.ndarray, dist: np.ndarray, plim: np.ndarray, x: np.ndarray, g: np.ndarray,
+        s: np.ndarray, chist: np.ndarray, dstate: np.ndarray, dhist: np.ndarray, d: int, f: float, due: np.ndarray,
+        sent: np.ndarray, h: float, substeps: int, rec: np.ndarray, m: np.ndarray, sp: np.ndarray, ss: np.ndarray,
+        noise: np.ndarray, ep: np.ndarray, es: np.ndarray, eb: np.ndarray, tau_ns: int, estimating: bool,
+        snap: float,
+    ) -> int:
+        n = ref.shape[0]
+        if not 0 <= int(d) <= dhist.shape[0] - 2:
+            raise InputError(f'a delay of {d} samples beyond a delay line of {dhist.shape[0]}')
+        if due.shape[0] not in (0, n) or (due.shape[0] and sent.shape[0] < n):
+            raise InputError(f'a schedule of {due.shape[0]} (and {sent.shape[0]} sent) for {n} steps')
+        if sp[lay['N_NOISE']] > 0.0 and noise.shape[0] < n:
+            raise InputError(f'noise of {noise.shape[0]} rows is too short for {n} steps')
+        if estimating:
+            # every window tau_hat may take (from its start to max_delay) must fit the history: max_assumed_delay
+            top = max(float(ep[lay['E_MAX_DELAY']]), int(tau_ns) * 1e-9) / h
+            wmax = math.floor(top) + (1 if top - math.floor(top) > 1.0 - snap else 0)
+            if wmax + 2 > chist.shape[0]:
+                raise InputError(f'tau_hat up to {top * h} s beyond a history of {chist.shape[0]} samples')
+        pe, pes, peb = est_ptrs(ep, es, eb) if estimating else (_ptr(ep, 'ep'), _ptr(es, 'es'), _ptr(eb, 'eb'))
+        return int(c_auto(
+            n, _ptr(ref, 'ref', shape=(None, 4)), _ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)),
+            _ptr(plim, 'plim', shape=(2,)), _ptr(x, 'x', shape=(4,)), _ptr(g, 'g', shape=(ng,)),
+            _ptr(s, 's', shape=(ns,)), _ptr(chist, 'chist', shape=(None, 2)), chist.shape[0],
+            _ptr(dstate, 'dstate', shape=(1,)), _ptr(dhist, 'dhist', shape=(None, 2)), dhist.shape[0], int(d),
+            float(f), _ptr(due, 'due', np.int64, (None,)), due.shape[0], _ptr(sent, 'sent', shape=(None, 2)), h,
+            _count(substeps), _ptr(rec, 'rec', shape=(n, 11)), _ptr(m, 'm', shape=(nm,)),
+            _ptr(sp, 'sp', shape=(nn,)), _ptr(ss, 'ss', shape=(nns,)), _ptr(noise, 'noise', shape=(None, 2)),
+            pe, pes, peb, int(tau_ns), int(bool(estimating)), float(snap),
+        ))  # fmt: skip
 
     def set_window(g: np.ndarray, s: np.ndarray, hist: np.ndarray, d: int, f: float) -> None:
         if not 0 <= int(d) <= hist.shape[0] - 2:
@@ -275,7 +361,8 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
         ))  # fmt: skip
 
     return {'rk4_hold': rk4_hold, 'advance': advance, 'law_step': law_step, '_loop': loop, 'replay_loop': replay_loop,
-            'set_window': set_window}
+            'set_window': set_window, 'estimator_push': estimator_push, 'estimator_estimate': estimator_estimate,
+            'estimator_step': estimator_step, '_run_auto': run_auto}
 
 
 def _count(n: Any) -> int:

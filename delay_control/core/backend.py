@@ -71,14 +71,18 @@ def jit_parallel(func: F) -> F:
     return _NUMBA.njit(cache=True, nogil=True, parallel=True)(func)  # type: ignore[no-any-return]
 
 
-def kernel(func: F, *, parallel: bool = False) -> F:
+def kernel(func: F, *, parallel: bool = False, numba: bool = True) -> F:
     """An entry point of the hot loops: its C version under the native backend, else :func:`jit`.
 
     The C function replacing ``func`` has its exact signature; the Python original
-    stays reachable as ``__wrapped__`` (the reference the tests compare with).
+    stays reachable as ``__wrapped__`` (the reference the tests compare with).  ``numba=False``: a
+    kernel whose reference is numpy outside numba's subset (the delay estimator): C under the
+    native backend, else the Python function as it is.
     """
     global _WRAPPED
     if _LIB is None:
+        if not numba:
+            return func
         return jit_parallel(func) if parallel else jit(func)
     from delay_control.core import _native  # noqa: PLC0415 -- as in _select
 

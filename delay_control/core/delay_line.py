@@ -33,14 +33,23 @@ def split_delay(delay: float, period: float, *, name: str = 'delay') -> tuple[in
         raise ConfigError(f'period must be a positive number of seconds, got {period!r}')
     if not (isinstance(delay, (int, float, np.floating)) and math.isfinite(delay) and delay >= 0):
         raise ConfigError(f'{name} must be a non-negative number of seconds, got {delay!r}')
-    samples = float(delay) / period
+    d, f = split_samples(float(delay) / period, SNAP)
+    return int(d), float(f)
+
+
+@jit
+def split_samples(samples: float, snap: float) -> tuple[int, float]:
+    """``samples = d + f``: whole ``d``, ``0 <= f < 1``, ``f`` within ``snap`` of 0 or 1 snapped (:func:`split_delay`).
+
+    Unchecked (``samples >= 0``): for the kernels, which move a window every step (``snap`` is :data:`SNAP`).
+    """
     d = math.floor(samples)
     f = samples - d
-    if f < SNAP:
+    if f < snap:
         f = 0.0
-    elif f > 1.0 - SNAP:
+    elif f > 1.0 - snap:
         d, f = d + 1, 0.0
-    return int(d), float(f)
+    return d, f
 
 
 @jit

@@ -2,9 +2,10 @@
 
 ``setup.py`` runs this at build time, where numpy (and so the core) cannot be imported:
 it reads the module-level assignments (plain integers or ``range(...)`` unpacked into
-names) of the packed layout and law codes in :mod:`delay_control.core.laws` and of the
-plan and status codes in :mod:`delay_control.core.replay`, so each is written once, in
-Python.  The test suite checks that this reading equals the import.
+names) of the packed layout and law codes in :mod:`delay_control.core.laws`, of the
+plan and status codes in :mod:`delay_control.core.replay` and of the delay estimator's rows in
+:mod:`delay_control.core.delay_estimator`, so each is written once, in Python.  The test suite
+checks that this reading equals the import.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ HERE = Path(__file__).parent
 SOURCES = {
     'laws.py': ('G_', 'S_', 'LAW_', 'NG', 'NS'),
     'replay.py': ('P_', 'NO_INPUT', 'COMPUTED', 'FAULT_ZERO', 'NOT_REPRODUCED'),
+    'delay_estimator.py': ('E_', 'ES_', 'EB_', 'NE', 'NES', 'NEB', 'LAG'),
 }
 HEADER = 'dc_layout.h'
 
@@ -54,7 +56,8 @@ def generated(name: str) -> bool:
 
 def header(layout: dict[str, int]) -> str:
     """The C text: an enum constant per name and ``DC_LAYOUT(X)``, which applies ``X`` to every name."""
-    lines = ['/* Generated from delay_control/core/{laws,replay}.py by core/layout_header.py: do not edit. */',
+    lines = ['/* Generated from delay_control/core/{laws,replay,delay_estimator}.py by core/layout_header.py: '
+             'do not edit. */',
              '#ifndef DC_LAYOUT_H', '#define DC_LAYOUT_H']
     lines += [f'enum {{ {name} = {value} }};' for name, value in layout.items()]
     lines += ['#define DC_LAYOUT(X) ' + ' '.join(f'X({name})' for name in layout), '#endif', '']

@@ -21,8 +21,9 @@ from delay_control.core.backend import jit, kernel, prange
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import NS, S_ABORT_T, S_ABORTED, S_HITS, Controller, ControllerSpec, law_step
 from delay_control.core.controllers import set_window
-from delay_control.core.delay_estimator import DelayEstimator, EstimatorConfig, follow
-from delay_control.core.delay_line import DelaySchedule, ring_get, ring_push, split_delay
+from delay_control.core.delay_estimator import ES_DELAY, ES_HAVE, NE, NEB, NES, DelayEstimator, EstimatorConfig
+from delay_control.core.delay_estimator import estimator_step
+from delay_control.core.delay_line import SNAP, DelaySchedule, ring_get, ring_push, split_delay, split_samples
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import advance
 from delay_control.core.sensing import N_NOISE, N_ON, NNS, Sensing, actuate, measure
@@ -235,86 +236,120 @@ def _loop(  # type: ignore[no-untyped-def]
         )  # fmt: skip
 
 
-def _actual_delay(exp: Experiment, k: int) -> float:
-    """The delay input ``k`` gets: at the time the lockstep relay gives it, ``k / rate_hz``."""
-    return exp.delay if exp.delay_schedule is None else exp.delay_schedule.at(k / exp.rate_hz)
+@partial(kernel, numba=False)
+def _run_auto(  # type: ignore[no-untyped-def]
+    ref: np.ndarray, p: np.ndarray, dist: np.ndarray, plim: np.ndarray, x: np.ndarray, g: np.ndarray, s: np.ndarray,
+    chist: np.ndarray, dstate: np.ndarray, dhist: np.ndarray, d: int, f: float, due: np.ndarray, sent: np.ndarray,
+    h: float, substeps: int, rec: np.ndarray, m: np.ndarray, sp: np.ndarray, ss: np.ndarray, noise: np.ndarray,
+    ep: np.ndarray, es: np.ndarray, eb: np.ndarray, tau_ns: int, estimating: bool, snap: float,
+) -> int:
+    """One run whose predictor follows the delay estimate, or whose delay follows a schedule; returns ``tau_hat``.
 
-
-def _simulate_estimating(exp: Experiment, rec_every: int) -> RunResult:
-    """One run whose predictor follows the online delay estimate, or whose delay follows a schedule.
-
-    The node's order per step (:mod:`delay_control.nodes.predictor_controller`): the window moved to
-    ``tau_hat`` (whole ns), the law, then the command and the effort of the state it used (applied over
-    the period before) into the estimator, and ``tau_hat`` updated.  The same kernels as
-    :func:`_run_one` (law, window, RK4), stepped from Python because the estimator is numpy: about
-    30 us a step.  A schedule's delay is released as the lockstep relay does (input ``i`` due at
-    ``i + round(delay_i / h)``, never before the one before; the newest due one out, else the last).
+    :func:`_run_one` with the node's order per step (:mod:`delay_control.nodes.predictor_controller`):
+    with ``estimating``, the window moved to ``tau_hat`` (``tau_ns``, whole ns; split as
+    :func:`~delay_control.core.delay_line.split_delay` splits, ``snap`` its :data:`SNAP`), the law, then the
+    command and the effort of the state it used (applied over the period before) into the estimator
+    (``ep``, ``es``, ``eb``: :class:`~delay_control.core.delay_estimator.DelayEstimator`'s arrays) and
+    ``tau_hat`` updated (:func:`~delay_control.core.delay_estimator.estimator_step`).  A schedule
+    (``due`` not empty): input ``i`` is due at step ``due[i]`` (non-decreasing), the newest due one is
+    applied whole, else the last (the lockstep relay's release); ``sent`` keeps the inputs.  Else the
+    delay line ``(d, f)``.  ``rec`` gets a row per step: ``x``, ``u``, the applied command, ``tau_hat`` (s),
+    the newest estimate (NaN: none).  The estimator's reference is numpy: C under the native backend, plain
+    Python (calling the other kernels) else.
     """
-    spec = exp.controller
-    h, n = exp.period, exp.steps
-    cfg = exp.estimation if spec.compensated else None
-    traj = exp.trajectory.evaluate(np.arange(n) * h)
-    ref = np.ascontiguousarray(np.concatenate([traj.q, traj.dq], axis=1))
-    p, dist = exp.arm.as_array(), exp.disturbance.as_array()
-    plim = exp.arm.torque_limit
-    x = np.array(exp.initial_state, dtype=np.float64)
-    ctrl = Controller(spec, h, max_assumed_delay=max(cfg.max_delay, spec.assumed_delay) if cfg else 0.0)
-    g, s, chist = ctrl.gains[0], ctrl.state[0], ctrl.history[0]
-    est = DelayEstimator(h, cfg, limits=spec.torque_limit) if cfg else None
-    tau_ns = round(spec.assumed_delay * 1e9)
-    d, f = split_delay(exp.delay, h)
-    dhist, dstate = np.zeros((d + 2, 2)), np.zeros(1)
-    queue: list[tuple[int, float, float]] = []  # the schedule's relay: (due, u1, u2)
-    last_due, out = -(2**62), (0.0, 0.0)
-    sp, ss = exp.sensing.as_array(h), np.zeros(NNS)
-    noise = exp.sensing.noise(n) if exp.sensing.noisy else np.zeros((1, 2))
-    m = np.zeros(NM)
-    applied = (0.0, 0.0)  # over the period that ended at this step: the effort its state reports
-    rec = np.full((n, 11), np.nan)
-    for k in range(n):
+    applied1, applied2, o1, o2 = 0.0, 0.0, 0.0, 0.0
+    nxt = 0
+    for k in range(ref.shape[0]):
         t = k * h
         qd1, qd2 = ref[k, 0], ref[k, 1]
-        e1, e2 = qd1 - x[0], qd2 - x[1]
-        y1, y2, v1, v2 = measure(sp, ss, h, *x) if sp[N_ON] > 0.0 else tuple(x)
+        e1 = qd1 - x[0]
+        e2 = qd2 - x[1]
+        if sp[N_ON] > 0.0:
+            y1, y2, v1, v2 = measure(sp, ss, h, x[0], x[1], x[2], x[3])
+        else:
+            y1, y2, v1, v2 = x[0], x[1], x[2], x[3]
         rec[k, 8] = tau_ns * 1e-9  # the tau_hat of this step, as the node's step record has it
-        if cfg is not None:
-            set_window(g, s, chist, *split_delay(tau_ns * 1e-9, h, name='tau_hat'))
+        if estimating:
+            wd, wf = split_samples(tau_ns * 1e-9 / h, snap)
+            set_window(g, s, chist, wd, wf)
         u1, u2 = law_step(g, s, chist, h, t, y1, y2, v1, v2, qd1, qd2, ref[k, 2], ref[k, 3])
         m[M_SQ1] += e1 * e1
         m[M_SQ2] += e2 * e2
         m[M_MAX1] = max(m[M_MAX1], abs(e1))
         m[M_MAX2] = max(m[M_MAX2], abs(e2))
         m[M_N] += 1.0
-        if est is not None:
-            est.push(u1, u2, applied[0], applied[1], True)
-            tau_ns = round(follow(tau_ns * 1e-9, est.last, cfg, h) * 1e9)
+        if estimating:
+            tau_ns = estimator_step(ep, es, eb, u1, u2, applied1, applied2, True, tau_ns, h)
         if s[S_ABORTED] > 0.0:
-            break
+            return tau_ns
         m[M_PK1] = max(m[M_PK1], abs(u1))
         m[M_PK2] = max(m[M_PK2], abs(u2))
-        if exp.delay_schedule is None:
+        if due.shape[0] == 0:
             ring_push(dhist, dstate, u1, u2)
             a1, a2 = ring_get(dhist, dstate, d)
             c1, c2 = ring_get(dhist, dstate, d + 1)
             frac = f
         else:
-            last_due = max(k + round(_actual_delay(exp, k) * exp.rate_hz), last_due)
-            queue.append((last_due, u1, u2))
-            while queue and queue[0][0] <= k:
-                _, o1, o2 = queue.pop(0)
-                out = (o1, o2)
-            (a1, a2), (c1, c2), frac = out, out, 0.0
-        a1, a2 = min(max(a1, -plim[0]), plim[0]), min(max(a2, -plim[1]), plim[1])
-        c1, c2 = min(max(c1, -plim[0]), plim[0]), min(max(c2, -plim[1]), plim[1])
+            sent[k, 0] = u1
+            sent[k, 1] = u2
+            while nxt <= k and due[nxt] <= k:
+                o1, o2 = sent[nxt, 0], sent[nxt, 1]
+                nxt += 1
+            a1, a2, c1, c2, frac = o1, o2, o1, o2, 0.0
+        a1 = min(max(a1, -plim[0]), plim[0])
+        a2 = min(max(a2, -plim[1]), plim[1])
+        c1 = min(max(c1, -plim[0]), plim[0])
+        c2 = min(max(c2, -plim[1]), plim[1])
         if sp[N_ON] > 0.0:
-            n1, n2 = (noise[k, 0], noise[k, 1]) if sp[N_NOISE] > 0.0 else (0.0, 0.0)
+            n1, n2 = 0.0, 0.0
+            if sp[N_NOISE] > 0.0:
+                n1, n2 = noise[k, 0], noise[k, 1]
             a1, a2 = actuate(sp, x[0], x[1], a1, a2, n1, n2)
             c1, c2 = actuate(sp, x[0], x[1], c1, c2, n1, n2)
-        rec[k, :8] = (x[0], x[1], x[2], x[3], u1, u2, a1, a2)
-        rec[k, 9] = est.last.delay if est is not None and est.last is not None else np.nan
-        rec[k, 10] = _actual_delay(exp, k)
-        advance(p, dist, x, t, h, frac, c1, c2, a1, a2, exp.substeps)
-        applied = (frac * c1 + (1.0 - frac) * a1, frac * c2 + (1.0 - frac) * a2)
+        r = rec[k]
+        r[0], r[1], r[2], r[3] = x[0], x[1], x[2], x[3]
+        r[4], r[5], r[6], r[7] = u1, u2, a1, a2
+        r[9] = es[ES_DELAY] if es[ES_HAVE] > 0.0 else math.nan
+        advance(p, dist, x, t, h, frac, c1, c2, a1, a2, substeps)
+        applied1 = frac * c1 + (1.0 - frac) * a1
+        applied2 = frac * c2 + (1.0 - frac) * a2
+    return tau_ns
+
+
+def _simulate_estimating(exp: Experiment, rec_every: int) -> RunResult:
+    """One run whose predictor follows the online delay estimate, or whose delay follows a schedule (:func:`_run_auto`).
+
+    A schedule's delay is released as the lockstep relay does: input ``k`` due at
+    ``k + round(delay_k / h)``, never before the one before, ``delay_k`` the delay at ``k / rate_hz``.
+    """
+    spec = exp.controller
+    h, n = exp.period, exp.steps
+    cfg = exp.estimation if spec.compensated else None
+    traj = exp.trajectory.evaluate(np.arange(n) * h)
+    ref = np.ascontiguousarray(np.concatenate([traj.q, traj.dq], axis=1))
+    x = np.array(exp.initial_state, dtype=np.float64)
+    ctrl = Controller(spec, h, max_assumed_delay=max(cfg.max_delay, spec.assumed_delay) if cfg else 0.0)
+    est = DelayEstimator(h, cfg, limits=spec.torque_limit) if cfg else None
+    ep, es, eb = (est.params, est.state, est.buffers) if est else (np.zeros(NE), np.zeros(NES), np.zeros((NEB, 1)))
+    d, f = split_delay(exp.delay, h)
+    if exp.delay_schedule is None:
+        delays = np.full(n, exp.delay)
+        due, sent = np.zeros(0, np.int64), np.zeros((1, 2))
+    else:
+        delays = np.array([exp.delay_schedule.at(k / exp.rate_hz) for k in range(n)])
+        due = np.maximum.accumulate(np.arange(n) + np.round(delays * exp.rate_hz).astype(np.int64))
+        sent = np.zeros((n, 2))
+    noise = exp.sensing.noise(n) if exp.sensing.noisy else np.zeros((1, 2))
+    m = np.zeros(NM)
+    rec = np.full((n, 11), np.nan)
+    tau_ns = _run_auto(ref, exp.arm.as_array(), exp.disturbance.as_array(), np.array(exp.arm.torque_limit), x,
+                       ctrl.gains[0], ctrl.state[0], ctrl.history[0], np.zeros(1), np.zeros((d + 2, 2)), d, f, due,
+                       sent, h, exp.substeps, rec, m, exp.sensing.as_array(h), np.zeros(NNS), noise, ep, es, eb,
+                       round(spec.assumed_delay * 1e9), cfg is not None, SNAP)  # fmt: skip
+    s = ctrl.state[0]
+    aborted = bool(s[S_ABORTED] > 0)
+    ran = int(m[M_N]) - int(aborted)  # the rows written whole (an aborted step has only its tau_hat)
+    rec[:ran, 10] = delays[:ran]
     trace = None
     if rec_every > 0:
         k = np.arange(0, n, rec_every)
@@ -322,7 +357,6 @@ def _simulate_estimating(exp: Experiment, rec_every: int) -> RunResult:
         trace = {'t': k * h, 'q': r[:, 0:2], 'dq': r[:, 2:4], 'q_ref': traj.q[k], 'u': r[:, 4:6],
                  'u_applied': r[:, 6:8], 'tau_hat': r[:, 8], 'estimate': r[:, 9], 'delay': r[:, 10]}
     nn = max(m[M_N], 1.0)
-    aborted = bool(s[S_ABORTED] > 0)
     return RunResult(
         experiment=exp, rms_deg=(math.sqrt(m[M_SQ1] / nn) * RAD2DEG, math.sqrt(m[M_SQ2] / nn) * RAD2DEG),
         max_deg=(m[M_MAX1] * RAD2DEG, m[M_MAX2] * RAD2DEG), peak_torque=(float(m[M_PK1]), float(m[M_PK2])),

@@ -8,6 +8,7 @@ and the C wrappers must refuse arrays they would misread.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -19,6 +20,8 @@ from delay_control.core import _native, backend
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import KINDS, NS, S_ABORT_T, S_ABORTED, S_HITS, ControllerSpec, law_step
 from delay_control.core import replay
+from delay_control.core.delay_estimator import EB_W, NEB, DelayEstimator, EstimatorConfig, estimator_estimate
+from delay_control.core.delay_estimator import estimator_step
 from delay_control.core.errors import InputError
 from delay_control.core.integrate import advance, rk4_hold
 from delay_control.core.laws import LAWS
@@ -54,7 +57,9 @@ SIM = (
     '        substeps=3, disturbance=Disturbance(amplitude=(3.0, 0.4), frequency=(2.0, 5.0))) '
     '        for k, g, p in json.loads(sys.argv[1])]; '
     'res = simulate(exps, record=True); '
+    'from delay_control.core import simulate as sm; '
     'print(json.dumps({"backend": backend.BACKEND, "numba": "numba" in sys.modules, '
+    '  "auto_loop_in_c": hasattr(sm._run_auto, "__wrapped__"), '
     '  "q": [r.trace["q"].tolist() for r in res], "u": [r.trace["u"].tolist() for r in res], '
     '  "rms": [r.rms_deg for r in res], "aborted": [r.aborted_at for r in res]}))'
 )
@@ -107,7 +112,13 @@ SIM_AUTO = SIM.replace(
 
 
 def test_every_backend_runs_the_same_loop_with_the_delay_estimated() -> None:
-    """Estimation on (tau_hat moving, the window moved by set_window), a delay that steps: all backends agree."""
+    """Estimation on (tau_hat moving, the window moved by set_window), a delay that steps: all backends agree.
+
+    Native: the whole loop, estimator included, is the C one (``_run_auto``); python: the reference;
+    numba: the reference loop around numba's kernels.  The estimator's C sums run in another order
+    than numpy's (``_kernels.c``): the tolerance is the other laws' (1e-10 relative on ``q``, ``u``,
+    RMS), and ``tau_hat`` to 1.5 ns (its whole ns: a rounding may differ by one).
+    """
     assert SIM_AUTO != SIM and '"tau"' in SIM_AUTO
     cases = [[k, GAINS[k], 'abort'] for k in ('pd_ctr', 'pid_ctr')] * 2
     runs = {}
@@ -116,6 +127,7 @@ def test_every_backend_runs_the_same_loop_with_the_delay_estimated() -> None:
                              capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
         runs[name] = json.loads(out.stdout)
         assert runs[name]['backend'] == name
+        assert runs[name]['auto_loop_in_c'] == (name == 'native')
     ref = runs['python']
     for tau in ref['tau']:
         assert tau[0] == pytest.approx(0.0105) and abs(tau[-1] - tau[0]) > 0.005  # it moved
@@ -127,6 +139,53 @@ def test_every_backend_runs_the_same_loop_with_the_delay_estimated() -> None:
                                            err_msg=f'{name} vs python: {key}')  # fmt: skip
         for a, b in zip(got['tau'], ref['tau']):
             np.testing.assert_allclose(a, b, rtol=0, atol=1.5e-9, err_msg=f'{name} vs python: tau_hat')
+
+
+@native
+def test_delay_estimator_in_c_equals_python() -> None:
+    """The C estimator (push, tracked and whole-range fits, follow) against the numpy reference, step for step.
+
+    A closed loop's kind of command; the effort that command delayed 50 ms, then 103.7 ms (a fraction),
+    with noise, a tenth of the samples masked, link 1 clipped at 25 N m, a gap of NaN, and a stretch without
+    excitation.  Equal: the buffers, every ``tau_hat`` (whole ns), the valid and no-excitation counts;
+    every estimate's delay and confidence to 1e-10 (the sums' order differs, ``_kernels.c``).
+    """
+    h, n = 0.001, 6000
+    rng = np.random.default_rng(7)
+    t = np.arange(n) * h
+    u = np.stack([20 * np.sin(1.5 * t) + np.sin(20 * t) + 0.3 * rng.standard_normal(n),
+                  2 * np.sin(1.5 * t + 1) + 0.1 * np.sin(31 * t)], axis=1)
+    u[4000:4600] = u[4000]  # no excitation: every shift fits
+    y = np.zeros_like(u)
+    y[51:3000], y[3000:] = u[:2949], 0.7 * u[2895:n - 105] + 0.3 * u[2896:n - 104]  # 50 ms, then 103.7 ms
+    y += rng.standard_normal(y.shape) * np.array([0.1, 0.01])
+    y[:, 0] = np.clip(y[:, 0], -25.0, 25.0)
+    y[2000:2050] = np.nan
+    valid = rng.random(n) > 0.1
+    for cfg in (EstimatorConfig(), EstimatorConfig(track=0), EstimatorConfig(window=100, every=7, max_delay=0.2,
+                                                                             track=5, min_confidence=0.9)):
+        c, p = DelayEstimator(h, cfg, limits=(25.0, 1e9)), DelayEstimator(h, cfg, limits=(25.0, 1e9))
+        tc = tp = 50_000_000
+        estimates = 0
+        for k in range(n):
+            tc = estimator_step(c.params, c.state, c.buffers, *u[k], *y[k], bool(valid[k]), tc, h)
+            tp = estimator_step.__wrapped__(p.params, p.state, p.buffers, *u[k], *y[k], bool(valid[k]), tp, h)
+            assert tc == tp, (cfg, k)
+            a, b = c.last, p.last
+            assert (a is None) == (b is None), (cfg, k)
+            if a is not None and b is not None:
+                estimates += 1
+                assert a.valid == b.valid and math.floor(a.shift) == math.floor(b.shift)
+                assert abs(a.delay - b.delay) <= 1e-10 and abs(a.confidence - b.confidence) <= 1e-10, (cfg, k, a, b)
+        np.testing.assert_array_equal(c.buffers[:EB_W + 1], p.buffers[:EB_W + 1])
+        assert c.no_excitation == p.no_excitation > 0 and c.count == p.count == n
+        assert estimates > n // 2 and tc * 1e-9 > 0.095  # it followed the step (gated at confidence 0.9: part way)
+        assert abs(tc * 1e-9 - 0.1037) < 2e-4 or cfg.min_confidence > 0.5
+        assert estimator_estimate(c.params, c.state, c.buffers) == estimator_estimate.__wrapped__(
+            p.params, p.state, p.buffers) is True  # fmt: skip
+        assert c.last == p.last or abs(c.last.delay - p.last.delay) <= 1e-10
+    with pytest.raises(InputError, match='estimator buffers'):
+        estimator_step(c.params, c.state, np.zeros((NEB, 10)), 0.0, 0.0, 0.0, 0.0, True, 0, h)
 
 
 def test_every_backend_runs_the_same_sensing_model() -> None:
@@ -293,9 +352,10 @@ def test_layout_mismatch_is_caught() -> None:
     lib = _native.load()
     assert lib is not None
     lay = _native.layout(lib)
-    from delay_control.core import laws, sensing, simulate
+    from delay_control.core import delay_estimator, laws, sensing, simulate
 
-    python = {**vars(laws), **vars(simulate), **vars(sensing), **vars(replay), 'ABI': _native.ABI}
+    python = {**vars(laws), **vars(simulate), **vars(sensing), **vars(replay), **vars(delay_estimator),
+              'ABI': _native.ABI}
     assert {name: python.get(name) for name in lay} == lay
     with pytest.raises(OSError, match='S_COUNT'):
         _native.check_layout(lib, {'S_COUNT': lay['S_COUNT'] + 1}, 'a test')

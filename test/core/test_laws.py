@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from delay_control import params
-from delay_control.core import _native, backend, laws, layout_header, replay
+from delay_control.core import _native, backend, delay_estimator, laws, layout_header, replay
 from delay_control.core.controllers import ControllerSpec
 
 C_SOURCE = Path(_native.__file__).with_name('_kernels.c')
@@ -19,9 +19,11 @@ C_SOURCE = Path(_native.__file__).with_name('_kernels.c')
 def test_the_build_reads_the_same_constants_as_the_import() -> None:
     """``setup.py`` reads the layout from the syntax (no numpy at build time): it must be what Python runs."""
     read = layout_header.layout()
-    imported = {**laws.LAYOUT, **{k: getattr(replay, k) for k in read if hasattr(replay, k)}}
+    imported = {**laws.LAYOUT, **{k: getattr(mod, k) for mod in (replay, delay_estimator) for k in read
+                                  if hasattr(mod, k)}}
     assert read == imported
     assert set(laws.LAYOUT) <= set(read) and {'P_SKIP', 'NOT_REPRODUCED', 'LAW_PD_CTR', 'NG', 'S_W2'} <= set(read)
+    assert {'E_SIZE', 'ES_NOEXC', 'EB_SCRATCH', 'NE', 'NES', 'NEB', 'LAG'} <= set(read)
     assert sorted(law.code for law in laws.LAWS.values()) == list(range(len(laws.LAWS)))
 
 
