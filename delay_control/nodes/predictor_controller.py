@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory
 from delay_control import params as schema
 from delay_control import sources, step_log, topics
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
-from delay_control.core.delay_estimator import DelayEstimator, follow
+from delay_control.core.delay_estimator import DelayEstimator
 from delay_control.nodes.base import THROTTLE, LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
 from delay_control.nodes.pacing import percentiles_ms
@@ -319,10 +319,9 @@ class PredictorController(LoopNode):
         """Enter this period's command and the effort its state reports; move tau_hat (doc: the update law)."""
         state, self._used = self._used, None
         if held:  # periods the previous command stayed in effect: no state shows them
-            for _ in range(held):
+            for _ in range(held - 1):
                 self.estimator.push(u[0], u[1], math.nan, math.nan, False)
-            self._tau_ns = round(follow(self._tau_ns * 1e-9, self.estimator.last, self.est_config,
-                                        held / self.rate_hz) * 1e9)
+            self._tau_ns = self.estimator.step(u[0], u[1], math.nan, math.nan, False, self._tau_ns, held / self.rate_hz)
             return
         effort = state.effort if state is not None else None
         fresh = state is not None and state.stamp != self._est_state
@@ -331,9 +330,9 @@ class PredictorController(LoopNode):
             self._est_state = state.stamp
         if not self._effort_seen:
             return  # a drive without effort: estimation off, tau_hat as configured
-        self.estimator.push(u[0], u[1], *(effort or (math.nan, math.nan)), fresh and effort is not None)
-        self._tau_ns = round(follow(self._tau_ns * 1e-9, self.estimator.last, self.est_config, 1.0 / self.rate_hz)
-                             * 1e9)
+        y = effort or (math.nan, math.nan)
+        self._tau_ns = self.estimator.step(u[0], u[1], y[0], y[1], fresh and effort is not None, self._tau_ns,
+                                           1.0 / self.rate_hz)
 
     def _drain(self) -> None:
         """Lockstep: step every pending state whose reference is here (in order)."""
