@@ -28,6 +28,8 @@ predictor_controller:
     assumed_delay: 0.05
     loop_delay: 0.001
     torque_policy: abort
+    gain_schedule: table1
+    gain_schedule_delay: 0.05
     pid:
       ka: [36.84, 1.8932]
       alpha1: [18.626, 10.377]

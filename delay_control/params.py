@@ -9,16 +9,19 @@ times seconds, torques N m.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from delay_control.core.arm import ArmParams, Disturbance
 from delay_control.core.controllers import POLICIES, ControllerSpec
 from delay_control.core.delay_estimator import EstimatorConfig
 from delay_control.core.delay_line import DelaySchedule
-from delay_control.core.laws import GAIN_NAMES, KINDS, LAWS
+from delay_control.core.laws import G_K1, G_SCHED_WIDTH, GAIN_NAMES, KINDS, LAWS
 from delay_control.core import sensing as sensing_model
 from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment
@@ -180,6 +183,12 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('delay_estimation', 'off', 'auto: measure the input delay online (commands sent against the effort '
               'joint_states reports applied) and move tau_hat towards it, starting from assumed_delay + loop_delay; '
               'off: tau_hat stays', choices=('off', 'auto')),
+        Param('gain_schedule', 'off', "table1: the compensated law's gains follow tau_hat as Table 1's tuned gains "
+              'follow the delay (config/table1_*.yaml): each gain times its Table 1 value at tau_hat over that at '
+              'gain_schedule_delay, linear between Table 1\'s delays (with delay_estimation auto, where tau_hat '
+              'moves); off: the gains stay as configured', choices=('off', 'table1')),
+        Param('gain_schedule_delay', 0.05, 'the delay the configured gains are tuned for, s: there the gain schedule '
+              'leaves them as configured', lo=0.0, hi=10.0),
         Param('estimator.window', 400, 'samples of commands and efforts per delay estimate', lo=20, hi=100000),
         Param('estimator.every', 25, 'samples between delay estimates', lo=1, hi=100000),
         Param('estimator.min_delay', 0.0, 'lowest delay searched and lowest tau_hat, s', lo=0.0, hi=10.0),
@@ -337,7 +346,36 @@ def controller_spec(values: Mapping[str, Any], *, include_loop_delay: bool = Tru
         inertia_model=model,
         torque_limit=tuple(v['torque_limit']),
         torque_policy=v['torque_policy'],
+        gain_schedule=table1_schedule(kind, float(v['gain_schedule_delay'])) if v['gain_schedule'] == 'table1' else (),
     )
+
+
+@functools.lru_cache(maxsize=32)
+def table1_schedule(kind: str, tuned_at: float) -> tuple[tuple[float, ...], ...]:
+    """``kind``'s gains scheduled on ``tau_hat`` from Table 1's tuned gains (``ControllerSpec.gain_schedule``).
+
+    One point per Table 1 delay (``config/table1_<NNN>ms.yaml``): each gain slot's factor is its Table 1
+    value there over Table 1's (linearly interpolated) at ``tuned_at``, the delay the configured gains
+    are tuned for, so the configured gains hold at ``tuned_at`` and change with ``tau_hat`` as Table 1's
+    change with the delay.  Bounded at 1: the schedule lowers gains for a longer delay and never raises
+    them above the configured ones (a shorter delay keeps them).  Only compensated laws are scheduled.
+    """
+    from delay_control import configs  # noqa: PLC0415 -- configs imports this module
+
+    law = LAWS[kind]
+    if not law.compensated:
+        return ()
+    delays, rows = [], []
+    for ms in configs.table1_delays_ms():
+        v = merged('predictor_controller', configs.load(configs.table_config(1, ms)).get('predictor_controller', {}))
+        row = [1.0] * (G_SCHED_WIDTH - 1)  # a slot the law has no gain in keeps factor 1
+        for gain in law.gains:
+            row[gain.slot - G_K1], row[gain.slot - G_K1 + 1] = (float(x) for x in v[f'{kind}.{gain.name}'])
+        delays.append(ms * 1e-3)
+        rows.append(row)
+    table = np.array(rows)
+    at = np.array([np.interp(tuned_at, delays, table[:, j]) for j in range(table.shape[1])])
+    return tuple((d, *np.minimum(table[i] / at, 1.0).tolist()) for i, d in enumerate(delays))
 
 
 def delay_schedule(values: Mapping[str, Any]) -> DelaySchedule:

@@ -35,7 +35,7 @@ enum { M_SQ1, M_SQ2, M_MAX1, M_MAX2, M_PK1, M_PK2, M_N, NM };
 enum { N_ON, N_LSB, N_FILT, N_NOISE, N_RA1, N_RA2, N_RN1, N_RN2, NN };
 enum { N_Q1, N_Q2, N_V1, N_V2, N_STARTED, NNS };
 
-#define DC_ABI 6
+#define DC_ABI 7
 
 typedef struct {
     double a, b;
@@ -292,6 +292,24 @@ void dc_set_window(double *g, double *s, const double *hist, int64_t H, int64_t 
     const int same = (int64_t)g[G_DHAT] == d;
     g[G_DHAT] = (double)d;
     g[G_FHAT] = f;
+    const int64_t n = (int64_t)g[G_SN];
+    if (n > 0) {
+        const double x = (double)d + f;
+        int64_t i = 0;
+        while (i + 1 < n && g[G_SCHED + (i + 1) * G_SCHED_WIDTH] <= x)
+            ++i;
+        const int64_t p0 = G_SCHED + i * G_SCHED_WIDTH;
+        int64_t p1 = p0;
+        double w = 0.0;
+        if (i + 1 < n && x > g[p0]) {
+            p1 = p0 + G_SCHED_WIDTH;
+            w = (x - g[p0]) / (g[p1] - g[p0]);
+        }
+        for (int64_t j = 0; j < G_SCHED_WIDTH - 1; ++j) {
+            const double a = g[p0 + 1 + j], b = g[p1 + 1 + j];
+            g[G_K1 + j] = g[G_BASE + j] * (a + (b - a) * w);
+        }
+    }
     if ((int64_t)g[G_KIND] == LAW_PD_CTR && !same) {
         double w1 = 0.0, w2 = 0.0;
         for (int64_t j = 0; j < d; ++j) {

@@ -27,7 +27,7 @@ import numpy as np
 from delay_control.core import layout_header
 from delay_control.core.errors import InputError
 
-ABI = 6
+ABI = 7
 
 _D = ctypes.c_double
 _I = ctypes.c_int64

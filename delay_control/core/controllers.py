@@ -24,7 +24,7 @@ from delay_control.core.delay_line import ring_get, ring_push, split_delay
 from delay_control.core.errors import ConfigError, InputError
 from delay_control.core.laws import G_B11, G_B12, G_B21, G_B22, G_DHAT, G_FHAT, G_KIND, G_LIM1, G_LIM2, G_MP1
 from delay_control.core.laws import G_MP2, G_MP3, G_POLICY, LAW_PD_CTR, LAWS, NG, RESTART_SLOTS, S_COUNT, S_STARTED
-from delay_control.core.laws import S_TPREV, S_W1, S_W2
+from delay_control.core.laws import G_BASE, G_K1, G_SCHED, G_SCHED_POINTS, G_SCHED_WIDTH, G_SN, S_TPREV, S_W1, S_W2
 from delay_control.core.laws import law_command, law_pushed, law_sent
 from delay_control.core.laws import GAIN_NAMES as GAIN_NAMES, KINDS as KINDS  # this module's API too
 from delay_control.core.laws import NS as NS, S_ABORT_T as S_ABORT_T, S_ABORTED as S_ABORTED, S_HITS as S_HITS
@@ -75,6 +75,10 @@ class ControllerSpec:
         inertia_model: The arm whose ``M^-1(q)`` ``pid_ctr`` uses.
         torque_limit: Per link, N m.
         torque_policy: ``'abort'`` (the paper) or ``'clamp'``.
+        gain_schedule: The gains follow ``tau_hat`` when the window moves (:func:`set_window`, estimation
+            on): points ``(delay s, f1, ..., f6)``, delays increasing, up to ``G_SCHED_POINTS``; the law's six
+            gain slots (``G_K1 .. G_C2``: k, alpha, alpha2 per link) are the configured ones times the factors,
+            linear in ``tau_hat`` between points and the end point's beyond them.  Empty: gains fixed.
 
     """
 
@@ -86,6 +90,7 @@ class ControllerSpec:
     inertia_model: ArmParams = field(default_factory=ArmParams)
     torque_limit: tuple[float, float] = (240.0, 20.0)
     torque_policy: str = 'abort'
+    gain_schedule: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
         """Validate every field; a bad one raises :class:`ConfigError` naming it."""
@@ -121,6 +126,13 @@ class ControllerSpec:
             raise ConfigError(f'b_matrix must be finite and symmetric, got {bmat.tolist()}')
         if np.any(np.linalg.eigvalsh(bmat) <= 0):
             raise ConfigError(f'b_matrix must be positive definite, got {bmat.tolist()}')
+        sched = tuple(tuple(float(v) for v in point) for point in self.gain_schedule)
+        ok = len(sched) <= G_SCHED_POINTS and all(
+            len(pt) == G_SCHED_WIDTH and all(map(math.isfinite, pt)) and pt[0] >= 0 and min(pt[1:]) > 0 for pt in sched)
+        if not ok or any(b[0] <= a[0] for a, b in zip(sched, sched[1:])):
+            raise ConfigError(f'gain_schedule must be up to {G_SCHED_POINTS} points (delay s >= 0, increasing; '
+                              f'{G_SCHED_WIDTH - 1} positive factors), got {self.gain_schedule!r}')
+        object.__setattr__(self, 'gain_schedule', sched)
 
     @property
     def b_effective(self) -> NDArray[np.float64]:
@@ -151,6 +163,12 @@ class ControllerSpec:
         row[G_LIM1], row[G_LIM2] = self.torque_limit
         row[G_POLICY] = POLICIES.index(self.torque_policy)
         row[G_MP1], row[G_MP2], row[G_MP3] = self.inertia_model.p1, self.inertia_model.p2, self.inertia_model.p3
+        row[G_BASE:G_BASE + G_SCHED_WIDTH - 1] = row[G_K1:G_K1 + G_SCHED_WIDTH - 1]
+        row[G_SN] = len(self.gain_schedule)
+        for i, (delay, *factors) in enumerate(self.gain_schedule):
+            at = G_SCHED + i * G_SCHED_WIDTH
+            row[at] = delay / period  # samples, as set_window's window
+            row[at + 1:at + G_SCHED_WIDTH] = factors
         return row
 
     def to_dict(self) -> dict[str, Any]:
@@ -163,6 +181,7 @@ class ControllerSpec:
             'b_scale_percent': self.b_scale_percent,
             'torque_limit': list(self.torque_limit),
             'torque_policy': self.torque_policy,
+            'gain_schedule': [list(pt) for pt in self.gain_schedule],
         }
 
 
@@ -214,10 +233,28 @@ def set_window(g: np.ndarray, s: np.ndarray, hist: np.ndarray, d: int, f: float)
     ``tau_hat`` moves the predicted integral continuously (the fraction ``f`` carries it from one
     whole sample to the next), never by a jump of the command.  Called before a step, every step; the
     sum is recomputed only when ``d`` changes (else the running sum is that window's already).
+    With a gain schedule (``G_SN`` points), the gains become the configured ones times its factors at
+    ``d + f`` samples: linear between points, the end point's beyond (ControllerSpec.gain_schedule).
     """
     same = int(g[G_DHAT]) == d
     g[G_DHAT] = d
     g[G_FHAT] = f
+    n = int(g[G_SN])
+    if n > 0:
+        x = d + f
+        i = 0
+        while i + 1 < n and g[G_SCHED + (i + 1) * G_SCHED_WIDTH] <= x:
+            i += 1
+        p0 = G_SCHED + i * G_SCHED_WIDTH
+        p1 = p0
+        w = 0.0
+        if i + 1 < n and x > g[p0]:
+            p1 = p0 + G_SCHED_WIDTH
+            w = (x - g[p0]) / (g[p1] - g[p0])
+        for j in range(G_SCHED_WIDTH - 1):
+            a = g[p0 + 1 + j]
+            b = g[p1 + 1 + j]
+            g[G_K1 + j] = g[G_BASE + j] * (a + (b - a) * w)
     if int(g[G_KIND]) == LAW_PD_CTR and not same:
         w1 = 0.0
         w2 = 0.0

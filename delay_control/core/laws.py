@@ -21,11 +21,20 @@ from delay_control.core.delay_line import ring_get
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-# One packed gain row (ControllerSpec.pack): kind code, three gain pairs, B, tau_hat, limits, inertia model.
+# One packed gain row (ControllerSpec.pack): kind code, three gain pairs, B, tau_hat, limits, inertia model,
+# the gain schedule.
 G_KIND, G_K1, G_K2, G_A1, G_A2, G_C1, G_C2 = range(7)
 G_B11, G_B12, G_B21, G_B22 = range(7, 11)
 G_DHAT, G_FHAT, G_LIM1, G_LIM2, G_POLICY, G_MP1, G_MP2, G_MP3 = range(11, 19)
-NG = 19
+# The gains scheduled on tau_hat (ControllerSpec.gain_schedule, applied by controllers.set_window): the points
+# in use (0: none), the configured gains (the six slots G_K1 .. G_C2), then G_SCHED_POINTS points of
+# G_SCHED_WIDTH values each: the delay in samples and a factor per gain slot.
+G_SN = 19
+G_BASE = 20
+G_SCHED = 26
+G_SCHED_POINTS = 8
+G_SCHED_WIDTH = 7
+NG = 82
 # One state row: PID integral and e2a(0), integrand, last time, flags, abort, hits, command count, window sum.
 S_I1, S_I2, S_E01, S_E02, S_G1, S_G2, S_TPREV, S_STARTED = range(8)
 S_ABORTED, S_ABORT_T, S_HITS, S_COUNT, S_W1, S_W2 = range(8, 14)

@@ -31,7 +31,8 @@ from delay_control.nodes.qos import profile
 from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, WireError, decode_trajectory
 
 _SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
-                'model.p3', 'torque_limit', 'torque_policy'} | {f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
+                'model.p3', 'torque_limit', 'torque_policy', 'gain_schedule', 'gain_schedule_delay'} | {
+                    f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
 #: Changes that start tau_hat again from the configured delay (estimation on).
 _TAU_PARAMS = {'assumed_delay', 'loop_delay', 'delay_estimation'}
 #: What the diagnostics say when the drive reports no effort (estimation on).

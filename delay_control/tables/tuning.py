@@ -175,6 +175,8 @@ def tune_default(
     path = configs.default_config()
     cfg = _template(delay, 'pd_ctr')
     cfg['experiment']['label'] = 'default: PD+CTR at 50 ms'
+    # with the delay estimated, the gains tuned here follow tau_hat as Table 1's follow the delay
+    cfg['predictor_controller'].update(gain_schedule='table1', gain_schedule_delay=delay)
     checked = list(loop_conditions(spread, duration).values())
     out: list[dict[str, Any]] = []
     loaded = configs.override(configs.load(path), 'delay_relay', delay=delay)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from delay_control.core.arm import ArmParams, inverse_mass_matrix
-from delay_control.core.controllers import Controller, ControllerSpec, default_b_matrix
+from delay_control.core.controllers import NS, Controller, ControllerSpec, default_b_matrix, set_window
+from delay_control.core.laws import G_K1
 from delay_control.core.delay_line import DelayLine, split_delay
 from delay_control.core.errors import ConfigError, InputError
 
@@ -309,3 +310,36 @@ def test_moving_tau_hat_across_a_whole_sample_does_not_jump_the_command(kind: st
     assert np.abs(outs[0] - outs[1]).max() < 1e-4 * scale and np.abs(outs[2] - outs[1]).max() < 1e-4 * scale
     with pytest.raises(ConfigError, match='beyond the window'):
         Controller(spec, H, max_assumed_delay=0.05).set_assumed_delay(0.06)
+
+
+def test_a_gain_schedule_moves_the_gains_with_tau_hat_and_bounds_them() -> None:
+    """set_window sets the law's gains to the configured ones times the schedule's factors at tau_hat:
+    linear between points, the end point's beyond them; the C kernel and the Python one agree exactly."""
+    sched = ((0.01, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), (0.03, 0.5, 0.8, 0.6, 0.7, 0.9, 0.4))
+    spec = ControllerSpec('pid_ctr', PID, assumed_delay=0.01, gain_schedule=sched)
+    base = spec.pack(H)
+    slots = slice(G_K1, G_K1 + 6)
+    last = np.array(sched[1][1:])
+    for tau, share in ((0.0, 0.0), (0.01, 0.0), (0.015, 0.25), (0.02, 0.5), (0.03, 1.0), (0.05, 1.0)):
+        factors = 1.0 + share * (last - 1.0)  # linear from the first point to the last, constant beyond
+        got = []
+        for fn in (set_window, getattr(set_window, '__wrapped__', set_window)):
+            g = base.copy()
+            d, f = split_delay(tau, H)
+            fn(g, np.zeros(NS), np.zeros((64, 2)), d, f)
+            got.append(g)
+        np.testing.assert_array_equal(got[0], got[1])
+        np.testing.assert_allclose(got[0][slots], base[slots] * factors, rtol=1e-12)
+    with pytest.raises(ConfigError, match='gain_schedule'):
+        ControllerSpec('pd_ctr', PD, gain_schedule=((0.02, 1.0, 1, 1, 1, 1, 1), (0.01, 1.0, 1, 1, 1, 1, 1)))
+
+
+def test_table1_schedule_holds_the_configured_gains_where_they_were_tuned_and_only_lowers_them() -> None:
+    from delay_control import params  # the schedule is read from config/ (not core)
+
+    sched = params.table1_schedule('pd_ctr', 0.05)
+    by_delay = {round(pt[0], 6): pt[1:] for pt in sched}
+    assert by_delay[0.05] == (1.0,) * 6 and all(max(f) <= 1.0 for f in by_delay.values())
+    # Table 1: kb of link 1 and both alphas fall with the delay from 50 to 100 ms (config/table1_*.yaml)
+    assert by_delay[0.1][0] == pytest.approx(271.442 / 528.195) and by_delay[0.1][2] == pytest.approx(10.377 / 18.626)
+    assert params.table1_schedule('pd', 0.05) == ()

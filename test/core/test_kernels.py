@@ -106,13 +106,17 @@ SIM_AUTO = SIM.replace(
     'from delay_control.core.delay_line import DelaySchedule; '
     'est = EstimatorConfig(window=100, every=10, max_delay=0.05); '
     'exps = [replace(e, duration=1.2, delay=0.02, estimation=est, '
-    '        delay_schedule=DelaySchedule(0.02, [0.6, 0.03]) if i % 2 else None) for i, e in enumerate(exps)]; ',
+    '        delay_schedule=DelaySchedule(0.02, [0.6, 0.03]) if i % 2 else None) for i, e in enumerate(exps)]; '
+    'sched = ((0.005, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), (0.0107, 0.9, 1.0, 0.8, 0.95, 0.7, 1.0), '
+    '         (0.03, 0.5, 0.6, 0.7, 0.8, 0.6, 0.9)); '
+    'exps = [e.with_controller(gain_schedule=sched) if i >= 2 else e for i, e in enumerate(exps)]; ',
 ).replace('"aborted": [r.aborted_at for r in res]', '"aborted": [r.aborted_at for r in res], '
           '"tau": [r.trace["tau_hat"].tolist() for r in res]')
 
 
 def test_every_backend_runs_the_same_loop_with_the_delay_estimated() -> None:
-    """Estimation on (tau_hat moving, the window moved by set_window), a delay that steps: all backends agree.
+    """Estimation on (tau_hat moving, the window and a gain schedule moved by set_window), a delay that steps:
+    all backends agree.
 
     Native: the whole loop, estimator included, is the C one (``_run_auto``); python: the reference;
     numba: the reference loop around numba's kernels.  The estimator's C sums run in another order
