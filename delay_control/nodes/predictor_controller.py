@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory
 from delay_control import params as schema
 from delay_control import sources, step_log, topics
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
-from delay_control.core.delay_estimator import DelayEstimator, follow
+from delay_control.core.delay_estimator import DelayEstimator
 from delay_control.nodes.base import THROTTLE, LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
 from delay_control.nodes.pacing import percentiles_ms
@@ -31,7 +31,8 @@ from delay_control.nodes.qos import profile
 from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, WireError, decode_trajectory
 
 _SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
-                'model.p3', 'torque_limit', 'torque_policy'} | {f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
+                'model.p3', 'torque_limit', 'torque_policy', 'gain_schedule', 'gain_schedule_delay'} | {
+                    f'{k}.{g}' for k in KINDS for g in GAIN_NAMES[k]}
 #: Changes that start tau_hat again from the configured delay (estimation on).
 _TAU_PARAMS = {'assumed_delay', 'loop_delay', 'delay_estimation'}
 #: What the diagnostics say when the drive reports no effort (estimation on).
@@ -325,10 +326,9 @@ class PredictorController(LoopNode):
         """Enter this period's command and the effort its state reports; move tau_hat (doc: the update law)."""
         state, self._used = self._used, None
         if held:  # periods the previous command stayed in effect: no state shows them
-            for _ in range(held):
+            for _ in range(held - 1):
                 self.estimator.push(u[0], u[1], math.nan, math.nan, False)
-            self._tau_ns = round(follow(self._tau_ns * 1e-9, self.estimator.last, self.est_config,
-                                        held / self.rate_hz) * 1e9)
+            self._tau_ns = self.estimator.step(u[0], u[1], math.nan, math.nan, False, self._tau_ns, held / self.rate_hz)
             return
         effort = state.effort if state is not None else None
         fresh = state is not None and state.stamp != self._est_state
@@ -337,9 +337,9 @@ class PredictorController(LoopNode):
             self._est_state = state.stamp
         if not self._effort_seen:
             return  # a drive without effort: estimation off, tau_hat as configured
-        self.estimator.push(u[0], u[1], *(effort or (math.nan, math.nan)), fresh and effort is not None)
-        self._tau_ns = round(follow(self._tau_ns * 1e-9, self.estimator.last, self.est_config, 1.0 / self.rate_hz)
-                             * 1e9)
+        y = effort or (math.nan, math.nan)
+        self._tau_ns = self.estimator.step(u[0], u[1], y[0], y[1], fresh and effort is not None, self._tau_ns,
+                                           1.0 / self.rate_hz)
 
     def _drain(self) -> None:
         """Lockstep: step every pending state whose reference is here (in order)."""
