@@ -37,10 +37,11 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402 -- after sys.path is set
 
-from delay_control import configs  # noqa: E402 -- after sys.path is set
+from delay_control import configs, params  # noqa: E402 -- after sys.path is set
 from delay_control.analysis import report  # noqa: E402 -- after sys.path is set
 from delay_control.analysis.recording import load_recording  # noqa: E402 -- after sys.path is set
 from delay_control.analysis.replay_plan import step_records  # noqa: E402 -- after sys.path is set
+from delay_control.run.plan import GAP_MARGIN  # noqa: E402 -- after sys.path is set
 from delay_control import step_log  # noqa: E402 -- after sys.path is set
 
 
@@ -124,6 +125,10 @@ def main() -> None:
     cfg = configs.override(configs.load(a.config or configs.default_config()), 'delay_relay', delay_model='steps',
                            delay=a.before * 1e-3, delay_schedule=[a.at, a.after * 1e-3])
     cfg = configs.override(cfg, 'predictor_controller', assumed_delay=a.before * 1e-3)
+    # the step leaves the relay silent for (after - before) ms: the plant must hold its command through it
+    rise = max(0.0, a.after - a.before) * 1e-3
+    timeout = max(params.merged('plant_sim', cfg.get('plant_sim', {}))['command_timeout'], rise + GAP_MARGIN + 0.01)
+    cfg = configs.override(cfg, 'plant_sim', command_timeout=round(timeout, 6))
     cfg_path = out / 'step.yaml'
     configs.write(cfg_path, cfg, f'relay {a.before:g} -> {a.after:g} ms at {a.at:g} s')
     rows = []

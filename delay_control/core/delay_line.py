@@ -154,6 +154,13 @@ class DelaySchedule:
         """The largest delay of the schedule, s."""
         return float(max(self.base, *self.delays.tolist())) if self.delays.size else self.base
 
+    @property
+    def max_rise(self) -> float:
+        """The largest step up of the delay, s: a relay then releases nothing for that long (0 for a drift)."""
+        if self.drift or not self.delays.size:
+            return 0.0
+        return float(max(0.0, *np.diff(np.concatenate(([self.base], self.delays))).tolist()))
+
     def at(self, t: float) -> float:
         """The delay at time ``t`` (s)."""
         times = self.times

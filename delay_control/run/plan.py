@@ -226,7 +226,7 @@ def make_plan(
                           '(experiment.clock / --clock)')
     cfg = _mode(cfg, mode)
     cfg = _realtime(cfg, realtime)
-    _check(cfg, mode)
+    _check(cfg, mode, plant)
     if out is None:
         c = cfg['predictor_controller']
         delay_ms = cfg['delay_relay']['delay'] * 1e3
@@ -307,7 +307,7 @@ def realtime_refused(record: Mapping[str, Mapping[str, Any]]) -> list[str]:
     return [n for n, v in record.items() if (v.get('applied') or {}).get('refused')]
 
 
-def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
+def _check(cfg: dict[str, dict[str, Any]], mode: str, plant: str = 'sim') -> None:
     """The cross-node checks a single node cannot make; and the core objects build."""
     errors: list[str] = []
     rates = {n: float(cfg[n]['rate_hz']) for n in NODES}
@@ -322,6 +322,8 @@ def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
         errors.append(f'experiment.duration {cfg["experiment"]["duration"]} s is shorter than one sample '
                       f'at {rate:g} Hz')
     relay = cfg['delay_relay']
+    if mode == 'wall' and plant == 'sim' and relay['delay_model'] == 'steps':
+        errors.extend(_gap_check(relay, cfg['plant_sim']))
     if mode == 'lockstep':
         try:
             _, frac = split_delay(relay['delay'], 1.0 / rate, name='delay_relay.delay')
@@ -344,6 +346,24 @@ def _check(cfg: dict[str, dict[str, Any]], mode: str) -> None:
             errors.append(f'{what}: {err}')
     if errors:
         raise ConfigError('\n'.join(errors))
+
+
+#: s: on the wall clock a relay's gap comes with the loop's jitter on top (its release error reaches ms).
+GAP_MARGIN = 0.01
+
+
+def _gap_check(relay: Mapping[str, Any], plant: Mapping[str, Any]) -> list[str]:
+    """A step up of the relay's delay leaves the plant without commands for the step: not past its timeout."""
+    try:
+        rise = params.delay_schedule(relay).max_rise
+    except ConfigError as err:
+        return [f'delay_relay: {err}']
+    timeout = float(plant['command_timeout'])
+    if rise and timeout < rise + GAP_MARGIN - 1e-9:  # (the rise is a difference of two delays: to the ns)
+        return [f'delay_relay.delay_schedule steps the delay up by {rise * 1e3:g} ms: the relay then releases '
+                f'nothing for {rise * 1e3:g} ms, and plant_sim.command_timeout ({timeout:g} s) would zero the '
+                f'torque in that gap; set plant_sim.command_timeout to at least {round(rise + GAP_MARGIN, 9):g} s']
+    return []
 
 
 def write_params(plan: RunPlan) -> Path:

@@ -103,3 +103,16 @@ def test_external_plant_starts_no_plant_sim(tmp_path) -> None:
     assert 'plant_sim' not in plan.nodes and plan.clock == 'wall'
     with pytest.raises(ConfigError, match='plant'):
         make_plan(plant='drive', out=tmp_path / 'o')
+
+
+def test_a_step_up_of_the_relay_s_delay_past_the_plant_s_command_timeout_is_refused(tmp_path) -> None:
+    # 50 -> 100 ms at 6 s: the relay releases nothing for 50 ms; the plant's default timeout is 50 ms
+    step = {'delay_relay': {'delay_model': 'steps', 'delay': 0.05, 'delay_schedule': [6.0, 0.1]}}
+    with pytest.raises(ConfigError, match=r'up by 50 ms.*plant_sim.command_timeout \(0.05 s\).*at least 0.06 s'):
+        make_plan(overrides=step, out=tmp_path / 'o')
+    ok = make_plan(overrides={**step, 'plant_sim': {'command_timeout': 0.06}}, out=tmp_path / 'o')
+    assert ok.config['plant_sim']['command_timeout'] == 0.06
+    make_plan(overrides=step, plant='external', out=tmp_path / 'o')  # a drive's own timeout is not ours to know
+    make_plan(overrides={'delay_relay': {**step['delay_relay'], 'delay_schedule': [6.0, 0.03]}},
+              out=tmp_path / 'o')  # a step down leaves no gap
+    make_plan(overrides={'delay_relay': {**step['delay_relay'], 'delay_model': 'drift'}}, out=tmp_path / 'o')
