@@ -31,6 +31,8 @@ from delay_control.wire import JointStateEncoder, WireError, decode_float64_arra
 
 #: Lockstep: wall time the graph must stay connected before stepping starts, s.
 SETTLE = 0.5
+#: Wall clock: the most samples a stall's catch-up integrates (10 s at 1 kHz; beyond, the arm stands still).
+MAX_COAST = 10_000
 _MODEL_PARAMS = {'fd', 'fs', 'torque_limit', 'torque_policy', 'disturbance_amplitude', 'disturbance_frequency',
                  'disturbance_phase'}
 
@@ -55,7 +57,7 @@ class PlantSim(LoopNode):
         self.x = np.array([*v['initial_position'], *v['initial_velocity']], dtype=np.float64)
         self.k = 0
         self.aborted = False
-        self.counters = {'commands': 0, 'bad_commands': 0, 'stale_steps': 0, 'clamped_steps': 0,
+        self.counters = {'commands': 0, 'bad_commands': 0, 'stale_steps': 0, 'clamped_steps': 0, 'coasted_steps': 0,
                          'placeholder_commands': 0, 'ignored_before_start': 0, 'ignored_after_end': 0}
         self._held = (0.0, 0.0)  # torque latched for the current period
         self._applied = (0.0, 0.0)  # torque applied over the period that just ended
@@ -170,6 +172,8 @@ class PlantSim(LoopNode):
             return
         now = self._now()
         due = self.due(now)
+        if due and due.start > self.k + 1:  # the pacer skipped samples (a stall longer than its burst)
+            self._coast(due.start)
         for j in due:
             if j > 0:
                 self._integrate((j - 1) * self.period)
@@ -179,6 +183,20 @@ class PlantSim(LoopNode):
             self._latch(stamp, now)
         self.stats.steps(len(due))
         self.stats.done()
+
+    def _coast(self, first: int) -> None:
+        """Integrate the samples a stall made the pacer skip, unpublished: the arm does not stop when we do.
+
+        Its physics goes on through the stall as a drive's arm would (with the torque held as each
+        sample latches it: zero once ``command_timeout`` has passed); only the burst of stale states is
+        not sent.  Bounded: at most :data:`MAX_COAST` samples are integrated (about 8 us each).
+        """
+        start = max(self.k + 1, first - MAX_COAST)
+        for j in range(start, first):
+            self._integrate((j - 1) * self.period)
+            self.k = j
+            self._latch(self.pacer.time_ns(j), self.pacer.time_ns(j))
+        self.counters['coasted_steps'] += first - start
 
     def _latch(self, t_ns: int, now_ns: int) -> None:
         """Sample and hold at ``t_ns``: the newest command that had arrived by then drives the next period.

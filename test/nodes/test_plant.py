@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -46,6 +47,28 @@ def test_free_response_matches_core(ros) -> None:
         assert list(m.effort) == [0.0, 0.0]
         np.testing.assert_allclose([*m.position, *m.velocity], ref[k], rtol=0, atol=1e-12)
     assert abs(got[-1].velocity[0]) < 1.0  # friction slows it down
+
+
+def test_a_stall_does_not_stop_the_arm(ros) -> None:
+    """A stall longer than the pacer's burst: the samples skipped are integrated, not published.
+
+    The arm's physics goes on through a stall of the node, as a real arm's would; before, its state
+    stood still while its time jumped on (a step of the tracking error of the reference's motion).
+    """
+    x0 = [0.1, -0.2, 1.0, -0.5]
+    got = _collect(ros)
+    plant = ros.node(PlantSim, {'initial_position': x0[:2], 'initial_velocity': x0[2:]})
+    assert ros.spin_until(lambda: len(got) >= 50)
+    time.sleep(0.2)  # the node's executor is this thread: nothing runs for 200 periods
+    n = len(got)
+    assert ros.spin_until(lambda: len(got) >= n + 50)
+    t0 = plant.pacer.t0_ns
+    ks = [round((stamp_ns(m.header.stamp) - t0) / 1e6) for m in got]
+    assert max(np.diff(ks)) > plant.pacer.max_burst  # skipped: not published ...
+    assert plant.counters['coasted_steps'] >= max(np.diff(ks)) - 1
+    ref = integrate_hold(ArmParams(), x0, np.zeros((max(ks), 2)), H)
+    for m, k in zip(got, ks):  # ... but integrated: every state is the free response at its time
+        np.testing.assert_allclose([*m.position, *m.velocity], ref[k], rtol=0, atol=1e-12)
 
 
 def test_command_hold_timeout_clamp_and_bad_commands(ros) -> None:
