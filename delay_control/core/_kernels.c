@@ -376,6 +376,26 @@ static inline dc_pair actuate(const double *sp, double q1, double q2, double u1,
     return out;
 }
 
+/* The two commands in effect over step k (the earlier a, the later c) as the arm gets them: clamped to the
+   torque limits, then through the actuator of the sensing model when it is on (one rule for every loop). */
+static inline void to_arm(const double *plim, const double *sp, const double *noise, int64_t k, const double *x,
+                          dc_pair *a, dc_pair *c)
+{
+    a->a = clamp(a->a, plim[0]);
+    a->b = clamp(a->b, plim[1]);
+    c->a = clamp(c->a, plim[0]);
+    c->b = clamp(c->b, plim[1]);
+    if (sp[N_ON] > 0.0) {
+        double n1 = 0.0, n2 = 0.0;
+        if (sp[N_NOISE] > 0.0) {
+            n1 = noise[2 * k];
+            n2 = noise[2 * k + 1];
+        }
+        *a = actuate(sp, x[0], x[1], a->a, a->b, n1, n2);
+        *c = actuate(sp, x[0], x[1], c->a, c->b, n1, n2);
+    }
+}
+
 /* --- delay_estimator: _push, _estimate, _fit, _follow, estimator_step ------------- */
 
 typedef struct {
@@ -648,19 +668,7 @@ void dc_run_one(int64_t b, int64_t nsteps, const double *ref, const double *p, c
         ring_push(dhist, Hd, dstate, u.a, u.b);
         dc_pair a = ring_get(dhist, Hd, dstate, d);
         dc_pair c = ring_get(dhist, Hd, dstate, d + 1);
-        a.a = clamp(a.a, plim[0]);
-        a.b = clamp(a.b, plim[1]);
-        c.a = clamp(c.a, plim[0]);
-        c.b = clamp(c.b, plim[1]);
-        if (sp[N_ON] > 0.0) {
-            double n1 = 0.0, n2 = 0.0;
-            if (sp[N_NOISE] > 0.0) {
-                n1 = noise[2 * k];
-                n2 = noise[2 * k + 1];
-            }
-            a = actuate(sp, x[0], x[1], a.a, a.b, n1, n2);
-            c = actuate(sp, x[0], x[1], c.a, c.b, n1, n2);
-        }
+        to_arm(plim, sp, noise, k, x, &a, &c);
         if (rec_every > 0 && k % rec_every == 0) {
             double *o = rec + 8 * (k / rec_every);
             o[0] = x[0], o[1] = x[1], o[2] = x[2], o[3] = x[3];
@@ -728,19 +736,7 @@ int64_t dc_run_auto(int64_t nsteps, const double *ref, const double *p, const do
             a.b = c.b = o2;
             frac = 0.0;
         }
-        a.a = clamp(a.a, plim[0]);
-        a.b = clamp(a.b, plim[1]);
-        c.a = clamp(c.a, plim[0]);
-        c.b = clamp(c.b, plim[1]);
-        if (sp[N_ON] > 0.0) {
-            double n1 = 0.0, n2 = 0.0;
-            if (sp[N_NOISE] > 0.0) {
-                n1 = noise[2 * k];
-                n2 = noise[2 * k + 1];
-            }
-            a = actuate(sp, x[0], x[1], a.a, a.b, n1, n2);
-            c = actuate(sp, x[0], x[1], c.a, c.b, n1, n2);
-        }
+        to_arm(plim, sp, noise, k, x, &a, &c);
         o[0] = x[0], o[1] = x[1], o[2] = x[2], o[3] = x[3];
         o[4] = u.a, o[5] = u.b, o[6] = a.a, o[7] = a.b;
         o[9] = es[ES_HAVE] > 0.0 ? es[ES_DELAY] : NAN;
