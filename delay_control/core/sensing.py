@@ -156,6 +156,27 @@ def actuate(sp: NDArray[np.float64], q1: float, q2: float, u1: float, u2: float,
     return u1 + n1, u2 + n2
 
 
+@jit
+def to_arm(plim: NDArray[np.float64], sp: NDArray[np.float64], noise: NDArray[np.float64], k: int,
+           x: NDArray[np.float64], a1: float, a2: float, c1: float, c2: float) -> tuple[float, float, float, float]:
+    """Step ``k``'s two commands in effect (earlier ``a``, later ``c``) as the arm gets them.
+
+    The actuator saturates whatever it is sent, then the sensing model's actuator (:func:`actuate`)
+    when it is on: one rule for every offline loop (``_kernels.c``'s ``to_arm`` is its C twin).
+    """
+    a1 = min(max(a1, -plim[0]), plim[0])
+    a2 = min(max(a2, -plim[1]), plim[1])
+    c1 = min(max(c1, -plim[0]), plim[0])
+    c2 = min(max(c2, -plim[1]), plim[1])
+    if sp[N_ON] > 0.0:
+        n1, n2 = 0.0, 0.0
+        if sp[N_NOISE] > 0.0:
+            n1, n2 = noise[k, 0], noise[k, 1]
+        a1, a2 = actuate(sp, x[0], x[1], a1, a2, n1, n2)
+        c1, c2 = actuate(sp, x[0], x[1], c1, c2, n1, n2)
+    return a1, a2, c1, c2
+
+
 class PlantSensing:
     """The model for a node that steps the arm one period at a time (``plant_sim``)."""
 

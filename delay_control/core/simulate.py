@@ -26,7 +26,7 @@ from delay_control.core.delay_estimator import estimator_step
 from delay_control.core.delay_line import SNAP, DelaySchedule, ring_get, ring_push, split_delay, split_samples
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import advance
-from delay_control.core.sensing import N_NOISE, N_ON, NNS, Sensing, actuate, measure
+from delay_control.core.sensing import N_ON, NNS, Sensing, measure, to_arm
 from delay_control.core.trajectory import SineProfile
 
 if TYPE_CHECKING:
@@ -203,17 +203,7 @@ def _run_one(  # type: ignore[no-untyped-def]
         ring_push(dhist, dstate, u1, u2)
         a1, a2 = ring_get(dhist, dstate, d)
         c1, c2 = ring_get(dhist, dstate, d + 1)
-        # the actuator saturates whatever it is sent
-        a1 = min(max(a1, -plim[0]), plim[0])
-        a2 = min(max(a2, -plim[1]), plim[1])
-        c1 = min(max(c1, -plim[0]), plim[0])
-        c2 = min(max(c2, -plim[1]), plim[1])
-        if sp[N_ON] > 0.0:
-            n1, n2 = 0.0, 0.0
-            if sp[N_NOISE] > 0.0:
-                n1, n2 = noise[k, 0], noise[k, 1]
-            a1, a2 = actuate(sp, x[0], x[1], a1, a2, n1, n2)
-            c1, c2 = actuate(sp, x[0], x[1], c1, c2, n1, n2)
+        a1, a2, c1, c2 = to_arm(plim, sp, noise, k, x, a1, a2, c1, c2)
         if rec_every > 0 and k % rec_every == 0:
             r = rec[k // rec_every]
             r[0], r[1], r[2], r[3] = x[0], x[1], x[2], x[3]
@@ -296,16 +286,7 @@ def _run_auto(  # type: ignore[no-untyped-def]
                 o1, o2 = sent[nxt, 0], sent[nxt, 1]
                 nxt += 1
             a1, a2, c1, c2, frac = o1, o2, o1, o2, 0.0
-        a1 = min(max(a1, -plim[0]), plim[0])
-        a2 = min(max(a2, -plim[1]), plim[1])
-        c1 = min(max(c1, -plim[0]), plim[0])
-        c2 = min(max(c2, -plim[1]), plim[1])
-        if sp[N_ON] > 0.0:
-            n1, n2 = 0.0, 0.0
-            if sp[N_NOISE] > 0.0:
-                n1, n2 = noise[k, 0], noise[k, 1]
-            a1, a2 = actuate(sp, x[0], x[1], a1, a2, n1, n2)
-            c1, c2 = actuate(sp, x[0], x[1], c1, c2, n1, n2)
+        a1, a2, c1, c2 = to_arm(plim, sp, noise, k, x, a1, a2, c1, c2)
         r = rec[k]
         r[0], r[1], r[2], r[3] = x[0], x[1], x[2], x[3]
         r[4], r[5], r[6], r[7] = u1, u2, a1, a2
