@@ -1,9 +1,8 @@
 """The paper's injected input delay: a timestamped buffer between ``input`` and ``output``.
 
-Messages are relayed serialized, so any ``message_type`` works.  Wall clock: each message is
-published at its arrival plus its drawn delay, never reordered, by a release thread or by a timer
-aimed at the next release (``release``); lockstep: a pure sample shift, one output per input.
-Delay models, parameters and faults: doc/delay_relay.md.
+Messages are relayed serialized, so any ``message_type`` works.  Wall clock: a release thread
+publishes each message at its arrival plus its drawn delay, never reordered; lockstep: a pure
+sample shift, one output per input.  Delay models, parameters and faults: doc/delay_relay.md.
 """
 
 from __future__ import annotations
@@ -26,12 +25,9 @@ from delay_control.nodes.messages import message_class
 from delay_control.nodes.pacing import percentiles_ms
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
-from delay_control.nodes.scheduling import APPLIED
 
 _MARGIN = 100
-#: ns: the shortest wait the release timer is aimed at (a release due now runs at once, not on a 0 period).
-_MIN_WAIT = 1000
-#: Python's GIL switch interval in a relay with a release thread, s.
+#: Python's GIL switch interval in a wall-clock relay, s.
 SWITCH_INTERVAL = 1e-4
 _MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace', 'delay_schedule'}
 
@@ -78,7 +74,7 @@ class DelayRelay(LoopNode):
         self._errors: list[int] = []  # hold time minus delay_i, ns
         self._held: list[int] = []  # hold time (arrival to publication), ns
         self._new_overflow = 0
-        self._lock = threading.Condition()  # the buffer: the release thread's, and the run gate's stop
+        self._lock = threading.Condition()
         self._queue: deque[tuple[int, int, int, bytes]] = deque()  # (release, arrival, delay_i, data)
         self.capacity = self._capacity()
         self.hold(lambda: dict(self.counters), lock=self._lock)
@@ -88,34 +84,15 @@ class DelayRelay(LoopNode):
                                               self._on_input, profile(topics.COMMAND.sub_qos(self.lockstep)), raw=True)
         self._stop = False
         self._thread: threading.Thread | None = None
-        self._threaded: bool | None = None  # wall: which release, decided at the first input (``release``)
         if self.lockstep:
             self._last_out = placeholder(self.msg_type)
         else:
-            # aimed at the head of the buffer whenever it changes (its period set, then reset)
-            self._release_timer = self.create_timer(1e-3, self._on_release)
-            self._release_timer.cancel()
-        self.start_diagnostics()
-
-    def _start_release(self) -> None:
-        """Choose the release (``release``; auto: a thread only where the process got real time).
-
-        Decided at the first input, once the process has applied its scheduling.  A thread sleeps
-        to each release and runs beside the executor's thread, but must take Python's GIL from it
-        for every message: at SCHED_FIFO that is quick, while at the default scheduler a holder the
-        kernel preempts stalls both (as a normal user the loop missed 1.5-2.4x the deadlines with
-        the thread as with the timer; as root the timer missed 1.2-1.5x those of the thread: README,
-        Process shapes).
-        """
-        mode = self.params['release']
-        self._threaded = mode == 'thread' or (mode == 'auto' and APPLIED.get('policy') in ('fifo', 'rr'))
-        if self._threaded:
-            # the thread must get the GIL when its time comes, not after Python's default 5 ms
-            # switch interval while the executor thread runs callbacks
+            # the release thread must get the GIL when its time comes, not after Python's
+            # default 5 ms switch interval while the executor thread runs callbacks
             sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
-            self._thread = threading.Thread(target=self._release_loop, name=f'{self.get_name()}_release',
-                                            daemon=True)
+            self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
             self._thread.start()
+        self.start_diagnostics()
 
     # --- model ---------------------------------------------------------------------------
 
@@ -185,8 +162,6 @@ class DelayRelay(LoopNode):
             self.counters['dropped'] += 1
             self.stats.done()
             return
-        if self._threaded is None:
-            self._start_release()
         now = self._now()
         delay_ns = round(delay_i * 1e9)
         with self._lock:
@@ -195,12 +170,9 @@ class DelayRelay(LoopNode):
             else:
                 self._last_release = max(now + delay_ns, self._last_release)
                 self._queue.append((self._last_release, now, delay_ns, data))
-            self._release_due(now)
-            if len(self._queue) == 1:  # a new head (releases never reorder): the release waits for it
-                if self._threaded:
+                if len(self._queue) == 1:  # a new head: the release thread sleeps until it (releases never reorder)
                     self._lock.notify()
-                else:
-                    self._aim(now)
+            self._release_due(now)
         self.stats.done()
 
     def _overflow(self) -> None:
@@ -222,23 +194,8 @@ class DelayRelay(LoopNode):
             self._held.append(held)
             self._errors.append(held - delay_ns)
 
-    def _aim(self, now: int) -> None:
-        """Aim the release timer at the head's release time (none left, or the run stopped: stop it)."""
-        if not self._queue or self.gate.stopped:
-            self._release_timer.cancel()
-            return
-        self._release_timer.timer_period_ns = max(self._queue[0][0] - now, _MIN_WAIT)
-        self._release_timer.reset()
-
-    def _on_release(self) -> None:
-        """The timer's tick: release what is due, aim at the next (arrivals also release what is due)."""
-        now = self._now()
-        with self._lock:
-            self._release_due(now)
-            self._aim(now)
-
     def _release_loop(self) -> None:
-        """The release thread: sleep to each absolute release time (arrivals also release what is due)."""
+        """Sleep to each absolute release time; arrivals also release what is due."""
         while True:
             with self._lock:
                 if self._stop:
@@ -304,7 +261,7 @@ class DelayRelay(LoopNode):
         return level, message, values
 
     def destroy_node(self) -> None:
-        """Stop the release thread (if any), then destroy the node."""
+        """Stop the release thread, then destroy the node."""
         if getattr(self, '_thread', None) is not None:
             with self._lock:
                 self._stop = True
@@ -312,7 +269,6 @@ class DelayRelay(LoopNode):
             self._thread.join(timeout=2.0)
             self._thread = None
         super().destroy_node()
-
 
 
 def main(args: list[str] | None = None) -> int:

@@ -27,11 +27,10 @@ def _connected(ros, relay, pub):
                           and relay.count_subscribers(relay._pub.topic_name) >= 1, 5.0)
 
 
-@pytest.mark.parametrize('release', ['thread', 'timer', 'auto'])
-def test_wall_shift_by_delay_in_order_none_lost(ros, release) -> None:
+def test_wall_shift_by_delay_in_order_none_lost(ros) -> None:
     delay = 0.03
     pub, out = _wire(ros)
-    relay = ros.node(DelayRelay, {'delay': delay, 'release': release})
+    relay = ros.node(DelayRelay, {'delay': delay})
     assert _connected(ros, relay, pub)
     sent = []
 
@@ -49,8 +48,6 @@ def test_wall_shift_by_delay_in_order_none_lost(ros, release) -> None:
     # within one 1 kHz tick; the tail is loose, as the machine may be busy (2 cores)
     assert np.median(err) < 1e-3
     assert err.max() < 0.2
-    # auto: a thread only where the process got real time (a test's node gets none applied)
-    assert relay._threaded == (release == 'thread') and (relay._thread is not None) == relay._threaded
     level, _, values = relay._status()
     assert values['relayed'] == 300 and values['dropped'] == 0 and values['overflow'] == 0
     assert 0 <= values['delay_error_mean_ms'] < 5.0
