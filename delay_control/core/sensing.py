@@ -146,6 +146,15 @@ def measure(sp: NDArray[np.float64], ss: NDArray[np.float64], h: float, q1: floa
 
 
 @jit
+def sensed(sp: NDArray[np.float64], ss: NDArray[np.float64], h: float, x: NDArray[np.float64],
+           ) -> tuple[float, float, float, float]:
+    """What the controller sees of ``x`` at this sample: :func:`measure` when the sensing model is on, else ``x``."""
+    if sp[N_ON] > 0.0:
+        return measure(sp, ss, h, x[0], x[1], x[2], x[3])
+    return x[0], x[1], x[2], x[3]
+
+
+@jit
 def actuate(sp: NDArray[np.float64], q1: float, q2: float, u1: float, u2: float, n1: float, n2: float,
             ) -> tuple[float, float]:
     """The torque reaching the arm over a period: ``u`` plus ripple at ``q`` plus noise ``n``."""

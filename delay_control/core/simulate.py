@@ -26,7 +26,7 @@ from delay_control.core.delay_estimator import estimator_step
 from delay_control.core.delay_line import SNAP, DelaySchedule, ring_get, ring_push, split_delay, split_samples
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import advance
-from delay_control.core.sensing import N_ON, NNS, Sensing, measure, to_arm
+from delay_control.core.sensing import NNS, Sensing, sensed, to_arm
 from delay_control.core.trajectory import SineProfile
 
 if TYPE_CHECKING:
@@ -186,10 +186,7 @@ def _run_one(  # type: ignore[no-untyped-def]
         qd1, qd2 = ref[k, 0], ref[k, 1]
         e1 = qd1 - x[0]
         e2 = qd2 - x[1]
-        if sp[N_ON] > 0.0:
-            y1, y2, v1, v2 = measure(sp, ss, h, x[0], x[1], x[2], x[3])
-        else:
-            y1, y2, v1, v2 = x[0], x[1], x[2], x[3]
+        y1, y2, v1, v2 = sensed(sp, ss, h, x)
         u1, u2 = law_step(g, s, chist, h, t, y1, y2, v1, v2, qd1, qd2, ref[k, 2], ref[k, 3])
         m[M_SQ1] += e1 * e1
         m[M_SQ2] += e2 * e2
@@ -254,10 +251,7 @@ def _run_auto(  # type: ignore[no-untyped-def]
         qd1, qd2 = ref[k, 0], ref[k, 1]
         e1 = qd1 - x[0]
         e2 = qd2 - x[1]
-        if sp[N_ON] > 0.0:
-            y1, y2, v1, v2 = measure(sp, ss, h, x[0], x[1], x[2], x[3])
-        else:
-            y1, y2, v1, v2 = x[0], x[1], x[2], x[3]
+        y1, y2, v1, v2 = sensed(sp, ss, h, x)
         rec[k, 8] = tau_ns * 1e-9  # the tau_hat of this step, as the node's step record has it
         if estimating:
             wd, wf = split_samples(tau_ns * 1e-9 / h, snap)
