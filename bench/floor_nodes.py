@@ -98,14 +98,18 @@ class Floor(Node):
                 self.create_subscription(cls, topic, self._take, qos, raw=True)
 
     def _tick(self) -> None:
-        # as the nodes pace (nodes/base.py): the timer's clock, sample 0 on the timer's schedule
+        # as the nodes pace (nodes/base.py): the timer's clock, sample 0 on the timer's schedule; a
+        # message per due sample, stamped with its sample time, as plant_sim stamps its states (the
+        # controller's deadline counts from that stamp, so the plant's lateness is in it, as in the loop)
         now = time.time_ns()
         for k in self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None):
             if self.ticks < self.lateness_ns.size:
                 self.lateness_ns[self.ticks] = now - self.pacer.time_ns(k)
             self.ticks += 1
-        # stamped now, as the real nodes stamp theirs (a consumer checks their age)
-        sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+            self._send(self.pacer.time_ns(k))
+
+    def _send(self, stamp_ns: int) -> None:
+        sec, nsec = divmod(stamp_ns, 1_000_000_000)
         if self.raw:
             if self._stamped:
                 _STAMP.pack_into(self._bytes, 4, sec, nsec)
