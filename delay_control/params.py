@@ -216,6 +216,8 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
               choices=POLICIES),
         Param('state_timeout', 0.02, 'joint_states older than this: command zero, s', lo=1e-4, hi=60.0),
         Param('reference_timeout', 0.05, 'a reference older than this: command zero, s', lo=1e-4, hi=60.0),
+        Param('input_loss_abort', 1.0, 'wall clock: once the loop has closed, zero commands for a stale input for '
+              'longer than this abort the run (zero from then on, diagnostics ERROR), s (0: never)', lo=0.0, hi=3600.0),
         Param('trigger', 'arrival', 'wall clock: arrival (one step per joint state as it arrives) or timer (a step at '
               'rate_hz on the newest inputs); joint_states: one step per state, with the reference of its stamp '
               '(lockstep)', choices=('arrival', 'timer', 'joint_states'), read_only=True),

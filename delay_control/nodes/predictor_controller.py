@@ -97,6 +97,8 @@ class PredictorController(LoopNode):
         self._abort_logged = False
         self._problem: str | None = None
         self._new_problems = 0
+        self._open_since: int | None = None  # wall: since when every step has commanded zero for a stale input, ns
+        self._input_lost: str | None = None  # wall: why the run was aborted for a lost input (zero from then on)
         self._encoder = Float64ArrayEncoder(len(self.joint_names))  # serialized: no message objects per tick
         self._states = JointStateDecoder()
         self._src = (-1, -1)  # stamps of the state and reference of the step being published
@@ -104,7 +106,7 @@ class PredictorController(LoopNode):
         self._last_u = (0.0, 0.0)  # the command last published
         self._held = 0  # periods held before it
         self._flags = 0  # step_log flags
-        self.hold(lambda: {**self.counters, 'aborted': bool(self.controller.aborted[0]),
+        self.hold(lambda: {**self.counters, 'aborted': bool(self.controller.aborted[0]) or self._input_lost is not None,
                            'limit_hits': int(self.controller.limit_hits[0])}, on_stop=lambda: self.step_log.flush())
 
         lock = self.lockstep
@@ -456,6 +458,7 @@ class PredictorController(LoopNode):
             age = (now - self._state.stamp) * 1e-9 if self._state is not None else None
             self._stale('stale_states', 'no joint_states for more than state_timeout = '
                         f'{self.params["state_timeout"]} s' + (f' (newest {age:.3f} s old)' if age is not None else ''))
+            self._lost(now)
             self._publish(None)
 
     def _timer_step(self, now: int, state: _Sample | None = None) -> tuple[float, float] | None:
@@ -463,7 +466,7 @@ class PredictorController(LoopNode):
         v = self.params.values
         state = state or self._state
         ref = self._ref_for(state) if state is not None else self._ref
-        if self._state_error or self._ref_error:
+        if self._state_error or self._ref_error or self._input_lost:
             return None
         if state is None or ref is None:
             self._problem = f'waiting for {"joint_states" if state is None else "reference"}'
@@ -473,12 +476,32 @@ class PredictorController(LoopNode):
         if now - state.stamp > v['state_timeout'] * 1e9:
             self._stale('stale_states', f'joint_states {(now - state.stamp) * 1e-9:.3f} s old '
                         f'(state_timeout {v["state_timeout"]} s)')
-            return None
+            return self._lost(now)
         if now - ref.stamp > v['reference_timeout'] * 1e9:
             self._stale('stale_references', f'reference {(now - ref.stamp) * 1e-9:.3f} s old '
                         f'(reference_timeout {v["reference_timeout"]} s)')
-            return None
+            return self._lost(now)
+        self._open_since = None
         return self._compute(state, ref)
+
+    def _lost(self, now: int) -> None:
+        """A zero command for a stale input: past ``input_loss_abort`` of them in a row, abort the run.
+
+        Zero torque is the safe state for a moment's gap, but a loop that has run open for long is
+        no experiment: its numbers would be those of an arm left to coast (a run whose reference
+        stopped for 6 s once ended "completed" at 8 deg RMS).  Counted once the loop has closed.
+        """
+        limit = self.params['input_loss_abort']
+        if not self.counters['steps'] or self._input_lost:
+            return None
+        if self._open_since is None:
+            self._open_since = now
+        elif limit > 0 and now - self._open_since > limit * 1e9:
+            self._input_lost = (f'{self._problem} for {(now - self._open_since) * 1e-9:.3f} s '
+                                f'(input_loss_abort = {limit:g} s)')
+            self.get_logger().error(f'aborted: {self._input_lost}, commanding zero from now on')
+            self.diag.publish()  # tell a watching orchestrator now, not at the next period
+        return None
 
     def _stale(self, counter: str, text: str) -> None:
         self.counters[counter] += 1
@@ -513,6 +536,8 @@ class PredictorController(LoopNode):
         if self.controller.aborted[0]:
             level = ERROR
             message = f'aborted at t = {float(self.controller.abort_time[0]):.4f} s: torque limit reached'
+        elif self._input_lost:
+            level, message = ERROR, f'aborted: {self._input_lost}'
         return level, message, values
 
     def _estimation_values(self) -> dict[str, Any]:

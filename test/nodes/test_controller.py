@@ -16,7 +16,7 @@ from delay_control import params as schema
 from delay_control import step_log
 from delay_control.core.controllers import Controller
 from delay_control.core.errors import ConfigError
-from delay_control.nodes.diagnostics import WARN
+from delay_control.nodes.diagnostics import ERROR, WARN
 from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.stamps import set_stamp
 from delay_control.nodes.predictor_controller import NO_EFFORT, PredictorController
@@ -377,3 +377,31 @@ def test_estimation_settings_are_checked_at_start_and_on_change(ros) -> None:
     assert ctl.estimator.config.window == 200
     with pytest.raises(ConfigError, match='estimator.max_delay'):
         schema.estimator_config({**AUTO, 'assumed_delay': 0.06})
+
+
+def test_a_reference_that_stops_aborts_the_run_after_input_loss_abort(ros) -> None:
+    """Zero commands for a stale reference are a moment's safe state; past input_loss_abort, an abort."""
+    values = {'controller': 'pd', 'reference_timeout': 0.05, 'input_loss_abort': 0.2, 'torque_policy': 'clamp',
+              'diagnostics_period': 60.0}
+    cmds, state_pub, ref_pub = _wire(ros, 100)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    q, dq, qr, dqr = [0.1, -0.2], [0.5, 0.3], [0.3, 0.1], [0.0, 0.2]
+    ref_pub.publish(_ref(ctl.get_clock().now().nanoseconds, qr, dqr))
+    assert ros.spin_until(lambda: ctl._ref is not None, 3.0)
+    # a drive at 1 kHz; the reference never comes again
+    drive = ros.probe.create_timer(0.001, lambda: state_pub.publish(_reordered(ctl.get_clock().now().nanoseconds,
+                                                                               q, dq)))
+    assert ros.spin_until(lambda: ctl.counters['steps'] > 0, 3.0)
+    assert ros.spin_until(lambda: ctl.counters['stale_references'] > 0, 3.0)
+    assert ctl._status()[0] == WARN  # a gap so far: zero torque, warned
+    assert ros.spin_until(lambda: ctl._input_lost is not None, 5.0)
+    level, message, _ = ctl._status()
+    assert level == ERROR and message.startswith('aborted: reference') and 'input_loss_abort = 0.2 s' in message
+    # the reference comes back: the run stays aborted, zero torque
+    ref_pub.publish(_ref(ctl.get_clock().now().nanoseconds, qr, dqr))
+    n = len(cmds)
+    ros.spin_for(0.1)
+    ros.probe.destroy_timer(drive)
+    assert len(cmds) > n and all(c == [0.0, 0.0] for c in cmds[n:])
+    assert ctl.set_parameters([Parameter('input_loss_abort', value=-1.0)])[0].successful is False
