@@ -417,6 +417,9 @@ class PredictorController(LoopNode):
             return
         if self._waiting is not None:
             self._step_arrived(self._waiting, now)  # its reference did not come in time: the newest there is
+        if state is not None and now - state.stamp > self.params['state_timeout'] * 1e9:
+            self._skip_stale(state, now)  # it does not wait for its reference either
+            return
         if state is not None and self._ref is not None and not self._ref_covers(state):
             self._waiting = state
             return
@@ -424,6 +427,9 @@ class PredictorController(LoopNode):
 
     def _step_arrived(self, state: _Sample | None, now: int) -> None:
         self._waiting = None
+        if state is not None and now - state.stamp > self.params['state_timeout'] * 1e9:
+            self._skip_stale(state, now)
+            return
         if state is not None:
             last = self._stepped
             if last is not None and state.stamp <= last and state.stamp > last - self.params['state_timeout'] * 1e9:
@@ -446,6 +452,26 @@ class PredictorController(LoopNode):
         self._publish(self._timer_step(now, state))
         self.stats.steps()
         self.stats.done()
+
+    def _skip_stale(self, state: _Sample, now: int) -> None:
+        """A state older than ``state_timeout``, on arrival: no command, the previous one holds.
+
+        Such states come after a stall, as the executor or the drive catches up; a zero command
+        for each would enter the predictor window as torque the arm got, while the arm, which
+        takes the newest command it has, mostly never saw it (a default run as root without real
+        time aborted at the torque limit 0.7 s after three such bursts of about ten zeros).  The
+        next fresh state holds the periods skipped (``Controller.hold``); a drive gone quiet still
+        gets zero from the watchdog, the drive's own ``command_timeout`` zeroes it, and states that
+        stay late abort the run after ``input_loss_abort``.
+        """
+        self.missed += 1
+        self.counters['stale_states'] += 1
+        self._new_problems += 1
+        self._problem = (f'joint_states {(now - state.stamp) * 1e-9:.3f} s old '
+                         f'(state_timeout {self.params["state_timeout"]} s)')
+        self.get_logger().warning(f'{self._problem}: skipped, the previous command holds',
+                                  throttle_duration_sec=THROTTLE)
+        self._lost(now)
 
     def _on_watchdog(self) -> None:
         if not self.gate.running:

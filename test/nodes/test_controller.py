@@ -405,3 +405,36 @@ def test_a_reference_that_stops_aborts_the_run_after_input_loss_abort(ros) -> No
     ros.probe.destroy_timer(drive)
     assert len(cmds) > n and all(c == [0.0, 0.0] for c in cmds[n:])
     assert ctl.set_parameters([Parameter('input_loss_abort', value=-1.0)])[0].successful is False
+
+
+def test_arrival_mode_skips_a_stale_state_and_holds_the_previous_command(ros) -> None:
+    """A state older than state_timeout on arrival gives no command; the next fresh one holds the gap."""
+    values = {'controller': 'pd', 'state_timeout': 0.05, 'reference_timeout': 5.0, 'torque_policy': 'clamp',
+              'diagnostics_period': 60.0}
+    cmds, state_pub, ref_pub = _wire(ros, 100)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    ms = 1_000_000
+    q, dq, qr, dqr = [0.1, -0.2], [0.5, 0.3], [0.3, 0.1], [0.0, 0.2]
+    core = Controller(schema.controller_spec(values), 1e-3)
+    t0 = ctl.get_clock().now().nanoseconds - 40 * ms  # state 0 is 40 ms old: still fresh
+    ref_pub.publish(_ref(t0, qr, dqr))
+    assert ros.spin_until(lambda: ctl._ref is not None, 3.0)
+    state_pub.publish(_reordered(t0, q, dq))
+    want = [core.step(0.0, q, dq, qr, dqr)[0].tolist()]
+    assert ros.spin_until(lambda: len(cmds) == 1, 3.0)
+    ros.spin_until(lambda: ctl.get_clock().now().nanoseconds - t0 > 56 * ms, 1.0)
+    state_pub.publish(_reordered(t0 + ms, [0.2, 0.0], dq))  # 55 ms old on arrival: stale
+    assert ros.spin_until(lambda: ctl.counters['stale_states'] == 1, 3.0)
+    assert len(cmds) == 1  # no zero command for it (the watchdog's comes only after 50 ms of silence)
+    k = (ctl.get_clock().now().nanoseconds - t0) // ms  # a fresh state, on the sample grid
+    ref_pub.publish(_ref(t0 + k * ms, qr, dqr))
+    assert ros.spin_until(lambda: ctl._ref.stamp == t0 + k * ms, 3.0)
+    state_pub.publish(_reordered(t0 + k * ms, q, dq))
+    core.hold(k - 1)  # the periods from state 0 to it: the previous command in effect
+    want.append(core.step(k * 1e-3, q, dq, qr, dqr)[0].tolist())
+    assert ros.spin_until(lambda: len(cmds) == 2, 3.0)
+    assert cmds == want, (ctl._problem, ctl.counters)
+    assert ctl.counters['held_periods'] == k - 1 and ctl.counters['zero_commands'] == 0
+    level, message, _ = ctl._status()
+    assert level == WARN and 'skipped' not in message and 'joint_states' in message
