@@ -1,4 +1,4 @@
-"""What resetting one timer does to the other timers of rclpy's EventsExecutor (why the relay never resets).
+"""What resetting one timer does to the other timers of rclpy's EventsExecutor (one reason the relay has no timer).
 
     .venv/bin/python bench/bench_timer_reset.py [--seconds 10]
 
@@ -15,7 +15,11 @@ One run, 2026-12-20 23:00 UTC, idle, 10 s and 30 s: ``none`` 1 and 5 early calls
 longest gap 6.4-6.7 ms; ``reset`` 122 and 208 early calls (620 and 1334 in 30 s), longest gap
 12.1 ms (16.5 ms in 30 s).  The script itself, 23:20, 10 s: 12 and 10 early calls against 204 and
 427, longest gap 6.6-6.8 ms against 8.8-8.9 ms.  rclcpp's EventsExecutor has kin of this
-(ros2/rclcpp#2889, timers missed after a reset; #2771, bursts after an overrun).
+(ros2/rclcpp#2889, timers missed after a reset; #2771, bursts after an overrun).  A release timer
+that is never reset (its period set in each call for the call after the next) still starved the
+generator's timer in the same executor: in ``test_run_netns.py`` (the control process at the
+default scheduler beside a drive over a veth) the reference stopped for about 0.8 s, 3 runs of 3,
+and with the release thread 2 of 2 passed; so the relay releases from its thread (doc/delay_relay.md).
 """
 
 from __future__ import annotations

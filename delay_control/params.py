@@ -158,10 +158,6 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         Param('drop_probability', 0.0, 'probability that a message is dropped', lo=0.0, hi=1.0),
         Param('seed', 0, 'random seed of the delay model and drops', lo=0, hi=2**31 - 1),
         Param('max_rate_hz', 2000.0, 'highest input rate the buffer is sized for, Hz', lo=1.0, hi=1e5, read_only=True),
-        Param('release', 'auto', 'wall clock: what publishes each message at its time: thread (a thread of its own, '
-              'sleeping to each release), timer (a timer in the executor aimed at the next release) or auto (thread '
-              'where the process got real-time scheduling, else timer: without it a preempted thread holding '
-              "Python's GIL stalls the loop)", choices=('auto', 'thread', 'timer'), read_only=True),
         Param('lockstep', False, 'sample-shift mode for lockstep runs: one output per input (see README)',
               read_only=True),
         Param('rate_hz', 1000.0, 'lockstep: sample rate that turns delay into samples, Hz', lo=1.0, hi=10000.0,

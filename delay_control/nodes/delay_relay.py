@@ -1,9 +1,8 @@
 """The paper's injected input delay: a timestamped buffer between ``input`` and ``output``.
 
-Messages are relayed serialized, so any ``message_type`` works.  Wall clock: each message is
-published at its arrival plus its drawn delay, never reordered, by a release thread or by a timer
-aimed at the next release (``release``); lockstep: a pure sample shift, one output per input.
-Delay models, parameters and faults: doc/delay_relay.md.
+Messages are relayed serialized, so any ``message_type`` works.  Wall clock: a release thread
+publishes each message at its arrival plus its drawn delay, never reordered; lockstep: a pure
+sample shift, one output per input.  Delay models, parameters and faults: doc/delay_relay.md.
 """
 
 from __future__ import annotations
@@ -26,13 +25,9 @@ from delay_control.nodes.messages import message_class
 from delay_control.nodes.pacing import percentiles_ms
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
-from delay_control.nodes.scheduling import APPLIED
 
 _MARGIN = 100
-#: ns: the release timer's shortest period (0 would make it always ready) and its period while nothing is near.
-_MIN_WAIT = 1000
-_POLL = 1_000_000
-#: Python's GIL switch interval in a relay with a release thread, s.
+#: Python's GIL switch interval in a wall-clock relay, s.
 SWITCH_INTERVAL = 1e-4
 _MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace', 'delay_schedule'}
 
@@ -79,7 +74,7 @@ class DelayRelay(LoopNode):
         self._errors: list[int] = []  # hold time minus delay_i, ns
         self._held: list[int] = []  # hold time (arrival to publication), ns
         self._new_overflow = 0
-        self._lock = threading.Condition()  # the buffer: the release thread's, and the run gate's stop
+        self._lock = threading.Condition()
         self._queue: deque[tuple[int, int, int, bytes]] = deque()  # (release, arrival, delay_i, data)
         self.capacity = self._capacity()
         self.hold(lambda: dict(self.counters), lock=self._lock)
@@ -89,35 +84,15 @@ class DelayRelay(LoopNode):
                                               self._on_input, profile(topics.COMMAND.sub_qos(self.lockstep)), raw=True)
         self._stop = False
         self._thread: threading.Thread | None = None
-        self._threaded: bool | None = None  # wall: which release, decided at the first input (``release``)
-        self._release_timer: Any = None
         if self.lockstep:
             self._last_out = placeholder(self.msg_type)
-        self.start_diagnostics()
-
-    def _start_release(self) -> None:
-        """Choose the release (``release``; auto: a thread only where the process got real time).
-
-        Decided at the first input, once the process has applied its scheduling.  A thread sleeps
-        to each release and runs beside the executor's thread, but must take Python's GIL from it
-        for every message: at SCHED_FIFO that is quick, while at the default scheduler a holder the
-        kernel preempts stalls both (as a normal user the loop missed 1.2-1.6x the deadlines with
-        the thread as with the timer, and stalled for up to 74 ms against 17; as root the two were
-        alike: doc/delay_relay.md).
-        """
-        mode = self.params['release']
-        self._threaded = mode == 'thread' or (mode == 'auto' and APPLIED.get('policy') in ('fifo', 'rr'))
-        if self._threaded:
-            # the thread must get the GIL when its time comes, not after Python's default 5 ms
-            # switch interval while the executor thread runs callbacks
-            sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
-            self._thread = threading.Thread(target=self._release_loop, name=f'{self.get_name()}_release',
-                                            daemon=True)
-            self._thread.start()
         else:
-            # ticks at _POLL and, near a release, on it (``_aim``); never reset (see ``_aim``)
-            self._period = _POLL
-            self._release_timer = self.create_timer(_POLL * 1e-9, self._on_release)
+            # the release thread must get the GIL when its time comes, not after Python's
+            # default 5 ms switch interval while the executor thread runs callbacks
+            sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+            self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
+            self._thread.start()
+        self.start_diagnostics()
 
     # --- model ---------------------------------------------------------------------------
 
@@ -187,8 +162,6 @@ class DelayRelay(LoopNode):
             self.counters['dropped'] += 1
             self.stats.done()
             return
-        if self._threaded is None:
-            self._start_release()
         now = self._now()
         delay_ns = round(delay_i * 1e9)
         with self._lock:
@@ -197,9 +170,9 @@ class DelayRelay(LoopNode):
             else:
                 self._last_release = max(now + delay_ns, self._last_release)
                 self._queue.append((self._last_release, now, delay_ns, data))
+                if len(self._queue) == 1:  # a new head: the release thread sleeps until it (releases never reorder)
+                    self._lock.notify()
             self._release_due(now)
-            if len(self._queue) == 1 and self._threaded:  # a new head (releases never reorder): wake the thread
-                self._lock.notify()
         self.stats.done()
 
     def _overflow(self) -> None:
@@ -221,36 +194,8 @@ class DelayRelay(LoopNode):
             self._held.append(held)
             self._errors.append(held - delay_ns)
 
-    def _aim(self, now: int) -> None:
-        """Set the period so that the call after the next lands on the first release after it.
-
-        rcl fixes a timer's next call when it calls it (the expected time plus the period), and a
-        new period counts from the call after; so the timer is aimed two calls ahead, which the
-        buffer allows (a release is known a whole delay ahead).  It is never reset: every reset of
-        a timer makes rclpy's EventsExecutor re-scan its timers, and a timer that is due in that
-        scan is dispatched once more, early, pushing its next call a period on (in a 30 s test with
-        a timer reset at 1 kHz beside two 1 kHz timers, 620 and 1334 of their calls came twice).
-        Idle, or a release further off than ``_POLL``, it ticks at ``_POLL``.
-        """
-        following = now + self._release_timer.time_until_next_call()
-        wait = _POLL
-        for release, *_ in self._queue:
-            if release > following:
-                wait = min(max(release - following, _MIN_WAIT), _POLL)
-                break
-        if wait != self._period:
-            self._release_timer.timer_period_ns = wait
-            self._period = wait
-
-    def _on_release(self) -> None:
-        """The timer's call: release what is due, aim the call after next (arrivals also release)."""
-        now = self._now()
-        with self._lock:
-            self._release_due(now)
-            self._aim(now)
-
     def _release_loop(self) -> None:
-        """The release thread: sleep to each absolute release time (arrivals also release what is due)."""
+        """Sleep to each absolute release time; arrivals also release what is due."""
         while True:
             with self._lock:
                 if self._stop:
@@ -316,7 +261,7 @@ class DelayRelay(LoopNode):
         return level, message, values
 
     def destroy_node(self) -> None:
-        """Stop the release thread (if any), then destroy the node."""
+        """Stop the release thread, then destroy the node."""
         if getattr(self, '_thread', None) is not None:
             with self._lock:
                 self._stop = True
@@ -324,7 +269,6 @@ class DelayRelay(LoopNode):
             self._thread.join(timeout=2.0)
             self._thread = None
         super().destroy_node()
-
 
 
 def main(args: list[str] | None = None) -> int:

@@ -7,7 +7,6 @@ import time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -28,14 +27,10 @@ def _connected(ros, relay, pub):
                           and relay.count_subscribers(relay._pub.topic_name) >= 1, 5.0)
 
 
-@pytest.mark.parametrize('release', ['thread', 'timer', 'auto'])
-def test_wall_shift_by_delay_in_order_none_lost(ros, release, monkeypatch) -> None:
+def test_wall_shift_by_delay_in_order_none_lost(ros) -> None:
     delay = 0.03
-    resets = []
-    # a reset timer makes rclpy's EventsExecutor dispatch its due timers twice (DelayRelay._aim)
-    monkeypatch.setattr(Timer, 'reset', lambda self: resets.append(self))
     pub, out = _wire(ros)
-    relay = ros.node(DelayRelay, {'delay': delay, 'release': release})
+    relay = ros.node(DelayRelay, {'delay': delay})
     assert _connected(ros, relay, pub)
     sent = []
 
@@ -53,9 +48,6 @@ def test_wall_shift_by_delay_in_order_none_lost(ros, release, monkeypatch) -> No
     # within one 1 kHz tick; the tail is loose, as the machine may be busy (2 cores)
     assert np.median(err) < 1e-3
     assert err.max() < 0.2
-    # auto: a thread only where the process got real time (a test's node gets none applied)
-    assert relay._threaded == (release == 'thread') and (relay._thread is not None) == relay._threaded
-    assert (relay._release_timer is None) == relay._threaded and not resets
     level, _, values = relay._status()
     assert values['relayed'] == 300 and values['dropped'] == 0 and values['overflow'] == 0
     assert 0 <= values['delay_error_mean_ms'] < 5.0
