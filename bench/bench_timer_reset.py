@@ -19,7 +19,8 @@ longest gap 6.4-6.7 ms; ``reset`` 122 and 208 early calls (620 and 1334 in 30 s)
 that is never reset (its period set in each call for the call after the next) still starved the
 generator's timer in the same executor: in ``test_run_netns.py`` (the control process at the
 default scheduler beside a drive over a veth) the reference stopped for about 0.8 s, 3 runs of 3,
-and with the release thread 2 of 2 passed; so the relay releases from its thread (doc/delay_relay.md).
+and with the release thread 2 of 2 passed, both beside a stray process busy on about 0.8 of a core;
+so the relay releases from its thread (doc/delay_relay.md).
 """
 
 from __future__ import annotations
