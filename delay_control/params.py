@@ -210,7 +210,8 @@ NODE_PARAMS: dict[str, tuple[Param, ...]] = {
         _pair('torque_limit', [240.0, 20.0], 'command limit per link, N m', lo=1e-6),
         Param('torque_policy', 'abort', 'at a limit: abort (command zero from then on, as the paper) or clamp',
               choices=POLICIES),
-        Param('state_timeout', 0.02, 'joint_states older than this: command zero, s', lo=1e-4, hi=60.0),
+        Param('state_timeout', 0.02, 'joint_states older than this: skipped on arrival (the previous command holds), '
+              'zero command on a timer step; none for this long: zero command, s', lo=1e-4, hi=60.0),
         Param('reference_timeout', 0.05, 'a reference older than this: command zero, s', lo=1e-4, hi=60.0),
         Param('input_loss_abort', 1.0, 'wall clock: once the loop has closed, zero commands for a stale input for '
               'longer than this abort the run (zero from then on, diagnostics ERROR), s (0: never)', lo=0.0, hi=3600.0),

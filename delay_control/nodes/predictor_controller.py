@@ -417,8 +417,7 @@ class PredictorController(LoopNode):
             return
         if self._waiting is not None:
             self._step_arrived(self._waiting, now)  # its reference did not come in time: the newest there is
-        if state is not None and now - state.stamp > self.params['state_timeout'] * 1e9:
-            self._skip_stale(state, now)  # it does not wait for its reference either
+        if self._skipped_stale(state, now):  # a stale state does not wait for its reference either
             return
         if state is not None and self._ref is not None and not self._ref_covers(state):
             self._waiting = state
@@ -427,8 +426,7 @@ class PredictorController(LoopNode):
 
     def _step_arrived(self, state: _Sample | None, now: int) -> None:
         self._waiting = None
-        if state is not None and now - state.stamp > self.params['state_timeout'] * 1e9:
-            self._skip_stale(state, now)
+        if self._skipped_stale(state, now):
             return
         if state is not None:
             last = self._stepped
@@ -453,8 +451,8 @@ class PredictorController(LoopNode):
         self.stats.steps()
         self.stats.done()
 
-    def _skip_stale(self, state: _Sample, now: int) -> None:
-        """A state older than ``state_timeout``, on arrival: no command, the previous one holds.
+    def _skipped_stale(self, state: _Sample | None, now: int) -> bool:
+        """Skip ``state`` if it is older than ``state_timeout``, on arrival: no command, the previous one holds.
 
         Such states come after a stall, as the executor or the drive catches up; a zero command
         for each would enter the predictor window as torque the arm got, while the arm, which
@@ -464,6 +462,8 @@ class PredictorController(LoopNode):
         gets zero from the watchdog, the drive's own ``command_timeout`` zeroes it, and states that
         stay late abort the run after ``input_loss_abort``.
         """
+        if state is None or now - state.stamp <= self.params['state_timeout'] * 1e9:
+            return False
         self.missed += 1
         self.counters['stale_states'] += 1
         self._new_problems += 1
@@ -472,6 +472,7 @@ class PredictorController(LoopNode):
         self.get_logger().warning(f'{self._problem}: skipped, the previous command holds',
                                   throttle_duration_sec=THROTTLE)
         self._lost(now)
+        return True
 
     def _on_watchdog(self) -> None:
         if not self.gate.running:
