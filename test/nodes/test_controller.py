@@ -60,6 +60,14 @@ def _connected(ros, ctl, *pubs):
                           and ctl.count_subscribers(ctl._pub.topic_name) >= 1, 5.0)
 
 
+def _wall_controller(ros, values):
+    """A controller with ``values``, wired to the probe and connected: ctl, commands, state and reference publishers."""
+    cmds, state_pub, ref_pub = _wire(ros, 100)
+    ctl = ros.node(PredictorController, values)
+    assert _connected(ros, ctl, state_pub, ref_pub)
+    return ctl, cmds, state_pub, ref_pub
+
+
 @pytest.mark.parametrize('kind', ['pd_ctr', 'pid_ctr'])
 def test_lockstep_commands_equal_core_controller(ros, kind) -> None:
     values = {'trigger': 'joint_states', 'controller': kind, 'assumed_delay': 0.0105}
@@ -149,10 +157,8 @@ def test_arrival_mode_steps_once_per_state_with_its_samples_reference(ros) -> No
     # no periodic status during the test: the one asked for at the end reports what happened since the start
     values = {'controller': 'pd', 'state_timeout': 0.5, 'reference_timeout': 5.0, 'torque_policy': 'clamp',
               'diagnostics_period': 60.0}
-    cmds, state_pub, ref_pub = _wire(ros, 100)
-    ctl = ros.node(PredictorController, values)
+    ctl, cmds, state_pub, ref_pub = _wall_controller(ros, values)
     assert ctl.on_arrival and not ctl.lockstep  # the default trigger
-    assert _connected(ros, ctl, state_pub, ref_pub)
     ms = 1_000_000
     t0 = ctl.get_clock().now().nanoseconds
     rng = np.random.default_rng(5)
@@ -214,9 +220,7 @@ def test_arrival_mode_steps_once_per_state_with_its_samples_reference(ros) -> No
 def test_timer_mode_matches_core_and_handles_bad_inputs(ros) -> None:
     values = {'trigger': 'timer', 'controller': 'pd', 'state_timeout': 0.3, 'reference_timeout': 5.0,
               'diagnostics_period': 0.1}
-    cmds, state_pub, ref_pub = _wire(ros, 100)
-    ctl = ros.node(PredictorController, values)
-    assert _connected(ros, ctl, state_pub, ref_pub)
+    ctl, cmds, state_pub, ref_pub = _wall_controller(ros, values)
     now = ctl.get_clock().now().nanoseconds
     q, dq, qr, dqr = [0.1, -0.2], [0.5, 0.3], [0.3, 0.1], [0.0, 0.2]
     want = Controller(schema.controller_spec(values), 1e-3).step(now * 1e-9, q, dq, qr, dqr)[0].tolist()
@@ -383,9 +387,7 @@ def test_a_reference_that_stops_aborts_the_run_after_input_loss_abort(ros) -> No
     """Zero commands for a stale reference are a moment's safe state; past input_loss_abort, an abort."""
     values = {'controller': 'pd', 'reference_timeout': 0.05, 'input_loss_abort': 0.2, 'torque_policy': 'clamp',
               'diagnostics_period': 60.0}
-    cmds, state_pub, ref_pub = _wire(ros, 100)
-    ctl = ros.node(PredictorController, values)
-    assert _connected(ros, ctl, state_pub, ref_pub)
+    ctl, cmds, state_pub, ref_pub = _wall_controller(ros, values)
     q, dq, qr, dqr = [0.1, -0.2], [0.5, 0.3], [0.3, 0.1], [0.0, 0.2]
     ref_pub.publish(_ref(ctl.get_clock().now().nanoseconds, qr, dqr))
     assert ros.spin_until(lambda: ctl._ref is not None, 3.0)
@@ -411,9 +413,7 @@ def test_arrival_mode_skips_a_stale_state_and_holds_the_previous_command(ros) ->
     """A state older than state_timeout on arrival gives no command; the next fresh one holds the gap."""
     values = {'controller': 'pd', 'state_timeout': 0.05, 'reference_timeout': 5.0, 'torque_policy': 'clamp',
               'diagnostics_period': 60.0}
-    cmds, state_pub, ref_pub = _wire(ros, 100)
-    ctl = ros.node(PredictorController, values)
-    assert _connected(ros, ctl, state_pub, ref_pub)
+    ctl, cmds, state_pub, ref_pub = _wall_controller(ros, values)
     ms = 1_000_000
     q, dq, qr, dqr = [0.1, -0.2], [0.5, 0.3], [0.3, 0.1], [0.0, 0.2]
     core = Controller(schema.controller_spec(values), 1e-3)
