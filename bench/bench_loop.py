@@ -130,7 +130,10 @@ def run(out: Path, *args: str, timeout: float = 600.0, prefix: Sequence[str] = (
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop('DELAY_CONTROL_REALTIME', None)
     t0, steal0 = time.monotonic(), steal_ms()
-    p = subprocess.run(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=timeout, check=False)
+    # cwd too: ``python -m`` puts the working directory before PYTHONPATH, so a run started from another
+    # checkout would import that checkout's delay_control, not ROOT's
+    p = subprocess.run(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=timeout,
+                       check=False)
     wall, steal = time.monotonic() - t0, steal_ms() - steal0
     try:
         s = json.loads((out / 'summary.json').read_text())
@@ -302,8 +305,8 @@ def external(out: Path, runs: int) -> None:
     for i in range(runs):
         env = _env()
         # a ros2_control PC runs its loop at SCHED_FIFO 50 (controller_manager); so does the test drive here
-        drive = subprocess.Popen(['chrt', '-f', '50', sys.executable, '-m', 'delay_control.testing.drive'], env=env,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        drive = subprocess.Popen(['chrt', '-f', '50', sys.executable, '-m', 'delay_control.testing.drive'], cwd=ROOT,
+                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
             s = run(out / f'external_{i}', '--plant', 'external', '--clock', 'wall', '--duration', '20')
