@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import rclpy
+from rclpy.task import Future
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -61,12 +62,16 @@ def stop_on_signals() -> threading.Event:
 def spin(executor: Any, context: Any = None, stop: threading.Event | None = None) -> None:
     """Spin in this thread until ``stop`` is set or the context shuts down.
 
-    ``spin_once`` in a loop, not ``spin()``: the EventsExecutor's ``spin()`` does not
-    return on a signal.
+    In slices of 0.1 s, not ``spin()``: the EventsExecutor's ``spin()`` does not return on a
+    signal.  A slice (``spin_until_future_complete`` on a future that never completes) runs its
+    events in rclpy's C++ loop; ``spin_once`` in a Python loop cost each event its own call
+    (the main job as root, four interleaved pairs: the loop's CPU per tick 11 % lower, missed
+    deadlines 20-25 % fewer; README, *Process shapes*).
     """
     ctx = context or rclpy.get_default_context()
+    never = Future()
     while ctx.ok() and not (stop is not None and stop.is_set()):
-        executor.spin_once(timeout_sec=0.1)
+        executor.spin_until_future_complete(never, timeout_sec=0.1)
 
 
 def shutdown_executor(executor: Any, nodes: list[Node]) -> None:
