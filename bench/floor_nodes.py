@@ -7,14 +7,16 @@ message objects (as a minimal example node would); ``--api raw`` publishes and t
 serialized bytes (as the project's nodes do).
 
     python bench/floor_nodes.py ROLE [ROLE ...] [--api plain|raw] [--controller timer|arrival]
-                                [--realtime PRIO] [--report FILE]
+                                [--relay-delay S] [--realtime PRIO] [--report FILE]
 
 ROLE: plant, relay, controller, generator, recorder; several roles share one process and one executor,
 as ``run --processes one`` composes the loop's nodes.  Runs until SIGINT/SIGTERM; with ``--report``, it
 then writes how late each role's ticks ran, ``{role: {...}}`` (the nodes' Pacer rule: late by more than
 a period is missed).  The controller steps on each joint state as it arrives (``--controller arrival``,
 the real node's default ``trigger``), missing a deadline when the state is more than a period old, as
-the real node counts; ``--controller timer`` gives it a timer of its own.
+the real node counts; ``--controller timer`` gives it a timer of its own.  The relay forwards at once;
+with ``--relay-delay S`` it holds each message S seconds and releases it from a thread, as ``delay_relay``
+does (its report: each release's lateness), to tell what the release itself costs the loop.
 """
 
 from __future__ import annotations
@@ -24,7 +26,10 @@ import json
 import math
 import struct
 import sys
+import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -65,7 +70,7 @@ def _reference() -> JointTrajectory:
 class Floor(Node):
     """One role of the loop, minimal."""
 
-    def __init__(self, role: str, raw: bool, arrival: bool = True) -> None:
+    def __init__(self, role: str, raw: bool, arrival: bool = True, delay_s: float = 0.0) -> None:
         super().__init__(f'floor_{role}')
         self.raw = raw
         pub = {'plant': ('/joint_states', _joint_state), 'generator': ('/reference', _reference),
@@ -88,9 +93,13 @@ class Floor(Node):
             on_state = arrival and topic == '/joint_states'
             self.create_subscription(TOPICS[topic], topic, self._arrived if on_state else self._take, QOS_SUB,
                                      raw=raw or on_state)
+        self._hold: _Hold | None = None
         if role == 'relay':
             self._pub = self.create_publisher(Float64MultiArray, '/effort_controller/commands', QOS_PUB)
-            self.create_subscription(Float64MultiArray, '/effort_command', self._forward, QOS_SUB, raw=True)
+            if delay_s > 0:
+                self._hold = _Hold(self._pub.publish, round(delay_s * 1e9), self)
+            self.create_subscription(Float64MultiArray, '/effort_command',
+                                     self._hold.put if self._hold else self._forward, QOS_SUB, raw=True)
         if role == 'recorder':
             qos = QoSProfile(depth=DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
@@ -138,6 +147,11 @@ class Floor(Node):
     def _forward(self, data: bytes) -> None:
         self._pub.publish(data)
 
+    def destroy_node(self) -> None:
+        if self._hold is not None:
+            self._hold.stop()
+        super().destroy_node()
+
     def timing(self, warmup_s: float) -> dict[str, float]:
         """Samples after the first ``warmup_s`` (discovery): how many, missed, lateness p99 / max.
 
@@ -155,9 +169,59 @@ class Floor(Node):
         worst_period = max((np.percentile(w[w > 0], 99) for i in range(0, periods.size, window)
                             if (w := periods[i:i + window])[w > 0].size), default=math.nan)
         return {'samples': int(late.size), 'missed': int((late > self.pacer.period_ns).sum()),
+                'lateness_p50_ms': float(np.percentile(late, 50)) / 1e6,
                 'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6,
                 'lateness_p99_worst_window_ms': float(worst_late) / 1e6,
                 'period_p99_worst_window_ms': float(worst_period) / 1e6}
+
+
+class _Hold:
+    """A delay relay's minimal release: each message held ``delay_ns`` after its arrival, then published
+    from a thread that sleeps to its time (as delay_relay releases, Python's GIL switch interval 0.1 ms).
+
+    Its lateness (release minus arrival plus delay) goes into the role's report as the relay's ticks.
+    """
+
+    def __init__(self, publish: Callable[[bytes], None], delay_ns: int, floor: Floor) -> None:
+        self._publish, self._delay, self._floor = publish, delay_ns, floor
+        self._queue: deque[tuple[int, bytes]] = deque()
+        self._cv = threading.Condition(threading.Lock())
+        self._stopped = False
+        sys.setswitchinterval(min(sys.getswitchinterval(), 1e-4))
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def put(self, data: bytes) -> None:
+        with self._cv:
+            self._queue.append((time.time_ns() + self._delay, data))
+            if len(self._queue) == 1:
+                self._cv.notify()
+
+    def _loop(self) -> None:
+        q, floor = self._queue, self._floor
+        while True:
+            with self._cv:
+                if self._stopped:
+                    return
+                if not q:
+                    self._cv.wait(0.1)
+                    continue
+                now = time.time_ns()
+                while q and q[0][0] <= now:
+                    due, data = q.popleft()
+                    self._publish(data)
+                    if floor.ticks < floor.lateness_ns.size:
+                        floor.lateness_ns[floor.ticks] = time.time_ns() - due
+                    floor.ticks += 1
+                wait = q[0][0] - now if q else 0
+            if wait > 0:
+                time.sleep(min(wait * 1e-9, 0.01))
+
+    def stop(self) -> None:
+        with self._cv:
+            self._stopped = True
+            self._cv.notify()
+        self._thread.join(timeout=2.0)
 
 
 def main() -> int:
@@ -168,12 +232,14 @@ def main() -> int:
     p.add_argument('--controller', choices=('timer', 'arrival'), default='arrival')
     p.add_argument('--realtime', type=int, default=0, metavar='PRIO', help='SCHED_FIFO priority (0: none)')
     p.add_argument('--report', type=Path, help='on exit, write the timer\'s lateness here (JSON)')
+    p.add_argument('--relay-delay', type=float, default=0.0, metavar='S',
+                   help='the relay holds each message S seconds, released from a thread (0: forwards at once)')
     p.add_argument('--warmup', type=float, default=4.0, help='seconds of ticks the report leaves out')
     args = p.parse_args()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
     realtime.die_with_parent(stop.set)
-    nodes = [Floor(role, args.api == 'raw', args.controller == 'arrival') for role in args.role]
+    nodes = [Floor(role, args.api == 'raw', args.controller == 'arrival', args.relay_delay) for role in args.role]
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)
