@@ -244,7 +244,7 @@ def main() -> int:
     for node in nodes:
         executor.add_node(node)
     node = nodes[0]
-    settings = (realtime.Settings(policy='fifo', priority=args.realtime, lock_memory=True, gc='freeze')
+    settings = (realtime.Settings(policy='fifo', priority=args.realtime, lock_memory=True, gc='freeze', cpu_latency=0)
                 if args.realtime else realtime.Settings())
     go_realtime(settings, node.get_logger())
     try:

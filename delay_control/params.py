@@ -54,11 +54,12 @@ REALTIME_ENV = 'DELAY_CONTROL_REALTIME'
 
 
 def realtime_values(node: str, on: bool = True) -> dict[str, Any]:
-    """``node``'s ``realtime.*`` by role (``on``: SCHED_FIFO, memory locked, gc frozen), or none at all."""
+    """``node``'s ``realtime.*`` by role (``on``: SCHED_FIFO, memory locked, gc frozen, CPU latency 0), or none."""
     if on:
         return {'realtime.policy': 'fifo', 'realtime.priority': REALTIME_PRIORITY[node], 'realtime.lock_memory': True,
-                'realtime.gc': 'freeze'}
-    return {'realtime.policy': 'other', 'realtime.lock_memory': False, 'realtime.gc': 'default'}
+                'realtime.gc': 'freeze', 'realtime.cpu_latency': 0}
+    return {'realtime.policy': 'other', 'realtime.lock_memory': False, 'realtime.gc': 'default',
+            'realtime.cpu_latency': -1}
 
 
 def realtime_by_default() -> bool:
@@ -92,6 +93,10 @@ def _realtime_params(node: str) -> tuple[Param, ...]:
         Param('realtime.gc', v['realtime.gc'], "Python's garbage collector: default, freeze (start-up's objects "
               'frozen) or manual (frozen, and young objects collected where a tick has time to spare); default '
               f'freeze, default when {REALTIME_ENV}=off', choices=('default', 'freeze', 'manual'), read_only=True),
+        Param('realtime.cpu_latency', v['realtime.cpu_latency'], 'longest CPU wake-up latency while the node runs, '
+              'us (/dev/cpu_dma_latency, as cyclictest holds it: 0 keeps the CPUs out of idle states a timer must '
+              f'wake them from); -1: leave it; default 0, -1 when {REALTIME_ENV}=off; refused without write access '
+              'to the device (root\'s): the node warns once and runs on', lo=-1, hi=2_000_000_000, read_only=True),
     )
 
 

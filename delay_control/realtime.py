@@ -1,4 +1,5 @@
-"""Real-time execution of a process: scheduling, CPU affinity, locked memory, the garbage collector.
+"""Real-time execution of a process: scheduling, CPU affinity, locked memory, the garbage collector,
+the CPUs' wake-up latency.
 
 As ros2_control's controller_manager and realtime_tools (``configure_sched_fifo``,
 ``lock_memory``) do it: ask for SCHED_FIFO and locked memory, and when the system refuses,
@@ -15,6 +16,7 @@ import gc
 import os
 import select
 import signal
+import struct
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -31,7 +33,14 @@ _PR_SET_PDEATHSIG = 1
 HOW_TO_PERMIT = ('add "<user> - rtprio 99" and "<user> - memlock unlimited" to /etc/security/limits.conf '
                  '(or, for a "realtime" group, "@realtime - rtprio 99" and "@realtime - memlock unlimited" in a '
                  'file in /etc/security/limits.d/), then log in again; in a container: '
-                 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice')
+                 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice; for the CPU wake-up latency, '
+                 'a udev rule such as KERNEL=="cpu_dma_latency", GROUP="realtime", MODE="0660" in '
+                 '/etc/udev/rules.d/ (in a container: --device /dev/cpu_dma_latency)')
+#: The kernel's PM QoS request for the CPUs' wake-up latency: a process writes a 32-bit number of
+#: microseconds and the request holds while the file is open (Documentation/power/pm_qos_interface.rst).
+PM_QOS_DEVICE = '/dev/cpu_dma_latency'
+#: This process's open request (one at a time: a new one replaces it; it ends with the process).
+_pm_qos_fd: int | None = None
 
 @dataclass(frozen=True)
 class Settings:
@@ -46,6 +55,9 @@ class Settings:
             start-up made, so that later collections scan only new objects) or ``manual``
             (freeze, then no automatic collection: the node collects young objects where a
             collection cannot delay a tick, see :func:`collect_young`).
+        cpu_latency: The longest wake-up latency the CPUs may have while the process runs, us
+            (:data:`PM_QOS_DEVICE`, as cyclictest holds it): 0 keeps them out of idle states a
+            timer's wake-up must leave first; -1 asks nothing.
 
     """
 
@@ -54,6 +66,7 @@ class Settings:
     cpus: str = ''
     lock_memory: bool = False
     gc: str = 'default'
+    cpu_latency: int = -1
 
     @property
     def realtime(self) -> bool:
@@ -93,6 +106,8 @@ def check(settings: Settings) -> str | None:
         return f'realtime.gc must be one of {", ".join(GC_MODES)}, got {settings.gc!r}'
     if settings.realtime and not 1 <= settings.priority <= 99:
         return f'realtime.priority must be in [1, 99], got {settings.priority}'
+    if not -1 <= settings.cpu_latency <= 2_000_000_000:
+        return f'realtime.cpu_latency must be -1 (leave it) or in [0, 2000000000] us, got {settings.cpu_latency}'
     try:
         parse_cpus(settings.cpus)
     except ValueError as err:
@@ -121,7 +136,7 @@ def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
     """
     problems: list[str] = []
     applied: dict[str, object] = {'policy': 'other', 'priority': 0, 'cpus': '', 'memory_locked': False,
-                                  'gc': settings.gc}
+                                  'gc': settings.gc, 'cpu_latency_us': None}
     if settings.cpus:
         cpus = parse_cpus(settings.cpus)
         try:
@@ -149,12 +164,41 @@ def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
         else:
             err = ctypes.get_errno()
             problems.append(f'memory locking (mlockall) refused: {os.strerror(err)}')
+    if settings.cpu_latency >= 0:
+        try:
+            hold_cpu_latency(settings.cpu_latency)
+            applied['cpu_latency_us'] = settings.cpu_latency
+        except OSError as err:
+            problems.append(f'CPU wake-up latency {settings.cpu_latency} us ({PM_QOS_DEVICE}) refused: '
+                            f'{err.strerror or err}')
     if settings.gc in ('freeze', 'manual'):
         gc.collect()
         gc.freeze()  # start-up's objects are never scanned again
         if settings.gc == 'manual':
             gc.disable()
     return applied, problems
+
+
+def hold_cpu_latency(us: int) -> None:
+    """Ask the kernel to keep the CPUs' wake-up latency at most ``us`` while this process lives.
+
+    The request replaces this process's previous one and ends when the process does (the
+    kernel drops it as the file closes), so nothing outlives the run.
+
+    Raises:
+        OSError: The device is missing or not writable (root's by default).
+
+    """
+    global _pm_qos_fd  # the request lives as long as its file is open
+    fd = os.open(PM_QOS_DEVICE, os.O_WRONLY | os.O_CLOEXEC)
+    try:
+        os.write(fd, struct.pack('=i', us))
+    except OSError:
+        os.close(fd)
+        raise
+    if _pm_qos_fd is not None:
+        os.close(_pm_qos_fd)
+    _pm_qos_fd = fd
 
 
 def refusal_warning(problems: Sequence[str]) -> str:
@@ -179,6 +223,10 @@ def granted_text(applied: Mapping[str, Any] | None, asked: Mapping[str, Any] | N
         got += ' memory locked'
     elif asked.get('lock_memory'):
         refused.append('memory locking')
+    if applied.get('cpu_latency_us') is not None:
+        got += f' cpu latency {applied["cpu_latency_us"]} us'
+    elif asked.get('cpu_latency', -1) >= 0:
+        refused.append('cpu latency')
     return got + (f' ({" and ".join(refused)} REFUSED)' if refused else '')
 
 
@@ -197,6 +245,8 @@ def describe(applied: dict[str, object]) -> str:
              else 'default scheduler')
     parts = [sched, f'cpus {applied["cpus"]}' if applied['cpus'] else 'all cpus',
              'memory locked' if applied['memory_locked'] else 'memory not locked', f'gc {applied["gc"]}']
+    if applied.get('cpu_latency_us') is not None:
+        parts.append(f'cpu latency {applied["cpu_latency_us"]} us')
     return ', '.join(parts)
 
 

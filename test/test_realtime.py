@@ -73,7 +73,54 @@ def test_granted_settings_hold_on_every_thread() -> None:
     assert got['policies'] == [os.SCHED_FIFO] and got['prio'] == [7]  # both threads
     assert got['affinity'] == [0] and got['locked_kb'] > 1000
     assert not got['gc_enabled'] and got['frozen'] > 1000
-    assert got['applied'] == {'policy': 'fifo', 'priority': 7, 'cpus': '0', 'memory_locked': True, 'gc': 'manual'}
+    assert got['applied'] == {'policy': 'fifo', 'priority': 7, 'cpus': '0', 'memory_locked': True, 'gc': 'manual',
+                              'cpu_latency_us': None}
+
+
+# Holds a CPU latency request until stdin closes (argv: root, settings as JSON); prints what apply said.
+_HOLDER = r'''
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from delay_control import realtime
+applied, problems = realtime.apply(realtime.Settings(**json.loads(sys.argv[2])))
+print(json.dumps({'applied': applied, 'problems': problems}), flush=True)
+sys.stdin.read()
+'''
+
+
+def _pm_qos() -> int:
+    # reading the device gives the kernel's current target over all requests, us
+    with open(realtime.PM_QOS_DEVICE, 'rb') as f:
+        return int.from_bytes(f.read(4), sys.byteorder, signed=True)
+
+
+@pytest.mark.skipif(not os.access(realtime.PM_QOS_DEVICE, os.R_OK | os.W_OK),
+                    reason=f'{realtime.PM_QOS_DEVICE} is not writable here (root\'s by default)')
+def test_a_cpu_latency_request_holds_while_the_process_lives_and_ends_with_it() -> None:
+    before = _pm_qos()
+    want = 7 if before != 7 else 8
+    p = subprocess.Popen([sys.executable, '-c', _HOLDER, str(ROOT), json.dumps({'cpu_latency': want})],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        got = json.loads(p.stdout.readline())
+        assert got['problems'] == [] and got['applied']['cpu_latency_us'] == want
+        assert _pm_qos() == min(want, before)  # the kernel's target: the lowest request
+        assert 'cpu latency 7 us' in realtime.describe({**got['applied'], 'cpu_latency_us': 7})
+    finally:
+        p.stdin.close()
+        p.wait(timeout=10)
+    assert _pm_qos() == before  # the request ended with its process
+
+
+def test_a_refused_cpu_latency_is_said_once_with_how_to_permit_it(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(realtime, 'PM_QOS_DEVICE', str(tmp_path / 'missing' / 'cpu_dma_latency'))
+    applied, problems = realtime.apply(realtime.Settings(cpu_latency=0))
+    assert applied['cpu_latency_us'] is None and applied['policy'] == 'other'
+    assert len(problems) == 1 and 'CPU wake-up latency 0 us' in problems[0] and 'cpu_dma_latency' in problems[0]
+    warning = realtime.refusal_warning(problems)
+    assert 'KERNEL=="cpu_dma_latency"' in warning and '--device /dev/cpu_dma_latency' in warning
+    assert realtime.granted_text(applied, {'cpu_latency': 0}) == 'default scheduler (cpu latency REFUSED)'
+    assert 'realtime.cpu_latency' in realtime.check(realtime.Settings(cpu_latency=-2))
 
 
 @pytest.mark.skipif(shutil.which('setpriv') is None, reason='setpriv (util-linux) is needed to drop capabilities')

@@ -88,7 +88,8 @@ class Diagnostics:
         level, message, values = self._build()
         if APPLIED:
             values = {**values, 'sched_policy': APPLIED['policy'], 'sched_priority': APPLIED['priority'],
-                      'memory_locked': APPLIED['memory_locked'], 'gc': APPLIED['gc']}
+                      'memory_locked': APPLIED['memory_locked'], 'gc': APPLIED['gc'],
+                      'cpu_latency_us': APPLIED.get('cpu_latency_us')}
         st = DiagnosticStatus(
             level=bytes([level]) if isinstance(level, int) else level,
             name=self.name,

@@ -17,7 +17,7 @@ def realtime_settings(values: Mapping[str, Any]) -> realtime.Settings:
     """A node's ``realtime.*`` parameter values as :class:`delay_control.realtime.Settings`."""
     return realtime.Settings(policy=values['realtime.policy'], priority=int(values['realtime.priority']),
                              cpus=values['realtime.cpus'], lock_memory=bool(values['realtime.lock_memory']),
-                             gc=values['realtime.gc'])
+                             gc=values['realtime.gc'], cpu_latency=int(values.get('realtime.cpu_latency', -1)))
 
 
 def go_realtime(settings: realtime.Settings, logger: Any) -> dict[str, object]:
@@ -28,7 +28,8 @@ def go_realtime(settings: realtime.Settings, logger: Any) -> dict[str, object]:
     applied, problems = realtime.apply(settings)
     if problems:
         logger.warning(realtime.refusal_warning(problems))
-    if settings.realtime or settings.lock_memory or settings.cpus or settings.gc != 'default':
+    if (settings.realtime or settings.lock_memory or settings.cpus or settings.gc != 'default'
+            or settings.cpu_latency >= 0):
         logger.info(f'real time: {realtime.describe(applied)}')
     APPLIED.clear()
     APPLIED.update(applied)
@@ -45,13 +46,14 @@ def granted() -> dict[str, object] | None:
 
 
 def strongest(all_settings: list[realtime.Settings]) -> realtime.Settings:
-    """One process for several nodes: the highest priority any of them asks for, and every lock."""
+    """One process for several nodes: the highest priority any of them asks for, every lock, the lowest latency."""
     rt = [s for s in all_settings if s.realtime]
     best = max(rt, key=lambda s: s.priority) if rt else (all_settings[0] if all_settings else realtime.Settings())
     return realtime.Settings(policy=best.policy, priority=best.priority,
                              cpus=next((s.cpus for s in all_settings if s.cpus), ''),
                              lock_memory=any(s.lock_memory for s in all_settings),
-                             gc=best.gc)
+                             gc=best.gc, cpu_latency=min((s.cpu_latency for s in all_settings if s.cpu_latency >= 0),
+                                                         default=-1))
 
 
 def node_settings(nodes: list[Any]) -> realtime.Settings:

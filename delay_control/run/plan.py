@@ -283,9 +283,11 @@ def recorder_realtime(plan: RunPlan) -> dict[str, Any]:
               if n in params.REALTIME_PRIORITY and v.get('realtime.policy') != 'other']
         if not rt:
             return {'policy': 'other'}
+        latency = [int(v['realtime.cpu_latency']) for v in rt if int(v.get('realtime.cpu_latency', -1)) >= 0]
         return {'policy': 'fifo', 'priority': max(1, min(int(v['realtime.priority']) for v in rt) - 5),
-                'lock_memory': any(v.get('realtime.lock_memory') for v in rt), 'gc': 'freeze'}
-    return {'policy': 'fifo', 'priority': RECORDER_PRIORITY, 'lock_memory': True, 'gc': 'freeze'}
+                'lock_memory': any(v.get('realtime.lock_memory') for v in rt), 'gc': 'freeze',
+                'cpu_latency': min(latency, default=-1)}
+    return {'policy': 'fifo', 'priority': RECORDER_PRIORITY, 'lock_memory': True, 'gc': 'freeze', 'cpu_latency': 0}
 
 
 def realtime_asked(plan: RunPlan, recorder: str) -> dict[str, dict[str, Any]]:

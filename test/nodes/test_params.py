@@ -91,7 +91,8 @@ def test_a_node_started_by_hand_defaults_to_real_time_by_role_as_run_on_gives_it
     got = _realtime_defaults(None)
     want = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45}
     assert got == {n: {'realtime.policy': 'fifo', 'realtime.priority': p, 'realtime.cpus': '',
-                       'realtime.lock_memory': True, 'realtime.gc': 'freeze'} for n, p in want.items()}
+                       'realtime.lock_memory': True, 'realtime.gc': 'freeze', 'realtime.cpu_latency': 0}
+                   for n, p in want.items()}
     plan = make_plan(realtime='on')  # the orchestrator's --realtime on gives every node exactly that
     assert {n: {k: v for k, v in plan.config[n].items() if k.startswith('realtime.')} for n in want} == got
 
@@ -101,5 +102,6 @@ def test_delay_control_realtime_off_makes_the_defaults_the_default_scheduler() -
     assert {v['realtime.policy'] for v in got.values()} == {'other'}
     assert not any(v['realtime.lock_memory'] for v in got.values())
     assert {v['realtime.gc'] for v in got.values()} == {'default'}
+    assert {v['realtime.cpu_latency'] for v in got.values()} == {-1}
     # ... and so in this test process (the suite sets it), for the nodes the tests make
     assert schema.param('plant_sim', 'realtime.policy').default == 'other'

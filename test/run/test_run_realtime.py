@@ -58,7 +58,7 @@ def test_what_was_granted_is_said_before_the_experiment_starts(orchestrate, clam
     text = o.text()
     line = next((x for x in text.splitlines() if x.startswith('run: real time granted: ')), '')
     assert line == ('run: real time granted: ' + ', '.join(
-        f'{n} SCHED_FIFO {p} memory locked' for n, p in (
+        f'{n} SCHED_FIFO {p} memory locked cpu latency 0 us' for n, p in (
             ('plant_sim', 50), ('delay_relay', 50), ('predictor_controller', 50), ('trajectory_generator', 50),
             ('delay_control_recorder', 40))) + '; orchestrator not real-time'), text  # one process: its strongest
     assert text.index(line) < text.index('starting 500 lockstep steps')
@@ -97,9 +97,10 @@ def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_
         shutil.rmtree(home, ignore_errors=True)
     text = log_path.read_text(errors='replace')
     warnings = [x for x in text.splitlines() if '[WARN]' in x]
-    assert len(warnings) == 1, text  # one warning for both refusals
+    assert len(warnings) == 1, text  # one warning for all three refusals
     w = warnings[0]
     assert 'SCHED_FIFO priority 45 not permitted' in w and 'mlockall' in w
+    assert 'CPU wake-up latency 0 us (/dev/cpu_dma_latency) refused' in w and 'KERNEL=="cpu_dma_latency"' in w
     assert '"<user> - rtprio 99"' in w and '"<user> - memlock unlimited"' in w and '/etc/security/limits.conf' in w
     assert 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice' in w
     assert 'real time: default scheduler, all cpus, memory not locked, gc freeze' in text
