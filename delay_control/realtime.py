@@ -227,7 +227,8 @@ def granted_text(applied: Mapping[str, Any] | None, asked: Mapping[str, Any] | N
         got += f' cpu latency {applied["cpu_latency_us"]} us'
     elif asked.get('cpu_latency', -1) >= 0:
         refused.append('cpu latency')
-    return got + (f' ({" and ".join(refused)} REFUSED)' if refused else '')
+    listed = ', '.join(refused[:-1]) + ' and ' + refused[-1] if len(refused) > 1 else ''.join(refused)
+    return got + (f' ({listed} REFUSED)' if refused else '')
 
 
 def collect_young() -> int:

@@ -146,6 +146,8 @@ def test_granted_text_says_what_was_refused() -> None:
     refused = dict(got, policy='other', priority=0, memory_locked=False)
     assert realtime.granted_text(refused, asked) == 'default scheduler (SCHED_FIFO 50 and memory locking REFUSED)'
     assert realtime.granted_text(refused, {'policy': 'other'}) == 'default scheduler'
+    assert (realtime.granted_text(dict(refused, cpu_latency_us=None), {**asked, 'cpu_latency': 0})
+            == 'default scheduler (SCHED_FIFO 50, memory locking and cpu latency REFUSED)')
     assert realtime.granted_text(None, asked) == 'not reported'
 
 
