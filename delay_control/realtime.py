@@ -42,6 +42,7 @@ PM_QOS_DEVICE = '/dev/cpu_dma_latency'
 #: This process's open request (one at a time: a new one replaces it; it ends with the process).
 _pm_qos_fd: int | None = None
 
+
 @dataclass(frozen=True)
 class Settings:
     """What a process asks for.

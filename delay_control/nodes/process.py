@@ -13,10 +13,10 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import rclpy
-from rclpy.task import Future
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from delay_control import failures, realtime
 from delay_control.core.errors import ConfigError
