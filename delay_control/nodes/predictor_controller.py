@@ -422,12 +422,15 @@ class PredictorController(LoopNode):
         if state is not None and self._ref is not None and not self._ref_covers(state):
             self._waiting = state
             return
-        self._step_arrived(state, now)
+        self._step_fresh(state, now)  # checked above (and nothing waits now)
 
     def _step_arrived(self, state: _Sample | None, now: int) -> None:
+        """Step on a state that waited for its reference, unless it went stale meanwhile."""
         self._waiting = None
-        if self._skipped_stale(state, now):
-            return
+        if not self._skipped_stale(state, now):
+            self._step_fresh(state, now)
+
+    def _step_fresh(self, state: _Sample | None, now: int) -> None:
         if state is not None:
             last = self._stepped
             if last is not None and state.stamp <= last and state.stamp > last - self.params['state_timeout'] * 1e9:
