@@ -37,6 +37,7 @@ def main() -> int:
     r = by_hand(args.duration, realtime=args.realtime, logs=logs)
     print(f'by hand, real time {"defaults (on)" if r.realtime else "off"}, {args.duration:g} s from {r.started}; '
           f'logs in {logs}')
+    print(f'  the loop closed (every counted topic seen) {r.closed_s:.2f} s after the start')
     print('  window  ' + '  '.join(f'{t:>28}' for t in COUNTED) + '  cmd/state  relayed/state')
     for w in r.windows:
         print(f'  {w["t"]:5.0f} s ' + '  '.join(f'{w["counts"][t]:>28}' for t in COUNTED)

@@ -97,7 +97,7 @@ def by_hand(out: Path, seconds: float, realtime: bool, shape: str) -> dict[str, 
     env['PYTHONPATH'] = os.pathsep.join([str(ROOT), *filter(None, [env.get('PYTHONPATH')])])
     res = probe.by_hand(seconds, realtime=realtime, logs=out, env=env, shape=shape)
     return {'ratio_total': round(res.ratio_total, 4), 'ratio_min': round(res.ratio_min, 3),
-            'ratio_median': round(res.ratio_median, 3), 'steal_ms': res.steal_ms,
+            'ratio_median': round(res.ratio_median, 3), 'steal_ms': res.steal_ms, 'closed_s': round(res.closed_s, 2),
             'controller_rate_hz': res.controller.get('loop_rate_hz'),
             'controller_missed': res.controller.get('missed_deadlines'), 'aborted': res.aborted}
 

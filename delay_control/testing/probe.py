@@ -52,6 +52,7 @@ class ProbeResult:
         logs: Each node's log file.
         realtime: Whether the nodes ran with their real-time defaults.
         started: When the nodes were started (UTC).
+        closed_s: From the start to the loop's closing (every counted topic seen), s: discovery's share.
 
     """
 
@@ -65,6 +66,7 @@ class ProbeResult:
     logs: dict[str, Path]
     realtime: bool
     started: str
+    closed_s: float
 
     @property
     def aborted(self) -> bool:
@@ -184,14 +186,20 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
             shape: str = 'node') -> ProbeResult:
     """Start the four nodes by hand, count their topics from outside in ``window``-s windows for ``seconds``, stop them.
 
-    The windows start once ``/joint_states`` and ``/effort_command`` are both seen (the loop is
-    closed).  ``env`` (default this process's) must name the ROS domain and discovery range, as the
+    The windows start once ``/joint_states``, ``/effort_command`` and the relay's output are all seen
+    (the loop is closed).  Started together with ROS's default discovery (a participant announces
+    itself every 3 s once its first few announcements are sent), a node can find another seconds
+    after the rest of the loop (a 2-core VM, 30 starts of the four executables: the relay's output
+    came 0.25 s, 0.75 s and over 3 s after the states and commands in three; with the run's 0.2 s
+    announcements, :func:`delay_control.ros_env.discovery_profile`, at once in all 30).  No window
+    counts that wait.
+    ``env`` (default this process's) must name the ROS domain and discovery range, as the
     nodes and the observer share them.  ``realtime``: the nodes keep their real-time defaults (else
     ``DELAY_CONTROL_REALTIME=off``).
     ``shape``: how the nodes share processes (:func:`processes`).
 
     Raises:
-        RuntimeError: No ``/joint_states`` within ``startup_timeout`` s, or a node died (its log's tail).
+        RuntimeError: A counted topic unseen after ``startup_timeout`` s, or a node died (its log's tail).
     """
     base = dict(os.environ if env is None else env)
     node_environ = node_env(base, realtime)
@@ -204,13 +212,16 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
     try:
         for n, argv in argvs.items():
             children.append(procs.start(n, argv, node_environ, log_paths[n]))
-        end = time.monotonic() + startup_timeout
-        while not (observer.counts[COUNTED[0]] and observer.counts[COUNTED[1]]):  # the loop is closed
+        t_start = time.monotonic()
+        end = t_start + startup_timeout
+        while not all(observer.counts[t] for t in COUNTED):  # the loop is closed: the relay's output too
             _check_alive(children)
             if time.monotonic() > end:
-                raise RuntimeError(f'no {COUNTED[0]} and {COUNTED[1]} after {startup_timeout:g} s; '
+                unseen = ', '.join(t for t in COUNTED if not observer.counts[t])
+                raise RuntimeError(f'no {unseen} after {startup_timeout:g} s; '
                                    f'{children[0].name} log:\n{children[0].tail()}')
             observer.spin_until(time.monotonic() + 0.05)
+        closed = time.monotonic() - t_start
         windows: list[dict[str, Any]] = []
         steal0, t0 = steal_ms(), time.monotonic()
         for i in range(max(1, round(seconds / window))):
@@ -233,7 +244,7 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
     states = sum(w['counts'][COUNTED[0]] for w in steady)
     total = sum(w['counts'][COUNTED[1]] for w in steady) / states if states else float('nan')
     return ProbeResult(windows, min(later), statistics.median(later), total, steal, controller, codes, log_paths,
-                       realtime, started)
+                       realtime, started, closed)
 
 
 def _check_alive(children: list[procs.Child]) -> None:
