@@ -7,15 +7,25 @@ arrive), when rmw reports a match (a publisher replaced by another keeps the cou
 :data:`PERIOD` as a backstop.  Once a foreign publisher is found every message is refused: nothing
 tells its messages from the source's (:mod:`delay_control.sources`).  The block holds until the
 source parameter changes to one under which no publisher is foreign.
+
+While the verdict is open (a writer is matched that the graph does not name yet, for the short
+time between a DDS match and the graph's news of it), a best-effort subscription's messages are
+refused: on the wall clock the next one comes a period later, and a late one would be stale.  A
+reliable subscription's (lockstep: every message is a step of the loop, and a late joiner's
+first ones arrive at the match, before the graph names their writer) wait for the verdict and
+are passed on in order once no publisher is foreign; refused if one is.  Dropping them stalled a
+lockstep loop at sample 0 for good (CI, 2026-12-21).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.qos import ReliabilityPolicy
 
 from delay_control import sources
 from delay_control.nodes.stamps import steady_clock
@@ -32,20 +42,26 @@ class SourceWatch:
         watched: Which subscription (:data:`delay_control.sources.WATCHED`).
         on_block: Called once with the reason when messages start being refused.
         source: Returns the source (default: the node's parameter); the test drive's is an option.
+        hold: Messages that arrive while the verdict is open wait for it (at most this many, the oldest
+            refused first), not refused: 0 for a best-effort subscription.
     """
 
     def __init__(self, node: Any, watched: sources.Watched, on_block: Callable[[str], None] | None = None,
-                 source: Callable[[], str] | None = None) -> None:
+                 source: Callable[[], str] | None = None, hold: int = 0) -> None:
         self.node = node
         self.watched = watched
         self._given = source
         self.on_block = on_block
         self.sub: Any = None
         self.refused = 0
+        self.waited = 0  # messages that waited for the verdict, then passed on
         self.checks = 0
         self.blocked: str | None = None  # the reason, while refusing
         self._known = -1  # matched publishers at the last check
-        self._unsettled = False  # messages refused until the next check settles it (SourceCheck.pending, unseen)
+        self._unsettled = False  # messages wait or are refused until a check settles it (SourceCheck.pending, unseen)
+        self._callback: Callable[[Any], None] | None = None
+        self._held: deque[Any] = deque()
+        self._hold = hold
         self._check = sources.SourceCheck(self._source())
         self._timer = node.create_timer(PERIOD, self.check, clock=steady_clock())
 
@@ -60,14 +76,23 @@ class SourceWatch:
     def guard(self, callback: Callable[[Any], None]) -> Callable[[Any], None]:
         """``callback`` behind the watch: a message is passed on only while no foreign publisher is known."""
 
+        self._callback = callback
+
         def guarded(data: Any) -> None:
             sub = self.sub
             if sub is not None and (sub.get_publisher_count() != self._known or self._unsettled):
-                self.check()
-            if self.blocked is not None or self._unsettled:
+                self.check()  # passes on what waited, if this settles it
+            if self.blocked is not None:
                 self.refused += 1
-                return
-            callback(data)
+            elif not self._unsettled:
+                callback(data)
+            elif self._hold:
+                if len(self._held) == self._hold:
+                    self._held.popleft()
+                    self.refused += 1
+                self._held.append(data)
+            else:
+                self.refused += 1
 
         return guarded
 
@@ -93,6 +118,18 @@ class SourceWatch:
                                          'refusing every message on the topic')
             if self.on_block is not None:
                 self.on_block(self.blocked)
+        if self._held and (self.blocked is not None or not self._unsettled):
+            self._settle()
+
+    def _settle(self) -> None:
+        """The verdict on what waited: refused under a block, else passed on in order."""
+        held, self._held = self._held, deque()
+        if self.blocked is not None or self._callback is None:
+            self.refused += len(held)
+            return
+        self.waited += len(held)
+        for data in held:
+            self._callback(data)
 
     def source_changed(self) -> None:
         """The parameter changed: judge afresh; the block lifts if nothing is foreign now."""
@@ -109,7 +146,7 @@ class SourceWatch:
         key = self.watched.param
         return {key: self._check.source or 'any',
                 f'{key}.foreign': '; '.join(map(str, self._check.foreign)) or 'none',
-                f'{key}.refused': self.refused}
+                f'{key}.refused': self.refused, f'{key}.waited': self.waited}
 
 
 class Sources:
@@ -131,7 +168,9 @@ class Sources:
             if on_block is not None:
                 on_block(reason)
 
-        watch = SourceWatch(self.node, watched, block, source)
+        # a reliable reader's messages wait for the verdict (SourceWatch): as many as its history keeps
+        hold = max(1, qos.depth) if qos.reliability == ReliabilityPolicy.RELIABLE else 0
+        watch = SourceWatch(self.node, watched, block, source, hold)
         sub = self.node.create_subscription(msg_type, topic, watch.guard(callback), qos,
                                             event_callbacks=watch.events(), **kwargs)
         watch.sub = sub

@@ -166,3 +166,57 @@ def test_relay_refuses_a_foreign_input_publisher_and_relays_nothing_from_then_on
     assert relay.counters['relayed'] == relayed and len(out) == n  # nothing relayed since
     assert [30.0, 5.0] not in out
     assert _gid(ros, 'input', 'rogue') in relay.sources.blocked or 'not named yet' in relay.sources.blocked
+
+
+@pytest.mark.parametrize('lockstep', [True, False])
+def test_what_comes_before_the_graph_names_its_writer_waits_if_reliable_else_is_refused(ros, lockstep) -> None:
+    """A DDS match comes before the graph's news of it; a lockstep (reliable) input that came then is a
+    step of the loop: it waits for the verdict and is passed on in order; a wall-clock one is refused."""
+    from delay_control.nodes.delay_relay import DelayRelay
+    from delay_control.nodes.qos import QOS_LOCKSTEP, QOS_PUB
+
+    out: list[list[float]] = []
+    ros.probe.create_subscription(Float64MultiArray, 'output', lambda m: out.append(list(m.data)),
+                                  QOS_LOCKSTEP if lockstep else qos_profile_sensor_data)
+    relay = ros.node(DelayRelay, {'delay': 0.0, 'lockstep': lockstep}, any_source=False)
+    watch = relay.sources.watches['input_source']
+    relay.get_publishers_info_by_topic = lambda _topic: []  # the graph lags the match
+    sender = ros.add(Node('predictor_controller', namespace=ros.namespace, context=ros.context))
+    pub = sender.create_publisher(Float64MultiArray, 'input', QOS_LOCKSTEP if lockstep else QOS_PUB)
+    assert ros.spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
+    for i in range(20):
+        pub.publish(Float64MultiArray(data=[float(i), 0.0]))
+        ros.spin_for(0.005)
+    assert ros.spin_until(lambda: relay.counters['received'] + watch.refused + len(watch._held) >= 20, 5.0)
+    ros.spin_for(0.6)  # a backstop check or more: the graph still shows no writer
+    assert relay.counters['received'] == 0 and out == []
+    assert (len(watch._held), watch.refused) == ((20, 0) if lockstep else (0, 20))
+    del relay.get_publishers_info_by_topic  # the graph names the writer: the next check settles it
+    ros.spin_until(lambda: len(out) >= 20, 2.0)
+    if lockstep:
+        assert out == [[float(i), 0.0] for i in range(20)] and (watch.refused, watch.waited) == (0, 20)
+        assert watch.values()['input_source.waited'] == 20
+    else:
+        ros.spin_for(0.6)
+        assert out == [] and relay.counters['received'] == 0
+
+
+def test_what_waited_for_the_verdict_is_refused_when_its_writer_is_foreign(ros) -> None:
+    from delay_control.nodes.delay_relay import DelayRelay
+    from delay_control.nodes.qos import QOS_LOCKSTEP
+
+    out: list[list[float]] = []
+    ros.probe.create_subscription(Float64MultiArray, 'output', lambda m: out.append(list(m.data)), QOS_LOCKSTEP)
+    relay = ros.node(DelayRelay, {'delay': 0.0, 'lockstep': True}, any_source=False)
+    watch = relay.sources.watches['input_source']
+    relay.get_publishers_info_by_topic = lambda _topic: []
+    rogue = ros.add(Node('rogue', namespace=ros.namespace, context=ros.context))
+    pub = rogue.create_publisher(Float64MultiArray, 'input', QOS_LOCKSTEP)
+    assert ros.spin_until(lambda: pub.get_subscription_count() >= 1, 5.0)
+    for i in range(5):
+        pub.publish(Float64MultiArray(data=[30.0, float(i)]))
+    assert ros.spin_until(lambda: len(watch._held) == 5, 5.0)
+    del relay.get_publishers_info_by_topic
+    assert ros.spin_until(lambda: relay.sources.blocked is not None, 2.0)
+    ros.spin_for(0.1)
+    assert out == [] and relay.counters['received'] == 0 and watch.refused == 5 and not watch._held
