@@ -26,7 +26,7 @@ from delay_control.core import sensing as sensing_model
 from delay_control.core.errors import ConfigError
 from delay_control.core.simulate import Experiment
 from delay_control.core.trajectory import SineProfile
-from delay_control import param_files, sources
+from delay_control import param_files, realtime, sources
 from delay_control.param_spec import INF, Param
 
 #: Parameters every rclpy node declares itself (a file may set them for any node).
@@ -96,7 +96,8 @@ def _realtime_params(node: str) -> tuple[Param, ...]:
         Param('realtime.cpu_latency', v['realtime.cpu_latency'], 'longest CPU wake-up latency while the node runs, '
               'us (/dev/cpu_dma_latency, as cyclictest holds it: 0 keeps the CPUs out of idle states a timer must '
               f'wake them from); -1: leave it; default 0, -1 when {REALTIME_ENV}=off; refused without write access '
-              'to the device (root\'s): the node warns once and runs on', lo=-1, hi=2_000_000_000, read_only=True),
+              'to the device (root\'s): the node warns once and runs on', lo=-1, hi=realtime.CPU_LATENCY_MAX,
+              read_only=True),
     )
 
 

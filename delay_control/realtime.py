@@ -39,6 +39,8 @@ HOW_TO_PERMIT = ('add "<user> - rtprio 99" and "<user> - memlock unlimited" to /
 #: The kernel's PM QoS request for the CPUs' wake-up latency: a process writes a 32-bit number of
 #: microseconds and the request holds while the file is open (Documentation/power/pm_qos_interface.rst).
 PM_QOS_DEVICE = '/dev/cpu_dma_latency'
+#: The longest latency a request may name, us: the kernel's default, no constraint (PM_QOS_CPU_LATENCY_DEFAULT_VALUE).
+CPU_LATENCY_MAX = 2_000_000_000
 #: This process's open request (one at a time: a new one replaces it; it ends with the process).
 _pm_qos_fd: int | None = None
 
@@ -107,8 +109,8 @@ def check(settings: Settings) -> str | None:
         return f'realtime.gc must be one of {", ".join(GC_MODES)}, got {settings.gc!r}'
     if settings.realtime and not 1 <= settings.priority <= 99:
         return f'realtime.priority must be in [1, 99], got {settings.priority}'
-    if not -1 <= settings.cpu_latency <= 2_000_000_000:
-        return f'realtime.cpu_latency must be -1 (leave it) or in [0, 2000000000] us, got {settings.cpu_latency}'
+    if not -1 <= settings.cpu_latency <= CPU_LATENCY_MAX:
+        return f'realtime.cpu_latency must be -1 (leave it) or in [0, {CPU_LATENCY_MAX}] us, got {settings.cpu_latency}'
     try:
         parse_cpus(settings.cpus)
     except ValueError as err:
