@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import time
@@ -12,6 +13,7 @@ import numpy as np
 from delay_control.analysis import replay
 from delay_control.analysis.recording import load_recording
 from delay_control.bag import open_bag, recover_bag
+from delay_control.run.outcome import steal_ms
 
 from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
 
@@ -73,13 +75,17 @@ def test_a_killed_node_ends_the_run_within_2_s_naming_it(orchestrate, clamp_conf
     _running(o)
     victim = o.pids()['predictor_controller']
     killed_at = time.time_ns()
+    steal0 = steal_ms()
     os.kill(victim, signal.SIGKILL)
     t = time.monotonic()
     code = o.wait(timeout=30)
     took = time.monotonic() - t
+    # the VM's own stalls are not the run's (CI once: 3.03 s, the loop stalled 1 s then; 0.83-0.93 s idle)
+    stolen = (steal_ms() - steal0) / 1000
+    stolen = stolen if math.isfinite(stolen) else 0.0
     text = o.text()
     assert code not in (0, 130), text
-    assert took < 2.0, f'{took:.2f} s:\n{text}'
+    assert took - stolen < 2.0, f'{took:.2f} s, of which VM steal {stolen:.2f} s:\n{text}'
     assert 'predictor_controller' in text and 'SIGKILL' in text
     assert o.summary()['failed_node'] == 'predictor_controller'
     bag = open_bag(o.out / 'bag')
