@@ -10,10 +10,12 @@ Two ways to install, both supported:
   They are only added for wheel builds, so colcon installs never see two files
   for one path.
 
-Both build the core's C kernels (``delay_control/core/_kernels.c``) when a C
-compiler is at hand.  The extension is optional: without a compiler the install
-still succeeds and the core runs the same loops with numba or as plain Python.
-It uses no Python API (ctypes loads it), so Python headers are not needed.  Its
+Both build the core's C kernels (``delay_control/core/_kernels.c``) and the delay
+relay's release thread (``delay_control/nodes/_release.c``) when a C compiler is at
+hand.  Both are optional: without a compiler the install still succeeds, the core
+runs the same loops with numba or as plain Python, and the release is a Python
+thread.  They use no Python API (ctypes loads them), so Python headers are not
+needed; the release needs no ROS headers either.  The kernels'
 constants (the packed rows, the law codes) come from a header that ``build_ext``
 generates from ``delay_control/core/laws.py``, ``replay.py`` and ``delay_estimator.py``, where they
 are declared.
@@ -81,6 +83,15 @@ kernels = Extension(
     libraries=['m'],
     optional=True,
 )
+# The wall-clock delay relay's release thread, which publishes without Python's GIL (delay_control/nodes/release.py).
+# Optional in the same way: without it the release is a Python thread.  No ROS headers: rclpy hands it rcl's function.
+release = Extension(
+    f'{PACKAGE}.nodes._release',
+    sources=[f'{PACKAGE}/nodes/_release.c'],
+    extra_compile_args=['-O2', '-std=c99', '-pthread'],
+    extra_link_args=['-pthread'],
+    optional=True,
+)
 
 
 
@@ -106,7 +117,7 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'bench']),
     package_data={PACKAGE: ['data/*.json']},
-    ext_modules=[kernels],
+    ext_modules=[kernels, release],
     cmdclass={'build_ext': BuildKernels},
     data_files=data_files,
     python_requires='>=3.10',

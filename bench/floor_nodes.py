@@ -15,8 +15,9 @@ then writes how late each role's ticks ran, ``{role: {...}}`` (the nodes' Pacer 
 a period is missed).  The controller steps on each joint state as it arrives (``--controller arrival``,
 the real node's default ``trigger``), missing a deadline when the state is more than a period old, as
 the real node counts; ``--controller timer`` gives it a timer of its own.  The relay forwards at once;
-with ``--relay-delay S`` it holds each message S seconds and releases it from a thread, as ``delay_relay``
-does (its report: each release's lateness), to tell what the release itself costs the loop.
+with ``--relay-delay S`` it holds each message S seconds and releases it with ``delay_relay``'s own
+release (:mod:`delay_control.nodes.release`; its report: each release's lateness), to tell what the
+release itself costs the loop.
 """
 
 from __future__ import annotations
@@ -26,10 +27,7 @@ import json
 import math
 import struct
 import sys
-import threading
 import time
-from collections import deque
-from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -46,6 +44,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 import numpy as np
 
 from delay_control import realtime
+from delay_control.nodes import release
+from delay_control.nodes.gate import CountedPublisher
 from delay_control.nodes.process import make_executor, spin, stop_on_signals
 from delay_control.nodes.pacing import Pacer
 from delay_control.nodes.qos import QOS_PUB, QOS_SUB
@@ -93,13 +93,15 @@ class Floor(Node):
             on_state = arrival and topic == '/joint_states'
             self.create_subscription(TOPICS[topic], topic, self._arrived if on_state else self._take, QOS_SUB,
                                      raw=raw or on_state)
-        self._hold: _Hold | None = None
+        self._release: release.Release | None = None
         if role == 'relay':
             self._pub = self.create_publisher(Float64MultiArray, '/effort_controller/commands', QOS_PUB)
             if delay_s > 0:
-                self._hold = _Hold(self._pub.publish, round(delay_s * 1e9), self)
+                self._delay_ns, self._last_due = round(delay_s * 1e9), 0
+                self._release = release.make(CountedPublisher(self._pub))
+                self.create_timer(0.5, self._collect)
             self.create_subscription(Float64MultiArray, '/effort_command',
-                                     self._hold.put if self._hold else self._forward, QOS_SUB, raw=True)
+                                     self._hold if self._release else self._forward, QOS_SUB, raw=True)
         if role == 'recorder':
             qos = QoSProfile(depth=DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
@@ -147,9 +149,25 @@ class Floor(Node):
     def _forward(self, data: bytes) -> None:
         self._pub.publish(data)
 
+    def _hold(self, data: bytes) -> None:
+        # as delay_relay holds: due at arrival plus the delay, never before the one before
+        now = time.time_ns()
+        self._last_due = max(now + self._delay_ns, self._last_due)
+        self._release.put(self._last_due, now, self._delay_ns, data, capacity=1 << 20)
+
+    def _collect(self) -> None:
+        """The releases' lateness (hold time minus delay) as the relay's ticks."""
+        if self._release is None:
+            return
+        for late in self._release.collect().errors:
+            if self.ticks < self.lateness_ns.size:
+                self.lateness_ns[self.ticks] = late
+            self.ticks += 1
+
     def destroy_node(self) -> None:
-        if self._hold is not None:
-            self._hold.stop()
+        if self._release is not None:
+            self._release.close()
+            self._release = None
         super().destroy_node()
 
     def timing(self, warmup_s: float) -> dict[str, float]:
@@ -158,6 +176,7 @@ class Floor(Node):
         Beside the whole run's p99, the worst 1 s window's (1000 samples) of the lateness and of the
         period between ticks: the statistic the real nodes' diagnostics report (a window a second).
         """
+        self._collect()
         late = self.lateness_ns[int(warmup_s * 1000):min(self.ticks, self.lateness_ns.size)]
         if not late.size:
             return {'samples': 0}
@@ -173,55 +192,6 @@ class Floor(Node):
                 'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6,
                 'lateness_p99_worst_window_ms': float(worst_late) / 1e6,
                 'period_p99_worst_window_ms': float(worst_period) / 1e6}
-
-
-class _Hold:
-    """A delay relay's minimal release: each message held ``delay_ns`` after its arrival, then published
-    from a thread that sleeps to its time (as delay_relay releases, Python's GIL switch interval 0.1 ms).
-
-    Its lateness (release minus arrival plus delay) goes into the role's report as the relay's ticks.
-    """
-
-    def __init__(self, publish: Callable[[bytes], None], delay_ns: int, floor: Floor) -> None:
-        self._publish, self._delay, self._floor = publish, delay_ns, floor
-        self._queue: deque[tuple[int, bytes]] = deque()
-        self._cv = threading.Condition(threading.Lock())
-        self._stopped = False
-        sys.setswitchinterval(min(sys.getswitchinterval(), 1e-4))
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
-
-    def put(self, data: bytes) -> None:
-        with self._cv:
-            self._queue.append((time.time_ns() + self._delay, data))
-            if len(self._queue) == 1:
-                self._cv.notify()
-
-    def _loop(self) -> None:
-        q, floor = self._queue, self._floor
-        while True:
-            with self._cv:
-                if self._stopped:
-                    return
-                if not q:
-                    self._cv.wait(0.1)
-                    continue
-                now = time.time_ns()
-                while q and q[0][0] <= now:
-                    due, data = q.popleft()
-                    self._publish(data)
-                    if floor.ticks < floor.lateness_ns.size:
-                        floor.lateness_ns[floor.ticks] = time.time_ns() - due
-                    floor.ticks += 1
-                wait = q[0][0] - now if q else 0
-            if wait > 0:
-                time.sleep(min(wait * 1e-9, 0.01))
-
-    def stop(self) -> None:
-        with self._cv:
-            self._stopped = True
-            self._cv.notify()
-        self._thread.join(timeout=2.0)
 
 
 def main() -> int:

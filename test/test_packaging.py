@@ -53,13 +53,19 @@ def test_ament_index_finds_the_venv_install(venv_install: Path) -> None:
 
 
 def _backend(python: str, env: dict[str, str], cwd: Path, prelude: str = '') -> str:
-    """Return the kernel backend a fresh interpreter picks when it imports the package from ``cwd``."""
-    code = 'from delay_control.core import _native, backend; print(backend.BACKEND, _native.library_path())'
+    """Return the kernel backend a fresh interpreter picks when it imports the package from ``cwd``.
+
+    The relay's release library (``nodes/_release.c``) must be installed beside it, built alike.
+    """
+    code = ('from delay_control.core import _native, backend; from delay_control.nodes import release; '
+            'print(backend.BACKEND, _native.library_path(), release.library_path())')
     env = {k: v for k, v in env.items() if k != 'DELAY_CONTROL_KERNELS'}
     out = subprocess.run(['bash', '-c', f'{prelude}exec {python} -c "{code}"'], env=env, cwd=cwd,
                          capture_output=True, text=True, check=True, timeout=60)  # fmt: skip
-    backend, path = out.stdout.split()
-    assert not Path(path).is_relative_to(TOP / 'delay_control'), f'imported the checkout, not the install: {path}'
+    backend, path, release = out.stdout.split()
+    for lib in (path, release):
+        assert lib != 'None', f'not built: {out.stdout}'
+        assert not Path(lib).is_relative_to(TOP / 'delay_control'), f'imported the checkout, not the install: {lib}'
     return backend
 
 

@@ -1,15 +1,14 @@
 """The paper's injected input delay: a timestamped buffer between ``input`` and ``output``.
 
-Messages are relayed serialized, so any ``message_type`` works.  Wall clock: a release thread
-publishes each message at its arrival plus its drawn delay, never reordered; lockstep: a pure
-sample shift, one output per input.  Delay models, parameters and faults: doc/delay_relay.md.
+Messages are relayed serialized, so any ``message_type`` works.  Wall clock: a release
+(:mod:`delay_control.nodes.release`, a thread that needs no GIL) publishes each message at its
+arrival plus its drawn delay, never reordered; lockstep: a pure sample shift, one output per input.
+Delay models, parameters and faults: doc/delay_relay.md.
 """
 
 from __future__ import annotations
 
 import math
-import sys
-import threading
 from collections import deque
 from typing import Any
 
@@ -24,11 +23,10 @@ from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.messages import message_class
 from delay_control.nodes.pacing import percentiles_ms
 from delay_control.nodes.process import run
+from delay_control.nodes import release
 from delay_control.nodes.qos import profile
 
 _MARGIN = 100
-#: Python's GIL switch interval in a wall-clock relay, s.
-SWITCH_INTERVAL = 1e-4
 _MODEL = {'delay', 'delay_model', 'jitter', 'delay_trace', 'delay_schedule'}
 
 
@@ -68,30 +66,24 @@ class DelayRelay(LoopNode):
         self.msg_type = message_class(v['message_type'])
         self.lockstep = bool(v['lockstep'])
         self._rng = np.random.default_rng(v['seed'])
-        self.counters = {'received': 0, 'relayed': 0, 'dropped': 0, 'overflow': 0, 'superseded': 0}
+        self.counters = {'received': 0, 'relayed': 0, 'dropped': 0, 'overflow': 0, 'superseded': 0, 'failed': 0}
         self._index = 0  # inputs seen
         self._last_release = -(2**62)  # wall: ns; lockstep: input index
         self._errors: list[int] = []  # hold time minus delay_i, ns
         self._held: list[int] = []  # hold time (arrival to publication), ns
         self._new_overflow = 0
-        self._lock = threading.Condition()
-        self._queue: deque[tuple[int, int, int, bytes]] = deque()  # (release, arrival, delay_i, data)
+        self._queue: deque[tuple[int, int, int, bytes]] = deque()  # lockstep: (due, input index, 0, data)
         self.capacity = self._capacity()
-        self.hold(lambda: dict(self.counters), lock=self._lock)
+        self._release: release.Release | None = None
+        self.hold(self._counts, on_stop=self._halt)
         # the relay's own topics take the QoS of the loop's (topics.COMMAND in, topics.APPLIED out)
         self._pub = self.publisher(self.msg_type, topics.RELAY_OUTPUT, topics.APPLIED.qos(self.lockstep))
         self._sub = self.sources.subscription(sources.watched(self.kind)[0], self.msg_type, topics.RELAY_INPUT,
                                               self._on_input, profile(topics.COMMAND.sub_qos(self.lockstep)), raw=True)
-        self._stop = False
-        self._thread: threading.Thread | None = None
         if self.lockstep:
             self._last_out = placeholder(self.msg_type)
         else:
-            # the release thread must get the GIL when its time comes, not after Python's
-            # default 5 ms switch interval while the executor thread runs callbacks
-            sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
-            self._thread = threading.Thread(target=self._release_loop, name=f'{node_name}_release', daemon=True)
-            self._thread.start()
+            self._release = release.make(self._pub)
         self.start_diagnostics()
 
     # --- model ---------------------------------------------------------------------------
@@ -139,8 +131,7 @@ class DelayRelay(LoopNode):
     def _on_params(self, changed: set[str]) -> None:
         if changed & _MODEL:
             self._schedule = None  # built again at the next input
-            with self._lock:
-                self.capacity = self._capacity()
+            self.capacity = self._capacity()
         if 'seed' in changed:
             self._rng = np.random.default_rng(self.params['seed'])
 
@@ -164,15 +155,11 @@ class DelayRelay(LoopNode):
             return
         now = self._now()
         delay_ns = round(delay_i * 1e9)
-        with self._lock:
-            if len(self._queue) >= self.capacity:
-                self._overflow()
-            else:
-                self._last_release = max(now + delay_ns, self._last_release)
-                self._queue.append((self._last_release, now, delay_ns, data))
-                if len(self._queue) == 1:  # a new head: the release thread sleeps until it (releases never reorder)
-                    self._lock.notify()
-            self._release_due(now)
+        due = max(now + delay_ns, self._last_release)  # releases never reorder
+        if self._release.put(due, now, delay_ns, data, self.capacity):
+            self._last_release = due
+        elif not self.gate.stopped:
+            self._overflow()
         self.stats.done()
 
     def _overflow(self) -> None:
@@ -182,36 +169,33 @@ class DelayRelay(LoopNode):
             f'buffer full ({self.capacity} messages): newest message refused '
             '(input faster than max_rate_hz?)', throttle_duration_sec=THROTTLE)
 
-    def _release_due(self, now: int) -> None:
-        """Publish every message due by ``now``, in order (the caller holds the lock)."""
-        q = self._queue
-        while q and q[0][0] <= now and not self.gate.stopped:
-            _, arrival, delay_ns, data = q.popleft()
-            self._pub.publish(data)
-            self.counters['relayed'] += 1
-            self.stats.steps()
-            held = self._now() - arrival
-            self._held.append(held)
-            self._errors.append(held - delay_ns)
+    @property
+    def buffered(self) -> int:
+        """Messages held now."""
+        return len(self._queue) if self._release is None else self._release.buffered
 
-    def _release_loop(self) -> None:
-        """Sleep to each absolute release time; arrivals also release what is due."""
-        while True:
-            with self._lock:
-                if self._stop:
-                    return
-                if not self._queue:
-                    self._lock.wait(0.1)
-                    continue
-                now = self._now()
-                release = self._queue[0][0]
-                if release > now:
-                    self._lock.wait(min((release - now) * 1e-9, 0.01))
-                    continue
-                try:
-                    self._release_due(now)
-                except Exception:  # noqa: BLE001 - the node is being destroyed
-                    return
+    def _collect(self) -> None:
+        """Take the releases since the last call into the counters and the window's figures."""
+        if self._release is None:
+            return
+        out = self._release.collect()
+        self.counters['relayed'] += len(out.held)
+        self.stats.steps(len(out.held))
+        self._held.extend(out.held)
+        self._errors.extend(out.errors)
+        if out.failed:
+            self.counters['failed'] += out.failed
+            self.get_logger().error(f'{out.failed} releases refused by rcl', throttle_duration_sec=THROTTLE)
+
+    def _counts(self) -> dict[str, int]:
+        self._collect()
+        return dict(self.counters)
+
+    def _halt(self) -> None:
+        """The run stopped: release nothing more (what is held stays held), and count what was."""
+        if self._release is not None:
+            self._release.halt()
+        self._collect()
 
     # --- lockstep --------------------------------------------------------------------------
 
@@ -243,15 +227,16 @@ class DelayRelay(LoopNode):
 
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         values: dict[str, Any] = {'mode': 'lockstep' if self.lockstep else 'wall', 'delay_s': self.params['delay'],
-                                  'delay_model': self.params['delay_model']}
-        with self._lock:
-            values.update(self.stats.report())
-            errs, self._errors = self._errors, []
-            held, self._held = self._held, []
+                                  'delay_model': self.params['delay_model'],
+                                  'release': 'lockstep' if self._release is None else self._release.kind}
+        self._collect()
+        values.update(self.stats.report())
+        errs, self._errors = self._errors, []
+        held, self._held = self._held, []
         values.update({f'delay_error_{k}': v for k, v in percentiles_ms(errs).items()})
         values.update({f'applied_delay_{k}': v for k, v in percentiles_ms(held).items()})
         values.update(self.counters)
-        values['buffered'] = len(self._queue)
+        values['buffered'] = self.buffered
         values['capacity'] = self.capacity
         values['missed_deadlines'] = sum(1 for e in errs if e > 1e9 / self.rate_hz)
         level, message = OK, 'relaying'
@@ -261,13 +246,10 @@ class DelayRelay(LoopNode):
         return level, message, values
 
     def destroy_node(self) -> None:
-        """Stop the release thread, then destroy the node."""
-        if getattr(self, '_thread', None) is not None:
-            with self._lock:
-                self._stop = True
-                self._lock.notify()
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        """End the release (its thread publishes on this node's publisher), then destroy the node."""
+        if getattr(self, '_release', None) is not None:
+            self._release.close()
+            self._release = None
         super().destroy_node()
 
 

@@ -30,7 +30,7 @@ STATES, REFERENCE, COMMAND, APPLIED, DIAGNOSTICS = (t.resolved for t in (
 #: Diagnostics keys reported per node (loop timing).
 _TIMING = ('loop_rate_hz', 'period_p50_ms', 'period_p99_ms', 'period_max_ms')
 #: Counters that mean a message was dropped, refused or replaced, per node.
-_DROPS = {'delay_relay': ('dropped', 'overflow', 'superseded'),
+_DROPS = {'delay_relay': ('dropped', 'overflow', 'superseded', 'failed'),
           'plant_sim': ('bad_commands', 'stale_steps', 'clamped_steps'),
           'predictor_controller': ('zero_commands', 'bad_states', 'bad_references', 'stale_states',
                                    'stale_references', 'missing_references')}

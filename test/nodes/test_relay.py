@@ -130,7 +130,7 @@ def test_overflow_refuses_newest(ros) -> None:
     for i in range(130):
         pub.publish(Float64MultiArray(data=[float(i)]))
         assert ros.spin_until(lambda: relay.counters['received'] == i + 1, 2.0)
-    assert relay.counters['overflow'] == 15 and len(relay._queue) == 115
+    assert relay.counters['overflow'] == 15 and relay.buffered == 115
     assert ros.spin_until(lambda: len(out) == 115, 5.0)
     assert [m.data[0] for _, m in out] == [float(i) for i in range(115)]
 
