@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_loop import NODES, run
 
 from delay_control import topics
-from delay_control.run.outcome import steal_ms
+from delay_control.realtime import steal_ms
 
 
 def _row(s: dict) -> dict[str, float]:

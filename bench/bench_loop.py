@@ -42,7 +42,8 @@ import numpy as np  # noqa: E402 -- after sys.path is set
 from delay_control import params  # noqa: E402 -- after sys.path is set
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
-from delay_control.run.outcome import cpu_seconds, steal_ms  # noqa: E402 -- after sys.path is set
+from delay_control.realtime import steal_ms  # noqa: E402 -- after sys.path is set
+from delay_control.run.outcome import cpu_seconds  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import CONTROL_SIDE, RECORDER_PRIORITY  # noqa: E402 -- after sys.path is set
 from delay_control.run.summary import diagnostics_by_node  # noqa: E402 -- after sys.path is set
 
@@ -157,10 +158,15 @@ def _worst(rows: list[dict[str, str]], prefix: str) -> dict[str, float]:
         except ValueError:
             return math.nan
     core = rows[1:-1] if len(rows) > 2 else rows  # the first and last windows hold the start and stop
-    p99 = [v for r in core if math.isfinite(v := num(r, f'{prefix}_p99_ms'))]
+    p99 = [(v, num(r, 'steal_ms')) for r in core if math.isfinite(v := num(r, f'{prefix}_p99_ms'))]
     mx = [v for r in core if math.isfinite(v := num(r, f'{prefix}_max_ms'))]
-    return {'p99_ms': max(p99) if p99 else math.nan, 'p99_median_ms': float(np.median(p99)) if p99 else math.nan,
-            'max_ms': max(mx) if mx else math.nan}
+    worst = max(p99, default=(math.nan, math.nan))
+    # the worst window's VM steal (all CPUs), and that p99 over the windows with none
+    calm = [v for v, steal in p99 if steal == 0.0]
+    return {'p99_ms': worst[0], 'p99_median_ms': float(np.median([v for v, _ in p99])) if p99 else math.nan,
+            'max_ms': max(mx) if mx else math.nan, 'worst_steal_ms': worst[1],
+            'p99_without_steal_ms': max(calm) if calm else math.nan, 'windows_without_steal': len(calm),
+            'windows': len(p99)}
 
 
 def _pct(xs: list[float], q: float) -> float:

@@ -13,8 +13,9 @@ shape once before the next repetition starts):
 For each mode and shape it prints runs completed of runs started, missed deadlines against
 rclpy's floor (bench/floor_nodes.py: minimal nodes, same topology, measured in the same run and
 mode, its roles grouped into processes as the shape groups the nodes), period p99 of the worst
-window, the relay's applied-delay error p99 (worst window) and max against the floor timer's
-lateness p99, RMS against a lockstep run, CPU per tick, and VM steal.
+window, the relay's applied-delay error p99 (worst window, with that window's VM steal, and the
+worst of the windows without steal) and max against the floor timer's lateness p99, RMS against
+a lockstep run, CPU per tick, and VM steal.
 
     .venv/bin/python bench/bench_shapes.py [--runs 3] [--duration 30] [--modes root load user userload hand]
                                            [--shapes one control node] [--out DIR]
@@ -114,12 +115,17 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
              for r in runs if r.get('status') != 'completed']
     head = f'| {mode} | {shape} | {len(done)}/{len(runs)} |'
     if not done:
-        print(head + ' - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
+        print(head + ' - | - | - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
         return
     missed = max(max(_missed_pct(r).values()) for r in done)
     p99 = max(max(r['timing'][n]['period_p99_ms'] for n in NODES if n in r['timing']) for r in done)
-    re_p99 = max(r['relay_error']['p99_ms'] for r in done)
+    worst = max(done, key=lambda r: r['relay_error']['p99_ms'])['relay_error']
+    re_p99, re_steal = worst['p99_ms'], worst.get('worst_steal_ms', math.nan)
     re_max = max(r['relay_error']['max_ms'] for r in done)
+    # the windows without VM steal: what the relay holds where the hypervisor took nothing
+    re_calm = max((r['relay_error'].get('p99_without_steal_ms', math.nan) for r in done), default=math.nan)
+    calm_n = sum(r['relay_error'].get('windows_without_steal', 0) for r in done)
+    all_n = sum(r['relay_error'].get('windows', 0) for r in done)
     rms = np.array([r['error_deg']['rms'] for r in done])
     dev = (np.abs(rms / np.asarray(lock_rms) - 1.0) * 100).max()
     cores = float(np.median([sum(r['cpu_us_per_tick'].values()) for r in done])) / 1000
@@ -127,7 +133,8 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
     fm, fl_late = fl.get('missed_pct', math.nan), fl.get('lateness_p99_ms', math.nan)
     fl_late_w, fl_p99 = fl.get('lateness_p99_worst_window_ms', math.nan), fl.get('period_p99_worst_window_ms', math.nan)
     print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {p99:.2f} ms (floor {fl_p99:.2f}) | '
-          f'{re_p99:.2f} / {re_max:.1f} ms (floor late p99 {fl_late:.2f}, worst window {fl_late_w:.2f}) | '
+          f'{re_p99:.2f} / {re_max:.1f} ms (its steal {re_steal:.0f} ms) | {re_calm:.2f} ms ({calm_n}/{all_n}) | '
+          f'{fl_late:.2f} / {fl_late_w:.2f} ms | '
           f'{rms[:, 0].min():.3f}-{rms[:, 0].max():.3f} / {rms[:, 1].min():.3f}-{rms[:, 1].max():.3f} '
           f'(worst {dev:.0f} %) | {cores:.2f} | {steal} |' + ('  ' + '; '.join(fails) if fails else ''))
 
@@ -189,8 +196,9 @@ def main() -> int:
         f'{m} {shape} missed {f.get("missed_pct", math.nan):.2f} %, timer lateness p99 '
         f'{f.get("lateness_p99_ms", math.nan):.2f} ms' for (m, shape), f in floors.items()))
     print('\n| mode | shape | completed | missed deadlines, worst node | period p99, worst window | relay error p99 / '
-          'max | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          'max, worst window | relay error p99, worst window without steal (windows) | floor timer late p99: run / '
+          'worst window | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
     for (mode, shape), runs in results.items():
         report(mode, shape, runs, lock_rms, floors.get((mode, shape), {}))
     print('\nby hand (the executables of each shape, defaults and remaps only; commands per joint state in 1 s '

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import math
 import os
 import select
 import signal
@@ -180,6 +181,20 @@ def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
         if settings.gc == 'manual':
             gc.disable()
     return applied, problems
+
+
+def steal_ms() -> float:
+    """CPU time the hypervisor took from this machine's CPUs so far (``/proc/stat`` steal), ms; NaN if unknown.
+
+    On a virtual machine a stalled vCPU looks, from inside, like a task that ran that long: the
+    worst periods of a run are to be read beside it.
+    """
+    try:
+        with open('/proc/stat', encoding='ascii') as f:
+            fields = f.readline().split()
+        return int(fields[8]) * 1000.0 / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return math.nan
 
 
 def hold_cpu_latency(us: int) -> None:

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from delay_control.realtime import steal_ms
+
 
 class Pacer:
     """Exact-rate sampling driven by a timer that may fire late.
@@ -69,7 +71,10 @@ class LoopStats:
     """Loop rate, period and execution time (wall, monotonic) over one diagnostics window.
 
     Two clock reads per tick: :meth:`tick` at the start of a loop callback, :meth:`done`
-    at its end; the statistics are computed in :meth:`report` only (once a period).
+    at its end; the statistics are computed in :meth:`report` only (once a period).  Beside
+    them, the VM steal over the window (``steal_ms``, all CPUs, 10 ms resolution): on a
+    virtual machine a stalled vCPU looks like a late tick, so a window's worst figures are
+    read beside it.
     """
 
     def __init__(self) -> None:
@@ -80,6 +85,7 @@ class LoopStats:
         self._steps = 0
         self.total_steps = 0
         self._window_start = time.monotonic_ns()
+        self._steal = steal_ms()
 
     def tick(self) -> None:
         """Record the start of one run of the loop (a timer callback, or a lockstep step)."""
@@ -108,7 +114,10 @@ class LoopStats:
         """
         now = time.monotonic_ns()
         elapsed = max(now - self._window_start, 1) * 1e-9
-        out: dict[str, Any] = {'loop_rate_hz': self._steps / elapsed, 'steps': self.total_steps}
+        steal = steal_ms()
+        out: dict[str, Any] = {'loop_rate_hz': self._steps / elapsed, 'steps': self.total_steps,
+                               'steal_ms': steal - self._steal}
+        self._steal = steal
         ticks = np.sort(np.asarray(self._ticks, dtype=np.float64))
         p50, p99 = quantiles(ticks, (50.0, 99.0))
         out.update(period_p50_ms=p50 * 1e-6, period_p99_ms=p99 * 1e-6,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -68,17 +67,3 @@ def cpu_seconds(pid: int) -> float | None:
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
-def steal_ms() -> float:
-    """CPU time the hypervisor took from this machine's CPUs so far (``/proc/stat`` steal), ms; NaN if unknown.
-
-    On a virtual machine a stalled vCPU looks, from inside, like a task that ran that long: the
-    worst periods of a run are to be read beside it.
-    """
-    try:
-        with open('/proc/stat', encoding='ascii') as f:
-            fields = f.readline().split()
-        return int(fields[8]) * 1000.0 / os.sysconf('SC_CLK_TCK')
-    except (OSError, IndexError, ValueError):
-        return math.nan

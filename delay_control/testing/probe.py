@@ -27,7 +27,7 @@ from typing import Any
 
 from delay_control import params, topics
 from delay_control.run import procs
-from delay_control.run.outcome import steal_ms
+from delay_control.realtime import steal_ms
 
 #: The loop's executables, in the order they are started.
 NODES = ('plant_sim', 'delay_relay', 'predictor_controller', 'trajectory_generator')

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import pytest
@@ -33,6 +34,26 @@ def test_loop_stats_periodicity_in_hz_and_execution_time_in_us(monkeypatch) -> N
     assert out['execution_time.average'] == pytest.approx(800.0 / 3)
     assert (out['execution_time.min'], out['execution_time.max']) == (pytest.approx(100.0), pytest.approx(500.0))
     assert out['period_max_ms'] == pytest.approx(2.0) and out['loop_rate_hz'] == pytest.approx(750.0)
+
+
+def test_loop_stats_give_the_vm_steal_of_each_window(monkeypatch, tmp_path) -> None:
+    """From /proc/stat's first line (steal is its 8th number, in USER_HZ ticks), the difference per window."""
+    stat = tmp_path / 'stat'
+    real_open = open
+
+    def proc_stat(steal: int) -> None:
+        stat.write_text(f'cpu  10 0 20 300 4 0 1 {steal} 0 0\ncpu0 5 0 10 150 2 0 1 0 0 0\n')
+
+    monkeypatch.setattr('builtins.open',
+                        lambda path, *a, **k: real_open(stat if path == '/proc/stat' else path, *a, **k))
+    hz = os.sysconf('SC_CLK_TCK')
+    proc_stat(7)
+    stats = LoopStats()
+    proc_stat(7 + 3 * hz // 100)  # 30 ms of steal in the first window
+    assert stats.report()['steal_ms'] == pytest.approx(30.0)
+    assert stats.report()['steal_ms'] == 0.0  # none since
+    stat.write_text('')
+    assert math.isnan(stats.report()['steal_ms'])  # unknown, never a number made up
 
 
 def test_loop_stats_without_ticks_gives_nan_and_done_without_tick_records_nothing() -> None:

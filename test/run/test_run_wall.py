@@ -13,7 +13,7 @@ import numpy as np
 from delay_control.analysis import replay
 from delay_control.analysis.recording import load_recording
 from delay_control.bag import open_bag, recover_bag
-from delay_control.run.outcome import steal_ms
+from delay_control.realtime import steal_ms
 
 from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
 
