@@ -83,7 +83,7 @@ class DelayRelay(LoopNode):
         if self.lockstep:
             self._last_out = placeholder(self.msg_type)
         else:
-            self._release = release.make(self._pub)
+            self._release = release.make(self._pub, self._now)
         self.start_diagnostics()
 
     # --- model ---------------------------------------------------------------------------

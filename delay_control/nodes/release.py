@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -51,7 +52,7 @@ class Release(Protocol):
     kind: str
 
     def put(self, due: int, arrival: int, delay: int, data: bytes, capacity: int) -> bool:
-        """Hold ``data`` until ``due`` (ns, system time); False when ``capacity`` messages are held, or halted."""
+        """Hold ``data`` until ``due`` (ns, the release's clock); False when ``capacity`` are held, or halted."""
 
     def collect(self) -> Released:
         """The releases since the last call."""
@@ -165,12 +166,15 @@ class NativeRelease:
 
 
 class ThreadRelease:
-    """The release in Python: a thread that sleeps to each due time (and must take the GIL to publish)."""
+    """The release in Python: a thread that sleeps to each due time (and must take the GIL to publish).
+
+    ``now``: the clock the due times are on, ns (the node's: ROS time too).
+    """
 
     kind = 'thread'
 
-    def __init__(self, counted: Any) -> None:
-        self._counted = counted
+    def __init__(self, counted: Any, now: Callable[[], int] = time.time_ns) -> None:
+        self._counted, self._now = counted, now
         self._cv = threading.Condition()
         self._queue: deque[tuple[int, int, int, bytes]] = deque()
         self._out = Released()
@@ -206,7 +210,7 @@ class ThreadRelease:
                 if self._halted or not q:
                     self._cv.wait(0.1)
                     continue
-                wait = q[0][0] - time.time_ns()
+                wait = q[0][0] - self._now()
                 if wait > 0:
                     self._cv.wait(min(wait * 1e-9, 0.01))
                     continue
@@ -216,7 +220,7 @@ class ThreadRelease:
                 except Exception:  # noqa: BLE001 - rcl refused it (the node being destroyed)
                     self._out.failed += 1
                     continue
-                held = time.time_ns() - arrival
+                held = self._now() - arrival
                 self._out.held.append(held)
                 self._out.errors.append(held - delay)
 
@@ -231,9 +235,13 @@ class ThreadRelease:
         self._thread.join(timeout=2.0)
 
 
-def make(counted: Any) -> Release:
-    """The native release where the library is built and rclpy's librcl is found, else the Python thread."""
+def make(counted: Any, now: Callable[[], int] = time.time_ns) -> Release:
+    """The native release where the library is built, rclpy's librcl is found and the clock is the system's.
+
+    Else the Python thread, on ``now``: the C thread sleeps on the system clock (CLOCK_REALTIME),
+    so a node on ROS time (``use_sim_time``) releases on its own clock, in Python.
+    """
     lib, publish = library(), rcl_publish_serialized()
-    if lib is not None and publish is not None and hasattr(counted.handle, 'pointer'):
+    if now is time.time_ns and lib is not None and publish is not None and hasattr(counted.handle, 'pointer'):
         return NativeRelease(counted, lib, publish)
-    return ThreadRelease(counted)
+    return ThreadRelease(counted, now)

@@ -87,8 +87,8 @@ def test_halt_releases_nothing_more_and_refuses_new_messages(ros, wired) -> None
     assert len(rel.collect().held) == 1 and counted.count == 1 and rel.buffered == 1
 
 
-def test_a_built_install_releases_natively(ros) -> None:
-    """Where the kernels are built the release is too, and make() picks it."""
+def test_a_built_install_releases_natively_on_the_system_clock(ros) -> None:
+    """Where the kernels are built the release is too, and make() picks it for a node on the system clock."""
     if _native.library_path() is None:
         pytest.skip('no C compiler: neither the kernels nor the release are built')
     counted = CountedPublisher(ros.probe.create_publisher(Float64MultiArray, 'out', 10))
@@ -97,3 +97,9 @@ def test_a_built_install_releases_natively(ros) -> None:
         assert rel.kind == 'native'
     finally:
         rel.close()
+    # a node on ROS time releases on its own clock: the C thread sleeps on the system's
+    on_ros_time = release.make(counted, lambda: 0)
+    try:
+        assert on_ros_time.kind == 'thread'
+    finally:
+        on_ros_time.close()
