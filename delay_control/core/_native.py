@@ -40,11 +40,10 @@ class Pair(ctypes.Structure):
     _fields_ = [('a', _D), ('b', _D)]
 
 
-def library_path() -> Path | None:
-    """Return the built library beside this module, or ``None``."""
-    here = Path(__file__).with_name('_kernels')
+def library_path(name: str = '_kernels', beside: str | Path = __file__) -> Path | None:
+    """The built ctypes library ``name`` beside the module file ``beside`` (default: these kernels), or ``None``."""
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-        path = here.with_name('_kernels' + suffix)
+        path = Path(beside).with_name(name + suffix)
         if path.is_file():
             return path
     return None

@@ -158,7 +158,7 @@ class DelayRelay(LoopNode):
         due = max(now + delay_ns, self._last_release)  # releases never reorder
         if self._release.put(due, now, delay_ns, data, self.capacity):
             self._last_release = due
-        elif not self.gate.stopped:
+        else:  # full (the release is halted only once the gate has stopped, and then no input gets here)
             self._overflow()
         self.stats.done()
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import importlib.machinery
 import os
 import sys
 import threading
@@ -27,6 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
+
+from delay_control.core import _native
 
 _I = ctypes.c_int64
 _P = ctypes.c_void_p
@@ -70,12 +71,7 @@ class Release(Protocol):
 
 def library_path() -> Path | None:
     """The built library beside this module, or ``None``."""
-    here = Path(__file__)
-    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-        path = here.with_name('_release' + suffix)
-        if path.is_file():
-            return path
-    return None
+    return _native.library_path('_release', __file__)
 
 
 def _load() -> ctypes.CDLL | None:
