@@ -15,7 +15,10 @@ rclpy's floor (bench/floor_nodes.py: minimal nodes, same topology, measured in t
 mode, its roles grouped into processes as the shape groups the nodes), period p99 of the worst
 window, the relay's applied-delay error p99 (worst window, with that window's VM steal, and the
 worst of the windows without steal) and max against the floor timer's lateness p99, RMS against
-a lockstep run, CPU per tick, and VM steal.
+a lockstep run, CPU per tick, and VM steal.  As root, every run and floor runs beside
+:mod:`host_watch`'s probes (one per CPU at SCHED_FIFO 99): the time the machine held them off, and
+the share of the run's longest joint-state gap it held each off, which says whether that stall was
+the machine's or the loop's.
 
     .venv/bin/python bench/bench_shapes.py [--runs 3] [--duration 30] [--modes root load user userload hand]
                                            [--shapes one control node] [--out DIR]
@@ -28,6 +31,7 @@ discovery; every process started here is ended before the script returns.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -46,6 +50,9 @@ sys.path.insert(0, str(ROOT / 'bench'))
 
 import numpy as np  # noqa: E402 -- after sys.path is set
 from bench_loop import NODES, floor, run  # noqa: E402 -- after sys.path is set
+from host_watch import HostWatch, unavailable, worst_gap  # noqa: E402 -- after sys.path is set
+
+from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
@@ -74,6 +81,27 @@ def user_prefix(out: Path) -> list[str] | None:
     shutil.chown(out, USER)
     return ['setpriv', f'--reuid={user.pw_uid}', f'--regid={user.pw_gid}', '--clear-groups',
             '--inh-caps=+dac_read_search', '--ambient-caps=+dac_read_search']
+
+
+def watched(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]:
+    """:func:`one_run` under a :class:`HostWatch`: what the hypervisor took, and over the run's longest stall.
+
+    The stall is the longest interval between two joint states in the bag (the recorder's log
+    times); ``host.gap_lost`` is the share of it each vCPU did not run.
+    """
+    if unavailable():
+        return one_run(out, mode, shape, duration)
+    with HostWatch() as watch:
+        s = one_run(out, mode, shape, duration)
+    host = watch.summary()
+    bag = next((p for p in (out / 'bag', out.parent / 'user' / out.name / 'bag') if p.exists()), None)
+    try:
+        a, b, host['gap_ms'] = worst_gap(open_bag(bag).raw('/joint_states').log_time) if bag else (0, 0, math.nan)
+        host['gap_lost'] = watch.lost(a, b) if bag else []
+    except Exception as err:  # noqa: BLE001 - a failed run may have no readable bag
+        host['gap_error'] = str(err)
+    s['host'] = host
+    return s
 
 
 def one_run(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]:
@@ -108,14 +136,23 @@ def _missed_pct(r: dict[str, Any]) -> dict[str, float]:
     return {n: r['timing'][n]['missed_deadlines'] / ticks * 100 for n in NODES if n in r.get('timing', {})}
 
 
+def _host(r: dict[str, Any]) -> str:
+    """A run's time held off by the machine, and its longest stall with the share of it each CPU lost."""
+    h = r.get('host')
+    if not h:
+        return '-'
+    share = '/'.join(f'{x * 100:.0f}' for x in h.get('gap_lost', [])) or '?'
+    return f'{h["lost_ms"]:.0f}; gap {h.get("gap_ms", math.nan):.0f} ms ({share} %)'
+
+
 def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[float], fl: dict[str, Any]) -> None:
     """One row of figures for ``mode`` and ``shape``."""
     done = [r for r in runs if r.get('status') == 'completed']
-    fails = [f'{r.get("status")}: {r.get("failed_node")}: {str(r.get("reason") or r.get("text", ""))[:160]}'
-             for r in runs if r.get('status') != 'completed']
+    fails = [f'{r.get("status")}: {r.get("failed_node")}: {str(r.get("reason") or r.get("text", ""))[:160]} '
+             f'(host {_host(r)})' for r in runs if r.get('status') != 'completed']
     head = f'| {mode} | {shape} | {len(done)}/{len(runs)} |'
     if not done:
-        print(head + ' - | - | - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
+        print(head + ' - | - | - | - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
         return
     missed = max(max(_missed_pct(r).values()) for r in done)
     p99 = max(max(r['timing'][n]['period_p99_ms'] for n in NODES if n in r['timing']) for r in done)
@@ -130,13 +167,14 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
     dev = (np.abs(rms / np.asarray(lock_rms) - 1.0) * 100).max()
     cores = float(np.median([sum(r['cpu_us_per_tick'].values()) for r in done])) / 1000
     steal = ', '.join(f'{r.get("steal_ms", math.nan):.0f}' for r in runs)
+    host = '; '.join(_host(r) for r in runs)
     fm, fl_late = fl.get('missed_pct', math.nan), fl.get('lateness_p99_ms', math.nan)
     fl_late_w, fl_p99 = fl.get('lateness_p99_worst_window_ms', math.nan), fl.get('period_p99_worst_window_ms', math.nan)
     print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {p99:.2f} ms (floor {fl_p99:.2f}) | '
           f'{re_p99:.2f} / {re_max:.1f} ms (its steal {re_steal:.0f} ms) | {re_calm:.2f} ms ({calm_n}/{all_n}) | '
           f'{fl_late:.2f} / {fl_late_w:.2f} ms | '
           f'{rms[:, 0].min():.3f}-{rms[:, 0].max():.3f} / {rms[:, 1].min():.3f}-{rms[:, 1].max():.3f} '
-          f'(worst {dev:.0f} %) | {cores:.2f} | {steal} |' + ('  ' + '; '.join(fails) if fails else ''))
+          f'(worst {dev:.0f} %) | {cores:.2f} | {steal} | {host} |' + ('  ' + '; '.join(fails) if fails else ''))
 
 
 def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
@@ -146,8 +184,10 @@ def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
     than a period after its stamp), and the worst timer's lateness p99 (plant, generator).
     """
     timing: dict[str, dict[str, float]] = {}
-    with busy_loops(mode in ('load', 'userload'), seconds + 30.0):
+    watch = HostWatch() if not unavailable() else contextlib.nullcontext()
+    with busy_loops(mode in ('load', 'userload'), seconds + 30.0), watch:
         floor('raw', seconds, rt=mode in ('root', 'load'), timing=timing, shape=shape)
+    lost = watch.summary()['lost_ms'] if isinstance(watch, HostWatch) else math.nan
     roles = {n: t for n, t in timing.items() if t.get('samples')}
     if not roles:
         return {}
@@ -155,7 +195,7 @@ def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
     return {'missed_pct': max(t['missed'] / t['samples'] * 100 for t in roles.values()),
             'lateness_p99_ms': max(t['lateness_p99_ms'] for t in timers),
             'lateness_p99_worst_window_ms': max(t['lateness_p99_worst_window_ms'] for t in timers),
-            'period_p99_worst_window_ms': max(t['period_p99_worst_window_ms'] for t in timers)}
+            'period_p99_worst_window_ms': max(t['period_p99_worst_window_ms'] for t in timers), 'host_lost_ms': lost}
 
 
 def main() -> int:
@@ -184,7 +224,7 @@ def main() -> int:
     for i in range(args.runs):
         for mode in run_modes:
             for shape in args.shapes:
-                s = one_run(out / f'{mode}_{shape}_{i}', mode, shape, args.duration)
+                s = watched(out / f'{mode}_{shape}_{i}', mode, shape, args.duration)
                 results.setdefault((mode, shape), []).append(s)
                 print(f'  [{i}] {mode} {shape}: {s.get("status")}', file=sys.stderr, flush=True)
         if 'hand' in args.modes:
@@ -194,11 +234,13 @@ def main() -> int:
                                                      args.hand_duration, rt, shape)))
     print('\nfloor (raw minimal nodes, same mode and shape): ' + '; '.join(
         f'{m} {shape} missed {f.get("missed_pct", math.nan):.2f} %, timer lateness p99 '
-        f'{f.get("lateness_p99_ms", math.nan):.2f} ms' for (m, shape), f in floors.items()))
+        f'{f.get("lateness_p99_ms", math.nan):.2f} ms, machine held off {f.get("host_lost_ms", math.nan):.0f} ms'
+        for (m, shape), f in floors.items()))
     print('\n| mode | shape | completed | missed deadlines, worst node | period p99, worst window | relay error p99 / '
           'max, worst window | relay error p99, worst window without steal (windows) | floor timer late p99: run / '
-          'worst window | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|')
+          'worst window | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run | held off by the machine, '
+          'ms; longest joint-state gap (share of it each CPU\'s probe was held off), per run |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
     for (mode, shape), runs in results.items():
         report(mode, shape, runs, lock_rms, floors.get((mode, shape), {}))
     print('\nby hand (the executables of each shape, defaults and remaps only; commands per joint state in 1 s '
