@@ -136,8 +136,8 @@ def main() -> int:
         probe(int(sys.argv[2]), Path(sys.argv[3]))
         return 0
     if why := unavailable():
-        print(f'host_watch: {why}', file=sys.stderr)
-        return 1
+        print(f'host_watch: skipped: {why}')
+        return 0
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
     with HostWatch() as watch:
         time.sleep(seconds)
