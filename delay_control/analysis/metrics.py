@@ -121,6 +121,21 @@ def period_stats(times_ns: np.ndarray) -> dict[str, float] | None:
             'min': float(d.min())}
 
 
+def longest_interval(times_ns: np.ndarray) -> dict[str, float] | None:
+    """The longest interval between successive times: its length (ms), and where it starts and ends (s after the first).
+
+    Over a topic's log times it is the longest a run went without that message: a stall of its
+    publisher, or of the recorder (``None`` for fewer than 2 times).
+    """
+    if times_ns.size < 2:
+        return None
+    t = np.sort(times_ns)
+    d = np.diff(t)
+    i = int(np.argmax(d))
+    return {'ms': float(d[i] * 1e-6), 'start_s': float((t[i] - t[0]) * 1e-9), 'end_s': float((t[i + 1] - t[0]) * 1e-9),
+            'to_last_s': float((t[-1] - t[i + 1]) * 1e-9)}
+
+
 def gap_stats(times_ns: np.ndarray, period_ns: float) -> dict[str, Any]:
     """Received vs expected messages at one per ``period_ns``; gaps and what they miss.
 

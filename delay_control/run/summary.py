@@ -34,6 +34,10 @@ _DROPS = {'delay_relay': ('dropped', 'overflow', 'superseded', 'failed'),
           'plant_sim': ('bad_commands', 'stale_steps', 'clamped_steps'),
           'predictor_controller': ('zero_commands', 'bad_states', 'bad_references', 'stale_states',
                                    'stale_references', 'missing_references')}
+#: A run that ends within this long (s) of a stall of at least STALL_MS ms is said to have ended after it.
+STALL_BEFORE_S = 1.0
+#: A stall this long is beyond the loop's own jitter (its period p99 is a few ms) and the delay it compensates.
+STALL_MS = 50.0
 
 
 def _num(text: Any) -> float:
@@ -317,6 +321,8 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         if agree is not None:
             summary['applied_delay']['agreement'] = agree
     summary['timing']['stamps_ms'] = data.get('timing_ms', {})
+    if not plan.lockstep:  # log times mean nothing in lockstep
+        summary['stall'] = data.get('longest_state_gap')
     return summary
 
 
@@ -336,6 +342,11 @@ def format_text(s: dict[str, Any]) -> str:
     lines = [head]
     if s['reason']:
         lines.append(f'  reason          {s["failed_node"] + ": " if s["failed_node"] else ""}{s["reason"]}')
+    st = s.get('stall')
+    if st and s['status'] != 'completed' and st['ms'] >= STALL_MS and st['to_last_s'] <= STALL_BEFORE_S:
+        lines.append(f'  after a stall   the run ended {st["to_last_s"]:.2f} s after {st["ms"]:.0f} ms without a joint '
+                     f'state (from t = {st["start_s"]:.2f} s): it followed a stall of the loop; where that was '
+                     'measured (README, Process shapes), every stall so long was the machine\'s')
     if 'error_deg' in s:
         e, tq = s['error_deg'], s['peak_torque']
         lines.append(f'  RMS error       link1 {_f(e["rms"][0])} deg   link2 {_f(e["rms"][1])} deg')
@@ -386,6 +397,9 @@ def format_text(s: dict[str, Any]) -> str:
               for n, d in tm.items() if n != 'stamps_ms']
     if tparts:
         lines.append('  loop timing     ' + '; '.join(tparts))
+    if st:
+        lines.append(f'  longest stall   {st["ms"]:.1f} ms without a joint state (recorder log times), from '
+                     f't = {st["start_s"]:.2f} s')
     js = (tm.get('stamps_ms') or {}).get('joint_states_stamps')
     if js:
         lines.append(f'  state stamps    interval p50 {_f(js["p50"], 3)} ms, p99 {_f(js["p99"], 3)} ms, '

@@ -41,6 +41,7 @@ def test_wall_run_of_3_s_completes_with_a_summary(orchestrate, clamp_config) -> 
     assert s['applied_delay']['agreement']['verdict'] and 'relay vs arm' in text
     assert s['messages']['/joint_states']['recorded'] > 1000
     assert 'RMS error' in text and 'delay applied' in text and 'loop timing' in text
+    assert 'longest stall' in text and 'after a stall' not in text and s['stall']['ms'] > 0.5
     assert (o.out / 'run_error.png').is_file() and (o.out / 'logs' / 'loop.log').is_file()
     bag = open_bag(o.out / 'bag')
     assert not bag.truncated and (o.out / 'bag' / 'metadata.yaml').is_file()
@@ -68,6 +69,29 @@ def _replays_exactly(o) -> None:
 def _running(o) -> None:
     o.wait_for('starting')
     time.sleep(1.0)
+
+
+def test_a_run_that_ends_after_a_stall_of_its_loop_says_so(orchestrate, clamp_config) -> None:
+    """The loop process held (SIGSTOP, as a machine that does not run it holds it) for 0.3 s, then killed."""
+    o = orchestrate('stalled', '--config', str(clamp_config), '--duration', LONG, '--processes', 'one')
+    _running(o)
+    time.sleep(1.0)
+    loop = o.pids()['loop']
+    stopped_at = time.time_ns()
+    os.kill(loop, signal.SIGSTOP)
+    time.sleep(0.3)
+    os.kill(loop, signal.SIGCONT)
+    time.sleep(0.3)
+    os.kill(loop, signal.SIGKILL)
+    code, text = o.finish(timeout=30)
+    assert code not in (0, 130), text
+    st = o.summary()['stall']
+    assert 290.0 <= st['ms'] < 1000.0, st
+    first = open_bag(o.out / 'bag').joint_states('/joint_states').log_time.min()
+    # it began when the process was stopped (the last state before it, received a little later)
+    assert abs(first + st['start_s'] * 1e9 - stopped_at) < 100e6, (st, (stopped_at - first) / 1e9)
+    assert st['to_last_s'] <= 0.4, st
+    assert 'after a stall' in text and f'{st["ms"]:.0f} ms without a joint state' in text, text
 
 
 def test_a_killed_node_ends_the_run_within_2_s_naming_it(orchestrate, clamp_config) -> None:
