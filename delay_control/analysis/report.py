@@ -318,8 +318,6 @@ def analyse(rec: Recording, options: ReportOptions | None = None) -> BagReport:
             'joint_states_stamps': metrics.period_stats(states.stamp),
             'command_log_times': metrics.period_stats(rec.command.log_time) if rec.command is not None else None,
         },
-        # the longest the recorder went without a joint state (its log times): on the wall clock, the loop's worst stall
-        'longest_state_gap': metrics.longest_interval(states.log_time),
         'messages': {
             'joint_states': metrics.gap_stats(states.stamp, period_ns),
             'reference': metrics.gap_stats(ref.stamp, period_ns),

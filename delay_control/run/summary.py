@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from delay_control import topics
-from delay_control.analysis.metrics import reference_at
+from delay_control.analysis.metrics import longest_interval, reference_at
 from delay_control.diagnostic_names import node_of
 from delay_control.run.outcome import Outcome
 from delay_control.run.plan import RunPlan, realtime_text
@@ -34,7 +34,7 @@ _DROPS = {'delay_relay': ('dropped', 'overflow', 'superseded', 'failed'),
           'plant_sim': ('bad_commands', 'stale_steps', 'clamped_steps'),
           'predictor_controller': ('zero_commands', 'bad_states', 'bad_references', 'stale_states',
                                    'stale_references', 'missing_references')}
-#: A run that ends within this long (s) of a stall of at least STALL_MS ms is said to have ended after it.
+#: A run that ends within this long (s) after a stall of at least STALL_MS ms is said to have followed it.
 STALL_BEFORE_S = 1.0
 #: A stall this long is beyond the loop's own jitter (its period p99 is a few ms) and the delay it compensates.
 STALL_MS = 50.0
@@ -152,6 +152,25 @@ def timing(diag: dict[str, list[dict[str, str]]]) -> dict[str, dict[str, float]]
         worst = _finite([_num(r.get('execution_time.max')) for r in rows])
         d['execution_time_max_us'] = max(worst) if worst else math.nan
         out[node] = d
+    return out
+
+
+def stalls(bag: Any, ended: bool) -> dict[str, Any]:
+    """The longest the recorder went without a joint state (its log times: the loop's worst stall).
+
+    For a run that ended early, also the longest such gap in its last :data:`STALL_BEFORE_S`
+    (``stall_before_end``): what the end may have followed.  Times are from the first joint state.
+    """
+    if STATES not in bag.topics:
+        return {}
+    t = np.sort(bag.raw(STATES).log_time)
+    out: dict[str, Any] = {'stall': longest_interval(t)}
+    if ended and t.size > 1:
+        tail = t[t >= t[-1] - round(STALL_BEFORE_S * 1e9)]
+        gap = longest_interval(tail)
+        if gap is not None:
+            shift = float((tail[0] - t[0]) * 1e-9)
+            out['stall_before_end'] = {**gap, 'start_s': gap['start_s'] + shift, 'end_s': gap['end_s'] + shift}
     return out
 
 
@@ -299,6 +318,8 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
                            'metadata_yaml': (plan.bag / 'metadata.yaml').is_file()}
     diag = diagnostics_by_node(bag)
     summary['timing'] = timing(diag)
+    if not plan.lockstep:  # log times mean nothing in lockstep
+        summary.update(stalls(bag, ended=outcome.status != 'completed'))
     summary['applied_delay'] = {'configured_ms': relay['delay'] * 1e3, 'relay_diagnostics': relay_delay(diag)}
     if plan.lockstep:
         try:
@@ -321,8 +342,6 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         if agree is not None:
             summary['applied_delay']['agreement'] = agree
     summary['timing']['stamps_ms'] = data.get('timing_ms', {})
-    if not plan.lockstep:  # log times mean nothing in lockstep
-        summary['stall'] = data.get('longest_state_gap')
     return summary
 
 
@@ -342,11 +361,12 @@ def format_text(s: dict[str, Any]) -> str:
     lines = [head]
     if s['reason']:
         lines.append(f'  reason          {s["failed_node"] + ": " if s["failed_node"] else ""}{s["reason"]}')
-    st = s.get('stall')
-    if st and s['status'] != 'completed' and st['ms'] >= STALL_MS and st['to_last_s'] <= STALL_BEFORE_S:
-        lines.append(f'  after a stall   the run ended {st["to_last_s"]:.2f} s after {st["ms"]:.0f} ms without a joint '
-                     f'state (from t = {st["start_s"]:.2f} s): it followed a stall of the loop; where that was '
-                     'measured (README, Process shapes), every stall so long was the machine\'s')
+    end = s.get('stall_before_end')
+    if end and end['ms'] >= STALL_MS:
+        lines.append(f'  after a stall   the run ended {end["to_last_s"]:.2f} s after {end["ms"]:.0f} ms without a '
+                     f'joint state (from t = {end["start_s"]:.2f} s): it followed a stall of the loop (where stalls '
+                     'were measured, README, What stops a whole process, every one of 60 ms or more was the '
+                     'machine\'s)')
     if 'error_deg' in s:
         e, tq = s['error_deg'], s['peak_torque']
         lines.append(f'  RMS error       link1 {_f(e["rms"][0])} deg   link2 {_f(e["rms"][1])} deg')
@@ -397,7 +417,7 @@ def format_text(s: dict[str, Any]) -> str:
               for n, d in tm.items() if n != 'stamps_ms']
     if tparts:
         lines.append('  loop timing     ' + '; '.join(tparts))
-    if st:
+    if st := s.get('stall'):
         lines.append(f'  longest stall   {st["ms"]:.1f} ms without a joint state (recorder log times), from '
                      f't = {st["start_s"]:.2f} s')
     js = (tm.get('stamps_ms') or {}).get('joint_states_stamps')

@@ -42,6 +42,7 @@ def test_wall_run_of_3_s_completes_with_a_summary(orchestrate, clamp_config) -> 
     assert s['messages']['/joint_states']['recorded'] > 1000
     assert 'RMS error' in text and 'delay applied' in text and 'loop timing' in text
     assert 'longest stall' in text and 'after a stall' not in text and s['stall']['ms'] > 0.5
+    assert 'stall_before_end' not in s  # it completed
     assert (o.out / 'run_error.png').is_file() and (o.out / 'logs' / 'loop.log').is_file()
     bag = open_bag(o.out / 'bag')
     assert not bag.truncated and (o.out / 'bag' / 'metadata.yaml').is_file()
@@ -85,8 +86,11 @@ def test_a_run_that_ends_after_a_stall_of_its_loop_says_so(orchestrate, clamp_co
     os.kill(loop, signal.SIGKILL)
     code, text = o.finish(timeout=30)
     assert code not in (0, 130), text
-    st = o.summary()['stall']
+    s = o.summary()
+    st = s['stall_before_end']
     assert 290.0 <= st['ms'] < 1000.0, st
+    # the longest of the run too
+    assert st['ms'] == s['stall']['ms'] and abs(st['start_s'] - s['stall']['start_s']) < 1e-6, s['stall']
     first = open_bag(o.out / 'bag').joint_states('/joint_states').log_time.min()
     # it began when the process was stopped (the last state before it, received a little later)
     assert abs(first + st['start_s'] * 1e9 - stopped_at) < 100e6, (st, (stopped_at - first) / 1e9)
