@@ -161,8 +161,8 @@ def stalls(bag: Any, ended: bool) -> dict[str, Any]:
     For a run that ended early, also the longest such gap in its last :data:`STALL_BEFORE_S`
     (``stall_before_end``): what the end may have followed.  Times are from the first joint state.
     """
-    if STATES not in bag.topics:
-        return {}
+    if STATES not in bag.topics or not bag.topics[STATES].message_count:
+        return {}  # e.g. a drive that never came
     t = np.sort(bag.raw(STATES).log_time)
     out: dict[str, Any] = {'stall': longest_interval(t)}
     if ended and t.size > 1:
