@@ -53,6 +53,7 @@ from bench_loop import NODES, floor, run  # noqa: E402 -- after sys.path is set
 from host_watch import HostWatch, unavailable, worst_gap  # noqa: E402 -- after sys.path is set
 
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
+from delay_control.diagnostic_names import node_of  # noqa: E402 -- after sys.path is set
 
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
@@ -94,14 +95,54 @@ def watched(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]
     with HostWatch() as watch:
         s = one_run(out, mode, shape, duration)
     host = watch.summary()
-    bag = next((p for p in (out / 'bag', out.parent / 'user' / out.name / 'bag') if p.exists()), None)
+    path = next((p for p in (out / 'bag', out.parent / 'user' / out.name / 'bag') if p.exists()), None)
     try:
-        a, b, host['gap_ms'] = worst_gap(open_bag(bag).raw('/joint_states').log_time) if bag else (0, 0, math.nan)
+        bag = open_bag(path) if path else None
+        a, b, host['gap_ms'] = worst_gap(bag.raw('/joint_states').log_time) if bag else (0, 0, math.nan)
         host['gap_lost'] = watch.lost(a, b) if bag else []
+        if bag:
+            host['missed_held'] = missed_in_held(bag, watch, float(s.get('rate_hz') or 1000.0))
     except Exception as err:  # noqa: BLE001 - a failed run may have no readable bag
         host['gap_error'] = str(err)
     s['host'] = host
     return s
+
+
+def missed_in_held(bag: Any, watch: HostWatch, rate_hz: float, node: str = 'predictor_controller') -> dict[str, float]:
+    """``node``'s missed deadlines, and those in windows the machine held (:meth:`HostWatch.held`).
+
+    The windows are the node's diagnostics windows (their log times; the node counts its misses
+    cumulatively); ``free_pct``: the misses outside them, per cent of the ticks outside them.
+    """
+    rows = [(sample.log_time * 1e-9, float(st.values['missed_deadlines'])) for sample in bag.diagnostics('/diagnostics')
+            for st in sample.status if node_of(st.name) == node and 'missed_deadlines' in st.values]
+    total = held = free_s = 0.0
+    windows = nheld = 0
+    for (t0, m0), (t1, m1) in zip(rows[1:-1], rows[2:-1]):  # the first and last hold the start and the stop
+        windows += 1
+        total += m1 - m0
+        if watch.held(t0, t1):
+            held += m1 - m0
+            nheld += 1
+        else:
+            free_s += t1 - t0
+    return {'missed': total, 'in_held': held, 'held_windows': nheld, 'windows': windows,
+            'free_pct': (total - held) / (free_s * rate_hz) * 100.0 if free_s else math.nan}
+
+
+def floor_missed_in_held(role: dict[str, Any], watch: HostWatch, bin_s: float = 0.25) -> float:
+    """A floor role's missed deadlines outside the windows the machine held, per cent of its ticks there.
+
+    The windows: ``bin_s`` bins over the role's report span (the nodes' diagnostics windows are as long).
+    """
+    a, b = role.get('span_s', (math.nan, math.nan))
+    if not (math.isfinite(a) and b > a + bin_s and role.get('samples')):
+        return math.nan
+    bins = range(int((b - a) / bin_s))
+    held = {i for i in bins if watch.held(a + i * bin_s, a + (i + 1) * bin_s)}
+    free = [t for t in role['missed_at_s'] if int((t - a) / bin_s) in bins and int((t - a) / bin_s) not in held]
+    ticks = role['samples'] * (1.0 - len(held) / len(bins))
+    return len(free) / ticks * 100.0 if ticks else math.nan
 
 
 def one_run(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]:
@@ -142,7 +183,10 @@ def _host(r: dict[str, Any]) -> str:
     if not h:
         return '-'
     share = '/'.join(f'{x * 100:.0f}' for x in h.get('gap_lost', [])) or '?'
-    return f'{h["lost_ms"]:.0f}; gap {h.get("gap_ms", math.nan):.0f} ms ({share} %)'
+    m = h.get('missed_held') or {}
+    held = (f'; controller missed {m["missed"]:.0f}, {m["in_held"]:.0f} in the {m["held_windows"]} of {m["windows"]} '
+            'windows held' if m else '')
+    return f'{h["lost_ms"]:.0f}; gap {h.get("gap_ms", math.nan):.0f} ms ({share} %){held}'
 
 
 def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[float], fl: dict[str, Any]) -> None:
@@ -152,7 +196,7 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
              f'(host {_host(r)})' for r in runs if r.get('status') != 'completed']
     head = f'| {mode} | {shape} | {len(done)}/{len(runs)} |'
     if not done:
-        print(head + ' - | - | - | - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
+        print(head + ' - | - | - | - | - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
         return
     missed = max(max(_missed_pct(r).values()) for r in done)
     p99 = max(max(r['timing'][n]['period_p99_ms'] for n in NODES if n in r['timing']) for r in done)
@@ -168,9 +212,12 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
     cores = float(np.median([sum(r['cpu_us_per_tick'].values()) for r in done])) / 1000
     steal = ', '.join(f'{r.get("steal_ms", math.nan):.0f}' for r in runs)
     host = '; '.join(_host(r) for r in runs)
+    free = max((r.get('host', {}).get('missed_held', {}).get('free_pct', math.nan) for r in done), default=math.nan)
+    ffree = fl.get('missed_free_pct', math.nan)
     fm, fl_late = fl.get('missed_pct', math.nan), fl.get('lateness_p99_ms', math.nan)
     fl_late_w, fl_p99 = fl.get('lateness_p99_worst_window_ms', math.nan), fl.get('period_p99_worst_window_ms', math.nan)
-    print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {p99:.2f} ms (floor {fl_p99:.2f}) | '
+    print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {free:.2f} % ({free / ffree:.1f}x floor '
+          f'{ffree:.2f} %) | {p99:.2f} ms (floor {fl_p99:.2f}) | '
           f'{re_p99:.2f} / {re_max:.1f} ms (its steal {re_steal:.0f} ms) | {re_calm:.2f} ms ({calm_n}/{all_n}) | '
           f'{fl_late:.2f} / {fl_late_w:.2f} ms | '
           f'{rms[:, 0].min():.3f}-{rms[:, 0].max():.3f} / {rms[:, 1].min():.3f}-{rms[:, 1].max():.3f} '
@@ -187,15 +234,18 @@ def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
     watch = HostWatch() if not unavailable() else contextlib.nullcontext()
     with busy_loops(mode in ('load', 'userload'), seconds + 30.0), watch:
         floor('raw', seconds, rt=mode in ('root', 'load'), timing=timing, shape=shape)
-    lost = watch.summary()['lost_ms'] if isinstance(watch, HostWatch) else math.nan
+    watched = isinstance(watch, HostWatch)
+    lost = watch.summary()['lost_ms'] if watched else math.nan
     roles = {n: t for n, t in timing.items() if t.get('samples')}
     if not roles:
         return {}
+    free = max((floor_missed_in_held(t, watch) for t in roles.values()), default=math.nan) if watched else math.nan
     timers = [t for n, t in roles.items() if n != 'predictor_controller'] or list(roles.values())
     return {'missed_pct': max(t['missed'] / t['samples'] * 100 for t in roles.values()),
             'lateness_p99_ms': max(t['lateness_p99_ms'] for t in timers),
             'lateness_p99_worst_window_ms': max(t['lateness_p99_worst_window_ms'] for t in timers),
-            'period_p99_worst_window_ms': max(t['period_p99_worst_window_ms'] for t in timers), 'host_lost_ms': lost}
+            'period_p99_worst_window_ms': max(t['period_p99_worst_window_ms'] for t in timers), 'host_lost_ms': lost,
+            'missed_free_pct': free}
 
 
 def main() -> int:
@@ -236,11 +286,12 @@ def main() -> int:
         f'{m} {shape} missed {f.get("missed_pct", math.nan):.2f} %, timer lateness p99 '
         f'{f.get("lateness_p99_ms", math.nan):.2f} ms, machine held off {f.get("host_lost_ms", math.nan):.0f} ms'
         for (m, shape), f in floors.items()))
-    print('\n| mode | shape | completed | missed deadlines, worst node | period p99, worst window | relay error p99 / '
+    print('\n| mode | shape | completed | missed deadlines, worst node | missed outside the windows the machine held '
+          '(controller; floor: worst role) | period p99, worst window | relay error p99 / '
           'max, worst window | relay error p99, worst window without steal (windows) | floor timer late p99: run / '
           'worst window | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run | held off by the machine, '
           'ms; longest joint-state gap (share of it each CPU\'s probe was held off), per run |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|---|')
     for (mode, shape), runs in results.items():
         report(mode, shape, runs, lock_rms, floors.get((mode, shape), {}))
     print('\nby hand (the executables of each shape, defaults and remaps only; commands per joint state in 1 s '

@@ -12,12 +12,12 @@ serialized bytes (as the project's nodes do).
 ROLE: plant, relay, controller, generator, recorder; several roles share one process and one executor,
 as ``run --processes one`` composes the loop's nodes.  Runs until SIGINT/SIGTERM; with ``--report``, it
 then writes how late each role's ticks ran, ``{role: {...}}`` (the nodes' Pacer rule: late by more than
-a period is missed).  The controller steps on each joint state as it arrives (``--controller arrival``,
-the real node's default ``trigger``), missing a deadline when the state is more than a period old, as
-the real node counts; ``--controller timer`` gives it a timer of its own.  The relay forwards at once;
-with ``--relay-delay S`` it holds each message S seconds and releases it with ``delay_relay``'s own
-release (:mod:`delay_control.nodes.release`; its report: each release's lateness), to tell what the
-release itself costs the loop.
+a period is missed), and when the missed ones ran.  The controller steps on each joint state as it
+arrives (``--controller arrival``, the real node's default ``trigger``), missing a deadline when the
+state is more than a period old, as the real node counts; ``--controller timer`` gives it a timer of
+its own.  The relay forwards at once; with ``--relay-delay S`` it holds each message S seconds and
+releases it with ``delay_relay``'s own release (:mod:`delay_control.nodes.release`; its report: each
+release's lateness), to tell what the release itself costs the loop.
 """
 
 from __future__ import annotations
@@ -88,6 +88,7 @@ class Floor(Node):
                 self._timer = self.create_timer(0.001, self._tick)
         self.pacer = Pacer(1000.0)
         self.lateness_ns = np.zeros(1 << 20, dtype=np.int64)  # 17 min of ticks; later ones are not kept
+        self.at_ns = np.zeros(1 << 20, dtype=np.int64)  # each tick's wall-clock time
         self.ticks = 0
         for topic in subs.get(role, []):
             on_state = arrival and topic == '/joint_states'
@@ -116,6 +117,7 @@ class Floor(Node):
         for k in self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None):
             if self.ticks < self.lateness_ns.size:
                 self.lateness_ns[self.ticks] = now - self.pacer.time_ns(k)
+                self.at_ns[self.ticks] = now
             self.ticks += 1
             self._send(self.pacer.time_ns(k))
 
@@ -140,6 +142,7 @@ class Floor(Node):
         sec, nsec = _STAMP.unpack_from(data, 4)
         if self.ticks < self.lateness_ns.size:
             self.lateness_ns[self.ticks] = now - (sec * 1_000_000_000 + nsec)
+            self.at_ns[self.ticks] = now
         self.ticks += 1
         if self.raw:
             self._pub.publish(bytes(self._bytes))
@@ -162,6 +165,7 @@ class Floor(Node):
         for late in self._release.collect().errors:
             if self.ticks < self.lateness_ns.size:
                 self.lateness_ns[self.ticks] = late
+                self.at_ns[self.ticks] = time.time_ns()  # collected, not released, then: a release's time is not kept
             self.ticks += 1
 
     def destroy_node(self) -> None:
@@ -177,7 +181,8 @@ class Floor(Node):
         period between ticks: the statistic the real nodes' diagnostics report (a window a second).
         """
         self._collect()
-        late = self.lateness_ns[int(warmup_s * 1000):min(self.ticks, self.lateness_ns.size)]
+        kept = slice(int(warmup_s * 1000), min(self.ticks, self.lateness_ns.size))
+        late, at = self.lateness_ns[kept], self.at_ns[kept] * 1e-9
         if not late.size:
             return {'samples': 0}
         # a tick's time, by its first sample (a late tick runs the samples it caught up on at once)
@@ -191,7 +196,9 @@ class Floor(Node):
                 'lateness_p50_ms': float(np.percentile(late, 50)) / 1e6,
                 'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6,
                 'lateness_p99_worst_window_ms': float(worst_late) / 1e6,
-                'period_p99_worst_window_ms': float(worst_period) / 1e6}
+                'period_p99_worst_window_ms': float(worst_period) / 1e6,
+                # when, on the wall clock (s): to set beside what else the machine did then
+                'span_s': [float(at[0]), float(at[-1])], 'missed_at_s': at[late > self.pacer.period_ns].tolist()}
 
 
 def main() -> int:

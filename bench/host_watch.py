@@ -30,6 +30,8 @@ PERIOD_NS = 1_000_000
 #: a wake-up this late is kept (ms); below it is the probe's own noise
 LATE_MS = 0.5
 PRIORITY = 99
+#: a span in which the machine held every CPU's probe off this long (ms) is the machine's
+HELD_MS = 20.0
 
 
 def unavailable() -> str | None:
@@ -112,6 +114,11 @@ class HostWatch:
             overlap = np.clip(np.minimum(t + lag, b) - np.maximum(t, a), 0.0, None)
             out.append(float(overlap.sum() / (b - a)))
         return out
+
+    def held(self, a: float, b: float) -> bool:
+        """Whether the machine held every CPU's probe off at least :data:`HELD_MS` within [a, b]."""
+        lost = self.lost(a, b)
+        return bool(lost) and all(math.isfinite(x) and x * (b - a) * 1000.0 >= HELD_MS for x in lost)
 
     def summary(self) -> dict[str, Any]:
         """A run's figures: time held off, summed over the CPUs (ms), and the worst wake-up on each."""
