@@ -130,10 +130,10 @@ def missed_in_held(bag: Any, watch: HostWatch, rate_hz: float, node: str = 'pred
             'free_pct': (total - held) / (free_s * rate_hz) * 100.0 if free_s else math.nan}
 
 
-def floor_missed_in_held(role: dict[str, Any], watch: HostWatch, bin_s: float = 0.25) -> float:
+def floor_missed_in_held(role: dict[str, Any], watch: HostWatch, bin_s: float = 1.0) -> float:
     """A floor role's missed deadlines outside the windows the machine held, per cent of its ticks there.
 
-    The windows: ``bin_s`` bins over the role's report span (the nodes' diagnostics windows are as long).
+    The windows: ``bin_s`` bins over the role's report span (as long as the nodes' diagnostics windows).
     """
     a, b = role.get('span_s', (math.nan, math.nan))
     if not (math.isfinite(a) and b > a + bin_s and role.get('samples')):
