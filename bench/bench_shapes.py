@@ -85,10 +85,10 @@ def user_prefix(out: Path) -> list[str] | None:
 
 
 def watched(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]:
-    """:func:`one_run` under a :class:`HostWatch`: what the hypervisor took, and over the run's longest stall.
+    """:func:`one_run` under a :class:`HostWatch`: what the machine took, over the run and its longest stall.
 
     The stall is the longest interval between two joint states in the bag (the recorder's log
-    times); ``host.gap_lost`` is the share of it each vCPU did not run.
+    times); ``host.gap_lost`` is the share of it each CPU's probe was held off.
     """
     if unavailable():
         return one_run(out, mode, shape, duration)
