@@ -18,7 +18,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from delay_control import params as schema
 from delay_control import sources, topics
 from delay_control.core.delay_line import DelaySchedule
-from delay_control.nodes.base import THROTTLE, LoopNode
+from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.messages import message_class
 from delay_control.nodes.pacing import percentiles_ms
@@ -165,9 +165,8 @@ class DelayRelay(LoopNode):
     def _overflow(self) -> None:
         self.counters['overflow'] += 1
         self._new_overflow += 1
-        self.get_logger().warning(
-            f'buffer full ({self.capacity} messages): newest message refused '
-            '(input faster than max_rate_hz?)', throttle_duration_sec=THROTTLE)
+        self.throttled('warning', 'overflow', f'buffer full ({self.capacity} messages): newest message refused '
+                       '(input faster than max_rate_hz?)')
 
     @property
     def buffered(self) -> int:
@@ -185,7 +184,7 @@ class DelayRelay(LoopNode):
         self._errors.extend(out.errors)
         if out.failed:
             self.counters['failed'] += out.failed
-            self.get_logger().error(f'{out.failed} releases refused by rcl', throttle_duration_sec=THROTTLE)
+            self.throttled('error', 'failed', f'{out.failed} releases refused by rcl')
 
     def _counts(self) -> dict[str, int]:
         self._collect()

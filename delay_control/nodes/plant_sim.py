@@ -21,7 +21,7 @@ from delay_control import params as schema
 from delay_control import sources, topics
 from delay_control.core.integrate import rk4_hold
 from delay_control.core.sensing import PlantSensing, from_params
-from delay_control.nodes.base import THROTTLE, LoopNode
+from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
 from delay_control.nodes.pacing import percentiles_ms
 from delay_control.nodes.process import run
@@ -112,21 +112,20 @@ class PlantSim(LoopNode):
         if data is None:
             self.counters['bad_commands'] += 1
             self._new_problems += 1
-            self.get_logger().warning('command dropped: undecodable message', throttle_duration_sec=THROTTLE)
+            self.throttled('warning', 'undecodable', 'command dropped: undecodable message')
             return None
         n = len(self.joint_names)
         if len(data) != n:
             self.counters['bad_commands'] += 1
             self._new_problems += 1
-            self.get_logger().warning(
-                f'command dropped: {len(data)} values, expected {n} ({", ".join(self.joint_names)})',
-                throttle_duration_sec=THROTTLE)
+            self.throttled('warning', 'length',
+                           f'command dropped: {len(data)} values, expected {n} ({", ".join(self.joint_names)})')
             return None
         u1, u2 = float(data[0]), float(data[1])
         if not (math.isfinite(u1) and math.isfinite(u2)):
             self.counters['bad_commands'] += 1
             self._new_problems += 1
-            self.get_logger().warning(f'command dropped: not finite {[u1, u2]}', throttle_duration_sec=THROTTLE)
+            self.throttled('warning', 'not finite', f'command dropped: not finite {[u1, u2]}')
             return None
         return u1, u2
 
@@ -213,9 +212,9 @@ class PlantSim(LoopNode):
             u = (0.0, 0.0)
             self.counters['stale_steps'] += 1
             self._new_problems += 1
-            self.get_logger().warning(
-                f'no command for more than command_timeout = {self.params["command_timeout"]} s: zero torque',
-                throttle_duration_sec=THROTTLE)
+            timeout = self.params['command_timeout']
+            self.throttled('warning', 'command timeout', f'no command for more than command_timeout = {timeout} s: '
+                           'zero torque')
         else:
             rx, u = cmds[0]
             if rx != self._last_latched:
@@ -247,9 +246,8 @@ class PlantSim(LoopNode):
         now = time.monotonic()
         if subs < 1 or pubs < 1 or clocks < 1:
             self._ready_since = None
-            self.get_logger().info(
-                f'lockstep: waiting for the loop (joint_states subscribers {subs}, command publishers {pubs}, '
-                f'/clock subscribers {clocks})', throttle_duration_sec=THROTTLE)
+            self.throttled('info', 'waiting', f'lockstep: waiting for the loop (joint_states subscribers {subs}, '
+                           f'command publishers {pubs}, /clock subscribers {clocks})')
             return
         if self._ready_since is None:
             self._ready_since = now
@@ -320,7 +318,7 @@ class PlantSim(LoopNode):
                 message = f'lockstep: finished after {self.k} samples (max_steps)'
             elif waited > self.params['lockstep_timeout']:
                 level, message = WARN, f'lockstep: no command came back for {waited:.1f} s (sample {self.k})'
-                self.get_logger().warning(message, throttle_duration_sec=THROTTLE)
+                self.throttled('warning', 'no command back', message)
         else:
             lat = percentiles_ms(self._latency)
             self._latency = []

@@ -23,7 +23,7 @@ from delay_control import params as schema
 from delay_control import sources, step_log, topics
 from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
 from delay_control.core.delay_estimator import DelayEstimator
-from delay_control.nodes.base import THROTTLE, LoopNode
+from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
 from delay_control.nodes.pacing import percentiles_ms
 from delay_control.nodes.process import run
@@ -197,9 +197,9 @@ class PredictorController(LoopNode):
         self._new_problems += 1
         self._problem = bad.text
         if bad.drop:
-            self.get_logger().warning(f'dropped {bad.text}', throttle_duration_sec=THROTTLE)
+            self.throttled('warning', 'dropped', f'dropped {bad.text}')
         else:
-            self.get_logger().error(f'{bad.text}: commanding zero', throttle_duration_sec=THROTTLE)
+            self.throttled('error', 'bad input', f'{bad.text}: commanding zero')
 
     def _velocities(self, msg: Any) -> tuple[float, ...] | None:
         """The message's velocities; for a drive that sends positions only, a backward difference."""
@@ -472,8 +472,7 @@ class PredictorController(LoopNode):
         self._new_problems += 1
         self._problem = (f'joint_states {(now - state.stamp) * 1e-9:.3f} s old '
                          f'(state_timeout {self.params["state_timeout"]} s)')
-        self.get_logger().warning(f'{self._problem}: skipped, the previous command holds',
-                                  throttle_duration_sec=THROTTLE)
+        self.throttled('warning', 'skipped', f'{self._problem}: skipped, the previous command holds')
         self._lost(now)
         return True
 
@@ -500,7 +499,7 @@ class PredictorController(LoopNode):
             return None
         if state is None or ref is None:
             self._problem = f'waiting for {"joint_states" if state is None else "reference"}'
-            self.get_logger().warning(f'{self._problem}: commanding zero', throttle_duration_sec=THROTTLE)
+            self.throttled('warning', 'waiting', f'{self._problem}: commanding zero')
             return None
         self._ages.append(now - state.stamp)
         if now - state.stamp > v['state_timeout'] * 1e9:
@@ -537,7 +536,7 @@ class PredictorController(LoopNode):
         self.counters[counter] += 1
         self._new_problems += 1
         self._problem = text
-        self.get_logger().warning(f'{text}: commanding zero', throttle_duration_sec=THROTTLE)
+        self.throttled('warning', counter, f'{text}: commanding zero')
 
     # --- diagnostics ---------------------------------------------------------------------
 

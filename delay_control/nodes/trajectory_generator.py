@@ -15,7 +15,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from delay_control import params as schema
 from delay_control import topics
-from delay_control.nodes.base import THROTTLE, LoopNode
+from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
@@ -90,7 +90,7 @@ class TrajectoryGenerator(LoopNode):
         try:
             now = decode_stamp(data)
         except WireError as exc:
-            self.get_logger().error(f'/clock: {exc}: tick ignored', throttle_duration_sec=THROTTLE)
+            self.throttled('error', 'clock', f'/clock: {exc}: tick ignored')
             return
         self.sample_ns = now
         if self.t0_ns is None:

@@ -29,6 +29,7 @@ from std_srvs.srv import Trigger
 
 from delay_control import realtime, sources, topics
 from delay_control.bag import BagWriter, Qos
+from delay_control.nodes.logs import Throttled
 from delay_control.nodes.qos import profile
 from delay_control.nodes.messages import message_class
 from delay_control.nodes.process import make_executor, spin, stop_on_signals
@@ -57,6 +58,7 @@ class Recorder(Node):
 
     def __init__(self, spec: Mapping[str, Any], **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        self._throttled = Throttled(self.get_logger(), 2.0)
         self.bag = BagWriter(spec['bag'], compression=spec.get('compression', 'zstd'), flush_interval=1.0,
                              config=spec.get('config'))
         self._subs: dict[str, Any] = {}
@@ -173,8 +175,7 @@ class Recorder(Node):
         try:
             self._sim_ns = max(self._sim_ns, decode_stamp(data))
         except WireError as exc:
-            self.get_logger().error(f'/clock: {exc}: log time stays at {self._sim_ns} ns',
-                                    throttle_duration_sec=2.0)
+            self._throttled('error', 'clock', f'/clock: {exc}: log time stays at {self._sim_ns} ns')
 
     def status(self) -> dict[str, Any]:
         """Recorded messages and matched publishers per topic, and what real time this process got."""

@@ -23,6 +23,7 @@ from delay_control.core.arm import NJ, ArmParams, Disturbance
 from delay_control.core.errors import ConfigError
 from delay_control.core.integrate import rk4_hold
 from delay_control import topics
+from delay_control.nodes.logs import Throttled
 from delay_control.sources import Watched, check_name
 
 #: How the drive's arm differs from the nominal model by default (the issue asks for 10-20 % higher).
@@ -216,6 +217,7 @@ def _ros_main(cfg: DriveConfig, ros_args: list[str]) -> int:
     manager = Node('controller_manager')
     broadcaster = Node('joint_state_broadcaster')
     controller = Node('effort_controller')
+    dropped = Throttled(controller.get_logger(), 1.0)
     log = manager.get_logger()
     clock = manager.get_clock()
     msg = JointState(name=list(cfg.state_order))
@@ -224,7 +226,7 @@ def _ros_main(cfg: DriveConfig, ros_args: list[str]) -> int:
     def on_command(m: Float64MultiArray) -> None:
         why = drive.command(m.data, clock.now().nanoseconds)
         if why is not None:
-            controller.get_logger().warning(f'command dropped: {why}', throttle_duration_sec=1.0)
+            dropped('warning', 'dropped', f'command dropped: {why}')
 
     watches = Sources(controller)
     watch = Watched('drive', 'command_source', topics.APPLIED)
