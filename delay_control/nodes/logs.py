@@ -1,10 +1,9 @@
 """Throttled log lines that cost nothing while they are throttled.
 
 rclpy's ``throttle_duration_sec`` identifies its caller with ``inspect`` (source file names, real
-paths) on every call, logged or not: about 170 us here.  Once a loop's input goes stale, such a call
-comes every tick, so a stall fed itself: a ``control`` process spent its executor on suppressed
-warnings while its generator's timer starved for 0.3-0.8 s.  :class:`Throttled` decides first, per
-line, on the monotonic clock, and calls the logger only for a line it logs.
+paths) on every call, logged or not: about 170 us here (``bench/bench_logs.py``).  Once a loop's
+input goes stale, such a call comes every tick, just when the loop is late.  :class:`Throttled`
+decides first, per line, on the monotonic clock, and calls the logger only for a line it logs.
 """
 
 from __future__ import annotations
