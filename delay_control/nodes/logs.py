@@ -27,5 +27,11 @@ class Throttled:
         if last is not None and now - last < self._period_ns:
             return False
         self._last[key] = now
-        getattr(self._logger, level)(text)
+        # one call site per level: rclpy keys a logger's severity by its caller, and refuses a change
+        if level == 'error':
+            self._logger.error(text)
+        elif level == 'warning':
+            self._logger.warning(text)
+        else:
+            self._logger.info(text)
         return True

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import rclpy.logging
+
 from delay_control.nodes import logs
 
 
@@ -28,3 +30,10 @@ def test_a_line_is_logged_once_per_period_per_key(monkeypatch) -> None:
     clock[0] += 1
     assert throttled('warning', 'stale', 'd') is True  # the period is over
     assert logger.lines == [('warning', 'a'), ('error', 'c'), ('warning', 'd')]
+
+
+def test_levels_mix_on_an_rclpy_logger() -> None:
+    """rclpy refuses a change of severity at one call site: warnings and errors through one Throttled still log."""
+    throttled = logs.Throttled(rclpy.logging.get_logger('test_logs'), 0.0)
+    for level in ('warning', 'error', 'info', 'warning'):
+        assert throttled(level, 'a line', f'{level} line') is True
