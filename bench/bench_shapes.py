@@ -50,8 +50,9 @@ sys.path.insert(0, str(ROOT / 'bench'))
 
 import numpy as np  # noqa: E402 -- after sys.path is set
 from bench_loop import NODES, floor, run  # noqa: E402 -- after sys.path is set
-from host_watch import HostWatch, unavailable, worst_gap  # noqa: E402 -- after sys.path is set
+from host_watch import HostWatch, unavailable  # noqa: E402 -- after sys.path is set
 
+from delay_control.analysis.metrics import longest_interval  # noqa: E402 -- after sys.path is set
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 from delay_control.diagnostic_names import node_of  # noqa: E402 -- after sys.path is set
 
@@ -98,8 +99,11 @@ def watched(out: Path, mode: str, shape: str, duration: float) -> dict[str, Any]
     path = next((p for p in (out / 'bag', out.parent / 'user' / out.name / 'bag') if p.exists()), None)
     try:
         bag = open_bag(path) if path else None
-        a, b, host['gap_ms'] = worst_gap(bag.raw('/joint_states').log_time) if bag else (0, 0, math.nan)
-        host['gap_lost'] = watch.lost(a, b) if bag else []
+        log_time = bag.raw('/joint_states').log_time if bag else np.zeros(0, dtype=np.int64)
+        if (gap := longest_interval(log_time)) is not None:
+            first = float(log_time.min()) * 1e-9
+            host['gap_ms'] = gap['ms']
+            host['gap_lost'] = watch.lost(first + gap['start_s'], first + gap['end_s'])
         if bag:
             host['missed_held'] = missed_in_held(bag, watch, float(s.get('rate_hz') or 1000.0))
     except Exception as err:  # noqa: BLE001 - a failed run may have no readable bag

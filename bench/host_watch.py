@@ -129,15 +129,6 @@ class HostWatch:
                 'worst_ms': [float(ev[:, 1].max()) if ev.size else 0.0 for ev in self.late.values()]}
 
 
-def worst_gap(log_time_ns: np.ndarray) -> tuple[float, float, float]:
-    """The longest interval between consecutive messages: (start s, end s, ms)."""
-    if log_time_ns.size < 2:
-        return math.nan, math.nan, math.nan
-    t = np.sort(log_time_ns) * 1e-9
-    i = int(np.argmax(np.diff(t)))
-    return float(t[i]), float(t[i + 1]), float((t[i + 1] - t[i]) * 1000.0)
-
-
 def main() -> int:
     if len(sys.argv) == 4 and sys.argv[1] == '--probe':
         probe(int(sys.argv[2]), Path(sys.argv[3]))
