@@ -12,14 +12,12 @@ from delay_control.diagnostic_names import TASKS
 from delay_control.nodes.diagnostics import ERROR, Diagnostics
 from delay_control.nodes.gate import CountedPublisher, RunGate
 from delay_control.nodes.pacing import LoopStats, Pacer
-from delay_control.nodes.logs import Throttled
+from delay_control.nodes.logs import THROTTLE, Throttled
 from delay_control.nodes.parameters import SchemaParams, accepted_by
 from delay_control.nodes.qos import profile
 from delay_control.nodes.sources import Sources
 from delay_control.nodes.stamps import now_ns
 
-#: How often the same warning may be logged, s.
-THROTTLE = 2.0
 
 
 class LoopNode(Node):

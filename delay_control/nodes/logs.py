@@ -11,11 +11,14 @@ from __future__ import annotations
 import time
 from typing import Any
 
+#: How often the same line may be logged, s.
+THROTTLE = 2.0
+
 
 class Throttled:
     """A logger's lines, each at most once per ``period_s`` (the first one at once), keyed by the caller."""
 
-    def __init__(self, logger: Any, period_s: float) -> None:
+    def __init__(self, logger: Any, period_s: float = THROTTLE) -> None:
         self._logger = logger
         self._period_ns = round(period_s * 1e9)
         self._last: dict[str, int] = {}

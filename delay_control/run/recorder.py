@@ -58,7 +58,7 @@ class Recorder(Node):
 
     def __init__(self, spec: Mapping[str, Any], **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._throttled = Throttled(self.get_logger(), 2.0)
+        self._throttled = Throttled(self.get_logger())
         self.bag = BagWriter(spec['bag'], compression=spec.get('compression', 'zstd'), flush_interval=1.0,
                              config=spec.get('config'))
         self._subs: dict[str, Any] = {}
