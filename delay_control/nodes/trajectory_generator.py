@@ -22,8 +22,10 @@ from delay_control.nodes.qos import profile
 from delay_control.wire import TrajectoryEncoder, WireError, decode_stamp
 
 _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
-#: Wall mode evaluates the trajectory this many samples at a time (one vectorised call).
-CHUNK = 1000
+#: The trajectory is evaluated this many samples at a time (one vectorised call): as cheap per sample
+#: as 1000 (about 1.2 us), but the tick that evaluates it takes about 0.25 ms, not 1.4, and in a composed
+#: process every node's callback waits behind it (bench/bench_generator.py).
+CHUNK = 200
 
 
 class TrajectoryGenerator(LoopNode):

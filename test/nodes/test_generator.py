@@ -61,7 +61,7 @@ def test_lockstep_one_reference_per_clock_tick(ros) -> None:
     assert ros.spin_until(lambda: clock.get_subscription_count() >= 1
                           and gen.count_subscribers(gen._pub.topic_name) >= 1, 5.0)
     start = 3_000_000_000
-    # on the 1 kHz grid (served from the evaluated chunk, across its 1000-sample edge), then a clock of
+    # on the 1 kHz grid (served from the evaluated chunks, across the edge at sample 1000), then a clock of
     # another rate (evaluated at its own time)
     ticks = [start + k * 1_000_000 for k in (*range(20), *range(995, 1005))] + [start + 1_005_250_000 + k * 333_333
                                                                                   for k in range(10)]
