@@ -43,12 +43,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 import numpy as np
 
-from delay_control import realtime, topics
+from delay_control import realtime
 from delay_control.nodes import release
 from delay_control.nodes.gate import CountedPublisher
 from delay_control.nodes.process import make_executor, spin, stop_on_signals
 from delay_control.nodes.pacing import Pacer
-from delay_control.nodes.qos import QOS_PUB, profile
+from delay_control.nodes.qos import QOS_PUB, QOS_SUB
 from delay_control.nodes.scheduling import go_realtime
 from delay_control.run.recorder import DEPTH
 
@@ -56,8 +56,6 @@ NAMES = ['joint1', 'joint2']
 _STAMP = struct.Struct('<iI')
 TOPICS = {'/joint_states': JointState, '/reference': JointTrajectory, '/effort_command': Float64MultiArray,
           '/effort_controller/commands': Float64MultiArray}
-#: Each topic's wall-clock subscription QoS, the loop nodes' own (delay_control.topics).
-SUB_QOS = {t.resolved: profile(t.sub_qos(False)) for t in topics.TOPICS if t.resolved in TOPICS}
 
 
 def _joint_state() -> JointState:
@@ -94,7 +92,7 @@ class Floor(Node):
         self.ticks = 0
         for topic in subs.get(role, []):
             on_state = arrival and topic == '/joint_states'
-            self.create_subscription(TOPICS[topic], topic, self._arrived if on_state else self._take, SUB_QOS[topic],
+            self.create_subscription(TOPICS[topic], topic, self._arrived if on_state else self._take, QOS_SUB,
                                      raw=raw or on_state)
         self._release: release.Release | None = None
         if role == 'relay':
@@ -104,8 +102,7 @@ class Floor(Node):
                 self._release = release.make(CountedPublisher(self._pub))
                 self.create_timer(0.5, self._collect)
             self.create_subscription(Float64MultiArray, '/effort_command',
-                                     self._hold if self._release else self._forward, SUB_QOS['/effort_command'],
-                                     raw=True)
+                                     self._hold if self._release else self._forward, QOS_SUB, raw=True)
         if role == 'recorder':
             qos = QoSProfile(depth=DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)

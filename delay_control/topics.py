@@ -22,11 +22,6 @@ class Qos:
 
 #: Wall-clock subscriptions: best effort matches reliable and best-effort publishers alike.
 SUBSCRIBE = Qos(reliable=False, depth=10)
-#: Wall-clock subscriptions that want only the newest message (a state to step on, a command to apply),
-#: as ros2_control's realtime buffers keep only the newest command: a node behind its input takes the
-#: newest, not each older one in turn (the controller missed fewer deadlines in every A/B pair, about
-#: half as many as a normal user: README, *The newest state only*).
-NEWEST = Qos(reliable=False, depth=1)
 #: Wall-clock publishers: reliable matches both kinds of subscription; depth 1000 (1 s at 1 kHz)
 #: resends what a stalled reliable subscriber (the recorder) missed (at 10 it lost them after 10 ms).
 PUBLISH = Qos(depth=1000)
@@ -50,7 +45,6 @@ class Topic:
         wall: Its publishers' QoS on the wall clock.
         lockstep: Its publishers' QoS in lockstep (and its subscriptions' there).
         lockstep_only: Only a lockstep run has it.
-        newest: Its wall-clock subscriptions keep only the newest message (:data:`NEWEST`).
     """
 
     name: str
@@ -61,7 +55,6 @@ class Topic:
     wall: Qos = PUBLISH
     lockstep: Qos = LOCKSTEP
     lockstep_only: bool = False
-    newest: bool = False
 
     def qos(self, lockstep: bool) -> Qos:
         """The publishers' QoS."""
@@ -69,7 +62,7 @@ class Topic:
 
     def sub_qos(self, lockstep: bool) -> Qos:
         """A loop node's subscription QoS (best effort on the wall clock)."""
-        return self.lockstep if lockstep else (NEWEST if self.newest else SUBSCRIBE)
+        return self.lockstep if lockstep else SUBSCRIBE
 
     @property
     def resolved(self) -> str:
@@ -80,14 +73,14 @@ class Topic:
 
 
 JOINT_STATES = Topic('joint_states', 'sensor_msgs/msg/JointState', 'plant_sim', ('predictor_controller',),
-                     role='joint_states', newest=True)
+                     role='joint_states')
 REFERENCE = Topic('reference', 'trajectory_msgs/msg/JointTrajectory', 'trajectory_generator',
                   ('predictor_controller',), role='reference')
 COMMAND = Topic('effort_command', 'std_msgs/msg/Float64MultiArray', 'predictor_controller', ('delay_relay',),
                 role='command')
 #: ros2_control's effort forward_command_controller topic: the relay's delayed output, what the plant applies.
 APPLIED = Topic('effort_controller/commands', 'std_msgs/msg/Float64MultiArray', 'delay_relay', ('plant_sim',),
-                role='applied', newest=True)
+                role='applied')
 DIAGNOSTICS = Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', '*', wall=DEFAULT, lockstep=DEFAULT)
 #: What each command was computed from (delay_control.step_log), batched, for replay.
 STEP_INFO = Topic('~/step_info', 'std_msgs/msg/Int64MultiArray', 'predictor_controller', wall=LOCKSTEP)

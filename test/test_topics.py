@@ -31,10 +31,3 @@ def test_wall_clock_subscriptions_are_best_effort_and_lockstep_is_reliable_trans
     for t in topics.TOPICS:
         if t is not topics.DIAGNOSTICS:
             assert t.qos(lockstep=True) == topics.Qos(reliable=True, transient_local=True, depth=1000), t.name
-
-
-def test_the_state_and_the_applied_command_are_taken_newest_only() -> None:
-    """What a node steps on or applies keeps only the newest message; the relay's delay line keeps each."""
-    newest = {t.name for t in topics.TOPICS if not t.lockstep_only and t.sub_qos(lockstep=False).depth == 1}
-    assert newest == {'joint_states', 'effort_controller/commands'}
-    assert topics.COMMAND.sub_qos(lockstep=False).depth == 10 and topics.REFERENCE.sub_qos(lockstep=False).depth == 10

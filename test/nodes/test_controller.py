@@ -409,38 +409,6 @@ def test_a_reference_that_stops_aborts_the_run_after_input_loss_abort(ros) -> No
     assert ctl.set_parameters([Parameter('input_loss_abort', value=-1.0)])[0].successful is False
 
 
-def test_arrival_mode_steps_on_the_newest_of_a_burst(ros) -> None:
-    """States that came while the controller was busy: it steps on the newest, the others are held periods.
-
-    (Its ``joint_states`` subscription keeps only the newest, as ros2_control's realtime buffers do:
-    a loop behind its inputs does not step on each older state in turn.)
-    """
-    values = {'controller': 'pd', 'state_timeout': 0.5, 'reference_timeout': 5.0, 'torque_policy': 'clamp',
-              'diagnostics_period': 60.0}
-    ctl, cmds, state_pub, ref_pub = _wall_controller(ros, values)
-    ms = 1_000_000
-    t0 = ctl.get_clock().now().nanoseconds
-    rng = np.random.default_rng(11)
-    q, dq, qr, dqr = (rng.normal(size=(5, 2)) * 0.2 for _ in range(4))
-    core = Controller(schema.controller_spec(values), 1e-3)
-    ref_pub.publish(_ref(t0, qr[0], dqr[0]))
-    assert ros.spin_until(lambda: ctl._ref is not None, 3.0)
-    state_pub.publish(_reordered(t0, q[0], dq[0]))
-    want = [core.step(0.0, q[0], dq[0], qr[0], dqr[0])[0].tolist()]
-    assert ros.spin_until(lambda: len(cmds) == 1, 3.0)
-    for k in range(1, 5):  # the references, ahead of the states
-        ref_pub.publish(_ref(t0 + k * ms, qr[k], dqr[k]))
-    assert ros.spin_until(lambda: ctl._ref.stamp == t0 + 4 * ms, 3.0)
-    for k in range(1, 5):  # four states while the controller does not run
-        state_pub.publish(_reordered(t0 + k * ms, q[k], dq[k]))
-    core.hold(3)  # states 1-3: the previous command in effect
-    want.append(core.step(4e-3, q[4], dq[4], qr[4], dqr[4])[0].tolist())
-    assert ros.spin_until(lambda: len(cmds) == 2, 3.0)
-    ros.spin_for(0.05)
-    assert cmds == want, (ctl._problem, ctl.counters)
-    assert ctl.counters['steps'] == 2 and ctl.counters['held_periods'] == 3
-
-
 def test_arrival_mode_skips_a_stale_state_and_holds_the_previous_command(ros) -> None:
     """A state older than state_timeout on arrival gives no command; the next fresh one holds the gap."""
     values = {'controller': 'pd', 'state_timeout': 0.05, 'reference_timeout': 5.0, 'torque_policy': 'clamp',

@@ -82,9 +82,10 @@ def test_command_hold_timeout_clamp_and_bad_commands(ros) -> None:
     assert ros.spin_until(lambda: list(got[-1].effort) == [0.0, 0.0], 2.0)
     assert plant.counters['stale_steps'] >= 1
     # wrong length and non-finite: dropped and counted, the torque stays as it was (zero)
-    for n, bad in enumerate([(1.0,), (math.nan, 0.0), (1.0, 2.0, 3.0)], 1):  # one at a time: it keeps the newest
-        send(*bad)
-        assert ros.spin_until(lambda n=n: plant.counters['bad_commands'] == n, 2.0)
+    send(1.0)
+    send(math.nan, 0.0)
+    send(1.0, 2.0, 3.0)
+    assert ros.spin_until(lambda: plant.counters['bad_commands'] == 3, 2.0)
     ros.spin_for(0.02)
     assert all(list(m.effort) == [0.0, 0.0] for m in got[-10:])
     # a best-effort publisher is heard as well
@@ -96,21 +97,6 @@ def test_command_hold_timeout_clamp_and_bad_commands(ros) -> None:
     send(500.0, -30.0)
     assert ros.spin_until(lambda: list(got[-1].effort) == [240.0, -20.0], 2.0)
     assert plant.counters['clamped_steps'] >= 1 and not plant.aborted
-
-
-def test_commands_that_came_while_the_plant_was_busy_give_the_newest(ros) -> None:
-    """Its command subscription keeps only the newest, as a drive applies the newest command it has."""
-    got = _collect(ros)
-    send = _command(ros)
-    plant = ros.node(PlantSim, {'command_timeout': 5.0})
-    assert ros.spin_until(lambda: plant.count_publishers(plant._cmd_sub.topic_name) >= 1 and len(got) > 5)
-    for u in range(1, 5):  # four commands while the plant does not run
-        send(float(u), -float(u))
-    time.sleep(0.1)
-    assert ros.spin_until(lambda: list(got[-1].effort) == [4.0, -4.0], 2.0)
-    ros.spin_for(0.05)
-    assert plant.counters['commands'] == 1
-    assert all(list(m.effort) in ([0.0, 0.0], [4.0, -4.0]) for m in got)
 
 
 def test_abort_policy_zero_torque_and_error_status(ros) -> None:
