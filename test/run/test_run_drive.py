@@ -53,9 +53,11 @@ def test_a_20_s_run_against_the_drive_completes_and_the_drive_applies_our_comman
     assert not foreign, foreign[:5]
     # ... commands that change from tick to tick, not one held (a loaded machine sends fewer: no rate is asserted)
     assert len({e for e in applied if e != (0.0, 0.0)}) > 1000, len(applied)
-    # ... after the configured 50 ms and a few ms of transport and latching (fitted over the whole bag)
+    # ... after the configured 50 ms and a few ms of transport and latching (fitted over the whole bag). The
+    # fit times each command by the recorder's log time, which comes after its publication: as a normal
+    # user, with the recorder at the default scheduler, the fit once came out at 49.89 ms
     total = s['applied_delay']['measured']['total']['ms']
-    assert 50.0 <= total < 65.0, s['applied_delay']
+    assert 49.0 <= total < 65.0, s['applied_delay']
     assert np.all(np.isfinite(s['error_deg']['rms'])), s['error_deg']
 
     c = report['counters']
