@@ -30,7 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -105,14 +105,7 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
         c1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
         dt = time.monotonic() - t0
     finally:
-        for p in procs.values():
-            p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+        stop_all(procs.values(), timeout=5.0)
     by_role = {role: node for node, role in FLOOR_ROLE.items()}
     for path in reports.values():
         text = path.read_text()
@@ -120,6 +113,23 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
         if timing is not None and text:
             timing.update({by_role[role]: t for role, t in json.loads(text).items()})
     return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in procs if c0[n] is not None and c1[n] is not None}
+
+
+def stop_all(procs: Iterable[subprocess.Popen[Any]], timeout: float) -> None:
+    """SIGINT to each, then SIGKILL to the session of any still running ``timeout`` s later.
+
+    Each was started in a session of its own (``start_new_session``): the kill takes what it started too.
+    """
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
 
 
 def run(out: Path, *args: str, timeout: float = 600.0, prefix: Sequence[str] = ()) -> dict[str, Any]:

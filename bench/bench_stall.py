@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'bench'))
 
 import numpy as np  # noqa: E402 -- after sys.path is set
-from bench_loop import run  # noqa: E402 -- after sys.path is set
+from bench_loop import run, stop_all  # noqa: E402 -- after sys.path is set
 from bench_shapes import user_prefix  # noqa: E402 -- after sys.path is set
 from host_watch import HostWatch, unavailable  # noqa: E402 -- after sys.path is set
 
@@ -65,7 +65,8 @@ def _argv(out: Path, mode: str, duration: float) -> tuple[list[str], dict[str, s
 def stalled_run(out: Path, mode: str, duration: float, at: float, stall_ms: float) -> dict[str, Any]:
     """One run with the loop process held for ``stall_ms`` (0: none), ``at`` s after it started; its summary."""
     argv, env = _argv(out, mode, duration)
-    p = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)
     text: list[str] = []
     stopped = None
     try:
@@ -88,13 +89,7 @@ def stalled_run(out: Path, mode: str, duration: float, at: float, stall_ms: floa
     finally:
         if stopped is not None:
             os.kill(stopped, signal.SIGCONT)
-        if p.poll() is None:  # the orchestrator ends its children on SIGINT
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=60.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_all([p], timeout=60.0)  # the orchestrator ends its children on SIGINT
     try:
         s = json.loads((out / 'summary.json').read_text())
     except OSError:

@@ -11,13 +11,12 @@ from delay_control import topics
 from delay_control.diagnostic_names import TASKS
 from delay_control.nodes.diagnostics import ERROR, Diagnostics
 from delay_control.nodes.gate import CountedPublisher, RunGate
+from delay_control.nodes.logs import Throttled
 from delay_control.nodes.pacing import LoopStats, Pacer
-from delay_control.nodes.logs import THROTTLE, Throttled
 from delay_control.nodes.parameters import SchemaParams, accepted_by
 from delay_control.nodes.qos import profile
 from delay_control.nodes.sources import Sources
 from delay_control.nodes.stamps import now_ns
-
 
 
 class LoopNode(Node):
@@ -43,8 +42,8 @@ class LoopNode(Node):
         self.sample_ns = 0
         #: The watched subscriptions (:meth:`Sources.subscription`): who may publish what this node takes.
         self.sources = Sources(self)
-        #: Warnings at most once per :data:`THROTTLE` each (``self.throttled('warning', key, text)``).
-        self.throttled = Throttled(self.get_logger(), THROTTLE)
+        #: Lines at most once per ``logs.THROTTLE`` each (``self.throttled('warning', key, text)``).
+        self.throttled = Throttled(self.get_logger())
 
     def hold(self, counters: Callable[[], Mapping[str, Any]], **kwargs: Any) -> RunGate:
         """Make :attr:`gate`, paused as ``start_paused`` says (``kwargs``: :class:`RunGate`'s)."""

@@ -23,7 +23,7 @@ from delay_control.wire import TrajectoryEncoder, WireError, decode_stamp
 
 _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
 #: The trajectory is evaluated this many samples at a time (one vectorised call): as cheap per sample
-#: as 1000 (about 1.2 us), but the tick that evaluates it takes about 0.25 ms, not 1.4, and in a composed
+#: as 1000 (about 1.2 us), but the tick that evaluates it takes about 0.25 ms, not 1.3, and in a composed
 #: process every node's callback waits behind it (bench/bench_generator.py).
 CHUNK = 200
 
