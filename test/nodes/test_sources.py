@@ -74,8 +74,14 @@ def test_plant_refuses_a_foreign_command_publisher_and_holds_zero_torque(ros) ->
     assert rogue in plant.sources.blocked and f'expected {ros.namespace}/delay_relay' in plant.sources.blocked
     watch = plant.sources.watches['command_source']
     assert watch.refused > 0 and watch.values()['command_source.foreign'] == rogue
-    # diagnostics: an ERROR that names the intruder (a run stops on it) and counts what was refused
+    # diagnostics: an ERROR that names the intruder (a run stops on it) and counts what was refused (the
+    # first comes at the block itself, before any refusal: wait for a periodic one; a normal user's run once
+    # took the first alone)
+    def refused(s: DiagnosticStatus) -> int:
+        return int({kv.key: kv.value for kv in s.values}.get('command_source.refused', 0))
+
     assert ros.spin_until(lambda: any(s.level == DiagnosticStatus.ERROR and rogue in s.message for s in diags), 5.0)
+    ros.spin_until(lambda: any(s.level == DiagnosticStatus.ERROR and refused(s) > 0 for s in diags), 5.0)
     last = next(s for s in reversed(diags) if s.level == DiagnosticStatus.ERROR)
     values = {kv.key: kv.value for kv in last.values}
     assert last.message.startswith('aborted: foreign publisher on') and int(values['command_source.refused']) > 0
