@@ -383,6 +383,7 @@ class Orchestrator:
                 self.log(f'while stopping: {type(err).__name__}: {err}')
         procs.stop(self.children, FAIL_TIMEOUTS if failed else STOP_TIMEOUTS)
         out = self.outcome
+        out.stop_s = (time.time_ns() - out.ended_ns) / 1e9
         out.stopped_by = {c.name: c.how_stopped or c.death() for c in self.children}
         rec = self.recorder
         if rec is not None and rec.proc.returncode != 0:
@@ -467,5 +468,6 @@ class Orchestrator:
                 out.status, out.error = 'failed', err
                 out.run_s = time.monotonic() - t_start
             finally:
+                out.ended_ns = time.time_ns()
                 self._shutdown()
         return out

@@ -19,6 +19,8 @@ class Outcome:
         domain_id: The ROS domain it ran on.
         connect_s: Wall time from the first process start to *connected*.
         run_s: Wall time from the start of the experiment to its stop.
+        ended_ns: When the run's end began (it completed, a failure was noticed, the user interrupted), Unix ns.
+        stop_s: Wall time from ``ended_ns`` until every process of the run was stopped and waited for.
         published: Exact messages published per topic (from the nodes' stop replies).
         recorded: Messages in the bag per topic.
         node_reports: Every node's stop reply (counters).
@@ -39,6 +41,8 @@ class Outcome:
     domain_id: int = 0
     connect_s: float = 0.0
     run_s: float = 0.0
+    ended_ns: int = 0
+    stop_s: float = 0.0
     published: dict[str, int] = field(default_factory=dict)
     recorded: dict[str, int] = field(default_factory=dict)
     node_reports: dict[str, dict[str, Any]] = field(default_factory=dict)

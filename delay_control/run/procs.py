@@ -30,7 +30,8 @@ class Child:
         argv: Its command line.
         log: Where its stdout and stderr go.
         proc: The process.
-        how_stopped: ``exited``, ``SIGINT``, ``SIGTERM`` or ``SIGKILL`` once stopped.
+        how_stopped: Once stopped, the signal that ended it (``SIGINT``, ``SIGTERM``, ``SIGKILL``), or how it
+            had ended before it was signalled (:meth:`death`: ``killed by SIGKILL``, ``exited with status 1``).
 
     """
 
@@ -114,7 +115,7 @@ def stop(children: Sequence[Child], timeouts: tuple[float, float] = (3.0, 2.0)) 
         live = [c for c in children if c.alive()]
         for c in children:
             if c.how_stopped is None and not c.alive():
-                c.how_stopped = 'exited'
+                c.how_stopped = c.death()
         if not live:
             return
         for c in live:

@@ -289,6 +289,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         'duration_s': plan.duration, 'rate_hz': plan.rate_hz, 'steps': plan.steps if plan.lockstep else None,
         'connect_s': outcome.connect_s, 'run_s': outcome.run_s,
         'cpu_s': outcome.cpu_s, 'stopped_by': outcome.stopped_by, 'realtime': outcome.realtime,
+        'ended_unix_ns': outcome.ended_ns, 'stop_s': outcome.stop_s,
         'shm_removed': outcome.shm_removed,
         # per period on the wall clock, per step in lockstep
         'cpu_us_per_tick': {n: c / max(plan.steps if plan.lockstep else outcome.run_s * plan.rate_hz, 1.0) * 1e6
@@ -361,6 +362,9 @@ def format_text(s: dict[str, Any]) -> str:
     lines = [head]
     if s['reason']:
         lines.append(f'  reason          {s["failed_node"] + ": " if s["failed_node"] else ""}{s["reason"]}')
+    if s.get('stopped_by'):  # how long ending it took, and how each process went
+        lines.append(f'  stopped         in {s["stop_s"]:.2f} s: '
+                     + ', '.join(f'{n} {how}' for n, how in s['stopped_by'].items()))
     end = s.get('stall_before_end')
     if end and end['ms'] >= STALL_MS:
         lines.append(f'  after a stall   the run ended {end["to_last_s"]:.2f} s after {end["ms"]:.0f} ms without a '

@@ -98,24 +98,29 @@ def test_a_run_that_ends_after_a_stall_of_its_loop_says_so(orchestrate, clamp_co
     assert 'after a stall' in text and f'{st["ms"]:.0f} ms without a joint state' in text, text
 
 
-def test_a_killed_node_ends_the_run_within_2_s_naming_it(orchestrate, clamp_config) -> None:
+def test_a_killed_node_ends_the_run_at_once_naming_it(orchestrate, clamp_config) -> None:
+    """Noticed at once, the rest stopped by SIGINT, no timeout waited out (the time to exit: bench/soak_orphans.py)."""
     o = orchestrate('killed', '--config', str(clamp_config), '--duration', LONG, '--processes', 'node')
     _running(o)
     victim = o.pids()['predictor_controller']
     killed_at = time.time_ns()
     steal0 = steal_ms()
     os.kill(victim, signal.SIGKILL)
-    t = time.monotonic()
     code = o.wait(timeout=30)
-    took = time.monotonic() - t
-    # the VM's own stalls are not the run's (CI once: 3.03 s, the loop stalled 1 s then; 0.83-0.93 s idle)
+    # the VM's own stalls are not the run's (CI once: 3.03 s to exit, the loop stalled 1 s then)
     stolen = (steal_ms() - steal0) / 1000
     stolen = stolen if math.isfinite(stolen) else 0.0
     text = o.text()
     assert code not in (0, 130), text
-    assert took - stolen < 2.0, f'{took:.2f} s, of which VM steal {stolen:.2f} s:\n{text}'
-    assert 'predictor_controller' in text and 'SIGKILL' in text
-    assert o.summary()['failed_node'] == 'predictor_controller'
+    s = o.summary()
+    # the orchestrator looks every 20 ms; 0.5 s leaves a busy machine's scheduling room, not a missed death
+    noticed = (s['ended_unix_ns'] - killed_at) / 1e9
+    assert 0 < noticed - stolen < 0.5, f'noticed {noticed:.3f} s after the kill, of which VM steal {stolen:.2f} s'
+    # every other process ended on its first signal, none on a timeout (a failed run waits 0.7 s for SIGINT)
+    others = {n: how for n, how in s['stopped_by'].items() if n != 'predictor_controller'}
+    assert set(others.values()) == {'SIGINT'} and s['stopped_by']['predictor_controller'] == 'killed by SIGKILL', s
+    assert s['stop_s'] > 0 and f'stopped         in {s["stop_s"]:.2f} s' in text
+    assert 'predictor_controller' in text and 'SIGKILL' in text and s['failed_node'] == 'predictor_controller'
     bag = open_bag(o.out / 'bag')
     assert not bag.truncated  # the recorder closed it
     cmd = bag.multi_array('/effort_command')
