@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import gc
 import math
 import os
@@ -190,11 +191,17 @@ def steal_ms() -> float:
     worst periods of a run are to be read beside it.
     """
     try:
-        with open('/proc/stat', encoding='ascii') as f:
-            fields = f.readline().split()
-        return int(fields[8]) * 1000.0 / os.sysconf('SC_CLK_TCK')
+        fd, ms_per_tick = _proc_stat()
+        fields = os.pread(fd, 256, 0).split(b'\n', 1)[0].split()
+        return int(fields[8]) * ms_per_tick
     except (OSError, IndexError, ValueError):
         return math.nan
+
+
+@functools.cache
+def _proc_stat() -> tuple[int, float]:
+    """``/proc/stat`` kept open, and ms per clock tick: each node's report reads it in the loop's thread."""
+    return os.open('/proc/stat', os.O_RDONLY | os.O_CLOEXEC), 1000.0 / os.sysconf('SC_CLK_TCK')
 
 
 def hold_cpu_latency(us: int) -> None:

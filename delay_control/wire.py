@@ -333,3 +333,49 @@ class Float64ArrayEncoder:
         """Return the message's bytes."""
         self._vec.pack_into(self._buf, self._data, *data)
         return bytes(self._buf)
+
+
+class KeyValue(NamedTuple):
+    """One ``diagnostic_msgs/KeyValue``."""
+
+    key: str
+    value: str
+
+
+class DiagnosticStatusMsg(NamedTuple):
+    """One ``diagnostic_msgs/DiagnosticStatus`` (``level``: 0 OK, 1 WARN, 2 ERROR, 3 STALE)."""
+
+    level: int
+    name: str
+    message: str
+    hardware_id: str
+    values: tuple[KeyValue, ...]
+
+
+def encode_diagnostics(stamp_ns: int, statuses: Sequence[DiagnosticStatusMsg]) -> bytes:
+    """Serialize a ``diagnostic_msgs/DiagnosticArray`` (empty ``frame_id``).
+
+    Once a period per node, in the loop's thread: rclpy's message objects and their conversion cost
+    more than the statistics they carry.
+    """
+    parts = [HEADER, _STAMP.pack(*divmod(stamp_ns, _NS)), b'\x01\x00\x00\x00\x00', bytes(3), _U32.pack(len(statuses))]
+    n = 20  # bytes so far, encapsulation header included: stamp, frame_id '' (length 1, NUL), padding, count
+    for st in statuses:
+        if not 0 <= st.level <= 255:
+            raise ValueError(f'diagnostic level {st.level} is not a byte')
+        parts.append(bytes((st.level,)))
+        n += 1
+        for text in (st.name, st.message, st.hardware_id, None, *(s for kv in st.values for s in kv)):
+            pad = -(n - 4) % 4
+            if pad:
+                parts.append(bytes(pad))
+                n += pad
+            if text is None:  # the values' count, before their strings
+                parts.append(_U32.pack(len(st.values)))
+                n += 4
+                continue
+            data = text.encode('utf-8')
+            parts.append(_U32.pack(len(data) + 1))
+            parts.append(data + b'\x00')
+            n += 5 + len(data)
+    return b''.join(parts)

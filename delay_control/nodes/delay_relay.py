@@ -21,7 +21,7 @@ from delay_control.core.delay_line import DelaySchedule
 from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.messages import message_class
-from delay_control.nodes.pacing import percentiles_ms
+from delay_control.nodes.pacing import percentiles_ms, window
 from delay_control.nodes.process import run
 from delay_control.nodes import release
 from delay_control.nodes.qos import profile
@@ -69,8 +69,8 @@ class DelayRelay(LoopNode):
         self.counters = {'received': 0, 'relayed': 0, 'dropped': 0, 'overflow': 0, 'superseded': 0, 'failed': 0}
         self._index = 0  # inputs seen
         self._last_release = -(2**62)  # wall: ns; lockstep: input index
-        self._errors: list[int] = []  # hold time minus delay_i, ns
-        self._held: list[int] = []  # hold time (arrival to publication), ns
+        self._errors = window()  # hold time minus delay_i, ns
+        self._held = window()  # hold time (arrival to publication), ns
         self._new_overflow = 0
         self._queue: deque[tuple[int, int, int, bytes]] = deque()  # lockstep: (due, input index, 0, data)
         self.capacity = self._capacity()
@@ -230,14 +230,14 @@ class DelayRelay(LoopNode):
                                   'release': 'lockstep' if self._release is None else self._release.kind}
         self._collect()
         values.update(self.stats.report())
-        errs, self._errors = self._errors, []
-        held, self._held = self._held, []
+        errs, self._errors = self._errors, window()
+        held, self._held = self._held, window()
         values.update({f'delay_error_{k}': v for k, v in percentiles_ms(errs).items()})
         values.update({f'applied_delay_{k}': v for k, v in percentiles_ms(held).items()})
         values.update(self.counters)
         values['buffered'] = self.buffered
         values['capacity'] = self.capacity
-        values['missed_deadlines'] = sum(1 for e in errs if e > 1e9 / self.rate_hz)
+        values['missed_deadlines'] = int(np.count_nonzero(np.asarray(errs) > 1e9 / self.rate_hz))
         level, message = OK, 'relaying'
         if self._new_overflow:
             level, message = WARN, f'{self._new_overflow} messages refused: buffer full'

@@ -6,14 +6,14 @@ import itertools
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 
 from delay_control import diagnostic_names as diag_names
-from delay_control import realtime, topics
+from delay_control import realtime, topics, wire
 from delay_control.nodes.qos import profile
 from delay_control.nodes.scheduling import APPLIED
-from delay_control.nodes.stamps import set_stamp, steady_clock
+from delay_control.nodes.stamps import steady_clock
 
 if TYPE_CHECKING:
     from delay_control.nodes.gate import RunGate
@@ -59,7 +59,7 @@ class Diagnostics:
         self._clock = steady_clock()
         self._phase = PHASES[next(_made) % len(PHASES)]
         self._timer = self._starter = None
-        self.last: DiagnosticStatus | None = None
+        self.last: wire.DiagnosticStatusMsg | None = None
         self.set_period(period)
 
     def set_period(self, period: float) -> None:
@@ -90,15 +90,8 @@ class Diagnostics:
             values = {**values, 'sched_policy': APPLIED['policy'], 'sched_priority': APPLIED['priority'],
                       'memory_locked': APPLIED['memory_locked'], 'gc': APPLIED['gc'],
                       'cpu_latency_us': APPLIED.get('cpu_latency_us')}
-        st = DiagnosticStatus(
-            level=bytes([level]) if isinstance(level, int) else level,
-            name=self.name,
-            message=message,
-            hardware_id=self.hardware_id,
-            values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()],
-        )
+        st = wire.DiagnosticStatusMsg(level[0] if isinstance(level, bytes) else int(level), self.name, message,
+                                      self.hardware_id, tuple(wire.KeyValue(k, _fmt(v)) for k, v in values.items()))
         self.last = st
-        arr = DiagnosticArray(status=[st])
-        set_stamp(arr.header.stamp, self._stamp())
-        self._pub.publish(arr)
+        self._pub.publish(wire.encode_diagnostics(self._stamp(), (st,)))  # serialized (wire)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from array import array
 from typing import Any
 
 import numpy as np
@@ -78,8 +79,8 @@ class LoopStats:
     """
 
     def __init__(self) -> None:
-        self._ticks: list[int] = []  # periods, ns
-        self._exec: list[int] = []  # execution times, ns
+        self._ticks = window()  # periods, ns
+        self._exec = window()  # execution times, ns
         self._last_tick: int | None = None
         self._started: int | None = None
         self._steps = 0
@@ -124,11 +125,16 @@ class LoopStats:
                    period_max_ms=ticks[-1] * 1e-6 if ticks.size else math.nan)
         out.update(_stats('periodicity', 1e9 / ticks[ticks > 0]))
         out.update(_stats('execution_time', np.asarray(self._exec, dtype=np.float64) * 1e-3))
-        self._ticks = []
-        self._exec = []
+        self._ticks = window()
+        self._exec = window()
         self._steps = 0
         self._window_start = now
         return out
+
+
+def window() -> array[int]:
+    """A window's samples, ns: appended as cheaply as to a list, read by numpy without a conversion."""
+    return array('q')
 
 
 def quantiles(ordered: np.ndarray, qs: tuple[float, ...]) -> tuple[float, ...]:
@@ -157,7 +163,7 @@ def _stats(name: str, values: np.ndarray) -> dict[str, float]:
             f'{name}.min': float(values.min()), f'{name}.max': float(values.max())}
 
 
-def percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float]:
+def percentiles_ms(values_ns: array[int] | list[int] | list[float]) -> dict[str, float]:
     """Return mean, p99 and max of nanosecond values, in ms (NaN when empty)."""
     if not len(values_ns):
         return {'mean_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan}

@@ -23,7 +23,7 @@ from delay_control.core.integrate import rk4_hold
 from delay_control.core.sensing import PlantSensing, from_params
 from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
-from delay_control.nodes.pacing import percentiles_ms
+from delay_control.nodes.pacing import percentiles_ms, window
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
 from delay_control.nodes.stamps import steady_clock
@@ -64,7 +64,7 @@ class PlantSim(LoopNode):
         # wall mode: recent good commands (arrival time on the node clock, torque), oldest first
         self._cmds: deque[tuple[int, tuple[float, float]]] = deque(maxlen=256)
         self._last_latched = -1
-        self._latency: list[int] = []
+        self._latency = window()
         self._new_problems = 0
         self._encoder = JointStateEncoder(self.joint_names)  # serialized: no message objects per tick
         self.max_steps = int(v['max_steps'])
@@ -81,7 +81,7 @@ class PlantSim(LoopNode):
             self.running = False
             self._ready_since: float | None = None
             self._published_mono = time.monotonic()
-            self._waits: list[int] = []
+            self._waits = window()
             self._clock_pub = self.publisher(Clock, topics.CLOCK.name, topics.CLOCK.qos(lock))
             self._start_timer = self.create_timer(0.02, self._try_start, clock=steady_clock())
         else:
@@ -309,7 +309,7 @@ class PlantSim(LoopNode):
         level, message = OK, 'running'
         if self.lockstep:
             waits = percentiles_ms(self._waits)
-            self._waits = []
+            self._waits = window()
             values.update({f'command_wait_{k}': v for k, v in waits.items()})
             waited = time.monotonic() - self._published_mono
             if not self.running:
@@ -321,7 +321,7 @@ class PlantSim(LoopNode):
                 self.throttled('warning', 'no command back', message)
         else:
             lat = percentiles_ms(self._latency)
-            self._latency = []
+            self._latency = window()
             values.update({f'command_latency_{k}': v for k, v in lat.items()})
             if not self._cmds:
                 message = 'running, no command received yet (zero torque)'

@@ -25,7 +25,7 @@ from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
 from delay_control.core.delay_estimator import DelayEstimator
 from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
-from delay_control.nodes.pacing import percentiles_ms
+from delay_control.nodes.pacing import percentiles_ms, window
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
 from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, WireError, decode_trajectory
@@ -90,7 +90,7 @@ class PredictorController(LoopNode):
         self._wall_refs: deque[_Sample] = deque(maxlen=_WALL_REFS)  # wall: the newest few, oldest first
         self._ref_error: str | None = None
         self._last_t: int | None = None
-        self._ages: list[int] = []  # wall: age of the state each step used, ns
+        self._ages = window()  # wall: age of the state each step used, ns
         self._sq_error = [0.0, 0.0, 0.0]  # sum of squared tracking errors per link, steps (the running RMS)
         self._t_base: int | None = None  # stamp of the first state stepped: the core's t = 0
         self._faulted = False
@@ -554,7 +554,7 @@ class PredictorController(LoopNode):
         if sq[2]:  # as the controller sees it: its state against the reference it used
             values['tracking_rms_deg'] = ' '.join(f'{math.degrees(math.sqrt(v / sq[2])):.4f}' for v in sq[:2])
         if not self.lockstep:
-            ages, self._ages = self._ages, []
+            ages, self._ages = self._ages, window()
             values.update({f'state_age_{k}': v for k, v in percentiles_ms(ages).items()})
         level, message = OK, 'controlling'
         if self._new_problems or (not self.lockstep and (self._state is None or self._ref is None)):

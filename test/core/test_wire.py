@@ -117,3 +117,32 @@ def test_the_stream_decoder_equals_the_full_decoder_whatever_the_stream_does() -
         assert dec.decode(data) == wire.decode_joint_state(data)
     with pytest.raises(wire.WireError):
         dec.decode(data[:-9])
+
+
+DA = 'diagnostic_msgs/msg/DiagnosticArray'
+
+
+@pytest.mark.parametrize('statuses', [
+    [wire.DiagnosticStatusMsg(0, 'plant_sim: arm simulation', 'running', '/plant_sim',
+                              tuple(wire.KeyValue(f'key_{i}', f'{i * 1.25:.6g}') for i in range(37)))],
+    [wire.DiagnosticStatusMsg(2, 'a', '', '', ()), wire.DiagnosticStatusMsg(3, 'bc', 'stale ü', 'x',
+                                                                               (wire.KeyValue('', 'v'),))],
+    [],
+])
+def test_diagnostics_encoder_writes_rosbags_bytes(statuses) -> None:
+    """Byte for byte what rosbags serializes: every length and padding of its strings and sequences."""
+    T = TS.types
+    ref = T[DA](header=_header(1_797_000_000_123_456_789), status=[
+        T['diagnostic_msgs/msg/DiagnosticStatus'](
+            level=s.level, name=s.name, message=s.message, hardware_id=s.hardware_id,
+            values=[T['diagnostic_msgs/msg/KeyValue'](key=k, value=v) for k, v in s.values]) for s in statuses])
+    data = wire.encode_diagnostics(1_797_000_000_123_456_789, statuses)
+    assert data == bytes(TS.serialize_cdr(ref, DA))
+    back = TS.deserialize_cdr(data, DA)
+    assert [(s.level, s.name, s.message, s.hardware_id, [(kv.key, kv.value) for kv in s.values])
+            for s in back.status] == [(s.level, s.name, s.message, s.hardware_id, list(s.values)) for s in statuses]
+
+
+def test_diagnostics_encoder_refuses_a_level_that_is_no_byte() -> None:
+    with pytest.raises(ValueError, match='level 256'):
+        wire.encode_diagnostics(0, [wire.DiagnosticStatusMsg(256, 'a', '', '', ())])

@@ -39,21 +39,21 @@ def test_loop_stats_periodicity_in_hz_and_execution_time_in_us(monkeypatch) -> N
 def test_loop_stats_give_the_vm_steal_of_each_window(monkeypatch, tmp_path) -> None:
     """From /proc/stat's first line (steal is its 8th number, in USER_HZ ticks), the difference per window."""
     stat = tmp_path / 'stat'
-    real_open = open
 
     def proc_stat(steal: int) -> None:
         stat.write_text(f'cpu  10 0 20 300 4 0 1 {steal} 0 0\ncpu0 5 0 10 150 2 0 1 0 0 0\n')
 
-    monkeypatch.setattr('builtins.open',
-                        lambda path, *a, **k: real_open(stat if path == '/proc/stat' else path, *a, **k))
     hz = os.sysconf('SC_CLK_TCK')
     proc_stat(7)
+    fd = os.open(stat, os.O_RDONLY)  # read again from its start at each report, as /proc/stat is
+    monkeypatch.setattr('delay_control.realtime._proc_stat', lambda: (fd, 1000.0 / hz))
     stats = LoopStats()
     proc_stat(7 + 3 * hz // 100)  # 30 ms of steal in the first window
     assert stats.report()['steal_ms'] == pytest.approx(30.0)
     assert stats.report()['steal_ms'] == 0.0  # none since
     stat.write_text('')
     assert math.isnan(stats.report()['steal_ms'])  # unknown, never a number made up
+    os.close(fd)
 
 
 def test_loop_stats_without_ticks_gives_nan_and_done_without_tick_records_nothing() -> None:
