@@ -228,6 +228,51 @@ def test_idle_topics_are_flushed(tmp_path: Path) -> None:
     assert not open_bag(tmp_path / 'idle').truncated
 
 
+def test_write_only_queues_the_writer_thread_compresses_and_writes(tmp_path: Path) -> None:
+    """A caller is never held while a chunk is compressed: every MCAP call of the messages is the thread's."""
+    import threading
+
+    bag = BagWriter(tmp_path / 'threads', chunk_size=8192)
+    calls: list[str] = []
+    for name in ('add_message', 'flush'):
+        real = getattr(bag._mcap, name)
+
+        def traced(*a, __real=real, **k):
+            calls.append(threading.current_thread().name)
+            return __real(*a, **k)
+
+        setattr(bag._mcap, name, traced)
+    bag.add_topic('/a', JS)
+    for i in range(2000):
+        bag.write('/a', 10**9 + i * 10**6, ser(JS, joint_state(10**9 + i * 10**6, ['j'], [float(i)])))
+    deadline = time.monotonic() + 5.0
+    while len(calls) < 2000 + 2 and time.monotonic() < deadline:  # every message, and a chunk flushed or two
+        time.sleep(0.01)
+    assert not bag._queue and len(calls) >= 2002 and set(calls) == {'bag-write:threads'}, set(calls)
+    bag.close()
+    back = open_bag(tmp_path / 'threads')
+    assert not back.truncated and back.message_count == 2000
+    np.testing.assert_array_equal(back.joint_states('/a').position[:, 0], np.arange(2000.0))  # in order
+
+
+def test_a_failure_of_the_writer_thread_is_raised_by_the_next_call(tmp_path: Path) -> None:
+    bag = BagWriter(tmp_path / 'full')
+    bag.add_topic('/a', JS)
+
+    def no_space(*_a: object, **_k: object) -> None:
+        raise OSError(28, 'No space left on device')
+
+    bag._mcap.add_message = no_space
+    bag.write('/a', 1, ser(JS, joint_state(1, ['j'], [1.0])))
+    deadline = time.monotonic() + 5.0
+    while bag._error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(BagWriteError, match='writing failed: OSError.*No space left'):
+        bag.write('/a', 2, ser(JS, joint_state(2, ['j'], [2.0])))
+    with pytest.raises(BagWriteError, match='No space left'):
+        bag.close()
+
+
 def test_damaged_chunk_in_complete_file(tmp_path: Path) -> None:
     write_sample_bag(tmp_path / 'raw', n=200, compression=None, chunk_size=4096)
     mcap = tmp_path / 'raw' / 'raw_0.mcap'

@@ -1,11 +1,15 @@
 """Crash-safe rosbag2-compatible MCAP writer (no rclpy), laid out as ``ros2 bag record -s mcap`` of Jazzy.
 
 So ``ros2 bag info/play/reindex``, Foxglove and PlotJuggler open the result; :class:`BagWriter` lists the
-layout. Crash safety: the open chunk is closed and handed to the OS whenever it is ``chunk_size`` bytes
-long and at the latest ``flush_interval`` seconds after its first message (a background thread covers
-idle periods). A recorder killed with SIGKILL therefore loses at most the last ``flush_interval``
-seconds; the file then has no summary, footer nor ``metadata.yaml``, and
-:func:`delay_control.bag.open_bag` / :func:`delay_control.bag.recover_bag` read or repair it.
+layout. :meth:`BagWriter.write` only queues a message; a writer thread takes the queue every few
+milliseconds, as rosbag2's cache consumer does, so a caller is never held while a chunk is compressed
+and written (25-50 ms of CPU for a second of the loop's topics): a recorder's executor keeps taking
+messages, and their log times stay the times they arrived. Crash safety: the open chunk is closed and
+handed to the OS whenever it is ``chunk_size`` bytes long and at the latest ``flush_interval`` seconds
+after its first message arrived. A recorder killed with SIGKILL therefore loses at most the last
+``flush_interval`` seconds (and the few milliseconds queued); the file then has no summary, footer nor
+``metadata.yaml``, and :func:`delay_control.bag.open_bag` / :func:`delay_control.bag.recover_bag` read or
+repair it.
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ if TYPE_CHECKING:
 # rosbag2 keeps libmcap's default 'libmcap <version>'; same '<library> <version>' form here.
 LIBRARY = f'delay_control.bag {__version__} (mcap-python {mcap_version})'
 _MESSAGE_OVERHEAD = 31  # record opcode+length (9) + message header (22)
+#: How often the writer thread takes the queue, s.
+_POLL = 0.005
 _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none': CompressionType.NONE}
 
 
@@ -136,7 +142,10 @@ class BagWriter:
         self._fsync = fsync
         self._store = jazzy_typestore() if typestore is None else typestore
 
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the queue, the counts, the topics: held for microseconds
+        self._mcap_lock = threading.Lock()  # the MCAP writer and the file: held while a chunk is written
+        self._queue: list[tuple[int, int, int, int, bytes, float]] = []
+        self._error: BaseException | None = None
         self._file = self.mcap_path.open('xb')
         # The mcap writer never closes chunks itself: this class decides when (see write()).
         self._mcap = McapWriter(self._file, chunk_size=1 << 62, compression=_COMPRESSION[key])
@@ -155,7 +164,7 @@ class BagWriter:
         self._flush_locked(force=True)
 
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._flusher, name=f'bag-flush:{self.path.name}', daemon=True)
+        self._thread = threading.Thread(target=self._consume, name=f'bag-write:{self.path.name}', daemon=True)
         self._thread.start()
 
     # -- topics -----------------------------------------------------------------
@@ -184,7 +193,7 @@ class BagWriter:
             BagWriteError: Closed writer, or the topic exists with another type.
             UnknownTypeError: Type unknown and no ``msgdef`` given.
         """
-        with self._lock:
+        with self._mcap_lock, self._lock:
             self._check_open()
             if name in self._topics:
                 cid = self._topics[name]
@@ -230,7 +239,7 @@ class BagWriter:
         data: bytes | bytearray | memoryview,
         publish_time_ns: int | None = None,
     ) -> None:
-        """Append one serialised message (nothing is deserialised).
+        """Queue one serialised message (nothing is deserialised); the writer thread writes it.
 
         Args:
             topic: Topic name or the id returned by :meth:`add_topic`.
@@ -239,38 +248,56 @@ class BagWriter:
             publish_time_ns: Send time; defaults to ``timestamp_ns``.
 
         Raises:
-            BagWriteError: Closed writer or unknown topic.
+            BagWriteError: Closed writer, unknown topic, or the writer thread failed (disk full, ...).
         """
         with self._lock:
             if self._closed:
                 self._check_open()
+            self._check_writing()
             cid = self._topics.get(topic) if isinstance(topic, str) else topic
             if cid not in self._counts:
                 msg = f'topic {topic!r} was not added; known: {sorted(self._topics)}'
                 raise BagWriteError(msg)
             stamp = int(timestamp_ns)
-            self._mcap.add_message(
-                channel_id=cid,
-                log_time=stamp,
-                data=data,
-                publish_time=stamp if publish_time_ns is None else int(publish_time_ns),
-                sequence=self._counts[cid] & 0xFFFFFFFF,  # recorder-assigned counter per topic
-            )
+            seq = self._counts[cid] & 0xFFFFFFFF  # recorder-assigned counter per topic
             self._counts[cid] += 1
             self._start = min(self._start, stamp)
             self._end = max(self._end, stamp)
-            now = time.monotonic()
-            if not self._pending:
-                self._pending_since = now
-            self._pending += _MESSAGE_OVERHEAD + len(data)
-            if self._pending >= self._chunk_size or now - self._pending_since >= self._interval:
-                self._flush_locked()
+            self._queue.append((cid, stamp, stamp if publish_time_ns is None else int(publish_time_ns), seq,
+                                data if isinstance(data, bytes) else bytes(data), time.monotonic()))
 
     def flush(self) -> None:
-        """Close the open chunk and hand everything to the OS now."""
+        """Write what is queued, close the open chunk and hand everything to the OS now."""
         with self._lock:
-            if not self._closed:
-                self._flush_locked(force=True)
+            if self._closed:
+                return
+        self._write_queued(force=True)
+
+    def _check_writing(self) -> None:
+        if self._error is not None:
+            msg = f'bag {self.path}: writing failed: {type(self._error).__name__}: {self._error}'
+            raise BagWriteError(msg) from self._error
+
+    def _write_queued(self, *, force: bool = False) -> None:
+        """Write the queue into the open chunk; close it when full, ``flush_interval`` old, or ``force``."""
+        with self._mcap_lock:
+            self._check_writing()
+            with self._lock:
+                batch, self._queue = self._queue, []
+            try:
+                for cid, log_time, publish_time, seq, data, arrived in batch:
+                    self._mcap.add_message(channel_id=cid, log_time=log_time, data=data,
+                                           publish_time=publish_time, sequence=seq)
+                    if not self._pending:
+                        self._pending_since = arrived
+                    self._pending += _MESSAGE_OVERHEAD + len(data)
+                    if self._pending >= self._chunk_size:
+                        self._flush_locked()
+                if force or (self._pending and time.monotonic() - self._pending_since >= self._interval):
+                    self._flush_locked(force=force)
+            except BaseException as err:
+                self._error = err
+                raise
 
     def _flush_locked(self, *, force: bool = False) -> None:
         if self._pending or force:
@@ -279,21 +306,13 @@ class BagWriter:
                 os.fsync(self._file.fileno())
         self._pending = 0
 
-    def _flusher(self) -> None:
-        # Flushes chunks that no further write() would close, e.g. when topics go quiet.
-        wait = self._interval
-        while not self._stop.wait(wait):
-            with self._lock:
-                if self._closed:
-                    return
-                wait = self._interval
-                if self._pending:
-                    due = self._pending_since + self._interval - time.monotonic()
-                    if due <= 0:
-                        self._flush_locked()
-                    else:
-                        wait = due
-            wait = max(wait, 0.005)
+    def _consume(self) -> None:
+        # The writer thread: the queue every _POLL s, until close() (which writes what is left).
+        while not self._stop.wait(_POLL):
+            try:
+                self._write_queued()
+            except BaseException:  # noqa: BLE001 - kept in _error: the next write(), flush() or close() raises it
+                return
 
     # -- closing ----------------------------------------------------------------
 
@@ -330,6 +349,11 @@ class BagWriter:
         self._stop.set()
         if self._thread is not threading.current_thread():
             self._thread.join()
+        try:
+            self._write_queued()  # what the thread had not taken yet
+        except BaseException:
+            self._file.close()
+            raise
         info = self.metadata()
         if self.custom:
             self._mcap.add_metadata(CUSTOM_RECORD, dict(self.custom))
