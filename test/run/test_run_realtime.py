@@ -112,6 +112,9 @@ def test_realtime_off_keeps_the_default_scheduler(orchestrate, clamp_config) -> 
     assert o.wait(timeout=120) == 0, o.text()
     got = o.summary()['realtime']
     assert {v['applied']['policy'] for v in got.values()} == {'other'}, got
+    # the recorder times every message: its collector is frozen even so (a privilege it does not need)
+    assert got['delay_control_recorder']['applied']['gc'] == 'freeze', got['delay_control_recorder']
+    assert {v['applied']['gc'] for n, v in got.items() if n != 'delay_control_recorder'} == {'default'}, got
 
 
 class _Probe:
