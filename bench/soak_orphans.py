@@ -157,7 +157,7 @@ def soak(mode: str, n: int, out: Path, config: Path, realtime: str, processes: s
     key = 'last_death_s' if kill == 'orchestrator' else 'exit_s'
     times = sorted(float(r[key]) for r in results if key in r)  # type: ignore[arg-type]
     row: dict[str, object] = {'mode': mode, 'kill': kill, 'passes': sum(bool(r['ok']) for r in results), 'tries': n,
-                              'worst_s': times[-1] if times else None,
+                              'within_1s': sum(t < 1.0 for t in times), 'worst_s': times[-1] if times else None,
                               'p50_s': times[len(times) // 2] if times else None,
                               'failures': [r for r in results if not r['ok']]}
     if bare:
@@ -173,7 +173,7 @@ def _line(r: dict[str, object]) -> str:
         return '-' if v is None else f'{v:.3f} s'
     if r['kill'] == 'orchestrator':
         return (f'{r["mode"]}: {r["passes"]} of {r["tries"]} passed (every process gone within {GONE_WITHIN:g} s), '
-                f'worst time to last death {s(r["worst_s"])}')
+                f'{r["within_1s"]} within 1 s (issue 9), worst time to last death {s(r["worst_s"])}')
     return (f'{r["mode"]}, {r["kill"]} killed: {r["passes"]} of {r["tries"]} passed (exit non-zero naming it within '
             f'{EXIT_WITHIN:g} s, nothing left); exit p50 {s(r["p50_s"])}, worst {s(r["worst_s"])}; worst noticed '
             f'{s(r["worst_noticed_s"])}, worst stop {s(r["worst_stop_s"])}, worst steal {s(r["worst_steal_s"])}; '
