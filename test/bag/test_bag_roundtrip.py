@@ -255,6 +255,21 @@ def test_write_only_queues_the_writer_thread_compresses_and_writes(tmp_path: Pat
     np.testing.assert_array_equal(back.joint_states('/a').position[:, 0], np.arange(2000.0))  # in order
 
 
+def test_a_producer_faster_than_the_writer_thread_is_held_back(tmp_path: Path) -> None:
+    """Offline writers (bench_report's hour) outpace the thread: write() then writes the queue itself."""
+    from delay_control.bag.storage import writer
+
+    data = ser(JS, joint_state(1, ['j'], [1.0])) + bytes(4000)  # trailing bytes: the bag stores them as they are
+    with BagWriter(tmp_path / 'fast') as bag:
+        bag.add_topic('/a', JS)
+        most = 0
+        for i in range(6 * writer._QUEUE_LIMIT // len(data)):
+            bag.write('/a', i + 1, data)
+            most = max(most, bag._queued)
+    assert most < writer._QUEUE_LIMIT
+    assert open_bag(tmp_path / 'fast').message_count == 6 * writer._QUEUE_LIMIT // len(data)
+
+
 def test_a_failure_of_the_writer_thread_is_raised_by_the_next_call(tmp_path: Path) -> None:
     bag = BagWriter(tmp_path / 'full')
     bag.add_topic('/a', JS)

@@ -54,6 +54,9 @@ LIBRARY = f'delay_control.bag {__version__} (mcap-python {mcap_version})'
 _MESSAGE_OVERHEAD = 31  # record opcode+length (9) + message header (22)
 #: How often the writer thread takes the queue, s.
 _POLL = 0.005
+#: Queued bytes from which write() writes the queue itself: a producer faster than the thread (a bag
+#: written offline) is held back, and memory stays bounded.
+_QUEUE_LIMIT = 8 << 20
 _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none': CompressionType.NONE}
 
 
@@ -145,6 +148,7 @@ class BagWriter:
         self._lock = threading.Lock()  # the queue, the counts, the topics: held for microseconds
         self._mcap_lock = threading.Lock()  # the MCAP writer and the file: held while a chunk is written
         self._queue: list[tuple[int, int, int, int, bytes, float]] = []
+        self._queued = 0  # bytes
         self._error: BaseException | None = None
         self._file = self.mcap_path.open('xb')
         # The mcap writer never closes chunks itself: this class decides when (see write()).
@@ -265,6 +269,10 @@ class BagWriter:
             self._end = max(self._end, stamp)
             self._queue.append((cid, stamp, stamp if publish_time_ns is None else int(publish_time_ns), seq,
                                 data if isinstance(data, bytes) else bytes(data), time.monotonic()))
+            self._queued += len(data)
+            behind = self._queued >= _QUEUE_LIMIT
+        if behind:
+            self._write_queued()
 
     def flush(self) -> None:
         """Write what is queued, close the open chunk and hand everything to the OS now."""
@@ -284,6 +292,7 @@ class BagWriter:
             self._check_writing()
             with self._lock:
                 batch, self._queue = self._queue, []
+                self._queued = 0
             try:
                 for cid, log_time, publish_time, seq, data, arrived in batch:
                     self._mcap.add_message(channel_id=cid, log_time=log_time, data=data,
