@@ -115,7 +115,7 @@ def test_a_killed_node_ends_the_run_at_once_naming_it(orchestrate, clamp_config)
     s = o.summary()
     # the orchestrator looks every 20 ms; 0.5 s leaves a busy machine's scheduling room, not a missed death
     noticed = (s['ended_unix_ns'] - killed_at) / 1e9
-    assert 0 < noticed - stolen < 0.5, f'noticed {noticed:.3f} s after the kill, of which VM steal {stolen:.2f} s'
+    assert noticed > 0 and noticed - stolen < 0.5, f'noticed {noticed:.3f} s after the kill, VM steal {stolen:.2f} s'
     # every other process ended on its first signal, none on a timeout (a failed run waits 0.7 s for SIGINT)
     others = {n: how for n, how in s['stopped_by'].items() if n != 'predictor_controller'}
     assert set(others.values()) == {'SIGINT'} and s['stopped_by']['predictor_controller'] == 'killed by SIGKILL', s

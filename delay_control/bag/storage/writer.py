@@ -151,7 +151,7 @@ class BagWriter:
         self._queued = 0  # bytes
         self._error: BaseException | None = None
         self._file = self.mcap_path.open('xb')
-        # The mcap writer never closes chunks itself: this class decides when (see write()).
+        # The mcap writer never closes chunks itself: this class decides when (see _write_queued()).
         self._mcap = McapWriter(self._file, chunk_size=1 << 62, compression=_COMPRESSION[key])
         self._mcap.start(profile=Profile.ROS2, library=LIBRARY)
         if self.config is not None:
