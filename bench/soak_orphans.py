@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT))  # the checkout's package, as its children import 
 
 from delay_control import configs  # noqa: E402 -- after sys.path is set
 from delay_control.realtime import steal_ms  # noqa: E402 -- after sys.path is set
+from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.run import shm  # noqa: E402 -- after sys.path is set
 from delay_control.run.procs import running  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import PROCESS_SHAPES  # noqa: E402 -- after sys.path is set
@@ -148,7 +149,8 @@ def soak(mode: str, n: int, out: Path, config: Path, realtime: str, processes: s
     """``n`` tries in ``mode`` (``idle`` or ``busy``)."""
     results = []
     with busy_loops(mode == 'busy', n * 150.0):  # bounded: they end by themselves even if this script is killed
-        bare = [bare_exit_s(_env()) for _ in range(3)] if kill != 'orchestrator' else []
+        bare_env = ros_environ(claim_domain(), _env()) if kill != 'orchestrator' else {}  # a domain of its own
+        bare = [bare_exit_s(bare_env) for _ in range(3)] if bare_env else []
         for i in range(n):
             r = one_try(out / f'{mode}_{i:03d}', config, realtime, processes, kill)
             results.append(r)
