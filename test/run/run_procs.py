@@ -13,6 +13,7 @@ stay private.  Every orchestrator a test starts, and every process it started (l
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -227,3 +228,10 @@ def user_dir(prefix: str) -> Path:
     path = Path(tempfile.mkdtemp(prefix=prefix))
     path.chmod(0o777)
     return path
+
+
+def worst_period_p99_ms(summary: dict) -> float:
+    """The run's worst node period p99, ms (0 if none): how late its own loop ran, for bounds that grow with it."""
+    vals = [d['period_p99_ms'] for n, d in summary['timing'].items()
+            if n != 'stamps_ms' and math.isfinite(d.get('period_p99_ms', math.nan))]
+    return max(vals, default=0.0)

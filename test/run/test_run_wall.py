@@ -15,7 +15,7 @@ from delay_control.analysis.recording import load_recording
 from delay_control.bag import open_bag, recover_bag
 from delay_control.realtime import steal_ms
 
-from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
+from run_procs import clamp_config, orchestrate, worst_period_p99_ms  # noqa: F401 - fixtures
 
 #: A run that outlasts every test below (each ends it early).
 LONG = '60'
@@ -38,7 +38,7 @@ def test_wall_run_of_3_s_completes_with_a_summary(orchestrate, clamp_config) -> 
     # loop's own sample or two (read, compute, latch), more where the run's own periods were longer
     # (CI in a slow period: p50 55 ms); set beside the relay's own figure
     arm = s['applied_delay']['measured']['per_command']
-    late = max(d['period_p99_ms'] for n, d in s['timing'].items() if n != 'stamps_ms')
+    late = worst_period_p99_ms(s)
     assert 50.0 <= arm['p50_ms'] <= 50.0 + max(4.0, late) and arm['commands_applied'] > 1000, (arm, late)
     assert s['applied_delay']['agreement']['verdict'] and 'relay vs arm' in text
     assert s['messages']['/joint_states']['recorded'] > 1000
