@@ -358,24 +358,17 @@ def encode_diagnostics(stamp_ns: int, statuses: Sequence[DiagnosticStatusMsg]) -
     Once a period per node, in the loop's thread: rclpy's message objects and their conversion cost
     more than the statistics they carry.
     """
-    parts = [HEADER, _STAMP.pack(*divmod(stamp_ns, _NS)), b'\x01\x00\x00\x00\x00', bytes(3), _U32.pack(len(statuses))]
-    n = 20  # bytes so far, encapsulation header included: stamp, frame_id '' (length 1, NUL), padding, count
+    b = _Builder()
+    _STAMP.pack_into(b.buf, _header(b), *divmod(stamp_ns, _NS))
+    b.u32(len(statuses))
     for st in statuses:
         if not 0 <= st.level <= 255:
             raise ValueError(f'diagnostic level {st.level} is not a byte')
-        parts.append(bytes((st.level,)))
-        n += 1
-        for text in (st.name, st.message, st.hardware_id, None, *(s for kv in st.values for s in kv)):
-            pad = -(n - 4) % 4
-            if pad:
-                parts.append(bytes(pad))
-                n += pad
-            if text is None:  # the values' count, before their strings
-                parts.append(_U32.pack(len(st.values)))
-                n += 4
-                continue
-            data = text.encode('utf-8')
-            parts.append(_U32.pack(len(data) + 1))
-            parts.append(data + b'\x00')
-            n += 5 + len(data)
-    return b''.join(parts)
+        b.buf.append(st.level)
+        for text in (st.name, st.message, st.hardware_id):
+            b.string(text)
+        b.u32(len(st.values))
+        for key, value in st.values:
+            b.string(key)
+            b.string(value)
+    return bytes(b.buf)
