@@ -25,12 +25,12 @@ import importlib.util
 import json
 import math
 import os
-import signal
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ from delay_control import params  # noqa: E402 -- after sys.path is set
 from delay_control.bag import open_bag  # noqa: E402 -- after sys.path is set
 from delay_control.ros_env import claim_domain, ros_environ  # noqa: E402 -- after sys.path is set
 from delay_control.realtime import steal_ms  # noqa: E402 -- after sys.path is set
+from delay_control.run import procs  # noqa: E402 -- after sys.path is set
 from delay_control.run.outcome import cpu_seconds  # noqa: E402 -- after sys.path is set
 from delay_control.run.plan import CONTROL_SIDE, RECORDER_PRIORITY  # noqa: E402 -- after sys.path is set
 from delay_control.run.summary import diagnostics_by_node  # noqa: E402 -- after sys.path is set
@@ -85,8 +86,9 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
     same topology, beside the floor role's.  ``timing`` gets each timer role's lateness, by node.
     """
     env = _env()
-    procs = {}
+    children = {}
     reports = {}
+    logs = Path(tempfile.mkdtemp(prefix='floor_logs_'))
     for group in floor_groups(shape):
         node = group[0]
         reports[node] = Path(tempfile.mkstemp(prefix=f'floor_{FLOOR_ROLE[node]}_', suffix='.json')[1])
@@ -95,41 +97,24 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
                 '--report', str(reports[node])]
         if node == real and len(group) == 1:
             argv = _real_node(node)
-        procs[node] = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                       start_new_session=True)
+        children[node] = procs.start(node, argv, env, logs / f'{node}.log')
     try:
         time.sleep(4.0)  # discovery and matching
-        c0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        c0 = {n: cpu_seconds(c.pid) for n, c in children.items()}
         t0 = time.monotonic()
         time.sleep(seconds)
-        c1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        c1 = {n: cpu_seconds(c.pid) for n, c in children.items()}
         dt = time.monotonic() - t0
     finally:
-        stop_all(procs.values(), timeout=5.0)
+        procs.stop(list(children.values()), (5.0, 2.0))
+        shutil.rmtree(logs, ignore_errors=True)
     by_role = {role: node for node, role in FLOOR_ROLE.items()}
     for path in reports.values():
         text = path.read_text()
         path.unlink()
         if timing is not None and text:
             timing.update({by_role[role]: t for role, t in json.loads(text).items()})
-    return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in procs if c0[n] is not None and c1[n] is not None}
-
-
-def stop_all(procs: Iterable[subprocess.Popen[Any]], timeout: float) -> None:
-    """SIGINT to each, then SIGKILL to the session of any still running ``timeout`` s later.
-
-    Each was started in a session of its own (``start_new_session``): the kill takes what it started too.
-    """
-    procs = list(procs)
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for p in procs:
-        try:
-            p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+    return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in children if c0[n] is not None and c1[n] is not None}
 
 
 def run(out: Path, *args: str, timeout: float = 600.0, prefix: Sequence[str] = ()) -> dict[str, Any]:
@@ -321,19 +306,14 @@ def external(out: Path, runs: int) -> None:
     for i in range(runs):
         env = _env()
         # a ros2_control PC runs its loop at SCHED_FIFO 50 (controller_manager); so does the test drive here
-        drive = subprocess.Popen(['chrt', '-f', '50', sys.executable, '-m', 'delay_control.testing.drive'], cwd=ROOT,
-                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        drive = procs.start('drive', ['chrt', '-f', '50', sys.executable, '-m', 'delay_control.testing.drive'],
+                            env, out / f'external_{i}_drive.log', cwd=ROOT)
         try:
             os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
             s = run(out / f'external_{i}', '--plant', 'external', '--clock', 'wall', '--duration', '20')
         finally:
             os.environ.pop('ROS_DOMAIN_ID', None)
-            drive.send_signal(signal.SIGINT)
-            try:
-                drive.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.killpg(drive.pid, signal.SIGKILL)
-                drive.wait()
+            procs.stop([drive], (5.0, 2.0))
         ok = s.get('status') == 'completed'
         done += ok
         rms = s.get('error_deg', {}).get('rms', [math.nan, math.nan])

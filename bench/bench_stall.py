@@ -39,9 +39,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / 'bench'))
 
 import numpy as np  # noqa: E402 -- after sys.path is set
-from bench_loop import run, stop_all  # noqa: E402 -- after sys.path is set
+from bench_loop import run  # noqa: E402 -- after sys.path is set
 from bench_shapes import user_prefix  # noqa: E402 -- after sys.path is set
 from host_watch import HostWatch, unavailable  # noqa: E402 -- after sys.path is set
+
+from delay_control.run import procs  # noqa: E402 -- after sys.path is set
 
 _ABORT_AT = re.compile(r'at t = ([0-9.]+) s')
 
@@ -89,7 +91,7 @@ def stalled_run(out: Path, mode: str, duration: float, at: float, stall_ms: floa
     finally:
         if stopped is not None:
             os.kill(stopped, signal.SIGCONT)
-        stop_all([p], timeout=60.0)  # the orchestrator ends its children on SIGINT
+        procs.stop([procs.Child('run', argv, out / 'run.log', p)], (60.0, 5.0))  # it ends its children on SIGINT
     try:
         s = json.loads((out / 'summary.json').read_text())
     except OSError:

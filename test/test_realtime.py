@@ -180,6 +180,52 @@ time.sleep(60)
 '''
 
 
+# A parent that starts a node-like child through procs.start (no pid set by hand) and prints its pid.
+_STARTER = r'''
+import sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from delay_control.run import procs
+log = Path(sys.argv[3])
+child = procs.start('child', [sys.executable, '-c', sys.argv[2], sys.argv[1]], {}, log)
+deadline = time.monotonic() + 30.0
+while 'ready' not in log.read_text() and time.monotonic() < deadline:
+    time.sleep(0.01)
+print(child.pid, flush=True)
+sys.stdin.read()
+'''
+# The child: as a node's process does (nodes/process.py), it ends with the parent its environment names.
+_WATCHED = r'''
+import signal, sys, time
+sys.path.insert(0, sys.argv[1])
+from delay_control import realtime
+signal.signal(realtime.PARENT_DEATH_SIGNAL, realtime.on_parent_death_signal(lambda: None))
+realtime.die_with_parent(lambda: None)
+print('ready', flush=True)
+time.sleep(60)
+'''
+
+
+def test_a_process_started_by_procs_ends_with_its_starter(tmp_path) -> None:
+    """Every starter of children (the orchestrator, a bench under ``timeout``) gets this without asking."""
+    parent = subprocess.Popen([sys.executable, '-c', _STARTER, str(ROOT), _WATCHED, str(tmp_path / 'child.log')],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    orphan = 0
+    try:
+        orphan = int(parent.stdout.readline())
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 30.0  # far below the orphan's 60 s sleep
+        while running(orphan) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not running(orphan)
+    finally:
+        parent.kill()
+        parent.wait()
+        if orphan and running(orphan):
+            os.kill(orphan, 9)
+
+
 @pytest.mark.parametrize('stuck', ['masked', 'gil'])
 def test_an_orphan_ends_whatever_its_main_thread_does(stuck) -> None:
     """The parent is SIGKILLed; the orphan, stuck for 60 s, ends long before (its deadline is ORPHAN_GRACE)."""

@@ -131,7 +131,6 @@ class Orchestrator:
         if plan.security is not None:  # SROS2: every process in its enclave, enforced (run/security.py)
             env.update(security.environ(plan.security))
             os.environ.update(security.environ(plan.security))  # this process's own node too
-        env[realtime.PARENT_ENV] = str(os.getpid())  # every child ends with this process (PR_SET_PDEATHSIG)
         # the children import the very delay_control this process runs (a checkout or the install)
         root = str(Path(delay_control.__file__).resolve().parent.parent)
         env['PYTHONPATH'] = os.pathsep.join([root, *filter(None, [env.get('PYTHONPATH')])])

@@ -1,7 +1,9 @@
 """Child processes of a run: started with their log files, watched, stopped by escalation.
 
 Each child runs in a session of its own (``start_new_session``), so a Ctrl-C at the
-terminal reaches only the orchestrator, which then shuts the children down in order.
+terminal reaches only the orchestrator, which then shuts the children down in order, and
+each is told the starter's pid (:data:`delay_control.realtime.PARENT_ENV`), so that a node
+or a recorder ends with it even when the starter is killed (a bench under ``timeout``).
 Stopping is SIGINT, then SIGTERM, then SIGKILL of the child's process group, each after
 a timeout, always waiting for the pid: nothing is left running.
 """
@@ -16,6 +18,8 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from delay_control import realtime
 
 #: Lines of a log shown when its node fails.
 TAIL_LINES = 25
@@ -87,8 +91,9 @@ def python_module(module: str, *args: str) -> list[str]:
 
 
 def start(name: str, argv: Sequence[str], env: dict[str, str], log: Path, cwd: Path | None = None) -> Child:
-    """Start ``argv`` with stdout and stderr to ``log``, in a new session."""
+    """Start ``argv`` with stdout and stderr to ``log``, in a new session, to end with this process."""
     log.parent.mkdir(parents=True, exist_ok=True)
+    env = {**env, realtime.PARENT_ENV: str(os.getpid())}  # PR_SET_PDEATHSIG in the child: no orphans
     with open(log, 'wb') as out:
         proc = subprocess.Popen(list(argv), env=env, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 cwd=cwd, start_new_session=True)
