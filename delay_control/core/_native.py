@@ -279,6 +279,19 @@ def wrappers(lib: ctypes.CDLL) -> dict[str, Callable[..., Any]]:
         c_rk4(_ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,)),
               t, duration, u1, u2, _count(substeps))  # fmt: skip
 
+    def bind_rk4_hold(p: np.ndarray, dist: np.ndarray, x: np.ndarray, substeps: int) -> Callable[..., None]:
+        # rk4_hold on fixed arrays, checked once: a plant steps its arm 1000 times a second (3 checks: 18 us)
+        pp, pd, px = _ptr(p, 'p', shape=(7,)), _ptr(dist, 'dist', shape=(6,)), _ptr(x, 'x', shape=(4,))
+        n = _count(substeps)
+
+        def step(t: float, duration: float, u1: float, u2: float) -> None:
+            c_rk4(pp, pd, px, t, duration, u1, u2, n)
+
+        step.arrays = (p, dist, x)  # type: ignore[attr-defined] # the pointers stay valid while they live
+        return step
+
+    rk4_hold.bind = bind_rk4_hold  # type: ignore[attr-defined]
+
     def advance(  # type: ignore[no-untyped-def]
         p: np.ndarray, dist: np.ndarray, x: np.ndarray, t: float, h: float, frac: float, u_early1: float,
         u_early2: float, u_late1: float, u_late2: float, substeps: int,

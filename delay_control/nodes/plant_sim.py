@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -95,6 +96,7 @@ class PlantSim(LoopNode):
         v = self.params.values
         self._p = schema.arm_params(v).as_array()
         self._dist = schema.disturbance(v).as_array()
+        self._step: Callable[[float, float, float, float], None] | None = None  # on these arrays, bound at first use
         self._limit = tuple(float(a) for a in v['torque_limit'])
         self._abort_policy = v['torque_policy'] == 'abort'
 
@@ -224,7 +226,12 @@ class PlantSim(LoopNode):
 
     def _integrate(self, t: float) -> None:
         u1, u2 = self.sensing.torque(self.k, self.x, *self._held)
-        rk4_hold(self._p, self._dist, self.x, t, self.period, u1, u2, self.substeps)
+        if self._step is None:
+            bind = getattr(rk4_hold, 'bind', None)  # the compiled kernel, its arrays checked once
+            p, dist, x, n = self._p, self._dist, self.x, self.substeps
+            self._step = bind(p, dist, x, n) if bind is not None else (
+                lambda t, h, u1, u2: rk4_hold(p, dist, x, t, h, u1, u2, n))
+        self._step(t, self.period, u1, u2)
         self._applied = (u1, u2)
 
     def _publish(self, stamp: int) -> None:

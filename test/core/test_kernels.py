@@ -288,10 +288,12 @@ def test_integrators_in_c_equal_python() -> None:
         x0 = rng.normal(0.0, 1.0, 4)
         u = rng.normal(0.0, 20.0, 4)
         t, frac, n = rng.uniform(0, 10), rng.choice([0.0, 0.3, 0.5, 0.97]), int(rng.integers(1, 6))
-        a, b = x0.copy(), x0.copy()
+        a, b, c = x0.copy(), x0.copy(), x0.copy()
         rk4_hold(p, dist, a, t, 0.002, u[0], u[1], n)
         rk4_hold.__wrapped__(p, dist, b, t, 0.002, u[0], u[1], n)
+        rk4_hold.bind(p, dist, c, n)(t, 0.002, u[0], u[1])  # the plant's form: its arrays checked once
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+        np.testing.assert_array_equal(a, c)
         a, b = x0.copy(), x0.copy()
         advance(p, dist, a, t, 0.001, frac, *u, n)
         advance.__wrapped__(p, dist, b, t, 0.001, frac, *u, n)
@@ -344,6 +346,10 @@ def test_c_wrappers_refuse_arrays_they_would_misread() -> None:
         rk4_hold(p[:5].copy(), dist, np.zeros(4), 0.0, 0.001, 0.0, 0.0, 1)
     with pytest.raises(InputError, match='substeps'):
         rk4_hold(p, dist, np.zeros(4), 0.0, 0.001, 0.0, 0.0, 0)
+    with pytest.raises(InputError, match='x must be a C-contiguous'):
+        rk4_hold.bind(p, dist, np.zeros(8)[::2], 1)
+    with pytest.raises(InputError, match='substeps'):
+        rk4_hold.bind(p, dist, np.zeros(4), 0)
     g = ControllerSpec('pd', GAINS['pd']).pack(0.001)
     with pytest.raises(InputError, match='s must have shape'):
         law_step(g, np.zeros(3), np.zeros((4, 2)), 0.001, 0.0, *([0.0] * 8))
