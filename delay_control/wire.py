@@ -155,20 +155,28 @@ class JointStateDecoder:
     def _learn(self, buf: bytes, msg: JointStateMsg) -> None:
         _, off = _string(buf, 12)
         _, off = _strings(buf, off)
-        off += -(off - 4) % 4  # the position count
-        start, fmt = off, '<'
-        for n in (len(msg.position), len(msg.velocity), len(msg.effort)):
-            off += -(off - 4) % 4
-            fmt += 'I'
-            off += 4
-            if n:
-                pad = -(off - 4) % 8
-                fmt += f'{pad}x{n}d' if pad else f'{n}d'
-                off += pad + 8 * n
-        self._len, self._prefix, self._start = len(buf), bytes(buf[12:start]), start
-        self._struct = struct.Struct(fmt)
         self._counts = (len(msg.position), len(msg.velocity), len(msg.effort))
+        self._start, self._struct = _arrays_layout(off, self._counts)
+        self._len, self._prefix = len(buf), bytes(buf[12:self._start])
         self._names = msg.name
+
+
+def _arrays_layout(off: int, counts: Sequence[int]) -> tuple[int, struct.Struct]:
+    """Where the first of consecutive ``float64[]`` fields starts after ``off``, and one struct for all of them.
+
+    The struct reads each count (``I``) and its numbers (``d``), with CDR's padding between.
+    """
+    off += -(off - 4) % 4  # the first count
+    start, fmt = off, '<'
+    for n in counts:
+        off += -(off - 4) % 4
+        fmt += 'I'
+        off += 4
+        if n:
+            pad = -(off - 4) % 8
+            fmt += f'{pad}x{n}d' if pad else f'{n}d'
+            off += pad + 8 * n
+    return start, struct.Struct(fmt)
 
 
 def decode_trajectory(buf: bytes) -> TrajectoryMsg:
@@ -189,6 +197,44 @@ def decode_trajectory(buf: bytes) -> TrajectoryMsg:
         pos, off = _doubles(buf, off)
         vel, off = _doubles(buf, off)
     return TrajectoryMsg(stamp, names, points, pos, vel)
+
+
+class TrajectoryDecoder:
+    """:func:`decode_trajectory` for a stream of alike messages, as :class:`JointStateDecoder`.
+
+    The generator sends the same names and one point of the same lengths every period: the
+    bytes before the first point's positions (frame, names, the point count) and the counts are
+    checked against the last layout, and both arrays are read in one unpack.
+    """
+
+    def __init__(self) -> None:
+        self._len = -1
+        self._prefix = b''
+        self._start = 0
+        self._struct: struct.Struct | None = None
+        self._counts: tuple[int, ...] = ()
+        self._names: tuple[str, ...] = ()
+        self._points = 0
+
+    def decode(self, buf: bytes) -> TrajectoryMsg:
+        """Decode ``buf`` (raises :class:`WireError` as :func:`decode_trajectory`)."""
+        st = self._struct
+        if st is not None and len(buf) == self._len and buf[12:self._start] == self._prefix:
+            v = st.unpack_from(buf, self._start)
+            n1, n2 = self._counts
+            if (v[0], v[n1 + 1]) == self._counts:
+                sec, nsec = _STAMP.unpack_from(buf, 4)
+                return TrajectoryMsg(sec * _NS + nsec, self._names, self._points, v[1:n1 + 1], v[n1 + 2:])
+        msg = decode_trajectory(buf)
+        if msg.points:
+            _, off = _string(buf, 12)
+            _, off = _strings(buf, off)
+            _, off = _u32(buf, off)  # the point count
+            self._counts = (len(msg.positions), len(msg.velocities))
+            self._start, self._struct = _arrays_layout(off, self._counts)
+            self._len, self._prefix = len(buf), bytes(buf[12:self._start])
+            self._names, self._points = msg.joint_names, msg.points
+        return msg
 
 
 def decode_float64_array(buf: bytes) -> tuple[float, ...]:

@@ -11,6 +11,7 @@ doc/predictor_controller.md.
 from __future__ import annotations
 
 import math
+from math import isfinite
 from collections import OrderedDict, deque
 from typing import Any
 
@@ -28,7 +29,7 @@ from delay_control.nodes.diagnostics import ERROR, OK, WARN
 from delay_control.nodes.pacing import percentiles_ms, window
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
-from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, WireError, decode_trajectory
+from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, TrajectoryDecoder, WireError
 
 _SPEC_PARAMS = {'controller', 'assumed_delay', 'loop_delay', 'b_matrix', 'b_scale_percent', 'model.p1', 'model.p2',
                 'model.p3', 'torque_limit', 'torque_policy', 'gain_schedule', 'gain_schedule_delay'} | {
@@ -101,6 +102,7 @@ class PredictorController(LoopNode):
         self._input_lost: str | None = None  # wall: why the run was aborted for a lost input (zero from then on)
         self._encoder = Float64ArrayEncoder(len(self.joint_names))  # serialized: no message objects per tick
         self._states = JointStateDecoder()
+        self._references = TrajectoryDecoder()
         self._src = (-1, -1)  # stamps of the state and reference of the step being published
         self._used: _Sample | None = None  # the state of the step being published (its effort: the estimator's)
         self._last_u = (0.0, 0.0)  # the command last published
@@ -177,20 +179,24 @@ class PredictorController(LoopNode):
         return got
 
     def _parse(self, what: str, names: Any, pos: Any, vel: Any, stamp: int, eff: Any = ()) -> _Sample | _Bad:
-        idx = self._indices(names)
+        idx = self._index_cache.get(names) if type(names) is tuple else None  # a list is no key
+        if idx is None:
+            idx = self._indices(names)
         if isinstance(idx, str):
             return _Bad(f'{what}: {idx} (have {list(names)})')
-        if max(idx) >= len(pos) or max(idx) >= len(vel):
-            return _Bad(f'{what}: {len(pos)} positions and {len(vel)} velocities for {len(names)} joints')
         i, j = idx
-        q = (float(pos[i]), float(pos[j]))
-        dq = (float(vel[i]), float(vel[j]))
-        if not all(math.isfinite(a) for a in (*q, *dq)):
-            return _Bad(f'{what}: position/velocity not finite: q={list(q)}, dq={list(dq)}', drop=True)
-        effort = (float(eff[i]), float(eff[j])) if len(eff) > max(idx) else None
-        if effort is not None and not (math.isfinite(effort[0]) and math.isfinite(effort[1])):
-            effort = None  # NaN: not reported
-        return _Sample(q, dq, stamp, effort)
+        top = i if i > j else j
+        if top >= len(pos) or top >= len(vel):
+            return _Bad(f'{what}: {len(pos)} positions and {len(vel)} velocities for {len(names)} joints')
+        q1, q2, v1, v2 = float(pos[i]), float(pos[j]), float(vel[i]), float(vel[j])
+        if not (isfinite(q1) and isfinite(q2) and isfinite(v1) and isfinite(v2)):
+            return _Bad(f'{what}: position/velocity not finite: q={[q1, q2]}, dq={[v1, v2]}', drop=True)
+        effort = None
+        if len(eff) > top:
+            e1, e2 = float(eff[i]), float(eff[j])
+            if isfinite(e1) and isfinite(e2):
+                effort = (e1, e2)  # NaN: not reported
+        return _Sample((q1, q2), (v1, v2), stamp, effort)
 
     def _bad(self, counter: str, bad: _Bad) -> None:
         self.counters[counter] += 1
@@ -248,7 +254,7 @@ class PredictorController(LoopNode):
 
     def _on_reference(self, data: bytes) -> None:
         try:
-            msg = decode_trajectory(data)
+            msg = self._references.decode(data)
         except WireError as err:
             got: _Sample | _Bad = _Bad(f'reference: undecodable ({err})')
         else:

@@ -119,6 +119,31 @@ def test_the_stream_decoder_equals_the_full_decoder_whatever_the_stream_does() -
         dec.decode(data[:-9])
 
 
+
+def _trajectory(ns, names, points):
+    pt = TS.types['trajectory_msgs/msg/JointTrajectoryPoint']
+    dur = TS.types['builtin_interfaces/msg/Duration']
+    return TS.types[JT](header=_header(ns), joint_names=list(names), points=[
+        pt(positions=np.array(p, dtype=np.float64), velocities=np.array(v, dtype=np.float64),
+           accelerations=np.array(a, dtype=np.float64), effort=np.zeros(0), time_from_start=dur(sec=k, nanosec=0))
+        for k, (p, v, a) in enumerate(points)])
+
+
+def test_the_trajectory_stream_decoder_equals_the_full_decoder_whatever_the_stream_does() -> None:
+    """As for joint states: other names, counts, point counts and lengths are each decoded in full."""
+    rng = np.random.default_rng(2)
+    dec = wire.TrajectoryDecoder()
+    shapes = [(['joint1', 'joint2'], 2, 2, 1), (['joint2', 'joint1'], 2, 2, 1), (['joint1', 'joint2'], 2, 0, 1),
+              (['joint1', 'joint2'], 2, 2, 3), (['joint1', 'joint2'], 2, 2, 0), (['a', 'bcdefghij', 'c'], 3, 1, 1)]
+    for k in range(300):
+        names, nv, na, npts = shapes[int(rng.integers(len(shapes)))] if k % 5 == 0 or k < 2 else shapes[0]
+        points = [(rng.normal(size=len(names)).tolist(), rng.normal(size=nv).tolist(), rng.normal(size=na).tolist())
+                  for _ in range(npts)]
+        data = bytes(TS.serialize_cdr(_trajectory(int(rng.integers(2**40)), names, points), JT))
+        assert dec.decode(data) == wire.decode_trajectory(data)
+    with pytest.raises(wire.WireError):
+        dec.decode(data[:20])
+
 DA = 'diagnostic_msgs/msg/DiagnosticArray'
 
 
