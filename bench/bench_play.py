@@ -49,25 +49,13 @@ from delay_control.analysis.play import resolve_timing
 from delay_control.bag import open_bag
 from delay_control.nodes.messages import message_class
 from delay_control.ros_env import apply_to_this_process, claim_domain, ros_environ
+from delay_control.run import procs
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _cli(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
-    with open(log, 'wb') as out:
-        return subprocess.Popen([sys.executable, '-m', 'delay_control.cli', *args], cwd=ROOT, env=env, stdout=out,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        if proc.poll() is not None:
-            return
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            continue
+def _cli(args: list[str], env: dict[str, str], log: Path) -> procs.Child:
+    return procs.start(args[0], [sys.executable, '-m', 'delay_control.cli', *args], env, log, cwd=ROOT)
 
 
 def _stamp(data: bytes) -> int:
@@ -116,7 +104,7 @@ def main() -> int:
         print('recording a 10 s lockstep run ...', flush=True)
         rec = _cli(['run', '--clock', 'lockstep', '--single-process', '--duration', '10', '--no-figures',
                     '--out', str(tmp / 'run')], env, tmp / 'run.log')
-        if rec.wait() != 0:
+        if rec.proc.wait() != 0:
             print((tmp / 'run.log').read_text(), file=sys.stderr)
             return 1
     bag = open_bag(bag_path)
@@ -154,18 +142,18 @@ def main() -> int:
     proc = _cli(['play', str(bag_path), '--topics', *topics, '--wait-for-subscribers', '20', *timing_flag], env, log)
     interrupt_at = None
     try:
-        while proc.poll() is None:
+        while proc.alive():
             ex.spin_once(timeout_sec=0.005)
             if interrupt_at is None and opts.interrupt_after is not None and got[first]:
                 interrupt_at = time.monotonic() + opts.interrupt_after
             if interrupt_at is not None and time.monotonic() > interrupt_at:
-                proc.send_signal(signal.SIGINT)
+                proc.proc.send_signal(signal.SIGINT)
                 interrupt_at = float('inf')
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.005)
     finally:
-        _stop(proc)
+        procs.stop([proc], (10.0, 10.0))
         bare_out = bare.communicate(timeout=seconds + 30)[0].split()
         ex.shutdown()
         node.destroy_node()
