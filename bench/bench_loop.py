@@ -77,13 +77,16 @@ def floor_groups(shape: str) -> list[tuple[str, ...]]:
 
 
 def floor(api: str, seconds: float, rt: bool, real: str | None = None,
-          timing: dict[str, dict[str, float]] | None = None, shape: str = 'node') -> dict[str, float]:
+          timing: dict[str, dict[str, float]] | None = None, shape: str = 'node', work: str = '',
+          relay_delay: float = 0.0) -> dict[str, float]:
     """CPU us per tick of each floor process, the five roles running together as the loop does.
 
     ``shape``: the roles grouped into processes as ``run --processes`` groups the nodes (one
     executor a process); the CPU is per process, named by its first node.  With ``real`` (shape
     ``node``), that role is the project's node instead (fed by the floor's others): its cost in the
     same topology, beside the floor role's.  ``timing`` gets each timer role's lateness, by node.
+    ``work``: ``floor_nodes.py --work`` (busy Python per callback, by role); ``relay_delay``: its relay
+    holds each message so long and releases it with ``delay_relay``'s release (0: forwards at once).
     """
     env = _env()
     children = {}
@@ -94,7 +97,8 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
         reports[node] = Path(tempfile.mkstemp(prefix=f'floor_{FLOOR_ROLE[node]}_', suffix='.json')[1])
         argv = [sys.executable, str(ROOT / 'bench' / 'floor_nodes.py'), *(FLOOR_ROLE[n] for n in group),
                 '--api', api, '--realtime', str(max(PRIO[n] for n in group) if rt else 0),
-                '--report', str(reports[node])]
+                '--report', str(reports[node]), *(['--work', work] if work else []),
+                *(['--relay-delay', str(relay_delay)] if relay_delay else [])]
         if node == real and len(group) == 1:
             argv = _real_node(node)
         children[node] = procs.start(node, argv, env, logs / f'{node}.log')

@@ -17,7 +17,10 @@ arrives (``--controller arrival``, the real node's default ``trigger``), missing
 state is more than a period old, as the real node counts; ``--controller timer`` gives it a timer of
 its own.  The relay forwards at once; with ``--relay-delay S`` it holds each message S seconds and
 releases it with ``delay_relay``'s own release (:mod:`delay_control.nodes.release`; its report: each
-release's lateness), to tell what the release itself costs the loop.
+release's lateness), to tell what the release itself costs the loop.  ``--work ROLE=US,...`` gives a
+role's callback that many microseconds of busy Python (wall time) before its publication, as the
+real nodes' own Python takes, to tell what the loop's share of the executor thread costs it
+(``bench/bench_floor_work.py``).
 """
 
 from __future__ import annotations
@@ -70,8 +73,9 @@ def _reference() -> JointTrajectory:
 class Floor(Node):
     """One role of the loop, minimal."""
 
-    def __init__(self, role: str, raw: bool, arrival: bool = True, delay_s: float = 0.0) -> None:
+    def __init__(self, role: str, raw: bool, arrival: bool = True, delay_s: float = 0.0, work_us: float = 0.0) -> None:
         super().__init__(f'floor_{role}')
+        self._work_ns = round(work_us * 1000)
         self.raw = raw
         pub = {'plant': ('/joint_states', _joint_state), 'generator': ('/reference', _reference),
                'controller': ('/effort_command', lambda: Float64MultiArray(data=[1.0, 2.0]))}
@@ -121,7 +125,14 @@ class Floor(Node):
             self.ticks += 1
             self._send(self.pacer.time_ns(k))
 
+    def _work(self) -> None:
+        if self._work_ns:
+            end = time.perf_counter_ns() + self._work_ns
+            while time.perf_counter_ns() < end:
+                pass
+
     def _send(self, stamp_ns: int) -> None:
+        self._work()
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         if self.raw:
             if self._stamped:
@@ -144,12 +155,14 @@ class Floor(Node):
             self.lateness_ns[self.ticks] = now - (sec * 1_000_000_000 + nsec)
             self.at_ns[self.ticks] = now
         self.ticks += 1
+        self._work()
         if self.raw:
             self._pub.publish(bytes(self._bytes))
         else:
             self._pub.publish(self._make())
 
     def _forward(self, data: bytes) -> None:
+        self._work()
         self._pub.publish(data)
 
     def _hold(self, data: bytes) -> None:
@@ -212,11 +225,14 @@ def main() -> int:
     p.add_argument('--relay-delay', type=float, default=0.0, metavar='S',
                    help='the relay holds each message S seconds, released from a thread (0: forwards at once)')
     p.add_argument('--warmup', type=float, default=4.0, help='seconds of ticks the report leaves out')
+    p.add_argument('--work', default='', metavar='ROLE=US,...', help='busy Python per callback, us, by role')
     args = p.parse_args()
+    work = {r: float(us) for r, _, us in (kv.partition('=') for kv in args.work.split(',') if kv)}
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = stop_on_signals()
     realtime.die_with_parent(stop.set)
-    nodes = [Floor(role, args.api == 'raw', args.controller == 'arrival', args.relay_delay) for role in args.role]
+    nodes = [Floor(role, args.api == 'raw', args.controller == 'arrival', args.relay_delay, work.get(role, 0.0))
+             for role in args.role]
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)
