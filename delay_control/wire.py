@@ -9,6 +9,7 @@ place; decoders check every length and raise :class:`WireError` for anything mal
 
 from __future__ import annotations
 
+import operator
 import struct
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -121,62 +122,70 @@ def decode_joint_state(buf: bytes) -> JointStateMsg:
     return JointStateMsg(stamp, names, pos, vel, eff)
 
 
+class _ArraysLayout:
+    """Where a stream's consecutive ``float64[]`` fields sit, learnt from one message: the decoders' fast path.
+
+    A publisher sends the same names and array lengths every time, so every number sits at the same
+    offset: a message whose length, bytes before the numbers and counts are this layout's has its
+    arrays read in one unpack (each count ``I``, its numbers ``d``, CDR's padding between).
+    """
+
+    __slots__ = ('_arrays', '_counts', 'counts', 'length', 'prefix', 'start', 'struct')
+
+    def __init__(self, buf: bytes, off: int, counts: tuple[int, ...]) -> None:
+        off += -(off - 4) % 4  # the first count
+        self.start, fmt = off, '<'
+        at, i = [], 0  # where each count and each array sits among the unpacked values
+        for n in counts:
+            off += -(off - 4) % 4
+            fmt += 'I'
+            off += 4
+            if n:
+                pad = -(off - 4) % 8
+                fmt += f'{pad}x{n}d' if pad else f'{n}d'
+                off += pad + 8 * n
+            at.append((i, slice(i + 1, i + 1 + n)))
+            i += n + 1
+        self.struct = struct.Struct(fmt)
+        self.counts, self.length, self.prefix = counts, len(buf), bytes(buf[12:self.start])
+        # C-level getters, one call each (a decode runs for every message at 1 kHz)
+        self._counts = operator.itemgetter(*(c for c, _ in at), -1)  # -1: never a one-item getter's bare value
+        self._arrays = operator.itemgetter(*(a for _, a in at))
+
+    def arrays(self, buf: bytes) -> tuple[tuple[float, ...], ...] | None:
+        """Each array of ``buf``, or None when ``buf`` is not laid out so."""
+        if len(buf) != self.length or buf[12:self.start] != self.prefix:
+            return None
+        v = self.struct.unpack_from(buf, self.start)
+        if self._counts(v)[:-1] != self.counts:
+            return None
+        got = self._arrays(v)
+        return got if len(self.counts) > 1 else (got,)
+
+
 class JointStateDecoder:
     """:func:`decode_joint_state` for a stream of alike messages: the layout is learnt once.
 
-    A publisher sends the same names and array lengths every time, so every number sits at
-    the same offset: the decoder checks that the bytes before the numbers (frame, names) and
-    the counts are those of the last layout, and then reads all numbers in one unpack.  A
-    message that differs is decoded in full and its layout learnt.
+    A message that differs from the last layout (frame, names, counts) is decoded in full and its
+    layout learnt (:class:`_ArraysLayout`).
     """
 
     def __init__(self) -> None:
-        self._len = -1
-        self._prefix = b''
-        self._start = 0
-        self._struct: struct.Struct | None = None
-        self._counts: tuple[int, ...] = ()
+        self._layout: _ArraysLayout | None = None
         self._names: tuple[str, ...] = ()
 
     def decode(self, buf: bytes) -> JointStateMsg:
         """Decode ``buf`` (raises :class:`WireError` as :func:`decode_joint_state`)."""
-        st = self._struct
-        if st is not None and len(buf) == self._len and buf[12:self._start] == self._prefix:
-            v = st.unpack_from(buf, self._start)
-            n1, n2, n3 = self._counts
-            if (v[0], v[n1 + 1], v[n1 + n2 + 2]) == self._counts:
-                sec, nsec = _STAMP.unpack_from(buf, 4)
-                return JointStateMsg(sec * _NS + nsec, self._names, v[1:n1 + 1], v[n1 + 2:n1 + n2 + 2],
-                                     v[n1 + n2 + 3:])
+        lay = self._layout
+        if lay is not None and (arrays := lay.arrays(buf)) is not None:
+            sec, nsec = _STAMP.unpack_from(buf, 4)
+            return JointStateMsg(sec * _NS + nsec, self._names, *arrays)
         msg = decode_joint_state(buf)
-        self._learn(buf, msg)
-        return msg
-
-    def _learn(self, buf: bytes, msg: JointStateMsg) -> None:
         _, off = _string(buf, 12)
         _, off = _strings(buf, off)
-        self._counts = (len(msg.position), len(msg.velocity), len(msg.effort))
-        self._start, self._struct = _arrays_layout(off, self._counts)
-        self._len, self._prefix = len(buf), bytes(buf[12:self._start])
+        self._layout = _ArraysLayout(buf, off, (len(msg.position), len(msg.velocity), len(msg.effort)))
         self._names = msg.name
-
-
-def _arrays_layout(off: int, counts: Sequence[int]) -> tuple[int, struct.Struct]:
-    """Where the first of consecutive ``float64[]`` fields starts after ``off``, and one struct for all of them.
-
-    The struct reads each count (``I``) and its numbers (``d``), with CDR's padding between.
-    """
-    off += -(off - 4) % 4  # the first count
-    start, fmt = off, '<'
-    for n in counts:
-        off += -(off - 4) % 4
-        fmt += 'I'
-        off += 4
-        if n:
-            pad = -(off - 4) % 8
-            fmt += f'{pad}x{n}d' if pad else f'{n}d'
-            off += pad + 8 * n
-    return start, struct.Struct(fmt)
+        return msg
 
 
 def decode_trajectory(buf: bytes) -> TrajectoryMsg:
@@ -202,37 +211,28 @@ def decode_trajectory(buf: bytes) -> TrajectoryMsg:
 class TrajectoryDecoder:
     """:func:`decode_trajectory` for a stream of alike messages, as :class:`JointStateDecoder`.
 
-    The generator sends the same names and one point of the same lengths every period: the
-    bytes before the first point's positions (frame, names, the point count) and the counts are
-    checked against the last layout, and both arrays are read in one unpack.
+    The generator sends the same names and one point of the same lengths every period: the bytes
+    before the first point's positions (frame, names, the point count) and the two counts are checked
+    against the last layout, and both arrays are read in one unpack.
     """
 
     def __init__(self) -> None:
-        self._len = -1
-        self._prefix = b''
-        self._start = 0
-        self._struct: struct.Struct | None = None
-        self._counts: tuple[int, ...] = ()
+        self._layout: _ArraysLayout | None = None
         self._names: tuple[str, ...] = ()
         self._points = 0
 
     def decode(self, buf: bytes) -> TrajectoryMsg:
         """Decode ``buf`` (raises :class:`WireError` as :func:`decode_trajectory`)."""
-        st = self._struct
-        if st is not None and len(buf) == self._len and buf[12:self._start] == self._prefix:
-            v = st.unpack_from(buf, self._start)
-            n1, n2 = self._counts
-            if (v[0], v[n1 + 1]) == self._counts:
-                sec, nsec = _STAMP.unpack_from(buf, 4)
-                return TrajectoryMsg(sec * _NS + nsec, self._names, self._points, v[1:n1 + 1], v[n1 + 2:])
+        lay = self._layout
+        if lay is not None and (arrays := lay.arrays(buf)) is not None:
+            sec, nsec = _STAMP.unpack_from(buf, 4)
+            return TrajectoryMsg(sec * _NS + nsec, self._names, self._points, *arrays)
         msg = decode_trajectory(buf)
         if msg.points:
             _, off = _string(buf, 12)
             _, off = _strings(buf, off)
             _, off = _u32(buf, off)  # the point count
-            self._counts = (len(msg.positions), len(msg.velocities))
-            self._start, self._struct = _arrays_layout(off, self._counts)
-            self._len, self._prefix = len(buf), bytes(buf[12:self._start])
+            self._layout = _ArraysLayout(buf, off, (len(msg.positions), len(msg.velocities)))
             self._names, self._points = msg.joint_names, msg.points
         return msg
 

@@ -206,42 +206,32 @@ time.sleep(60)
 '''
 
 
-def test_a_process_started_by_procs_ends_with_its_starter(tmp_path) -> None:
-    """Every starter of children (the orchestrator, a bench under ``timeout``) gets this without asking."""
-    parent = subprocess.Popen([sys.executable, '-c', _STARTER, str(ROOT), _WATCHED, str(tmp_path / 'child.log')],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+def _parent_killed_then_orphan_ended(argv: list[str]) -> bool:
+    """Run ``argv`` (a parent that prints its child's pid), SIGKILL it, and say whether the child ended by itself."""
+    parent = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     orphan = 0
     try:
         orphan = int(parent.stdout.readline())
         parent.kill()
         parent.wait()
-        deadline = time.monotonic() + 30.0  # far below the orphan's 60 s sleep
+        deadline = time.monotonic() + 30.0  # far below the orphan's 60 s sleep: it did not just finish it
         while running(orphan) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not running(orphan)
+        return not running(orphan)
     finally:
         parent.kill()
         parent.wait()
         if orphan and running(orphan):
             os.kill(orphan, 9)
+
+
+def test_a_process_started_by_procs_ends_with_its_starter(tmp_path) -> None:
+    """Every starter of children (the orchestrator, a bench under ``timeout``) gets this without asking."""
+    assert _parent_killed_then_orphan_ended([sys.executable, '-c', _STARTER, str(ROOT), _WATCHED,
+                                             str(tmp_path / 'child.log')])
 
 
 @pytest.mark.parametrize('stuck', ['masked', 'gil'])
 def test_an_orphan_ends_whatever_its_main_thread_does(stuck) -> None:
     """The parent is SIGKILLed; the orphan, stuck for 60 s, ends long before (its deadline is ORPHAN_GRACE)."""
-    parent = subprocess.Popen([sys.executable, '-c', _PARENT, str(ROOT), stuck, _ORPHAN], stdin=subprocess.PIPE,
-                              stdout=subprocess.PIPE, text=True)
-    orphan = 0
-    try:
-        orphan = int(parent.stdout.readline())
-        parent.kill()
-        parent.wait()
-        deadline = time.monotonic() + 30.0  # far below the orphan's 60 s: it did not just finish its sleep
-        while running(orphan) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not running(orphan)
-    finally:
-        parent.kill()
-        parent.wait()
-        if orphan and running(orphan):
-            os.kill(orphan, 9)
+    assert _parent_killed_then_orphan_ended([sys.executable, '-c', _PARENT, str(ROOT), stuck, _ORPHAN])
