@@ -148,8 +148,10 @@ class _ArraysLayout:
             i += n + 1
         self.struct = struct.Struct(fmt)
         self.counts, self.length, self.prefix = counts, len(buf), bytes(buf[12:self.start])
+        if len(counts) < 2:
+            raise ValueError('a layout of two or more arrays')  # so that each getter returns a tuple
         # C-level getters, one call each (a decode runs for every message at 1 kHz)
-        self._counts = operator.itemgetter(*(c for c, _ in at), -1)  # -1: never a one-item getter's bare value
+        self._counts = operator.itemgetter(*(c for c, _ in at))
         self._arrays = operator.itemgetter(*(a for _, a in at))
 
     def arrays(self, buf: bytes) -> tuple[tuple[float, ...], ...] | None:
@@ -157,10 +159,7 @@ class _ArraysLayout:
         if len(buf) != self.length or buf[12:self.start] != self.prefix:
             return None
         v = self.struct.unpack_from(buf, self.start)
-        if self._counts(v)[:-1] != self.counts:
-            return None
-        got = self._arrays(v)
-        return got if len(self.counts) > 1 else (got,)
+        return self._arrays(v) if self._counts(v) == self.counts else None
 
 
 class JointStateDecoder:
