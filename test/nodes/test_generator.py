@@ -43,12 +43,17 @@ def test_wall_reference_equals_core_trajectory_at_stamps(ros) -> None:
     assert gen.published == gen.pacer.next_k - gen.pacer.skipped + 1
     _check(got, profile, gen.t0_ns)
     assert np.ptp([m.points[0].positions[0] for m in got]) > 0.01  # it moves
-    # a profile change applies from the next sample, time goes on
+    # a profile change applies from the next sample, time goes on: every sample after those already sent
+    # (up to next_k, the default lead one period ahead; some may still be on their way to the probe)
     assert gen.set_parameters([Parameter('amplitude', value=[0.4, -0.1])])[0].successful
-    n = len(got)
-    assert ros.spin_until(lambda: len(got) >= n + 20, 5.0)
-    _check(got[n + 5:], SineProfile(amplitude=(0.4, -0.1), omega=(3.0, 5.0), ramp=(50.0, 20.0), offset=(0.05, 0.0),
-                                    phase=(0.3, 0.0)), gen.t0_ns)
+    first_new = gen.t0_ns + (gen.pacer.next_k + 1) * 1_000_000
+
+    def new() -> list:
+        return [m for m in got if stamp_ns(m.header.stamp) >= first_new]
+
+    assert ros.spin_until(lambda: len(new()) >= 20, 5.0)
+    _check(new(), SineProfile(amplitude=(0.4, -0.1), omega=(3.0, 5.0), ramp=(50.0, 20.0), offset=(0.05, 0.0),
+                              phase=(0.3, 0.0)), gen.t0_ns)
     res = gen.set_parameters([Parameter('profile', value='square')])[0]
     assert not res.successful and 'profile' in res.reason
 

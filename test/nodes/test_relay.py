@@ -45,8 +45,10 @@ def test_wall_shift_by_delay_in_order_none_lost(ros) -> None:
     assert [m.data[0] for _, m in out] == [float(i) for i in range(300)]
     err = np.array([t - sent[int(m.data[0])] - delay for t, m in out])
     assert err.min() > -2e-4  # never early (the relay stamps on arrival)
-    # within one 1 kHz tick; the tail is loose, as the machine may be busy (2 cores)
-    assert np.median(err) < 1e-3
+    # within one 1 kHz tick, plus how late this test's own executor ran (its timer's p99 beyond the period:
+    # a slow CI machine gave a median of 1.39 ms); the tail is loose, as the machine may be busy (2 cores)
+    late = max(0.0, float(np.percentile(np.diff(sent), 99)) - 1e-3)
+    assert np.median(err) < 1e-3 + late, (np.median(err), late)
     assert err.max() < 0.2
     level, _, values = relay._status()
     assert values['relayed'] == 300 and values['dropped'] == 0 and values['overflow'] == 0

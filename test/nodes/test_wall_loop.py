@@ -50,10 +50,11 @@ def test_total_input_delay_from_issue_to_application(ros) -> None:
         totals.append((stamp_ns(first.header.stamp) - h * 1e9 - t_issue) * 1e-9)
     totals = np.array(totals)
     print("total input delay, s:", totals)
-    # the relay's delay plus transport and the plant's sample-and-hold (<= ~1 period);
-    # loose at the top because the machine may be busy
+    # the relay's delay plus transport and the plant's sample-and-hold (<= ~1 period); loose at the top
+    # by how late the plant's own loop ran (its period p99 beyond the period: a slow CI machine gave 36.7 ms)
+    late = max(0.0, plant.stats.report()['period_p99_ms'] * 1e-3 - h)
     assert totals.min() > delay - h, totals
-    assert np.median(totals) < delay + 3 * h, totals
+    assert np.median(totals) < delay + 3 * h + late, (totals, late)
     values = plant._status()[2]
     assert values['command_latency_mean_ms'] >= 0.0
 
