@@ -21,7 +21,7 @@ from delay_control.ros_env import (apply_to_this_process, claim_domain, discover
                                    user_domain)
 from delay_control.run import connect, graph_watch, procs, security, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
-from delay_control.run.outcome import Outcome, cpu_seconds
+from delay_control.run.outcome import Outcome, cpu_seconds, machine_between, machine_now
 from delay_control.run.plan import (NODES, RunPlan, realtime_asked, realtime_refused, realtime_text,
                                    recorder_realtime, write_params)
 from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
@@ -305,6 +305,8 @@ class Orchestrator:
     def _stop_nodes(self, failed: bool) -> None:
         out = self.outcome
         start = getattr(self, '_cpu_at_start', {})
+        if hasattr(self, '_machine_at_start'):
+            out.machine = machine_between(self._machine_at_start, machine_now())
         for child in self.children:
             cpu = cpu_seconds(child.pid) if child.alive() else None
             if cpu is not None:
@@ -455,8 +457,8 @@ class Orchestrator:
                 self._start_nodes()
                 t_start = time.monotonic()
                 self.watch.started()
-                cpu0 = {c.name: cpu_seconds(c.pid) for c in self.children}
-                self._cpu_at_start = cpu0
+                self._cpu_at_start = {c.name: cpu_seconds(c.pid) for c in self.children}
+                self._machine_at_start = machine_now()
                 self._wait_done(t_start)
                 out.run_s = time.monotonic() - t_start
                 out.status = 'completed'

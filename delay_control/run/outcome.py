@@ -1,11 +1,13 @@
-"""What a run did (:class:`Outcome`: the summary adds the bag's numbers), a process's CPU time, the VM's steal."""
+"""What a run did (:class:`Outcome`: the summary adds the bag's numbers), a process's CPU time, the machine's."""
 
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from delay_control.realtime import CpuAccount, cpu_account
 from delay_control.run.errors import RunError
 
 
@@ -33,6 +35,7 @@ class Outcome:
         foreign: Every publisher on a loop topic the plan did not expect (run.graph_watch), as found.
         state_source: With ``--plant external``, the drive's joint_states publisher found at start.
         foreign_counts: Per topic with one, its messages by writer from the find on (``GraphWatch.counts``).
+        machine: The whole machine over the experiment (:func:`machine_between`): what else ran, what the VM lost.
 
     """
 
@@ -56,6 +59,7 @@ class Outcome:
     foreign: list[dict[str, Any]] = field(default_factory=list)
     foreign_counts: dict[str, dict[str, Any]] = field(default_factory=dict)
     state_source: str | None = None
+    machine: dict[str, float] = field(default_factory=dict)
 
     @property
     def exit_code(self) -> int:
@@ -71,3 +75,17 @@ def cpu_seconds(pid: int) -> float | None:
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def machine_now() -> tuple[CpuAccount, float, float]:
+    """The machine's CPU account, the monotonic time and this process's own CPU time, s, now."""
+    t = os.times()
+    return cpu_account(), time.monotonic(), t.user + t.system
+
+
+def machine_between(start: tuple[CpuAccount, float, float], end: tuple[CpuAccount, float, float]) -> dict[str, float]:
+    """What the whole machine did between two :func:`machine_now`: ``span_s``, ``cpus``, ``busy_s``,
+    ``steal_s`` (all CPUs) and ``own_cpu_s`` (the orchestrator's; its children's are per process)."""
+    (a, t0, own0), (b, t1, own1) = start, end
+    return {'span_s': t1 - t0, 'cpus': float(b.cpus), 'busy_s': (b.busy_ms - a.busy_ms) * 1e-3,
+            'steal_s': (b.steal_ms - a.steal_ms) * 1e-3, 'own_cpu_s': own1 - own0}

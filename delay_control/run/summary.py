@@ -22,7 +22,7 @@ from delay_control import topics
 from delay_control.analysis.metrics import longest_interval, reference_at
 from delay_control.diagnostic_names import node_of
 from delay_control.run.outcome import Outcome
-from delay_control.run.plan import RunPlan, realtime_text
+from delay_control.run.plan import RunPlan, realtime_refused, realtime_text
 
 #: The recorded names of the topics the summary reads.
 STATES, REFERENCE, COMMAND, APPLIED, DIAGNOSTICS = (t.resolved for t in (
@@ -236,6 +236,78 @@ def delay_agreement(relay: dict[str, float] | None, arm: dict[str, Any] | None) 
 # --- the summary ---------------------------------------------------------------------------
 
 
+#: A node missing this share of its deadlines has fallen behind the wall clock (rclpy's floor misses 0.2-2 %).
+BEHIND_SHARE = 0.05
+#: Steal above this share of the CPUs' time, or other processes above this many cores, is named as a cause.
+STEAL_SHARE, OTHER_CORES = 0.02, 0.2
+
+
+def machine(outcome: Outcome, diag: dict[str, list[dict[str, str]]]) -> dict[str, Any] | None:
+    """The whole machine over the experiment: the run's cores, other processes' cores, the VM's steal.
+
+    ``/proc/stat`` at the experiment's start and stop (:func:`~delay_control.run.outcome.machine_between`)
+    less what the run's processes used; the worst 1 s window of steal from the nodes' diagnostics.
+    """
+    m = outcome.machine
+    if not m or not m.get('span_s') or not math.isfinite(m.get('busy_s', math.nan)):
+        return None
+    span, cpus = m['span_s'], m['cpus']
+    run = sum(outcome.cpu_run_s.values()) + m['own_cpu_s']
+    windows = _finite([_num(r.get('steal_ms')) for rows in diag.values() for r in rows])
+    return {'span_s': span, 'cpus': int(cpus), 'run_cores': run / span,
+            'other_cores': max(0.0, (m['busy_s'] - run) / span), 'steal_s': m['steal_s'],
+            'steal_share': m['steal_s'] / (span * cpus), 'steal_window_max_ms': max(windows) if windows else None}
+
+
+def _steal_text(mc: dict[str, Any]) -> str:
+    peak = mc['steal_window_max_ms']
+    return (f'VM steal {mc["steal_s"]:.2f} s ({mc["steal_share"]:.0%} of the CPUs\' time'
+            + (f', up to {peak:.0f} ms in a 1 s window)' if peak is not None else ')'))
+
+
+def behind(s: dict[str, Any]) -> dict[str, Any] | None:
+    """Whether the loop fell behind the wall clock, and what the run measured that says why.
+
+    Behind: a node missed ``BEHIND_SHARE`` of its deadlines.  The causes named are the ones
+    measured in the same run: the VM's steal, other processes' CPU, real time refused, the run's
+    own demand against the CPUs.  A torque-limit abort that follows is the loop's lateness showing:
+    the command at the arm was older than the delay the predictor assumes.
+    """
+    if s['clock'] == 'lockstep':
+        return None
+    ticks = max(s['run_s'] * s['rate_hz'], 1.0)
+    missed = {n: d['missed_deadlines'] for n, d in s.get('timing', {}).items()
+              if n != 'stamps_ms' and n != 'delay_relay' and math.isfinite(d.get('missed_deadlines', math.nan))}
+    if not missed:
+        return None
+    worst = max(missed, key=missed.get)
+    share = missed[worst] / ticks
+    if share < BEHIND_SHARE:
+        return None
+    causes = []
+    mc = s.get('machine')
+    if mc and mc['steal_share'] >= STEAL_SHARE:
+        causes.append(f'the hypervisor held the VM\'s CPUs: {_steal_text(mc)}')
+    if mc and mc['other_cores'] >= OTHER_CORES:
+        causes.append(f'other processes used {mc["other_cores"]:.2f} of the {mc["cpus"]} cores')
+    refused = realtime_refused(s.get('realtime') or {})
+    if refused:
+        causes.append('real time was refused (the warning at the start says how to grant it), so every thread '
+                      'of the machine shared the default scheduler with the loop')
+    if mc and mc['run_cores'] >= 0.75 * mc['cpus']:
+        causes.append(f'the run itself needed {mc["run_cores"]:.2f} of the {mc["cpus"]} cores')
+    arm = ((s.get('applied_delay') or {}).get('measured') or {}).get('per_command')
+    age = (f'; the command in effect at the arm was p99 {arm["p99_ms"]:.0f} ms old (max {arm["max_ms"]:.0f}) '
+           f'where the predictor assumes {s["tau_hat_ms"]:g} ms' if arm else '')
+    aborted = s['status'] == 'failed' and 'torque limit' in (s.get('reason') or '')
+    lead = ('the torque limit was reached while the loop was behind the wall clock' if aborted else
+            'the loop fell behind the wall clock')
+    why = ('; measured in this run: ' + '; '.join(causes)) if causes else (
+        '; no steal, other load or refused real time was measured: the loop\'s own work did not fit its period')
+    return {'node': worst, 'missed_share': share, 'causes': causes,
+            'verdict': f'{lead}: {worst} missed {share:.0%} of its deadlines{age}{why}'}
+
+
 def messages(outcome: Outcome, excluded: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
     """Published (exact, from the nodes) against recorded, per topic (``excluded``: left out on purpose)."""
     out: dict[str, dict[str, Any]] = {}
@@ -319,6 +391,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
                            'metadata_yaml': (plan.bag / 'metadata.yaml').is_file()}
     diag = diagnostics_by_node(bag)
     summary['timing'] = timing(diag)
+    summary['machine'] = machine(outcome, diag)
     if not plan.lockstep:  # log times mean nothing in lockstep
         summary.update(stalls(bag, ended=outcome.status != 'completed'))
     summary['applied_delay'] = {'configured_ms': relay['delay'] * 1e3, 'relay_diagnostics': relay_delay(diag)}
@@ -331,6 +404,8 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         data, source = _analysis(plan.bag)
     except Exception as exc:  # noqa: BLE001 - e.g. no reference recorded before a node died
         summary['metrics_error'] = f'{type(exc).__name__}: {exc}'
+        if (late := behind(summary)) is not None:
+            summary['behind'] = late
         return summary
     summary['metrics_from'] = source
     summary['error_deg'] = {'rms': data['error']['rms_deg'], 'max': data['error']['max_deg'],
@@ -343,6 +418,8 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         if agree is not None:
             summary['applied_delay']['agreement'] = agree
     summary['timing']['stamps_ms'] = data.get('timing_ms', {})
+    if (late := behind(summary)) is not None:
+        summary['behind'] = late
     return summary
 
 
@@ -412,6 +489,9 @@ def format_text(s: dict[str, Any]) -> str:
     elif cpu:
         lines.append('  CPU per tick    ' + ', '.join(f'{n} {v:.0f} us' for n, v in cpu.items())
                      + f' (all: {sum(cpu.values()) * s["rate_hz"] * 1e-6:.2f} cores)')
+    if mc := s.get('machine'):
+        lines.append(f'  machine         {mc["cpus"]} CPUs over {mc["span_s"]:.1f} s: this run {mc["run_cores"]:.2f} '
+                     f'cores, other processes {mc["other_cores"]:.2f}, {_steal_text(mc)}')
     rt = s.get('realtime') or {}
     if rt:
         lines.append('  real time       ' + realtime_text(rt))
@@ -421,6 +501,8 @@ def format_text(s: dict[str, Any]) -> str:
               for n, d in tm.items() if n != 'stamps_ms']
     if tparts:
         lines.append('  loop timing     ' + '; '.join(tparts))
+    if late := s.get('behind'):
+        lines.append(f'  behind          {late["verdict"]}')
     if st := s.get('stall'):
         lines.append(f'  longest stall   {st["ms"]:.1f} ms without a joint state (recorder log times), from '
                      f't = {st["start_s"]:.2f} s')
