@@ -10,18 +10,39 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any
 
-from delay_control import topics
+from delay_control import realtime, topics
 from delay_control.cli import flags
 from delay_control.run.plan import DEFAULT_SHAPE, PROCESS_SHAPES
 from delay_control.core.sensing import Sensing
 
 
+def end_with_starter() -> bool:
+    """A run started by a bench or a test (``procs.start`` names its pid) ends when that starter dies.
+
+    As Ctrl-C ends it (SIGTERM to itself), within :data:`~delay_control.realtime.ORPHAN_GRACE` or by
+    the kernel's timer after; its nodes then end with it.  Only where the starter is our parent: a
+    command between them that forks (``su -c``) would read as the starter's death at once.
+    """
+    starter = os.environ.get(realtime.PARENT_ENV, '')
+    if not starter.isdigit() or os.getppid() != int(starter):
+        return False
+
+    def stop() -> None:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    signal.signal(realtime.PARENT_DEATH_SIGNAL, realtime.on_parent_death_signal(stop))
+    return realtime.die_with_parent(stop)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one experiment through the ROS stack; print and write its summary."""
+    end_with_starter()
     from delay_control.run import summary as summ  # noqa: PLC0415 -- rclpy is loaded only for a run through ROS
     from delay_control.run.orchestrator import Orchestrator  # noqa: PLC0415 -- as above
     from delay_control.run.plan import make_plan  # noqa: PLC0415 -- as above

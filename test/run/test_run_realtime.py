@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -169,6 +173,48 @@ def test_a_killed_orchestrator_takes_every_process_with_it_commanding_zero(orche
     bag = open_bag(o.out / 'bag')
     assert rec is not None and not bag.truncated
     assert bag.joint_states('/joint_states').stamp.size > 1000
+
+
+#: A bench's part: start a run with procs.start, print its pid, wait to be killed.
+_BENCH = """
+import os, sys, time
+from pathlib import Path
+from delay_control.run import procs
+out = Path(sys.argv[1])
+argv = procs.python_module('delay_control.cli', 'run', '--config', sys.argv[2], '--duration', '60',
+                           '--processes', 'node', '--realtime', 'off', '--no-figures', '--out', str(out / 'run'))
+print(procs.start('run', argv, dict(os.environ), out / 'run.log').pid, flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_run_started_by_a_killed_bench_ends_with_every_node(tmp_path, clamp_config) -> None:
+    """The bench (the run's starter, as under ``timeout``) is SIGKILLed: the orchestrator and its nodes end."""
+    bench = subprocess.Popen([sys.executable, '-c', _BENCH, str(tmp_path), str(clamp_config)],
+                             cwd=Path(__file__).parents[2], stdout=subprocess.PIPE, text=True)
+    run, pids = 0, {}
+    try:
+        run = int(bench.stdout.readline())
+        log = tmp_path / 'run.log'
+        deadline = time.monotonic() + 90.0
+        while 'starting' not in log.read_text(errors='replace') and time.monotonic() < deadline:
+            assert running(run), log.read_text(errors='replace')
+            time.sleep(0.1)
+        pids = json.loads((tmp_path / 'run' / 'pids.json').read_text())
+        assert all(running(p) for p in pids.values()) and running(run), pids
+        bench.kill()
+        bench.wait()
+        t0 = time.monotonic()
+        while (running(run) or any(running(p) for p in pids.values())) and time.monotonic() - t0 < 10.0:
+            time.sleep(0.05)
+        left = [n for n, p in {'run': run, **pids}.items() if running(p)]
+        assert not left, f'still running {time.monotonic() - t0:.1f} s after the bench was killed: {left}'
+    finally:
+        bench.kill()
+        bench.wait()
+        for p in [run, *pids.values()]:
+            if p and running(p):
+                os.killpg(p, signal.SIGKILL)
 
 
 def test_a_200_ms_stall_of_the_plant_shows_in_diagnostics_and_the_loop_goes_on(orchestrate, clamp_config) -> None:
