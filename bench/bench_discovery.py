@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import statistics
 import subprocess
 import sys
@@ -33,6 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from delay_control.ros_env import ANNOUNCEMENT_PERIOD, claim_domain, discovery_profile, ros_environ
+from delay_control.run import procs
 
 TOPIC = '/bench_discovery'
 WATCHER = """
@@ -58,16 +58,6 @@ time.sleep(float(sys.argv[2]))
 """
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def _line(proc: subprocess.Popen, word: str, timeout: float) -> str | None:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -81,27 +71,22 @@ def _line(proc: subprocess.Popen, word: str, timeout: float) -> str | None:
 
 def trial(env: dict[str, str], watcher_env: dict[str, str], watchers: int) -> list[float]:
     """Each watcher's lateness, s (``inf``: not seen within 6 s)."""
-    procs: list[subprocess.Popen] = []
+    children: list[procs.Child] = []
     try:
-        for _ in range(watchers):
-            p = subprocess.Popen([sys.executable, '-c', WATCHER, '20', TOPIC], env=watcher_env, text=True,
-                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
-            procs.append(p)
-            _line(p, 'up', 30.0)
+        for i in range(watchers):  # each prints to a pipe (procs.start without a log), read line by line
+            children.append(procs.start(f'watcher{i}', [sys.executable, '-c', WATCHER, '20', TOPIC], watcher_env, None))
+            _line(children[-1].proc, 'up', 30.0)
             time.sleep(0.5)
         time.sleep(1.0)
-        new = subprocess.Popen([sys.executable, '-c', NEWCOMER, TOPIC, '7'], env=env, text=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
-        procs.append(new)
-        made = float(_line(new, 'made', 30.0) or 'nan')
+        children.append(procs.start('newcomer', [sys.executable, '-c', NEWCOMER, TOPIC, '7'], env, None))
+        made = float(_line(children[-1].proc, 'made', 30.0) or 'nan')
         out = []
-        for p in procs[:-1]:
-            seen = _line(p, 'seen', 7.0)
+        for c in children[:-1]:
+            seen = _line(c.proc, 'seen', 7.0)
             out.append(float(seen) - made if seen else float('inf'))
         return out
     finally:
-        for p in procs:
-            _stop(p)
+        procs.stop(children, (5.0, 1.0))
 
 
 def main() -> int:

@@ -26,7 +26,6 @@ import math
 import os
 import re
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -67,8 +66,8 @@ def _argv(out: Path, mode: str, duration: float) -> tuple[list[str], dict[str, s
 def stalled_run(out: Path, mode: str, duration: float, at: float, stall_ms: float) -> dict[str, Any]:
     """One run with the loop process held for ``stall_ms`` (0: none), ``at`` s after it started; its summary."""
     argv, env = _argv(out, mode, duration)
-    p = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         start_new_session=True)
+    child = procs.start('run', argv, env, None, cwd=ROOT)  # told the bench's pid: killed, it takes the run along
+    p = child.proc
     text: list[str] = []
     stopped = None
     try:
@@ -91,7 +90,7 @@ def stalled_run(out: Path, mode: str, duration: float, at: float, stall_ms: floa
     finally:
         if stopped is not None:
             os.kill(stopped, signal.SIGCONT)
-        procs.stop([procs.Child('run', argv, out / 'run.log', p)], (60.0, 5.0))  # it ends its children on SIGINT
+        procs.stop([child], (60.0, 5.0))  # it ends its children on SIGINT
     try:
         s = json.loads((out / 'summary.json').read_text())
     except OSError:

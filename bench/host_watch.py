@@ -17,14 +17,18 @@ import json
 import math
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
 import numpy as np
+
+from delay_control import realtime
+from delay_control.run import procs
 
 PERIOD_NS = 1_000_000
 #: a wake-up this late is kept (ms); below it is the probe's own noise
@@ -43,6 +47,7 @@ def unavailable() -> str | None:
 
 def probe(cpu: int, out: Path) -> None:
     """A probe's loop on ``cpu`` until SIGINT or SIGTERM; writes its late wake-ups to ``out``."""
+    realtime.die_with_parent()  # a bench killed under ``timeout`` leaves no probe at SCHED_FIFO 99
     os.sched_setaffinity(0, {cpu})
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PRIORITY))
     stop = []
@@ -74,24 +79,20 @@ class HostWatch:
         self.late: dict[int, np.ndarray] = {}
         self.span = (math.nan, math.nan)
         self._dir = Path(tempfile.mkdtemp(prefix='host_watch_'))
-        self._procs: list[subprocess.Popen[bytes]] = []
+        self._procs: list[procs.Child] = []
 
     def __enter__(self) -> HostWatch:
         for cpu in sorted(os.sched_getaffinity(0)):
-            self._procs.append(subprocess.Popen([sys.executable, __file__, '--probe', str(cpu),
-                                                 str(self._dir / f'{cpu}.json')], start_new_session=True))
+            self._procs.append(procs.start(f'probe{cpu}', [sys.executable, __file__, '--probe', str(cpu),
+                                                           str(self._dir / f'{cpu}.json')],
+                                           dict(os.environ), self._dir / f'{cpu}.log'))
         time.sleep(0.3)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for p in self._procs:
-            p.send_signal(signal.SIGINT)
-        for p in self._procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+        procs.stop(self._procs, (10.0, 1.0))  # SIGINT: each writes its JSON
+        for f in self._dir.glob('*.log'):
+            f.unlink()
         starts, ends = [], []
         for f in sorted(self._dir.glob('*.json')):
             d = json.loads(f.read_text())

@@ -18,6 +18,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from delay_control import realtime
 
@@ -32,7 +33,7 @@ class Child:
     Attributes:
         name: What it is (a node name, ``recorder``, ``loop`` for the composed nodes).
         argv: Its command line.
-        log: Where its stdout and stderr go.
+        log: Where its stdout and stderr go (``None``: a pipe, ``proc.stdout``).
         proc: The process.
         how_stopped: Once stopped, the signal that ended it (``SIGINT``, ``SIGTERM``, ``SIGKILL``), or how it
             had ended before it was signalled (:meth:`death`: ``killed by SIGKILL``, ``exited with status 1``).
@@ -41,8 +42,8 @@ class Child:
 
     name: str
     argv: list[str]
-    log: Path
-    proc: subprocess.Popen[bytes]
+    log: Path | None
+    proc: subprocess.Popen[Any]
     how_stopped: str | None = None
     started: float = field(default_factory=time.monotonic)
 
@@ -68,7 +69,9 @@ class Child:
         return f'exited with status {code}'
 
     def tail(self, lines: int = TAIL_LINES) -> str:
-        """The last ``lines`` lines of its log."""
+        """The last ``lines`` lines of its log (none where it prints to a pipe)."""
+        if self.log is None:
+            return ''
         try:
             text = self.log.read_text(encoding='utf-8', errors='replace')
         except OSError:
@@ -90,13 +93,21 @@ def python_module(module: str, *args: str) -> list[str]:
     return [sys.executable, '-m', module, *args]
 
 
-def start(name: str, argv: Sequence[str], env: dict[str, str], log: Path, cwd: Path | None = None) -> Child:
-    """Start ``argv`` with stdout and stderr to ``log``, in a new session, to end with this process."""
-    log.parent.mkdir(parents=True, exist_ok=True)
+def start(name: str, argv: Sequence[str], env: dict[str, str], log: Path | None, cwd: Path | None = None) -> Child:
+    """Start ``argv`` with stdout and stderr to ``log``, in a new session, to end with this process.
+
+    ``log=None``: to a text pipe (``child.proc.stdout``) instead, for a starter that reads what the
+    child prints; it must keep reading, or the child blocks once the pipe is full.
+    """
     env = {**env, realtime.PARENT_ENV: str(os.getpid())}  # PR_SET_PDEATHSIG in the child: no orphans
-    with open(log, 'wb') as out:
-        proc = subprocess.Popen(list(argv), env=env, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                cwd=cwd, start_new_session=True)
+    common = {'env': env, 'stderr': subprocess.STDOUT, 'stdin': subprocess.DEVNULL, 'cwd': cwd,
+              'start_new_session': True}
+    if log is None:
+        proc = subprocess.Popen(list(argv), stdout=subprocess.PIPE, text=True, **common)
+    else:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, 'wb') as out:
+            proc = subprocess.Popen(list(argv), stdout=out, **common)
     return Child(name, list(argv), log, proc)
 
 
