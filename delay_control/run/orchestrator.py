@@ -6,6 +6,7 @@ The sequence and its rules are in doc/run.md (:meth:`Orchestrator.run`).
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -251,7 +252,7 @@ class Orchestrator:
                 raise NodeFailed(n, f'refused or did not answer /{n}/start: {reply}', self._owner[n].tail())
 
     def _progress_fields(self) -> dict[str, Any]:
-        """Missed deadlines (all nodes) and the controller's running RMS, from the newest diagnostics."""
+        """Missed deadlines (all nodes), the VM's steal so far and the controller's running RMS."""
         fields: dict[str, Any] = {}
         missed = 0
         for st in self.sup.status.values():
@@ -261,6 +262,10 @@ class Orchestrator:
                 pass
         if not self.plan.lockstep:
             fields['missed'] = missed
+            if hasattr(self, '_machine_at_start'):  # a slow spell of the VM shows as it happens
+                m = machine_between(self._machine_at_start, machine_now())
+                if m['span_s'] > 0.5 and math.isfinite(m['steal_s']):
+                    fields['steal'] = f"{m['steal_s'] / (m['span_s'] * m['cpus']):.0%}"
         ctrl = self.sup.status.get('predictor_controller')
         rms = ctrl.value('tracking_rms_deg') if ctrl is not None else ''
         if rms:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 
 import pytest
 
@@ -86,3 +87,4 @@ def test_a_run_beside_a_busy_loop_counts_it_as_other_processes(orchestrate, clam
     assert m['other_cores'] > 0.5 and 0.2 < m['run_cores'] < m['cpus'], m
     assert 0.0 <= m['steal_s'] <= m['span_s'] * m['cpus'], m
     assert f'other processes {m["other_cores"]:.2f}, VM steal {m["steal_s"]:.2f} s' in text, text
+    assert re.search(r'missed \d+, steal \d+%', text), text  # the progress line shows it as it happens
