@@ -11,6 +11,9 @@ import numpy as np
 
 from delay_control.realtime import steal_ms
 
+#: A loop missing this share of its deadlines has fallen behind the wall clock (rclpy's floor misses 0.2-2 %).
+BEHIND_SHARE = 0.05
+
 
 class Pacer:
     """Exact-rate sampling driven by a timer that may fire late.

@@ -26,8 +26,9 @@ from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
 from delay_control.core.delay_estimator import DelayEstimator
 from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
-from delay_control.nodes.pacing import percentiles_ms, window
+from delay_control.nodes.pacing import BEHIND_SHARE, percentiles_ms, window
 from delay_control.nodes.process import run
+from delay_control.nodes.scheduling import REFUSED
 from delay_control.nodes.qos import profile
 from delay_control.wire import Float64ArrayEncoder, JointStateDecoder, TrajectoryDecoder, WireError
 
@@ -304,14 +305,29 @@ class PredictorController(LoopNode):
         sq[0] += e1 * e1
         sq[1] += e2 * e2
         sq[2] += 1.0
+        self.counters['steps'] += 1
         if not self._abort_logged and self.controller.aborted_one():
             self._abort_logged = True
             self.get_logger().error(
                 f'torque limit reached at t = {float(self.controller.abort_time[0]):.4f} s: '
-                f'aborted (torque_policy=abort), commanding zero')
+                f'aborted (torque_policy=abort), commanding zero{self._behind()}')
             self.diag.publish()  # tell a watching orchestrator now, not at the next period
-        self.counters['steps'] += 1
         return u
+
+    def _behind(self) -> str:
+        """For an abort on the wall clock: how far behind its deadlines this node ran, where it did.
+
+        Said at once, in the abort's own line: a node started by hand has no run summary to say it.
+        """
+        if self.lockstep:
+            return ''
+        missed, ticks = ((self.missed, self.counters['steps']) if self.on_arrival else
+                         (self.pacer.missed, self.pacer.next_k))
+        if ticks <= 0 or missed / ticks < BEHIND_SHARE:
+            return ''
+        return (f'; the loop was behind the wall clock: {missed} of {ticks} deadlines missed ({missed / ticks:.0%}), '
+                'so the commands reached the arm later than the predictor assumes'
+                + ('; real time was refused (the warning at start says how to grant it)' if REFUSED else ''))
 
     def _publish(self, u: tuple[float, float] | None) -> None:
         tau = self._tau_ns if self.auto else step_log.AS_BUILT

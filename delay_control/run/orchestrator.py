@@ -262,7 +262,8 @@ class Orchestrator:
                 pass
         if not self.plan.lockstep:
             fields['missed'] = missed
-            if hasattr(self, '_machine_at_start'):  # a slow spell of the VM shows as it happens
+            fields['steal'] = '-'  # a slow spell of the VM shows as it happens
+            if hasattr(self, '_machine_at_start'):
                 m = machine_between(self._machine_at_start, machine_now())
                 if m['span_s'] > 0.5 and math.isfinite(m['steal_s']):
                     fields['steal'] = f"{m['steal_s'] / (m['span_s'] * m['cpus']):.0%}"

@@ -21,6 +21,7 @@ import numpy as np
 from delay_control import topics
 from delay_control.analysis.metrics import longest_interval, reference_at
 from delay_control.diagnostic_names import node_of
+from delay_control.nodes.pacing import BEHIND_SHARE
 from delay_control.run.outcome import Outcome
 from delay_control.run.plan import RunPlan, realtime_refused, realtime_text
 
@@ -236,8 +237,6 @@ def delay_agreement(relay: dict[str, float] | None, arm: dict[str, Any] | None) 
 # --- the summary ---------------------------------------------------------------------------
 
 
-#: A node missing this share of its deadlines has fallen behind the wall clock (rclpy's floor misses 0.2-2 %).
-BEHIND_SHARE = 0.05
 #: Steal above this share of the CPUs' time, or other processes above this many cores, is named as a cause.
 STEAL_SHARE, OTHER_CORES = 0.02, 0.2
 

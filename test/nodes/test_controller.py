@@ -438,3 +438,23 @@ def test_arrival_mode_skips_a_stale_state_and_holds_the_previous_command(ros) ->
     assert ctl.counters['held_periods'] == k - 1 and ctl.counters['zero_commands'] == 0
     level, message, _ = ctl._status()
     assert level == WARN and 'skipped' not in message and 'joint_states' in message
+
+
+def test_an_abort_while_behind_the_wall_clock_says_so_at_once(ros, capfd) -> None:
+    """States stepped 5 ms after their stamp (late, not stale), and a limit the first command passes.
+
+    By hand there is no run summary: the abort's own ERROR line says the loop was behind.
+    """
+    values = {'controller': 'pd', 'torque_policy': 'abort', 'torque_limit': [1e-3, 1e-3], 'reference_timeout': 5.0,
+              'diagnostics_period': 60.0}
+    ctl, cmds, state_pub, ref_pub = _wall_controller(ros, values)
+    ms = 1_000_000
+    t0 = ctl.get_clock().now().nanoseconds - 5 * ms
+    ref_pub.publish(_ref(t0, [0.3, 0.1], [0.0, 0.2]))
+    assert ros.spin_until(lambda: ctl._ref is not None, 3.0)
+    state_pub.publish(_reordered(t0, [0.1, -0.2], [0.5, 0.3]))
+    assert ros.spin_until(lambda: bool(ctl.controller.aborted[0]), 3.0)
+    assert ctl.missed == 1 and ctl.counters['steps'] == 1
+    err = capfd.readouterr().err
+    line = next(x for x in err.splitlines() if 'torque limit reached' in x)
+    assert 'the loop was behind the wall clock: 1 of 1 deadlines missed (100%)' in line, line
