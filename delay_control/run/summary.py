@@ -241,24 +241,27 @@ def delay_agreement(relay: dict[str, float] | None, arm: dict[str, Any] | None) 
 STEAL_SHARE, OTHER_CORES = 0.02, 0.2
 
 
-def machine(outcome: Outcome, diag: dict[str, list[dict[str, str]]]) -> dict[str, Any] | None:
+def machine(outcome: Outcome, diag: dict[str, list[dict[str, str]]], processes: int) -> dict[str, Any] | None:
     """The whole machine over the experiment: the run's cores, other processes' cores, the VM's steal.
 
     ``/proc/stat`` at the experiment's start and stop (:func:`~delay_control.run.outcome.machine_between`)
-    less what the run's processes used; the worst 1 s window of steal from the nodes' diagnostics.
+    less what the run's ``processes`` used; the worst 1 s window of steal from the nodes' diagnostics.
+    Where one of them had died before its CPU time was read, the run's and the others' share are
+    unknown (``None``): its time would count as another process's.
     """
     m = outcome.machine
     if not m or not m.get('span_s') or not math.isfinite(m.get('busy_s', math.nan)):
         return None
     span, cpus = m['span_s'], m['cpus']
-    run = sum(outcome.cpu_run_s.values()) + m['own_cpu_s']
+    run = sum(outcome.cpu_run_s.values()) + m['own_cpu_s'] if len(outcome.cpu_run_s) >= processes else None
     windows = _finite([_num(r.get('steal_ms')) for rows in diag.values() for r in rows])
-    return {'span_s': span, 'cpus': int(cpus), 'run_cores': run / span,
-            'other_cores': max(0.0, (m['busy_s'] - run) / span), 'steal_s': m['steal_s'],
+    return {'span_s': span, 'cpus': int(cpus), 'run_cores': None if run is None else run / span,
+            'other_cores': None if run is None else max(0.0, (m['busy_s'] - run) / span), 'steal_s': m['steal_s'],
             'steal_share': m['steal_s'] / (span * cpus), 'steal_window_max_ms': max(windows) if windows else None}
 
 
-def _steal_text(mc: dict[str, Any]) -> str:
+def steal_text(mc: dict[str, Any]) -> str:
+    """The VM's steal over the run, and its worst 1 s window, in words."""
     peak = mc['steal_window_max_ms']
     return (f'VM steal {mc["steal_s"]:.2f} s ({mc["steal_share"]:.0%} of the CPUs\' time'
             + (f', up to {peak:.0f} ms in a 1 s window)' if peak is not None else ')'))
@@ -286,14 +289,14 @@ def behind(s: dict[str, Any]) -> dict[str, Any] | None:
     causes = []
     mc = s.get('machine')
     if mc and mc['steal_share'] >= STEAL_SHARE:
-        causes.append(f'the hypervisor held the VM\'s CPUs: {_steal_text(mc)}')
-    if mc and mc['other_cores'] >= OTHER_CORES:
+        causes.append(f'the hypervisor held the VM\'s CPUs: {steal_text(mc)}')
+    if mc and (mc['other_cores'] or 0.0) >= OTHER_CORES:
         causes.append(f'other processes used {mc["other_cores"]:.2f} of the {mc["cpus"]} cores')
     refused = realtime_refused(s.get('realtime') or {})
     if refused:
         causes.append('real time was refused (the warning at the start says how to grant it), so every thread '
                       'of the machine shared the default scheduler with the loop')
-    if mc and mc['run_cores'] >= 0.75 * mc['cpus']:
+    if mc and (mc['run_cores'] or 0.0) >= 0.75 * mc['cpus']:
         causes.append(f'the run itself needed {mc["run_cores"]:.2f} of the {mc["cpus"]} cores')
     arm = ((s.get('applied_delay') or {}).get('measured') or {}).get('per_command')
     age = (f'; the command in effect at the arm was p99 {arm["p99_ms"]:.0f} ms old (max {arm["max_ms"]:.0f}) '
@@ -390,7 +393,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
                            'metadata_yaml': (plan.bag / 'metadata.yaml').is_file()}
     diag = diagnostics_by_node(bag)
     summary['timing'] = timing(diag)
-    summary['machine'] = machine(outcome, diag)
+    summary['machine'] = machine(outcome, diag, len(plan.groups) + 1)  # the node processes and the recorder
     if not plan.lockstep:  # log times mean nothing in lockstep
         summary.update(stalls(bag, ended=outcome.status != 'completed'))
     summary['applied_delay'] = {'configured_ms': relay['delay'] * 1e3, 'relay_diagnostics': relay_delay(diag)}
@@ -489,8 +492,8 @@ def format_text(s: dict[str, Any]) -> str:
         lines.append('  CPU per tick    ' + ', '.join(f'{n} {v:.0f} us' for n, v in cpu.items())
                      + f' (all: {sum(cpu.values()) * s["rate_hz"] * 1e-6:.2f} cores)')
     if mc := s.get('machine'):
-        lines.append(f'  machine         {mc["cpus"]} CPUs over {mc["span_s"]:.1f} s: this run {mc["run_cores"]:.2f} '
-                     f'cores, other processes {mc["other_cores"]:.2f}, {_steal_text(mc)}')
+        lines.append(f'  machine         {mc["cpus"]} CPUs over {mc["span_s"]:.1f} s: this run '
+                     f'{_f(mc["run_cores"], 2)} cores, other processes {_f(mc["other_cores"], 2)}, {steal_text(mc)}')
     rt = s.get('realtime') or {}
     if rt:
         lines.append('  real time       ' + realtime_text(rt))

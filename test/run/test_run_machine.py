@@ -9,7 +9,7 @@ import pytest
 
 from delay_control.realtime import cpu_account
 from delay_control.run.outcome import Outcome
-from delay_control.run.summary import behind, machine
+from delay_control.run.summary import behind, machine, steal_text
 from delay_control.testing.load import busy_loops
 
 from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
@@ -36,10 +36,14 @@ def _outcome(busy_s: float, steal_s: float, run_cpu: float, own: float = 0.1, sp
 
 def test_machine_figures_are_the_run_s_share_of_the_machine() -> None:
     diag = {'plant_sim': [{'steal_ms': '120'}, {'steal_ms': '840'}], 'delay_relay': [{'steal_ms': 'nan'}]}
-    m = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), diag)
+    m = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), diag, 2)
     assert m['run_cores'] == pytest.approx(1.11) and m['other_cores'] == pytest.approx(0.6)
     assert m['steal_share'] == pytest.approx(0.15) and m['steal_window_max_ms'] == 840.0
-    assert machine(Outcome(), diag) is None  # a run that never started has no span
+    assert machine(Outcome(), diag, 2) is None  # a run that never started has no span
+    # a process that died before its CPU time was read: its time is nobody's to name
+    m = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), diag, 3)
+    assert m['run_cores'] is None and m['other_cores'] is None and m['steal_share'] == pytest.approx(0.15)
+    assert behind(_summary(2000, machine=m))['causes'] == [f'the hypervisor held the VM\'s CPUs: {steal_text(m)}']
 
 
 def _summary(missed: int, **extra) -> dict:
@@ -54,7 +58,7 @@ def _summary(missed: int, **extra) -> dict:
 
 
 def test_a_loop_behind_the_clock_is_said_so_with_the_causes_measured_in_the_run() -> None:
-    mc = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), {})
+    mc = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), {}, 2)
     arm = {'applied_delay': {'measured': {'per_command': {'p99_ms': 157.0, 'max_ms': 192.0}}}}
     late = behind(_summary(2000, machine=mc, **arm))
     assert late['node'] == 'predictor_controller' and late['missed_share'] == pytest.approx(0.2)
@@ -64,7 +68,7 @@ def test_a_loop_behind_the_clock_is_said_so_with_the_causes_measured_in_the_run(
     assert 'VM steal 3.00 s (15%' in v and 'other processes used 0.60 of the 2 cores' in v
     assert 'real time was refused' not in v
     refused = {'plant_sim': {'applied': {'refused': 'SCHED_FIFO 50'}}}
-    quiet = machine(_outcome(busy_s=11.2, steal_s=0.01, run_cpu=11.0), {})
+    quiet = machine(_outcome(busy_s=11.2, steal_s=0.01, run_cpu=11.0), {}, 2)
     v = behind(_summary(2000, machine=quiet, realtime=refused, status='completed', reason=None))['verdict']
     assert v.startswith('the loop fell behind the wall clock') and 'real time was refused' in v and 'steal' not in v
     v = behind(_summary(2000, machine=quiet))['verdict']
