@@ -190,33 +190,12 @@ def steal_ms() -> float:
     On a virtual machine a stalled vCPU looks, from inside, like a task that ran that long: the
     worst periods of a run are to be read beside it.
     """
-    return cpu_account().steal_ms
-
-
-@dataclass(frozen=True)
-class CpuAccount:
-    """The machine's CPU time so far, all CPUs, ms (``/proc/stat``'s first line; NaN if unknown).
-
-    ``busy_ms``: every process's and the kernel's (user, nice, system, irq, softirq; guests are
-    in user already); ``steal_ms``: what the hypervisor ran elsewhere while a vCPU wanted to run.
-    Two accounts apart tell what the whole machine did between them, beside what a run used.
-    """
-
-    busy_ms: float
-    steal_ms: float
-    cpus: int
-
-
-def cpu_account() -> CpuAccount:
-    """The machine's CPU account now (one read of a kept-open ``/proc/stat``: each node's report calls it)."""
-    cpus = os.cpu_count() or 1
     try:
         fd, ms_per_tick = _proc_stat()
-        f = os.pread(fd, 256, 0).split(b'\n', 1)[0].split()
-        busy = sum(int(f[i]) for i in (1, 2, 3, 6, 7))
-        return CpuAccount(busy * ms_per_tick, int(f[8]) * ms_per_tick, cpus)
+        fields = os.pread(fd, 256, 0).split(b'\n', 1)[0].split()
+        return int(fields[8]) * ms_per_tick
     except (OSError, IndexError, ValueError):
-        return CpuAccount(math.nan, math.nan, cpus)
+        return math.nan
 
 
 @functools.cache

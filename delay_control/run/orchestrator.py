@@ -264,9 +264,10 @@ class Orchestrator:
             fields['missed'] = missed
             fields['steal'] = '-'  # a slow spell of the VM shows as it happens
             if hasattr(self, '_machine_at_start'):
-                m = machine_between(self._machine_at_start, machine_now())
-                if m['span_s'] > 0.5 and math.isfinite(m['steal_s']):
-                    fields['steal'] = f"{m['steal_s'] / (m['span_s'] * m['cpus']):.0%}"
+                a = self._machine_at_start
+                span, steal = time.monotonic() - a.t, realtime.steal_ms() - a.steal_ms
+                if span > 0.5 and math.isfinite(steal):
+                    fields['steal'] = f'{steal * 1e-3 / (span * (os.cpu_count() or 1)):.0%}'
         ctrl = self.sup.status.get('predictor_controller')
         rms = ctrl.value('tracking_rms_deg') if ctrl is not None else ''
         if rms:
@@ -312,7 +313,8 @@ class Orchestrator:
         out = self.outcome
         start = getattr(self, '_cpu_at_start', {})
         if hasattr(self, '_machine_at_start'):
-            out.machine = machine_between(self._machine_at_start, machine_now())
+            out.machine = machine_between(self._machine_at_start, machine_now(),
+                                          {os.getpid(), *(c.pid for c in self.children)})
         for child in self.children:
             cpu = cpu_seconds(child.pid) if child.alive() else None
             if cpu is not None:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any
 
-from delay_control.realtime import CpuAccount, cpu_account
+from delay_control.realtime import steal_ms
 from delay_control.run.errors import RunError
 
 
@@ -77,15 +78,37 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def machine_now() -> tuple[CpuAccount, float, float]:
-    """The machine's CPU account, the monotonic time and this process's own CPU time, s, now."""
-    t = os.times()
-    return cpu_account(), time.monotonic(), t.user + t.system
+@dataclass(frozen=True)
+class MachineSnapshot:
+    """The machine at one moment: the VM's steal so far (ms), the monotonic time, every process's CPU time (s)."""
+
+    steal_ms: float
+    t: float
+    processes: dict[int, float]
 
 
-def machine_between(start: tuple[CpuAccount, float, float], end: tuple[CpuAccount, float, float]) -> dict[str, float]:
-    """What the whole machine did between two :func:`machine_now`: ``span_s``, ``cpus``, ``busy_s``,
-    ``steal_s`` (all CPUs) and ``own_cpu_s`` (the orchestrator's; its children's are per process)."""
-    (a, t0, own0), (b, t1, own1) = start, end
-    return {'span_s': t1 - t0, 'cpus': float(b.cpus), 'busy_s': (b.busy_ms - a.busy_ms) * 1e-3,
-            'steal_s': (b.steal_ms - a.steal_ms) * 1e-3, 'own_cpu_s': own1 - own0}
+def machine_now() -> MachineSnapshot:
+    """The machine now: :func:`~delay_control.realtime.steal_ms` and a pass over ``/proc`` (a few ms)."""
+    procs = {}
+    for name in os.listdir('/proc'):
+        if name.isdigit() and (cpu := cpu_seconds(int(name))) is not None:
+            procs[int(name)] = cpu
+    return MachineSnapshot(steal_ms(), time.monotonic(), procs)
+
+
+def machine_between(start: MachineSnapshot, end: MachineSnapshot, ours: Collection[int]) -> dict[str, float | None]:
+    """What the whole machine did between two snapshots, ``ours`` the run's pids (the orchestrator's too).
+
+    ``span_s``, ``cpus``, ``steal_s`` (all CPUs), ``run_cpu_s`` and ``other_cpu_s``: the CPU time of the
+    run's processes and of every other process alive at the end, both by the same per-process count
+    (``/proc/stat``'s busy time, counted otherwise, differed from their sum by a quarter of a core here).
+    ``run_cpu_s`` is ``None`` where one of the run's had ended.
+    """
+    def used(pid: int) -> float:
+        return end.processes[pid] - start.processes.get(pid, 0.0)
+
+    ours = set(ours)
+    run = sum(used(p) for p in ours) if ours <= end.processes.keys() else None
+    return {'span_s': end.t - start.t, 'cpus': float(os.cpu_count() or 1),
+            'steal_s': (end.steal_ms - start.steal_ms) * 1e-3, 'run_cpu_s': run,
+            'other_cpu_s': sum(used(p) for p in end.processes if p not in ours)}

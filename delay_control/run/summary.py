@@ -241,22 +241,20 @@ def delay_agreement(relay: dict[str, float] | None, arm: dict[str, Any] | None) 
 STEAL_SHARE, OTHER_CORES = 0.02, 0.2
 
 
-def machine(outcome: Outcome, diag: dict[str, list[dict[str, str]]], processes: int) -> dict[str, Any] | None:
+def machine(outcome: Outcome, diag: dict[str, list[dict[str, str]]]) -> dict[str, Any] | None:
     """The whole machine over the experiment: the run's cores, other processes' cores, the VM's steal.
 
-    ``/proc/stat`` at the experiment's start and stop (:func:`~delay_control.run.outcome.machine_between`)
-    less what the run's ``processes`` used; the worst 1 s window of steal from the nodes' diagnostics.
-    Where one of them had died before its CPU time was read, the run's and the others' share are
-    unknown (``None``): its time would count as another process's.
+    From ``/proc`` at the experiment's start and stop (:func:`~delay_control.run.outcome.machine_between`),
+    the worst 1 s window of steal from the nodes' diagnostics.  The run's cores are unknown (``None``)
+    where one of its processes had ended before the stop.
     """
     m = outcome.machine
-    if not m or not m.get('span_s') or not math.isfinite(m.get('busy_s', math.nan)):
+    if not m or not m.get('span_s'):
         return None
-    span, cpus = m['span_s'], m['cpus']
-    run = sum(outcome.cpu_run_s.values()) + m['own_cpu_s'] if len(outcome.cpu_run_s) >= processes else None
+    span, cpus, run = m['span_s'], m['cpus'], m['run_cpu_s']
     windows = _finite([_num(r.get('steal_ms')) for rows in diag.values() for r in rows])
     return {'span_s': span, 'cpus': int(cpus), 'run_cores': None if run is None else run / span,
-            'other_cores': None if run is None else max(0.0, (m['busy_s'] - run) / span), 'steal_s': m['steal_s'],
+            'other_cores': m['other_cpu_s'] / span, 'steal_s': m['steal_s'],
             'steal_share': m['steal_s'] / (span * cpus), 'steal_window_max_ms': max(windows) if windows else None}
 
 
@@ -393,7 +391,7 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
                            'metadata_yaml': (plan.bag / 'metadata.yaml').is_file()}
     diag = diagnostics_by_node(bag)
     summary['timing'] = timing(diag)
-    summary['machine'] = machine(outcome, diag, len(plan.groups) + 1)  # the node processes and the recorder
+    summary['machine'] = machine(outcome, diag)
     if not plan.lockstep:  # log times mean nothing in lockstep
         summary.update(stalls(bag, ended=outcome.status != 'completed'))
     summary['applied_delay'] = {'configured_ms': relay['delay'] * 1e3, 'relay_diagnostics': relay_delay(diag)}

@@ -4,46 +4,60 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
+import sys
+import time
 
 import pytest
 
-from delay_control.realtime import cpu_account
-from delay_control.run.outcome import Outcome
-from delay_control.run.summary import behind, machine, steal_text
+from delay_control.run.outcome import Outcome, cpu_seconds, machine_between, machine_now
+from delay_control.run.summary import behind, machine
 from delay_control.testing.load import busy_loops
 
 from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
 
 
-def test_the_cpu_account_counts_this_process_s_own_work() -> None:
-    """/proc/stat's busy time grows by at least the CPU time this process spent (its 10 ms ticks aside)."""
-    a, own0 = cpu_account(), os.times()
-    x = 0
-    while os.times().user - own0.user < 0.3:
-        x += 1
-    b, own1 = cpu_account(), os.times()
-    own_ms = (own1.user + own1.system - own0.user - own0.system) * 1e3
-    assert b.busy_ms - a.busy_ms >= own_ms - 30.0, (a, b, own_ms)
-    assert b.steal_ms >= a.steal_ms and b.cpus == os.cpu_count()
+#: Busy for 5 s at most (killed sooner).
+_BUSY = 'import time\nend = time.monotonic() + 5\nwhile time.monotonic() < end: pass'
 
 
-def _outcome(busy_s: float, steal_s: float, run_cpu: float, own: float = 0.1, span: float = 10.0) -> Outcome:
+def test_the_machine_s_snapshots_split_the_run_s_cpu_from_another_process_s() -> None:
+    """A busy child that is not the run's is another process; this process, named the run, is the run."""
+    busy = subprocess.Popen([sys.executable, '-c', _BUSY])
+    try:
+        start, own0 = machine_now(), os.times()
+        t0 = time.monotonic()
+        x = 0
+        while time.monotonic() - t0 < 0.6:  # both busy: the child on a CPU, this process on another
+            x += 1
+        end, own1 = machine_now(), os.times()
+        child = cpu_seconds(busy.pid) - start.processes[busy.pid]
+    finally:
+        busy.kill()
+        busy.wait()
+    m = machine_between(start, end, {os.getpid()})
+    own = own1.user + own1.system - own0.user - own0.system
+    assert abs(m['run_cpu_s'] - own) < 0.05, (m, own)
+    assert m['other_cpu_s'] >= child - 0.02 and child > 0.2, (m, child)
+    assert m['steal_s'] >= 0.0 and abs(m['span_s'] - 0.6) < 0.2 and m['cpus'] == os.cpu_count()
+    # a pid of the run that ended before the stop: the run's own time is not known
+    assert machine_between(start, end, {os.getpid(), 2**22 + 7})['run_cpu_s'] is None
+
+
+def _outcome(other_s: float, steal_s: float, run_cpu: float | None, span: float = 10.0) -> Outcome:
     o = Outcome(status='failed')
-    o.machine = {'span_s': span, 'cpus': 2.0, 'busy_s': busy_s, 'steal_s': steal_s, 'own_cpu_s': own}
-    o.cpu_run_s = {'loop': run_cpu * 0.7, 'recorder': run_cpu * 0.3}
+    o.machine = {'span_s': span, 'cpus': 2.0, 'steal_s': steal_s, 'run_cpu_s': run_cpu, 'other_cpu_s': other_s}
     return o
 
 
 def test_machine_figures_are_the_run_s_share_of_the_machine() -> None:
     diag = {'plant_sim': [{'steal_ms': '120'}, {'steal_ms': '840'}], 'delay_relay': [{'steal_ms': 'nan'}]}
-    m = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), diag, 2)
+    m = machine(_outcome(other_s=6.0, steal_s=3.0, run_cpu=11.1), diag)
     assert m['run_cores'] == pytest.approx(1.11) and m['other_cores'] == pytest.approx(0.6)
     assert m['steal_share'] == pytest.approx(0.15) and m['steal_window_max_ms'] == 840.0
-    assert machine(Outcome(), diag, 2) is None  # a run that never started has no span
-    # a process that died before its CPU time was read: its time is nobody's to name
-    m = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), diag, 3)
-    assert m['run_cores'] is None and m['other_cores'] is None and m['steal_share'] == pytest.approx(0.15)
-    assert behind(_summary(2000, machine=m))['causes'] == [f'the hypervisor held the VM\'s CPUs: {steal_text(m)}']
+    assert machine(Outcome(), diag) is None  # a run that never started has no span
+    m = machine(_outcome(other_s=6.0, steal_s=3.0, run_cpu=None), diag)
+    assert m['run_cores'] is None and m['other_cores'] == pytest.approx(0.6)
 
 
 def _summary(missed: int, **extra) -> dict:
@@ -58,7 +72,7 @@ def _summary(missed: int, **extra) -> dict:
 
 
 def test_a_loop_behind_the_clock_is_said_so_with_the_causes_measured_in_the_run() -> None:
-    mc = machine(_outcome(busy_s=17.1, steal_s=3.0, run_cpu=11.0), {}, 2)
+    mc = machine(_outcome(other_s=6.0, steal_s=3.0, run_cpu=11.1), {})
     arm = {'applied_delay': {'measured': {'per_command': {'p99_ms': 157.0, 'max_ms': 192.0}}}}
     late = behind(_summary(2000, machine=mc, **arm))
     assert late['node'] == 'predictor_controller' and late['missed_share'] == pytest.approx(0.2)
@@ -68,7 +82,7 @@ def test_a_loop_behind_the_clock_is_said_so_with_the_causes_measured_in_the_run(
     assert 'VM steal 3.00 s (15%' in v and 'other processes used 0.60 of the 2 cores' in v
     assert 'real time was refused' not in v
     refused = {'plant_sim': {'applied': {'refused': 'SCHED_FIFO 50'}}}
-    quiet = machine(_outcome(busy_s=11.2, steal_s=0.01, run_cpu=11.0), {}, 2)
+    quiet = machine(_outcome(other_s=0.1, steal_s=0.01, run_cpu=11.1), {})
     v = behind(_summary(2000, machine=quiet, realtime=refused, status='completed', reason=None))['verdict']
     assert v.startswith('the loop fell behind the wall clock') and 'real time was refused' in v and 'steal' not in v
     v = behind(_summary(2000, machine=quiet))['verdict']
