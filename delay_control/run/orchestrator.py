@@ -22,7 +22,7 @@ from delay_control.ros_env import (apply_to_this_process, claim_domain, discover
                                    user_domain)
 from delay_control.run import connect, graph_watch, procs, security, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
-from delay_control.run.outcome import Outcome, cpu_seconds, machine_between, machine_now
+from delay_control.run.outcome import MachineSnapshot, Outcome, cpu_seconds, machine_between, machine_now
 from delay_control.run.plan import (NODES, RunPlan, realtime_asked, realtime_refused, realtime_text,
                                    recorder_realtime, write_params)
 from delay_control.run.recorder import NODE_NAME as RECORDER, topic_spec
@@ -99,7 +99,7 @@ class Orchestrator:
         #: A node refused a foreign publisher: the loop is safe (zero torque), so the run stops as cleanly as a
         #: completed one (its counts answered, the bag drained), not with a failure's short timeouts.
         self._foreign_stop = False
-        self._cpu_at_start: dict[str, float | None] = {}
+        self._machine_at_start: MachineSnapshot | None = None  # every process's CPU time as the experiment starts
 
     # --- set-up -----------------------------------------------------------------------
 
@@ -263,8 +263,7 @@ class Orchestrator:
         if not self.plan.lockstep:
             fields['missed'] = missed
             fields['steal'] = '-'  # a slow spell of the VM shows as it happens
-            if hasattr(self, '_machine_at_start'):
-                a = self._machine_at_start
+            if (a := self._machine_at_start) is not None:
                 span, steal = time.monotonic() - a.t, realtime.steal_ms() - a.steal_ms
                 if span > 0.5 and math.isfinite(steal):
                     fields['steal'] = f'{steal * 1e-3 / (span * (os.cpu_count() or 1)):.0%}'
@@ -311,16 +310,15 @@ class Orchestrator:
 
     def _stop_nodes(self, failed: bool) -> None:
         out = self.outcome
-        start = getattr(self, '_cpu_at_start', {})
-        if hasattr(self, '_machine_at_start'):
-            out.machine = machine_between(self._machine_at_start, machine_now(),
-                                          {os.getpid(), *(c.pid for c in self.children)})
+        now, start = machine_now(), self._machine_at_start  # every process's CPU time just before the stop
+        if start is not None:
+            out.machine = machine_between(start, now, {os.getpid(), *(c.pid for c in self.children)})
         for child in self.children:
-            cpu = cpu_seconds(child.pid) if child.alive() else None
+            cpu = now.processes.get(child.pid) if child.alive() else None
             if cpu is not None:
                 out.cpu_s[child.name] = cpu
-                if start.get(child.name) is not None:
-                    out.cpu_run_s[child.name] = cpu - start[child.name]
+                if start is not None and child.pid in start.processes:
+                    out.cpu_run_s[child.name] = cpu - start.processes[child.pid]
         published: dict[str, int] = {}
         order = list(reversed(self.plan.nodes)) if not self.plan.lockstep else list(self.plan.nodes)
         for n in order:
@@ -465,7 +463,6 @@ class Orchestrator:
                 self._start_nodes()
                 t_start = time.monotonic()
                 self.watch.started()
-                self._cpu_at_start = {c.name: cpu_seconds(c.pid) for c in self.children}
                 self._machine_at_start = machine_now()
                 self._wait_done(t_start)
                 out.run_s = time.monotonic() - t_start

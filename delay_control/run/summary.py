@@ -288,7 +288,7 @@ def behind(s: dict[str, Any]) -> dict[str, Any] | None:
     mc = s.get('machine')
     if mc and mc['steal_share'] >= STEAL_SHARE:
         causes.append(f'the hypervisor held the VM\'s CPUs: {steal_text(mc)}')
-    if mc and (mc['other_cores'] or 0.0) >= OTHER_CORES:
+    if mc and mc['other_cores'] >= OTHER_CORES:
         causes.append(f'other processes used {mc["other_cores"]:.2f} of the {mc["cpus"]} cores')
     refused = realtime_refused(s.get('realtime') or {})
     if refused:

@@ -104,5 +104,8 @@ def test_a_run_beside_a_busy_loop_counts_it_as_other_processes(orchestrate, clam
     # the busy loop gets what the run leaves of its CPU: more than half of it on an idle machine
     assert m['other_cores'] > 0.5 and 0.2 < m['run_cores'] < m['cpus'], m
     assert 0.0 <= m['steal_s'] <= m['span_s'] * m['cpus'], m
+    # the same snapshots give each process's CPU per tick: the run's cores less the orchestrator's own
+    children = sum(s['cpu_us_per_tick'].values()) * s['rate_hz'] * 1e-6 * s['run_s'] / m['span_s']
+    assert m['run_cores'] - 0.2 < children <= m['run_cores'] + 1e-9, (children, m)
     assert f'other processes {m["other_cores"]:.2f}, VM steal {m["steal_s"]:.2f} s' in text, text
     assert re.search(r'missed \d+, steal \d+%', text), text  # the progress line shows it as it happens
