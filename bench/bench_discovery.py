@@ -8,7 +8,7 @@ publisher.  ``--watchers`` watcher processes (one participant each, started one 
 a run starts its processes) poll ``get_publishers_info_by_topic`` every 5 ms and report when they
 first see the newcomer's publisher; the newcomer reports when it made it.  Each trial runs twice,
 interleaved: the watchers with Fast DDS's defaults, and with the profile ``run`` gives its processes
-(``delay_control.ros_env.discovery_profile``: announcements every ``ANNOUNCEMENT_PERIOD``).  Every
+(``delay_control.ros_env.dds_profile``: announcements every ``ANNOUNCEMENT_PERIOD``).  Every
 process is on a private ROS domain, localhost discovery, and is ended by its pid.  Prints, per
 setting, how many sightings came within 20 ms and within 400 ms, and the median and worst lateness.
 
@@ -31,7 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from delay_control.ros_env import ANNOUNCEMENT_PERIOD, claim_domain, discovery_profile, ros_environ
+from delay_control.ros_env import ANNOUNCEMENT_PERIOD, claim_domain, dds_profile, ros_environ
 from delay_control.run import procs
 
 TOPIC = '/bench_discovery'
@@ -97,7 +97,7 @@ def main() -> int:
     env = ros_environ(claim_domain())
     env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
     with tempfile.TemporaryDirectory() as tmp:
-        profiled = {**env, **discovery_profile(Path(tmp) / 'profile.xml', env)}
+        profiled = {**env, **dds_profile(Path(tmp) / 'profile.xml', env)}
         results: dict[str, list[float]] = {'Fast DDS defaults': [], f'run profile ({ANNOUNCEMENT_PERIOD:g} s)': []}
         for i in range(args.trials):
             for name, watcher_env in zip(results, (env, profiled)):

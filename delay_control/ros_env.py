@@ -159,14 +159,42 @@ def ros_environ(domain_id: int, base: dict[str, str] | None = None, discovery: s
 
 #: Fast DDS's variable naming an XML profiles file (read once, when a process makes its first participant).
 FASTDDS_PROFILES_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+#: Fast DDS's variable choosing the built-in transports (``UDPv4`` where containers share no ``/dev/shm``).
+FASTDDS_TRANSPORTS_ENV = 'FASTDDS_BUILTIN_TRANSPORTS'
 #: How often a run's participants announce themselves, s (Fast DDS's default: 3 s).
 ANNOUNCEMENT_PERIOD = 0.2
+#: The run's shared-memory transport: each reader's port queue, messages (Fast DDS's default: 512) ...
+SHM_PORT_QUEUE = 8192
+#: ... each participant's segment, bytes (default 512 KiB): the buffers a held-up reader's queue still points to ...
+SHM_SEGMENT_BYTES = 8 * 1024 * 1024
+#: ... and how long a reader may not read before its port is judged dead, ms (default 1000).
+SHM_HEALTH_TIMEOUT_MS = 5000
+_TRANSPORTS = """  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>delay_control_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>{segment}</segment_size>
+      <port_queue_capacity>{queue}</port_queue_capacity>
+      <healthy_check_timeout_ms>{health}</healthy_check_timeout_ms>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>delay_control_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+"""
+_USE_TRANSPORTS = """      <userTransports>
+        <transport_id>delay_control_shm</transport_id>
+        <transport_id>delay_control_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+"""
 _PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- a delay_control run's participants: delay_control.ros_env.discovery_profile -->
+<!-- a delay_control run's participants: delay_control.ros_env.dds_profile -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <participant profile_name="delay_control_run" is_default_profile="true">
+{transports}  <participant profile_name="delay_control_run" is_default_profile="true">
     <rtps>
-      <builtin>
+{use}      <builtin>
         <discovery_config>
           <leaseAnnouncement><sec>0</sec><nanosec>{nanosec}</nanosec></leaseAnnouncement>
         </discovery_config>
@@ -177,21 +205,34 @@ _PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def discovery_profile(path: Path, base: dict[str, str] | None = None) -> dict[str, str]:
+def dds_profile(path: Path, base: dict[str, str] | None = None) -> dict[str, str]:
     """Write the run's Fast DDS participant profile to ``path``; the variables that make a process read it.
 
-    A participant finds a newcomer's endpoints up to its own announcement period late (3 s by
-    default), and a foreign publisher can come and go in that time: its messages are counted, and it
-    is judged, only once the watching process has found it.  ``bench/bench_discovery.py`` (4 watchers,
-    a newcomer with default settings, 16 sightings each way): defaults 10 of 16 within 400 ms, worst
-    2.75 s; every :data:`ANNOUNCEMENT_PERIOD` (the rest of Fast DDS's defaults kept, rmw's transports
-    too) 16 of 16, worst 0.38 s.  ``{}`` when the environment names a profiles file of its own (the user's
-    settings win; that process then finds newcomers as they say).
+    Discovery: a participant finds a newcomer's endpoints up to its own announcement period late (3 s
+    by default), and a foreign publisher can come and go in that time: its messages are counted, and
+    it is judged, only once the watching process has found it.  ``bench/bench_discovery.py`` (4
+    watchers, a newcomer with default settings, 16 sightings each way): defaults 10 of 16 within 400
+    ms, worst 2.75 s; every :data:`ANNOUNCEMENT_PERIOD` 16 of 16, worst 0.38 s.
+
+    Transports: the built-in pair (shared memory, UDPv4 on every interface, so a drive on another
+    host is found as before), the shared memory sized for a recorder held up by the machine.  With
+    Fast DDS's defaults a recorder that did not read for 1-2 s had its port judged dead, and the loop's
+    writers made it anew over and over: the loop stalled up to 250 ms and 3 of 9 runs held up 1.8 s
+    ended at the torque limit.  Left out where the environment chooses the transports
+    (:data:`FASTDDS_TRANSPORTS_ENV`).
+
+    ``{}`` when the environment names a profiles file of its own (the user's settings win; that process
+    then discovers and transports as they say).
     """
     env = os.environ if base is None else base
     if env.get(FASTDDS_PROFILES_ENV):
         return {}
-    path.write_text(_PROFILE.format(nanosec=int(ANNOUNCEMENT_PERIOD * 1e9)), encoding='utf-8')
+    own = not env.get(FASTDDS_TRANSPORTS_ENV)
+    path.write_text(_PROFILE.format(
+        nanosec=int(ANNOUNCEMENT_PERIOD * 1e9),
+        transports=_TRANSPORTS.format(segment=SHM_SEGMENT_BYTES, queue=SHM_PORT_QUEUE,
+                                      health=SHM_HEALTH_TIMEOUT_MS) if own else '',
+        use=_USE_TRANSPORTS if own else ''), encoding='utf-8')
     return {FASTDDS_PROFILES_ENV: str(path.resolve())}
 
 

@@ -23,7 +23,8 @@ class Qos:
 #: Wall-clock subscriptions: best effort matches reliable and best-effort publishers alike.
 SUBSCRIBE = Qos(reliable=False, depth=10)
 #: Wall-clock publishers: reliable matches both kinds of subscription; depth 1000 (1 s at 1 kHz)
-#: resends what a stalled reliable subscriber (the recorder) missed (at 10 it lost them after 10 ms).
+#: resends what a stalled reliable subscriber (``ros2 bag record``, a user's own) missed (at 10 it lost
+#: them after 10 ms).
 PUBLISH = Qos(depth=1000)
 #: Lockstep topics, at both ends: a lost message would stall the loop, and a node that joins late
 #: still gets the first messages (at depth 100 one was lost in 100000 on a busy machine).
@@ -63,6 +64,19 @@ class Topic:
     def sub_qos(self, lockstep: bool) -> Qos:
         """A loop node's subscription QoS (best effort on the wall clock)."""
         return self.lockstep if lockstep else SUBSCRIBE
+
+    def record_qos(self, lockstep: bool) -> Qos:
+        """The recorder's subscription QoS: best effort for the 1 kHz wall-clock streams, else the publishers'.
+
+        A reliable reader makes every loop writer track its acknowledgements and resend to it: with the
+        recorder best effort the composed loop took 13-20 % less CPU a tick, and a normal user's controller
+        missed 35-50 % fewer deadlines (4 interleaved pairs of 20 s).  A stalled recorder is then covered by
+        the shared-memory port's queue of the run's Fast DDS profile (:func:`delay_control.ros_env.dds_profile`),
+        not by the writers' depth; the summary counts what it lost either way.  Transient-local topics
+        (lockstep, step_info for replay) and ``/diagnostics`` stay as offered.
+        """
+        offered = self.qos(lockstep)
+        return SUBSCRIBE if offered == PUBLISH else offered
 
     @property
     def resolved(self) -> str:

@@ -31,3 +31,14 @@ def test_wall_clock_subscriptions_are_best_effort_and_lockstep_is_reliable_trans
     for t in topics.TOPICS:
         if t is not topics.DIAGNOSTICS:
             assert t.qos(lockstep=True) == topics.Qos(reliable=True, transient_local=True, depth=1000), t.name
+
+
+def test_the_recorder_reads_the_loop_s_wall_clock_streams_best_effort_and_the_rest_as_offered() -> None:
+    streams = {topics.JOINT_STATES, topics.REFERENCE, topics.COMMAND, topics.APPLIED}
+    for t in topics.TOPICS:
+        assert t.record_qos(lockstep=True) == t.qos(lockstep=True), t.name  # a lost lockstep message stalls
+    for t in topics.of_run(lockstep=False):
+        wall = t.record_qos(lockstep=False)
+        assert wall.reliable is (t not in streams), t.name
+        assert wall.transient_local == t.qos(lockstep=False).transient_local, t.name
+    assert topics.STEP_INFO.record_qos(lockstep=False).reliable  # replay needs every batch

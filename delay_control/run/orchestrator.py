@@ -18,7 +18,7 @@ from typing import Any
 import delay_control
 from delay_control import failures, realtime, topics
 from delay_control.progress import Progress
-from delay_control.ros_env import (apply_to_this_process, claim_domain, discovery_profile, environ, ros_environ,
+from delay_control.ros_env import (apply_to_this_process, claim_domain, dds_profile, environ, ros_environ,
                                    user_domain)
 from delay_control.run import connect, graph_watch, procs, security, shm
 from delay_control.run.errors import NodeFailed, RunError, RunInterrupted, RunSetupError
@@ -95,18 +95,20 @@ class Orchestrator:
         self._signals = _Signals()
         self.sup: Any = None
         self.watch: graph_watch.GraphWatch | None = None
-        self._dds_profile: dict[str, str] = {}  # the run's Fast DDS profile (ros_env.discovery_profile)
+        self._dds_profile: dict[str, str] = {}  # the run's Fast DDS profile (ros_env.dds_profile)
         #: A node refused a foreign publisher: the loop is safe (zero torque), so the run stops as cleanly as a
         #: completed one (its counts answered, the bag drained), not with a failure's short timeouts.
         self._foreign_stop = False
         self._machine_at_start: MachineSnapshot | None = None  # every process's CPU time as the experiment starts
+        #: Fast DDS files the run's processes held once connected: a segment only its owner maps goes too
+        self._dds_files: set[str] = set()
 
     # --- set-up -----------------------------------------------------------------------
 
     def _topics(self) -> list[dict[str, Any]]:
         lock = self.plan.lockstep
         every = len(self.plan.nodes)  # '*': every node of the run publishes it
-        return [topic_spec(t.resolved, t.type, t.qos(lock), publishers=every if t.publisher == '*' else 1)
+        return [topic_spec(t.resolved, t.type, t.record_qos(lock), publishers=every if t.publisher == '*' else 1)
                 for t in topics.of_run(lock) if t.resolved not in self.plan.exclude_topics]
 
     def _prepare(self) -> dict[str, str]:
@@ -127,7 +129,7 @@ class Orchestrator:
         apply_to_this_process(dom, plan.discovery)  # this process's own node (rclpy reads it at init)
         env = ros_environ(dom, discovery=plan.discovery)
         # every process of the run finds a newcomer (an intruder) within ANNOUNCEMENT_PERIOD; this one too (run())
-        self._dds_profile = discovery_profile(plan.out / 'fastdds_profile.xml')
+        self._dds_profile = dds_profile(plan.out / 'fastdds_profile.xml')
         env.update(self._dds_profile)
         if plan.security is not None:  # SROS2: every process in its enclave, enforced (run/security.py)
             env.update(security.environ(plan.security))
@@ -378,7 +380,7 @@ class Orchestrator:
         # unless the user presses Ctrl-C again
         failed = (self.outcome.status == 'failed' and not self._foreign_stop) or self._signals.count > 1
         # Fast DDS files of the run (this process maps its children's too: those of one dead already)
-        dds_files = shm.held_by([os.getpid(), *(c.pid for c in self.children if c.alive())])
+        dds_files = self._dds_files | self._held_dds_files()
         if self.sup is not None:
             try:
                 if self.watch is not None:
@@ -406,6 +408,9 @@ class Orchestrator:
             self.sup.close()
             self.sup = None
         out.shm_removed = len(shm.remove_dead(dds_files))  # what killed children left in /dev/shm
+
+    def _held_dds_files(self) -> set[str]:
+        return shm.held_by([os.getpid(), *(c.pid for c in self.children if c.alive())])
 
     def _publishers_into_bag(self, found: list[dict[str, Any]]) -> None:
         """The bag's record of publishers (metadata.yaml) judged as the run expected, with what the watch found."""
@@ -460,6 +465,7 @@ class Orchestrator:
                         [f'real time refused to {", ".join(refused)} (they run on without it)']))
                 what = f'{plan.steps} lockstep steps' if plan.lockstep else f'{plan.duration:g} s on the wall clock'
                 self.log(f'run: connected after {out.connect_s:.2f} s; starting {what}')
+                self._dds_files = self._held_dds_files()
                 self._start_nodes()
                 t_start = time.monotonic()
                 self.watch.started()

@@ -3,8 +3,9 @@
 ``python -m delay_control.run.recorder --spec SPEC.json [--ros-args ...]``: the spec (written by
 the orchestrator) names the bag, the topics with their publishers' QoS, the configuration, the
 recorder's real-time settings and whether log time is the sim time of the ``/clock`` it records.
-Subscriptions are raw, reliable and deep (:data:`DEPTH`); a topic's channel is registered, with
-the QoS its publishers offer, once all are matched.
+Subscriptions are raw and deep (:data:`DEPTH`), with the spec's reliability and durability
+(:meth:`delay_control.topics.Topic.record_qos`: best effort for the loop's 1 kHz wall-clock streams);
+a topic's channel is registered, with the QoS its publishers offer, once all are matched.
 Its behaviour (crash safety, ``~/status``, log times) is in doc/run.md.
 """
 
@@ -48,7 +49,7 @@ PUBLISHERS_PERIOD = 0.2
 
 
 def topic_spec(name: str, msgtype: str, qos: topics.Qos, publishers: int = 1) -> dict[str, Any]:
-    """One entry of the spec's ``topics``: the topic, the QoS its publishers offer, and how many the run has."""
+    """One entry of the spec's ``topics``: the topic, the QoS to subscribe with, and how many publishers the run has."""
     return {'name': name, 'type': msgtype, 'reliable': qos.reliable, 'transient_local': qos.transient_local,
             'depth': qos.depth, 'publishers': publishers}
 

@@ -191,7 +191,7 @@ def by_hand(seconds: float = 3.0, *, realtime: bool = False, logs: Path, env: Ma
     itself every 3 s once its first few announcements are sent), a node can find another seconds
     after the rest of the loop (a 2-core VM, 30 starts of the four executables: the relay's output
     came 0.25 s, 0.75 s and over 3 s after the states and commands in three; with the run's 0.2 s
-    announcements, :func:`delay_control.ros_env.discovery_profile`, at once in all 30).  No window
+    announcements, :func:`delay_control.ros_env.dds_profile`, at once in all 30).  No window
     counts that wait.
     ``env`` (default this process's) must name the ROS domain and discovery range, as the
     nodes and the observer share them.  ``realtime``: the nodes keep their real-time defaults (else

@@ -13,7 +13,9 @@ import pytest
 
 from delay_control.cli import main as cli_main
 from delay_control.core.errors import ConfigError
-from delay_control.ros_env import ANNOUNCEMENT_PERIOD, FASTDDS_PROFILES_ENV, DomainError, ros_environ, user_domain
+from delay_control.ros_env import (ANNOUNCEMENT_PERIOD, FASTDDS_PROFILES_ENV, FASTDDS_TRANSPORTS_ENV,
+                                   SHM_HEALTH_TIMEOUT_MS, SHM_PORT_QUEUE, SHM_SEGMENT_BYTES, DomainError,
+                                   ros_environ, user_domain)
 from delay_control.run.orchestrator import Orchestrator
 from delay_control.run.plan import make_plan
 
@@ -102,6 +104,27 @@ def test_every_process_of_a_run_gets_its_fast_dds_profile_announcing_often_and_t
         period = profile.find('f:rtps/f:builtin/f:discovery_config/f:leaseAnnouncement', ns)
         sec, nanosec = (int(period.find(f'f:{k}', ns).text) for k in ('sec', 'nanosec'))
         assert sec + nanosec * 1e-9 == pytest.approx(ANNOUNCEMENT_PERIOD)
+        # the built-in pair as Fast DDS would make it, the shared memory sized (test_run_shm: it is read)
+        rtps = profile.find('f:rtps', ns)
+        assert rtps.find('f:useBuiltinTransports', ns).text == 'false'
+        used = [e.text for e in rtps.findall('f:userTransports/f:transport_id', ns)]
+        kinds = {d.find('f:transport_id', ns).text: d
+                 for d in ET.parse(path).getroot().findall('f:transport_descriptors/f:transport_descriptor', ns)}
+        assert sorted(kinds[u].find('f:type', ns).text for u in used) == ['SHM', 'UDPv4']
+        udp = next(kinds[u] for u in used if kinds[u].find('f:type', ns).text == 'UDPv4')
+        assert [c.tag.split('}')[1] for c in udp] == ['transport_id', 'type']  # every interface: a drive elsewhere
+        shm_ = next(kinds[u] for u in used if kinds[u].find('f:type', ns).text == 'SHM')
+        assert int(shm_.find('f:port_queue_capacity', ns).text) == SHM_PORT_QUEUE
+        assert int(shm_.find('f:segment_size', ns).text) == SHM_SEGMENT_BYTES
+        assert int(shm_.find('f:healthy_check_timeout_ms', ns).text) == SHM_HEALTH_TIMEOUT_MS
+    # where the environment chooses the transports (a container without shared /dev/shm), they are its
+    monkeypatch.setenv(FASTDDS_TRANSPORTS_ENV, 'UDPv4')
+    env, _ = _child_env(tmp_path, 'udp')
+    root = ET.parse(tmp_path / 'udp' / 'fastdds_profile.xml').getroot()
+    assert root.find('f:transport_descriptors', ns) is None
+    assert root.find('f:participant/f:rtps/f:userTransports', ns) is None
+    assert root.find('f:participant/f:rtps/f:builtin/f:discovery_config/f:leaseAnnouncement', ns) is not None
+    monkeypatch.delenv(FASTDDS_TRANSPORTS_ENV)
     own = tmp_path / 'users.xml'
     monkeypatch.setenv(FASTDDS_PROFILES_ENV, str(own))
     env, _ = _child_env(tmp_path, 'users', plant='external')

@@ -5,6 +5,7 @@ from __future__ import annotations
 import fcntl
 import os
 import signal
+import time
 
 import rclpy
 from rclpy.context import Context
@@ -12,7 +13,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray
 
-from delay_control.ros_env import claim_domain, ros_environ
+from delay_control.ros_env import SHM_SEGMENT_BYTES, claim_domain, ros_environ
 from delay_control.run import shm
 
 from run_procs import clamp_config, orchestrate  # noqa: F401 - fixtures
@@ -66,3 +67,30 @@ def test_only_a_dead_owners_files_go(tmp_path) -> None:
                                'fastrtps_port7777_el', 'sem.fastrtps_port7777_mutex']
     assert sorted(p.name for p in tmp_path.iterdir()) == ['fastrtps_00000000000000aa', 'fastrtps_00000000000000aa_el',
                                                           'unrelated']
+
+
+def test_a_recorder_held_up_longer_than_fast_dds_defaults_allow_loses_nothing(orchestrate, clamp_config) -> None:
+    """1.5 s without reading: past the writers' depth (1 s), Fast DDS's default port queue (0.13 s) and its
+    port health timeout (1 s), inside the run profile's queue (2 s of the loop's four streams)."""
+    o = orchestrate('held', '--config', str(clamp_config), '--duration', '6', '--clock', 'wall', '--no-figures')
+    o.wait_for('starting')
+    pids = o.pids()
+    recorder = pids['recorder']
+    time.sleep(1.0)
+    # the run profile was read (Fast DDS falls back to its defaults on a profile it cannot parse): the
+    # segments the loop writes the recorder's messages into have the profile's size
+    shared = shm.held_by([recorder]) & shm.held_by([pids['loop']])
+    sizes = [(shm.SHM_DIR / n).stat().st_size for n in shared
+             if not n.endswith('_el') and not n.startswith(('fastrtps_port', 'sem.'))]
+    assert sizes and min(sizes) >= SHM_SEGMENT_BYTES, sizes
+    os.kill(recorder, signal.SIGSTOP)
+    try:
+        time.sleep(1.5)
+    finally:
+        os.kill(recorder, signal.SIGCONT)
+    code, text = o.finish()
+    s = o.summary()
+    assert code == 0, text
+    assert s['stall']['ms'] >= 1400, s['stall']  # the bag shows the hold ...
+    lost = {t: (m['published'], m['recorded']) for t, m in s['messages'].items() if m['published'] != m['recorded']}
+    assert s['lossless'] and not lost, lost  # ... and nothing of it is lost
