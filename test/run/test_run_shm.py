@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import signal
 import time
@@ -76,6 +77,8 @@ def test_a_recorder_held_up_longer_than_fast_dds_defaults_allow_loses_nothing(or
     o.wait_for('starting')
     pids = o.pids()
     recorder = pids['recorder']
+    spec = {t['name']: t for t in json.loads((o.out / 'recorder.json').read_text())['topics']}
+    assert not spec['/joint_states']['reliable'] and spec['/predictor_controller/step_info']['reliable']
     time.sleep(1.0)
     # the run profile was read (Fast DDS falls back to its defaults on a profile it cannot parse): the
     # segments the loop writes the recorder's messages into have the profile's size
