@@ -121,6 +121,10 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
     return {n: (c1[n] - c0[n]) / (dt * 1000.0) * 1e6 for n in children if c0[n] is not None and c1[n] is not None}
 
 
+#: The shape this bench measures (its floor is a process per role): ``run``'s default is ``one``.
+PER_NODE = ('--processes', 'node')
+
+
 def run(out: Path, *args: str, timeout: float = 600.0, prefix: Sequence[str] = ()) -> dict[str, Any]:
     """One ``delay-control run``; its summary plus the numbers read from its bag.
 
@@ -256,14 +260,14 @@ def main() -> int:
               f'RMS {lockstep_rms[0]:.4f} / {lockstep_rms[1]:.4f} deg')
         for rt in ('on', 'off'):
             runs = [run(out / f'wall_rt{rt}_{i}', '--clock', 'wall', '--duration', f'{args.duration:g}',
-                        '--realtime', rt) for i in range(args.runs)]
+                        '--realtime', rt, *PER_NODE) for i in range(args.runs)]
             report_wall(f'--realtime {rt}', runs, lockstep_rms, floors)
     if 'gc' in only and args.gc_duration:
         print(f'\n### the garbage collector ({args.gc_duration:g} s per mode, SCHED_FIFO by role)')
         for mode in ('default', 'freeze', 'manual'):
             cfg = gc_config(out, mode)
             s = run(out / f'gc_{mode}', '--config', str(cfg), '--realtime', 'config', '--duration',
-                    f'{args.gc_duration:g}')
+                    f'{args.gc_duration:g}', *PER_NODE)
             if s.get('status') != 'completed':
                 print(f'  gc {mode}: {s.get("status")}: {s.get("reason")}')
                 continue
@@ -279,9 +283,9 @@ def main() -> int:
     if 'lockstep' in only:
         print(f'\n### lockstep steps per second ({args.lockstep_duration:g} s runs, recorder on)')
         for rt in ('on', 'off'):  # on: SCHED_FIFO by role, as `run` does by default
-            for shape, extra in (('one process', ['--single-process']), ('a process per node', [])):
-                s = run(out / f'lockstep_{"one" if extra else "multi"}_rt_{rt}', '--clock', 'lockstep', '--duration',
-                        f'{args.lockstep_duration:g}', '--realtime', rt, *extra)
+            for shape, processes in (('one process', 'one'), ('a process per node', 'node')):
+                s = run(out / f'lockstep_{processes}_rt_{rt}', '--clock', 'lockstep', '--duration',
+                        f'{args.lockstep_duration:g}', '--realtime', rt, '--processes', processes)
                 steps = s.get('steps') or 0
                 rate = steps / s['run_s'] if s.get('run_s') else math.nan
                 cpu = s.get('cpu_us_per_tick', {})
@@ -314,7 +318,7 @@ def external(out: Path, runs: int) -> None:
                             env, out / f'external_{i}_drive.log', cwd=ROOT)
         try:
             os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
-            s = run(out / f'external_{i}', '--plant', 'external', '--clock', 'wall', '--duration', '20')
+            s = run(out / f'external_{i}', '--plant', 'external', '--clock', 'wall', '--duration', '20', *PER_NODE)
         finally:
             os.environ.pop('ROS_DOMAIN_ID', None)
             procs.stop([drive], (5.0, 2.0))
