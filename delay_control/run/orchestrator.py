@@ -128,7 +128,8 @@ class Orchestrator:
         self.outcome.domain_id = dom
         apply_to_this_process(dom, plan.discovery)  # this process's own node (rclpy reads it at init)
         env = ros_environ(dom, discovery=plan.discovery)
-        # every process of the run finds a newcomer (an intruder) within ANNOUNCEMENT_PERIOD; this one too (run())
+        # every process of the run finds a newcomer (an intruder) within ANNOUNCEMENT_PERIOD, and its shared
+        # memory holds a recorder held up for seconds (ros_env.dds_profile); this one too (run())
         self._dds_profile = dds_profile(plan.out / 'fastdds_profile.xml')
         env.update(self._dds_profile)
         if plan.security is not None:  # SROS2: every process in its enclave, enforced (run/security.py)
