@@ -273,11 +273,11 @@ def behind(s: dict[str, Any]) -> dict[str, Any] | None:
     own demand against the CPUs.  A torque-limit abort that follows is the loop's lateness showing:
     the command at the arm was older than the delay the predictor assumes.
     """
-    if s['clock'] == 'lockstep':
+    if s['clock'] == 'lockstep' or not s.get('run_s'):  # lockstep keeps no wall clock; a run that never started
         return None
     ticks = max(s['run_s'] * s['rate_hz'], 1.0)
     missed = {n: d['missed_deadlines'] for n, d in s.get('timing', {}).items()
-              if n != 'stamps_ms' and n != 'delay_relay' and math.isfinite(d.get('missed_deadlines', math.nan))}
+              if n not in ('stamps_ms', 'delay_relay') and math.isfinite(d.get('missed_deadlines', math.nan))}
     if not missed:
         return None
     worst = max(missed, key=missed.get)
@@ -341,7 +341,15 @@ def foreign(outcome: Outcome) -> dict[str, Any]:
 
 
 def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
-    """The summary of a run (``summary.json``)."""
+    """The summary of a run (``summary.json``), with its ``behind`` verdict where the loop fell behind."""
+    summary = _measured(plan, outcome)
+    if (late := behind(summary)) is not None:
+        summary['behind'] = late
+    return summary
+
+
+def _measured(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
+    """What the run and its bag measured (as far as the bag lets the analysis go)."""
     from delay_control.bag import bag_info, open_bag  # noqa: PLC0415 -- the 'bag' extra
 
     ctrl, relay = plan.config['predictor_controller'], plan.config['delay_relay']
@@ -404,8 +412,6 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         data, source = _analysis(plan.bag)
     except Exception as exc:  # noqa: BLE001 - e.g. no reference recorded before a node died
         summary['metrics_error'] = f'{type(exc).__name__}: {exc}'
-        if (late := behind(summary)) is not None:
-            summary['behind'] = late
         return summary
     summary['metrics_from'] = source
     summary['error_deg'] = {'rms': data['error']['rms_deg'], 'max': data['error']['max_deg'],
@@ -418,8 +424,6 @@ def build(plan: RunPlan, outcome: Outcome) -> dict[str, Any]:
         if agree is not None:
             summary['applied_delay']['agreement'] = agree
     summary['timing']['stamps_ms'] = data.get('timing_ms', {})
-    if (late := behind(summary)) is not None:
-        summary['behind'] = late
     return summary
 
 
