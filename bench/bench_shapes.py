@@ -12,9 +12,10 @@ shape once before the next repetition starts):
 
 For each mode and shape it prints runs completed of runs started, missed deadlines against
 rclpy's floor (bench/floor_nodes.py: minimal nodes, same topology, measured in the same run and
-mode, its roles grouped into processes as the shape groups the nodes), period p99 of the worst
-window, the relay's applied-delay error p99 (worst window, with that window's VM steal, and the
-worst of the windows without steal) and max against the floor timer's lateness p99, RMS against
+mode, its roles grouped into processes as the shape groups the nodes), each node's period p99 in
+its worst steady window against its floor role's (the node most above it), the relay's
+applied-delay error p99 (worst window, with that window's VM steal, and the worst of the windows
+without steal) and max against the floor timer's lateness p99, RMS against
 a lockstep run, CPU per tick, and VM steal.  As root, every run and floor runs beside
 :mod:`host_watch`'s probes (one per CPU at SCHED_FIFO 99): the time the machine held them off, and
 the share of the run's longest joint-state gap it held each off, which says whether that stall was
@@ -203,7 +204,7 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
         print(head + ' - | - | - | - | - | - | - | - | - | - |' + (f'  {fails[0]}' if fails else ''))
         return
     missed = max(max(_missed_pct(r).values()) for r in done)
-    p99 = max(max(r['timing'][n]['period_p99_ms'] for n in NODES if n in r['timing']) for r in done)
+    period = _period_excess(done, fl.get('periods', {}))
     worst = max(done, key=lambda r: r['relay_error']['p99_ms'])['relay_error']
     re_p99, re_steal = worst['p99_ms'], worst.get('worst_steal_ms', math.nan)
     re_max = max(r['relay_error']['max_ms'] for r in done)
@@ -219,13 +220,31 @@ def report(mode: str, shape: str, runs: list[dict[str, Any]], lock_rms: list[flo
     free = max((r.get('host', {}).get('missed_held', {}).get('free_pct', math.nan) for r in done), default=math.nan)
     ffree = fl.get('missed_free_pct', math.nan)
     fm, fl_late = fl.get('missed_pct', math.nan), fl.get('lateness_p99_ms', math.nan)
-    fl_late_w, fl_p99 = fl.get('lateness_p99_worst_window_ms', math.nan), fl.get('period_p99_worst_window_ms', math.nan)
+    fl_late_w = fl.get('lateness_p99_worst_window_ms', math.nan)
     print(f'{head} {missed:.2f} % ({missed / fm:.1f}x floor {fm:.2f} %) | {free:.2f} % ({free / ffree:.1f}x floor '
-          f'{ffree:.2f} %) | {p99:.2f} ms (floor {fl_p99:.2f}) | '
+          f'{ffree:.2f} %) | {period} | '
           f'{re_p99:.2f} / {re_max:.1f} ms (its steal {re_steal:.0f} ms) | {re_calm:.2f} ms ({calm_n}/{all_n}) | '
           f'{fl_late:.2f} / {fl_late_w:.2f} ms | '
           f'{rms[:, 0].min():.3f}-{rms[:, 0].max():.3f} / {rms[:, 1].min():.3f}-{rms[:, 1].max():.3f} '
           f'(worst {dev:.0f} %) | {cores:.2f} | {steal} | {host} |' + ('  ' + '; '.join(fails) if fails else ''))
+
+
+def _period_excess(done: list[dict[str, Any]], floor_periods: dict[str, float]) -> str:
+    """Each node's period p99 of its worst steady window against its floor role's: the worst excess.
+
+    Like for like: a timer node against the floor's timer, the controller's and the relay's
+    arrivals against the floor's; the run's start and stop windows left out (the floor has neither).
+    """
+    rows = []
+    for n in NODES:
+        ours = max((r['timing'][n].get('period_p99_steady_ms', math.nan) for r in done if n in r['timing']),
+                   default=math.nan)
+        rows.append((ours - floor_periods.get(n, math.nan), n, ours, floor_periods.get(n, math.nan)))
+    rows = [row for row in rows if math.isfinite(row[0])]
+    if not rows:
+        return '-'
+    excess, n, ours, base = max(rows)
+    return f'{excess:+.2f} ms: {n} {ours:.2f} (floor {base:.2f})'
 
 
 def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
@@ -240,16 +259,16 @@ def floor_of(mode: str, shape: str, seconds: float) -> dict[str, Any]:
         floor('raw', seconds, rt=mode in ('root', 'load'), timing=timing, shape=shape)
     watched = isinstance(watch, HostWatch)
     lost = watch.summary()['lost_ms'] if watched else math.nan
+    periods = {n: t['period_p99_worst_window_ms'] for n, t in timing.items() if 'period_p99_worst_window_ms' in t}
     roles = {n: t for n, t in timing.items() if t.get('samples')}
     if not roles:
-        return {}
+        return {'periods': periods}
     free = max((floor_missed_in_held(t, watch) for t in roles.values()), default=math.nan) if watched else math.nan
     timers = [t for n, t in roles.items() if n != 'predictor_controller'] or list(roles.values())
     return {'missed_pct': max(t['missed'] / t['samples'] * 100 for t in roles.values()),
             'lateness_p99_ms': max(t['lateness_p99_ms'] for t in timers),
             'lateness_p99_worst_window_ms': max(t['lateness_p99_worst_window_ms'] for t in timers),
-            'period_p99_worst_window_ms': max(t['period_p99_worst_window_ms'] for t in timers), 'host_lost_ms': lost,
-            'missed_free_pct': free}
+            'periods': periods, 'host_lost_ms': lost, 'missed_free_pct': free}
 
 
 def main() -> int:
@@ -291,7 +310,8 @@ def main() -> int:
         f'{f.get("lateness_p99_ms", math.nan):.2f} ms, machine held off {f.get("host_lost_ms", math.nan):.0f} ms'
         for (m, shape), f in floors.items()))
     print('\n| mode | shape | completed | missed deadlines, worst node | missed outside the windows the machine held '
-          '(controller; floor: worst role) | period p99, worst window | relay error p99 / '
+          '(controller; floor: worst role) | period p99 of the worst steady window, the node most above its floor role '
+          '| relay error p99 / '
           'max, worst window | relay error p99, worst window without steal (windows) | floor timer late p99: run / '
           'worst window | RMS deg link1 / link2 (vs lockstep) | cores | steal ms per run | held off by the machine, '
           'ms; longest joint-state gap (share of it each CPU\'s probe was held off), per run |')

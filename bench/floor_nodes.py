@@ -94,6 +94,10 @@ class Floor(Node):
         self.lateness_ns = np.zeros(1 << 20, dtype=np.int64)  # 17 min of ticks; later ones are not kept
         self.at_ns = np.zeros(1 << 20, dtype=np.int64)  # each tick's wall-clock time
         self.ticks = 0
+        # the start of every loop callback (timer tick, state arrival, relay input), monotonic: the
+        # period the real nodes' LoopStats measures (nodes/pacing.py), for every role alike
+        self.called_ns = np.zeros(1 << 20, dtype=np.int64)
+        self.calls = 0
         for topic in subs.get(role, []):
             on_state = arrival and topic == '/joint_states'
             self.create_subscription(TOPICS[topic], topic, self._arrived if on_state else self._take, QOS_SUB,
@@ -113,7 +117,13 @@ class Floor(Node):
             for topic, cls in TOPICS.items():
                 self.create_subscription(cls, topic, self._take, qos, raw=True)
 
+    def _called(self) -> None:
+        if self.calls < self.called_ns.size:
+            self.called_ns[self.calls] = time.monotonic_ns()
+        self.calls += 1
+
     def _tick(self) -> None:
+        self._called()
         # as the nodes pace (nodes/base.py): the timer's clock, sample 0 on the timer's schedule; a
         # message per due sample, stamped with its sample time, as plant_sim stamps its states (the
         # controller's deadline counts from that stamp, so the plant's lateness is in it, as in the loop)
@@ -149,6 +159,7 @@ class Floor(Node):
 
     def _arrived(self, data: bytes) -> None:
         # the real controller's trigger: a step per joint state; late when the state is a period old
+        self._called()
         now = time.time_ns()
         sec, nsec = _STAMP.unpack_from(data, 4)
         if self.ticks < self.lateness_ns.size:
@@ -162,11 +173,13 @@ class Floor(Node):
             self._pub.publish(self._make())
 
     def _forward(self, data: bytes) -> None:
+        self._called()
         self._work()
         self._pub.publish(data)
 
     def _hold(self, data: bytes) -> None:
         # as delay_relay holds: due at arrival plus the delay, never before the one before
+        self._called()
         now = time.time_ns()
         self._last_due = max(now + self._delay_ns, self._last_due)
         self._release.put(self._last_due, now, self._delay_ns, data, capacity=1 << 20)
@@ -188,30 +201,41 @@ class Floor(Node):
         super().destroy_node()
 
     def timing(self, warmup_s: float) -> dict[str, float]:
-        """Samples after the first ``warmup_s`` (discovery): how many, missed, lateness p99 / max.
+        """After the first ``warmup_s`` (discovery): ticks, missed, lateness p99 / max; the period.
 
-        Beside the whole run's p99, the worst 1 s window's (1000 samples) of the lateness and of the
-        period between ticks: the statistic the real nodes' diagnostics report (a window a second).
+        Beside the whole run's p99, the worst 1 s window's (1000 samples) lateness p99.  The period
+        is the time between two starts of a loop callback, for every role (a timer's tick, a state's
+        arrival at the controller, a command's at the relay), and its p99 in the worst 1 s window of
+        the wall clock: what the real nodes' diagnostics report (a window a second, nodes/pacing.py).
         """
         self._collect()
+        out: dict[str, float] = {'samples': 0, **self._period(warmup_s)}
         kept = slice(int(warmup_s * 1000), min(self.ticks, self.lateness_ns.size))
         late, at = self.lateness_ns[kept], self.at_ns[kept] * 1e-9
         if not late.size:
-            return {'samples': 0}
-        # a tick's time, by its first sample (a late tick runs the samples it caught up on at once)
-        ran = np.arange(late.size) * self.pacer.period_ns + late
-        periods = np.diff(ran)
+            return out
         window = 1000
         worst_late = max(np.percentile(late[i:i + window], 99) for i in range(0, late.size, window))
-        worst_period = max((np.percentile(w[w > 0], 99) for i in range(0, periods.size, window)
-                            if (w := periods[i:i + window])[w > 0].size), default=math.nan)
-        return {'samples': int(late.size), 'missed': int((late > self.pacer.period_ns).sum()),
-                'lateness_p50_ms': float(np.percentile(late, 50)) / 1e6,
-                'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6,
-                'lateness_p99_worst_window_ms': float(worst_late) / 1e6,
-                'period_p99_worst_window_ms': float(worst_period) / 1e6,
-                # when, on the wall clock (s): to set beside what else the machine did then
-                'span_s': [float(at[0]), float(at[-1])], 'missed_at_s': at[late > self.pacer.period_ns].tolist()}
+        out.update({'samples': int(late.size), 'missed': int((late > self.pacer.period_ns).sum()),
+                    'lateness_p50_ms': float(np.percentile(late, 50)) / 1e6,
+                    'lateness_p99_ms': float(np.percentile(late, 99)) / 1e6, 'lateness_max_ms': float(late.max()) / 1e6,
+                    'lateness_p99_worst_window_ms': float(worst_late) / 1e6,
+                    # when, on the wall clock (s): to set beside what else the machine did then
+                    'span_s': [float(at[0]), float(at[-1])],
+                    'missed_at_s': at[late > self.pacer.period_ns].tolist()})
+        return out
+
+    def _period(self, warmup_s: float) -> dict[str, float]:
+        """The callbacks' period p99 in the worst whole 1 s window after ``warmup_s`` from the first call."""
+        called = self.called_ns[:min(self.calls, self.called_ns.size)]
+        called = called[called >= called[0] + round(warmup_s * 1e9)] if called.size else called
+        if called.size < 2:
+            return {}
+        periods, window = np.diff(called), (called[1:] - called[0]) // 1_000_000_000
+        edges = np.searchsorted(window, np.arange(1, int(window[-1]) + 1))
+        worst = [np.percentile(w, 99) for w in np.split(periods, edges)[:-1] if w.size]  # the last: not whole
+        return {'calls': int(called.size),
+                'period_p99_worst_window_ms': float(max(worst)) / 1e6 if worst else math.nan}
 
 
 def main() -> int:
@@ -244,7 +268,7 @@ def main() -> int:
         spin(executor, stop=stop)
         if args.report:
             args.report.write_text(json.dumps({role: n.timing(args.warmup) for role, n in zip(args.role, nodes)
-                                               if n.ticks}))
+                                               if n.calls}))
     finally:
         executor.shutdown()
         for n in nodes:

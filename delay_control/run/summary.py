@@ -132,6 +132,8 @@ def diagnostics_by_node(bag: Any) -> dict[str, list[dict[str, str]]]:
 def timing(diag: dict[str, list[dict[str, str]]]) -> dict[str, dict[str, float]]:
     """Per node: median loop rate and period p50, worst p99 and max over the run; missed deadlines.
 
+    ``period_p99_steady_ms``: the worst p99 of the windows between the first and the last.
+
     Also the execution time per tick (controller_manager's ``execution_time.*`` keys, us): the
     median of the windows' averages and the worst maximum (NaN in bags recorded before them).
     """
@@ -147,6 +149,9 @@ def timing(diag: dict[str, list[dict[str, str]]]) -> dict[str, dict[str, float]]
         for key in ('period_p99_ms', 'period_max_ms'):
             vals = _finite([_num(r.get(key)) for r in rows])
             d[key] = max(vals) if vals else math.nan
+        # the steady loop's worst: without the start's and the stop's windows (a bench's floor has neither)
+        steady = _finite([_num(r.get('period_p99_ms')) for r in core])
+        d['period_p99_steady_ms'] = max(steady) if steady else math.nan
         d['missed_deadlines'] = _num(rows[-1].get('missed_deadlines'))
         avg = _finite([_num(r.get('execution_time.average')) for r in core])
         d['execution_time_us'] = float(np.median(avg)) if avg else math.nan

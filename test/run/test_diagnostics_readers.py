@@ -58,5 +58,6 @@ def test_old_and_new_named_statuses_group_by_node(tmp_path: Path) -> None:
     assert [r['loop_rate_hz'] for r in diag['plant_sim']] == ['1000.0', '999.0', '998.0', '997.0']
     t = timing(diag)['plant_sim']
     assert t['period_max_ms'] == 5.0 and t['missed_deadlines'] == 3.0  # the worst, the last: across both namings
+    assert t['period_p99_ms'] == 4.0 and t['period_p99_steady_ms'] == 3.0  # the stop's window left out of steady
     assert math.isnan(t['execution_time_us'])  # not in these windows: no number made up
     assert relay_delay(diag) == {'mean_ms': pytest.approx(51.5), 'p99_ms': 54.0, 'max_ms': 55.0}
