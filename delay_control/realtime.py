@@ -19,12 +19,16 @@ import os
 import select
 import signal
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+#: Python's GIL switch interval in a process whose loop shares the GIL with a thread of its own, s:
+#: the loop's thread waits at most about this long for the GIL (Python's default: 5 ms).
+GIL_SWITCH_S = 1e-4
 POLICIES = ('other', 'fifo', 'rr')
 GC_MODES = ('default', 'freeze', 'manual')
 _POLICY = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
@@ -363,3 +367,12 @@ def die_with_parent(stop: Callable[[], None] | None = None, sig: int = PARENT_DE
     elif os.getppid() != parent:
         os.kill(os.getpid(), sig)
     return True
+
+
+def short_gil_switch() -> None:
+    """Make the GIL change hands within :data:`GIL_SWITCH_S` (never longer than it is now).
+
+    A thread beside the loop's (a Python release, the diagnostics) takes the GIL while it runs; at
+    Python's default the loop's thread, woken by its timer, could wait 5 ms for it.
+    """
+    sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))

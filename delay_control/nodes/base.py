@@ -17,6 +17,7 @@ from delay_control.nodes.parameters import SchemaParams, accepted_by
 from delay_control.nodes.qos import profile
 from delay_control.nodes.sources import Sources
 from delay_control.nodes.stamps import now_ns
+from delay_control.nodes.worker import Worker
 
 
 class LoopNode(Node):
@@ -37,6 +38,8 @@ class LoopNode(Node):
         self.params = SchemaParams(self, self.kind, validate=validate, on_change=self._changed)
         self.rate_hz = float(self.params['rate_hz'])
         self.stats = LoopStats()
+        #: The node's work off the loop's thread (its diagnostics, a generator's next chunk).
+        self.worker = Worker(f'{node_name}_worker', lambda text: self.get_logger().error(f'worker: {text}'))
         self._now = now_ns(self)
         #: Lockstep: the sim time of the newest sample handled, ns (0 before the first, as sim time starts).
         self.sample_ns = 0
@@ -66,15 +69,13 @@ class LoopNode(Node):
         return self.pacer.due(now, self._timer.time_until_next_call() if self.pacer.t0_ns is None else None)
 
     def loop_values(self, lockstep: bool) -> dict[str, Any]:
-        """The loop statistics of the diagnostics window and the missed deadlines (none in lockstep)."""
-        values = self.stats.report()
-        values['missed_deadlines'] = 0 if lockstep else self.pacer.missed
-        return values
+        """The loop statistics of the diagnostics window (computed as published) and the missed deadlines."""
+        return {'loop': self.stats.take(), 'missed_deadlines': 0 if lockstep else self.pacer.missed}
 
     def start_diagnostics(self) -> None:
         """Publish ``_status()`` on ``/diagnostics`` every ``diagnostics_period``."""
-        self.diag = Diagnostics(self, self.params['diagnostics_period'], self._watched_status, gate=self.gate,
-                                task=TASKS[self.kind], stamp=self._stamp_ns)
+        self.diag = Diagnostics(self, self.params['diagnostics_period'], self._watched_status, self.worker,
+                                gate=self.gate, task=TASKS[self.kind], stamp=self._stamp_ns)
 
     def _stamp_ns(self) -> int:
         """The diagnostics' stamp: the node's clock, or in lockstep without ``use_sim_time`` its data's time.
@@ -86,6 +87,13 @@ class LoopNode(Node):
         if self.lockstep and not clock.ros_time_is_active:
             return self.sample_ns
         return clock.now().nanoseconds
+
+    def destroy_node(self) -> None:
+        """End the worker (it runs what it was given first: the last diagnostics), then destroy the node."""
+        worker = getattr(self, 'worker', None)
+        if worker is not None:
+            worker.close()
+        super().destroy_node()
 
     def _watched_status(self) -> tuple[int, str, dict[str, Any]]:
         """``_status()`` with the watches' values; a foreign publisher is an ERROR that stops a run (its message)."""

@@ -21,7 +21,7 @@ from delay_control.core.delay_line import DelaySchedule
 from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import OK, WARN
 from delay_control.nodes.messages import message_class
-from delay_control.nodes.pacing import percentiles_ms, window
+from delay_control.nodes.pacing import Percentiles, window
 from delay_control.nodes.process import run
 from delay_control.nodes import release
 from delay_control.nodes.qos import profile
@@ -229,11 +229,11 @@ class DelayRelay(LoopNode):
                                   'delay_model': self.params['delay_model'],
                                   'release': 'lockstep' if self._release is None else self._release.kind}
         self._collect()
-        values.update(self.stats.report())
+        values['loop'] = self.stats.take()
         errs, self._errors = self._errors, window()
         held, self._held = self._held, window()
-        values.update({f'delay_error_{k}': v for k, v in percentiles_ms(errs).items()})
-        values.update({f'applied_delay_{k}': v for k, v in percentiles_ms(held).items()})
+        values['delay_error'] = Percentiles('delay_error', errs)
+        values['applied_delay'] = Percentiles('applied_delay', held)
         values.update(self.counters)
         values['buffered'] = self.buffered
         values['capacity'] = self.capacity

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import threading
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -11,9 +12,11 @@ from rclpy.node import Node
 
 from delay_control import diagnostic_names as diag_names
 from delay_control import realtime, topics, wire
+from delay_control.nodes.pacing import expand
 from delay_control.nodes.qos import profile
 from delay_control.nodes.scheduling import APPLIED
 from delay_control.nodes.stamps import steady_clock
+from delay_control.nodes.worker import Worker
 
 if TYPE_CHECKING:
     from delay_control.nodes.gate import RunGate
@@ -37,14 +40,18 @@ class Diagnostics:
     ``build()`` returns ``(level, message, values)``; it runs on a steady-clock timer, so
     diagnostics keep coming under sim time and while a lockstep loop waits.  The status is
     named as diagnostic_updater names it (``"<node>: <task>"``, the node's hardware_id; see
-    :mod:`delay_control.diagnostic_names`).  Several nodes in one process (``loop``) publish at
-    phases a quarter period apart: each report runs in the loop's one thread, and four at once
-    would hold it for a millisecond.
+    :mod:`delay_control.diagnostic_names`).
+
+    ``build()`` runs in the loop's thread and only takes the window's samples (values may be
+    :class:`delay_control.nodes.pacing.Deferred`); their figures, the text and the serialization,
+    0.5-1 ms a status in a loop at 1 kHz, run on ``worker`` (:mod:`delay_control.nodes.worker`).
+    Several nodes in one process (``loop``) still take turns, a quarter period apart.
     """
 
     def __init__(self, node: Node, period: float, build: Callable[[], tuple[int, str, Mapping[str, Any]]],
-                 gate: RunGate | None = None, task: str = '', stamp: Callable[[], int] | None = None) -> None:
-        """``stamp``: the header stamp, ns (default: the node clock's now)."""
+                 worker: Worker, gate: RunGate | None = None, task: str = '',
+                 stamp: Callable[[], int] | None = None) -> None:
+        """``worker``: where a status is published; ``stamp``: its header stamp, ns (default: the node clock's now)."""
         self._node = node
         self._stamp = stamp or (lambda: node.get_clock().now().nanoseconds)
         fqn = node.get_fully_qualified_name()
@@ -55,11 +62,13 @@ class Diagnostics:
         pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, profile(topics.DIAGNOSTICS.wall))
         self._pub = gate.publisher(pub) if gate is not None else pub
         if gate is not None:
-            gate.before_stop(self.publish)  # the run's last window, in the bag too
+            gate.before_stop(self.publish_now)  # the run's last window, in the bag too
         self._clock = steady_clock()
         self._phase = PHASES[next(_made) % len(PHASES)]
         self._timer = self._starter = None
         self.last: wire.DiagnosticStatusMsg | None = None
+        self._worker = worker
+        self._sending = threading.Lock()  # a run's last status is sent from the loop's thread
         self.set_period(period)
 
     def set_period(self, period: float) -> None:
@@ -80,9 +89,17 @@ class Diagnostics:
         self._starter = self._node.create_timer(period * self._phase, first, clock=self._clock)
 
     def publish(self) -> None:
-        """Build and publish the status now (nothing while a :class:`RunGate` holds the node)."""
-        if self._gate is not None and not self._gate.running:
-            return
+        """Take the status now, for the worker to publish (not while a :class:`RunGate` holds the node)."""
+        if self._gate is None or self._gate.running:
+            self._worker.submit(self._send, self._take())
+
+    def publish_now(self) -> None:
+        """Take and publish the status in this thread, after every one taken before it: a run's last window."""
+        if self._gate is None or self._gate.running:
+            self._worker.join()
+            self._send(self._take())
+
+    def _take(self) -> tuple[int, int, str, dict[str, Any]]:
         if APPLIED.get('gc') == 'manual':
             realtime.collect_young()  # just after a tick, once a period: the collector's only turn
         level, message, values = self._build()
@@ -90,8 +107,12 @@ class Diagnostics:
             values = {**values, 'sched_policy': APPLIED['policy'], 'sched_priority': APPLIED['priority'],
                       'memory_locked': APPLIED['memory_locked'], 'gc': APPLIED['gc'],
                       'cpu_latency_us': APPLIED.get('cpu_latency_us')}
-        st = wire.DiagnosticStatusMsg(level[0] if isinstance(level, bytes) else int(level), self.name, message,
-                                      self.hardware_id, tuple(wire.KeyValue(k, _fmt(v)) for k, v in values.items()))
-        self.last = st
-        self._pub.publish(wire.encode_diagnostics(self._stamp(), (st,)))  # serialized (wire)
+        return self._stamp(), level[0] if isinstance(level, bytes) else int(level), message, dict(values)
 
+    def _send(self, taken: tuple[int, int, str, dict[str, Any]]) -> None:
+        stamp, level, message, values = taken
+        with self._sending:
+            st = wire.DiagnosticStatusMsg(level, self.name, message, self.hardware_id,
+                                          tuple(wire.KeyValue(k, _fmt(v)) for k, v in expand(values).items()))
+            self.last = st
+            self._pub.publish(wire.encode_diagnostics(stamp, (st,)))  # serialized (wire)

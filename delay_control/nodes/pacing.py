@@ -75,7 +75,7 @@ class LoopStats:
     """Loop rate, period and execution time (wall, monotonic) over one diagnostics window.
 
     Two clock reads per tick: :meth:`tick` at the start of a loop callback, :meth:`done`
-    at its end; the statistics are computed in :meth:`report` only (once a period).  Beside
+    at its end; the statistics are computed once a period (:meth:`take`, :meth:`report`).  Beside
     them, the VM steal over the window (``steal_ms``, all CPUs, 10 ms resolution): on a
     virtual machine a stalled vCPU looks like a late tick, so a window's worst figures are
     read beside it.
@@ -89,7 +89,8 @@ class LoopStats:
         self._steps = 0
         self.total_steps = 0
         self._window_start = time.monotonic_ns()
-        self._steal = steal_ms()
+        #: /proc/stat's steal at the last window's figures (read where they are computed).
+        self.steal_read = steal_ms()
 
     def tick(self) -> None:
         """Record the start of one run of the loop (a timer callback, or a lockstep step)."""
@@ -109,30 +110,77 @@ class LoopStats:
         self._steps += n
         self.total_steps += n
 
-    def report(self) -> dict[str, Any]:
-        """Return the window's numbers and start a new window.
+    def take(self) -> LoopWindow:
+        """End the window and start a new one: its samples, whose figures :meth:`LoopWindow.figures` computes.
 
-        Besides this project's keys (``loop_rate_hz``, ``period_*_ms``), controller_manager's
-        (``periodicity.*`` in Hz, one per period; ``execution_time.*`` in us).  One sort per
-        series (:func:`quantiles`): the report runs in the loop's thread.
+        Cheap (a few swaps), for the loop's thread; the figures cost about 100 us and are computed
+        where the status is published (:class:`delay_control.nodes.diagnostics.Diagnostics`' thread).
         """
         now = time.monotonic_ns()
-        elapsed = max(now - self._window_start, 1) * 1e-9
+        ticks, self._ticks = self._ticks, window()
+        execs, self._exec = self._exec, window()
+        steps, self._steps = self._steps, 0
+        start, self._window_start = self._window_start, now
+        return LoopWindow(self, ticks, execs, steps, self.total_steps, max(now - start, 1) * 1e-9)
+
+    def report(self) -> dict[str, Any]:
+        """The window's numbers now (:meth:`take` and its figures), and a new window."""
+        return self.take().figures()
+
+
+class Deferred:
+    """A status's figures, taken from the loop now and computed later, off the loop's thread."""
+
+    def figures(self) -> dict[str, Any]:
+        """The figures, named as the status names them."""
+        raise NotImplementedError
+
+
+class LoopWindow(Deferred):
+    """One window of :class:`LoopStats`: loop rate, period and execution time (see :meth:`figures`)."""
+
+    def __init__(self, stats: LoopStats, ticks: array[int], execs: array[int], steps: int, total: int,
+                 elapsed_s: float) -> None:
+        self._stats, self._ticks, self._exec = stats, ticks, execs
+        self._steps, self._total, self._elapsed = steps, total, elapsed_s
+
+    def figures(self) -> dict[str, Any]:
+        """Besides this project's keys (``loop_rate_hz``, ``period_*_ms``), controller_manager's
+        (``periodicity.*`` in Hz, one per period; ``execution_time.*`` in us).  One sort per
+        series (:func:`quantiles`); the VM steal since the last window's figures.
+        """
         steal = steal_ms()
-        out: dict[str, Any] = {'loop_rate_hz': self._steps / elapsed, 'steps': self.total_steps,
-                               'steal_ms': steal - self._steal}
-        self._steal = steal
+        out: dict[str, Any] = {'loop_rate_hz': self._steps / self._elapsed, 'steps': self._total,
+                               'steal_ms': steal - self._stats.steal_read}
+        self._stats.steal_read = steal
         ticks = np.sort(np.asarray(self._ticks, dtype=np.float64))
         p50, p99 = quantiles(ticks, (50.0, 99.0))
         out.update(period_p50_ms=p50 * 1e-6, period_p99_ms=p99 * 1e-6,
                    period_max_ms=ticks[-1] * 1e-6 if ticks.size else math.nan)
         out.update(_stats('periodicity', 1e9 / ticks[ticks > 0]))
         out.update(_stats('execution_time', np.asarray(self._exec, dtype=np.float64) * 1e-3))
-        self._ticks = window()
-        self._exec = window()
-        self._steps = 0
-        self._window_start = now
         return out
+
+
+class Percentiles(Deferred):
+    """Mean, p99 and max of a window of nanosecond values, in ms (:func:`percentiles_ms`), as ``<name>_<figure>``."""
+
+    def __init__(self, name: str, values_ns: array[int] | list[int] | list[float]) -> None:
+        self._name, self._values = name, values_ns
+
+    def figures(self) -> dict[str, Any]:
+        return {f'{self._name}_{k}': v for k, v in percentiles_ms(self._values).items()}
+
+
+def expand(values: dict[str, Any]) -> dict[str, Any]:
+    """``values`` with each :class:`Deferred` replaced, in its place, by its figures."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, Deferred):
+            out.update(value.figures())
+        else:
+            out[key] = value
+    return out
 
 
 def window() -> array[int]:

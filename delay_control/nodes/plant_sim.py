@@ -24,7 +24,7 @@ from delay_control.core.integrate import rk4_hold
 from delay_control.core.sensing import PlantSensing, from_params
 from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
-from delay_control.nodes.pacing import percentiles_ms, window
+from delay_control.nodes.pacing import Percentiles, window
 from delay_control.nodes.process import run
 from delay_control.nodes.qos import profile
 from delay_control.nodes.stamps import steady_clock
@@ -315,9 +315,8 @@ class PlantSim(LoopNode):
         values.update(self.counters)
         level, message = OK, 'running'
         if self.lockstep:
-            waits = percentiles_ms(self._waits)
+            values['command_wait'] = Percentiles('command_wait', self._waits)
             self._waits = window()
-            values.update({f'command_wait_{k}': v for k, v in waits.items()})
             waited = time.monotonic() - self._published_mono
             if not self.running:
                 level, message = WARN, 'lockstep: waiting for the loop to connect'
@@ -327,9 +326,8 @@ class PlantSim(LoopNode):
                 level, message = WARN, f'lockstep: no command came back for {waited:.1f} s (sample {self.k})'
                 self.throttled('warning', 'no command back', message)
         else:
-            lat = percentiles_ms(self._latency)
+            values['command_latency'] = Percentiles('command_latency', self._latency)
             self._latency = window()
-            values.update({f'command_latency_{k}': v for k, v in lat.items()})
             if not self._cmds:
                 message = 'running, no command received yet (zero torque)'
         if self._new_problems:

@@ -26,7 +26,7 @@ from delay_control.core.controllers import GAIN_NAMES, KINDS, Controller
 from delay_control.core.delay_estimator import DelayEstimator
 from delay_control.nodes.base import LoopNode
 from delay_control.nodes.diagnostics import ERROR, OK, WARN
-from delay_control.nodes.pacing import BEHIND_SHARE, percentiles_ms, window
+from delay_control.nodes.pacing import BEHIND_SHARE, Percentiles, window
 from delay_control.nodes.process import run
 from delay_control.nodes.scheduling import REFUSED
 from delay_control.nodes.qos import profile
@@ -577,7 +577,7 @@ class PredictorController(LoopNode):
             values['tracking_rms_deg'] = ' '.join(f'{math.degrees(math.sqrt(v / sq[2])):.4f}' for v in sq[:2])
         if not self.lockstep:
             ages, self._ages = self._ages, window()
-            values.update({f'state_age_{k}': v for k, v in percentiles_ms(ages).items()})
+            values['state_age'] = Percentiles('state_age', ages)
         level, message = OK, 'controlling'
         if self._new_problems or (not self.lockstep and (self._state is None or self._ref is None)):
             level, message = WARN, self._problem or 'waiting for inputs'

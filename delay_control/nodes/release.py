@@ -18,15 +18,16 @@ from __future__ import annotations
 import ctypes
 import functools
 import os
-import sys
 import threading
 import time
+from array import array
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from delay_control import realtime
 from delay_control.core import _native
 
 _I = ctypes.c_int64
@@ -34,16 +35,14 @@ _P = ctypes.c_void_p
 _N = ctypes.c_size_t
 #: Releases whose hold times are kept between two collections (a minute at 1 kHz; the relay collects every second).
 OUTCOMES = 1 << 16
-#: Python's GIL switch interval where the release is a Python thread, s.
-SWITCH_INTERVAL = 1e-4
 
 
 @dataclass
 class Released:
     """What a release did since the last :meth:`Release.collect`."""
 
-    held: list[int] = field(default_factory=list)  # arrival to publication, ns
-    errors: list[int] = field(default_factory=list)  # hold time minus the message's delay, ns
+    held: Sequence[int] = field(default_factory=list)  # arrival to publication, ns
+    errors: Sequence[int] = field(default_factory=list)  # hold time minus the message's delay, ns
     failed: int = 0  # publications rcl refused (the node being destroyed)
 
 
@@ -140,7 +139,7 @@ class NativeRelease:
         n = self._drain(OUTCOMES)
         released, failed = int(self._totals[0]), int(self._totals[1])
         self._counted.count += released - self._released
-        out = Released(self._held[:n], self._errors[:n], failed - self._failed)
+        out = Released(_first(self._held, n), _first(self._errors, n), failed - self._failed)
         self._released, self._failed = released, failed
         return out
 
@@ -161,6 +160,13 @@ class NativeRelease:
             self._handle = None
 
 
+def _first(values: ctypes.Array[Any], n: int) -> array[int]:
+    """The first ``n`` of a C array of int64, copied as bytes (slicing it makes 1000 ints: 60 us, against 5)."""
+    out = array('q')
+    out.frombytes(memoryview(values).cast('B')[:n * 8])
+    return out
+
+
 class ThreadRelease:
     """The release in Python: a thread that sleeps to each due time (and must take the GIL to publish).
 
@@ -177,7 +183,7 @@ class ThreadRelease:
         self._halted = self._stop = False
         # the thread must get the GIL when its time comes, not after Python's default 5 ms switch
         # interval while the executor's thread runs callbacks
-        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+        realtime.short_gil_switch()
         self._thread = threading.Thread(target=self._loop, name='delay_relay_release', daemon=True)
         self._thread.start()
 

@@ -22,9 +22,9 @@ from delay_control.nodes.qos import profile
 from delay_control.wire import TrajectoryEncoder, WireError, decode_stamp
 
 _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
-#: The trajectory is evaluated this many samples at a time (one vectorised call): as cheap per sample
-#: as 1000 (about 1.2 us), but the tick that evaluates it takes about 0.25 ms, not 1.3, and in a composed
-#: process every node's callback waits behind it (bench/bench_generator.py).
+#: The trajectory is evaluated this many samples at a time (one vectorised call, by the node's worker,
+#: ahead of its use): as cheap per sample as 1000 (about 1.2 us), in a fifth of the time the worker
+#: holds the GIL (bench/bench_generator.py).
 CHUNK = 200
 
 
@@ -45,6 +45,7 @@ class TrajectoryGenerator(LoopNode):
         self._encoder = TrajectoryEncoder(self.joint_names)  # serialized: no message objects per tick
         self._chunk_start = -1
         self._chunk: list[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = []
+        self._ahead: tuple[Any, int, list[Any]] | None = None  # (profile, first sample, chunk) from the worker
         self.hold(lambda: {'published': self.published})
         self._pub = self.publisher(JointTrajectory, topics.REFERENCE.name, topics.REFERENCE.qos(self.lockstep))
         if self.lockstep:
@@ -64,14 +65,26 @@ class TrajectoryGenerator(LoopNode):
         self.published += 1
 
     def _sample(self, k: int) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
-        """The reference at sample ``k`` (t = k / rate), from a chunk evaluated in one call."""
+        """The reference at sample ``k`` (t = k / rate), from a chunk evaluated in one call.
+
+        The worker evaluates the next chunk while this one is used (a tick that evaluated one took
+        0.2-1.4 ms, and in a composed process every node's callback waited behind it).
+        """
         i = k - self._chunk_start
         if self._chunk_start < 0 or not 0 <= i < len(self._chunk):
+            ahead, self._ahead = self._ahead, None
+            self._chunk = ahead[2] if ahead is not None and ahead[:2] == (self.profile, k) else self._chunk_at(k)
             self._chunk_start, i = k, 0
-            ref = self.profile.evaluate(np.arange(k, k + CHUNK) / self.rate_hz)
-            self._chunk = list(zip(map(tuple, ref.q.tolist()), map(tuple, ref.dq.tolist()),
-                                   map(tuple, ref.ddq.tolist())))
+            self.worker.submit(self._prefetch, self.profile, k + CHUNK)
         return self._chunk[i]
+
+    def _chunk_at(self, k: int, profile: Any = None) -> list[tuple[tuple[float, ...], ...]]:
+        ref = (profile or self.profile).evaluate(np.arange(k, k + CHUNK) / self.rate_hz)
+        return list(zip(map(tuple, ref.q.tolist()), map(tuple, ref.dq.tolist()), map(tuple, ref.ddq.tolist())))
+
+    def _prefetch(self, profile: Any, k: int) -> None:
+        """In the worker: the chunk from sample ``k`` of ``profile`` (used only if that is still the profile)."""
+        self._ahead = (profile, k, self._chunk_at(k, profile))
 
     def _on_timer(self) -> None:
         if not self.gate.running:

@@ -20,6 +20,7 @@ from delay_control.nodes.diagnostics import ERROR, WARN
 from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.stamps import set_stamp
 from delay_control.nodes.predictor_controller import NO_EFFORT, PredictorController
+from delay_control.nodes.pacing import expand
 
 NAN = math.nan
 
@@ -249,7 +250,7 @@ def test_timer_mode_matches_core_and_handles_bad_inputs(ros) -> None:
     state_pub.publish(_reordered(ctl.get_clock().now().nanoseconds, q, dq))
     assert ros.spin_until(lambda: ctl.counters['stale_references'] > 0, 2.0)
     assert cmds[-1] == [0.0, 0.0]
-    values = ctl._status()[2]
+    values = expand(ctl._status()[2])  # as published: the window's figures computed
     assert values['loop_rate_hz'] > 0 and 'period_p99_ms' in values and 'missed_deadlines' in values
 
 

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
 from delay_control.diagnostic_names import node_of
-from delay_control.nodes.pacing import LoopStats
+from delay_control.nodes.pacing import Deferred, LoopStats
 from delay_control.nodes.plant_sim import PlantSim
 from delay_control.nodes.trajectory_generator import TrajectoryGenerator
 
@@ -87,3 +88,40 @@ def test_a_node_names_its_status_as_diagnostic_updater_does(ros, cls, node, task
     assert v['periodicity.min'] == pytest.approx(1e3 / v['period_max_ms'], rel=1e-4)
     assert v['periodicity.min'] <= v['periodicity.average'] <= v['periodicity.max']
     assert 0.0 < v['execution_time.min'] <= v['execution_time.average'] <= v['execution_time.max']
+
+
+def test_a_status_is_taken_in_the_loops_thread_and_computed_in_the_workers(ros) -> None:
+    """The window's figures (sorts, text, serialization) are the worker's, not the executor's thread's.
+
+    And the stop's status (``publish_now``, the run's last window) comes after every one taken before it.
+    """
+    diags: list[DiagnosticArray] = []
+    ros.probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 100)
+    plant = ros.node(PlantSim, {'diagnostics_period': 0.1})
+    here = threading.get_ident()
+    taken: list[int] = []
+    computed: list[int] = []
+
+    class Probe(Deferred):
+        def figures(self) -> dict[str, int]:
+            computed.append(threading.get_ident())
+            return {'probe_window': len(computed)}
+
+    build = plant.diag._build
+
+    def probed() -> tuple:
+        taken.append(threading.get_ident())
+        level, message, values = build()
+        return level, message, {**values, 'probe': Probe()}
+
+    plant.diag._build = probed
+    ns = ros.namespace.lstrip('/')
+    assert ros.spin_until(lambda: len(computed) >= 3, 10.0)
+    plant.diag.publish()
+    plant.diag.publish_now()  # in this thread, after the one just taken
+    assert set(taken) == {here} and computed[-1] == here and set(computed[:-1]) == {plant.worker._thread.ident}
+    assert ros.spin_until(lambda: sum(s.name.startswith(f'{ns}/') for a in diags for s in a.status) >= len(computed))
+    windows = [int(kv.value) for a in diags for s in a.status if s.name.startswith(f'{ns}/')
+               for kv in s.values if kv.key == 'probe_window']
+    assert windows == sorted(windows) and windows[-1] == len(computed)
+    assert 'probe' not in {kv.key for a in diags for s in a.status for kv in s.values}  # expanded, not a repr

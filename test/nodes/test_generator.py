@@ -30,7 +30,7 @@ def test_wall_reference_equals_core_trajectory_at_stamps(ros) -> None:
     values = {'profile': 'sine', 'amplitude': [0.2, -0.1], 'omega': [3.0, 5.0], 'ramp': [50.0, 20.0],
               'offset': [0.05, 0.0], 'phase': [0.3, 0.0]}
     gen = ros.node(TrajectoryGenerator, values)
-    assert ros.spin_until(lambda: len(got) >= 200, 10.0)
+    assert ros.spin_until(lambda: len(got) >= 450, 10.0)  # past two chunks, the worker evaluated ahead
     profile = SineProfile(amplitude=(0.2, -0.1), omega=(3.0, 5.0), ramp=(50.0, 20.0), offset=(0.05, 0.0),
                           phase=(0.3, 0.0))
     stamps = [stamp_ns(m.header.stamp) for m in got]

@@ -13,6 +13,7 @@ from std_msgs.msg import Float64MultiArray
 from delay_control.core.errors import ConfigError
 from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.delay_relay import DelayRelay
+from delay_control.nodes.pacing import expand
 
 
 def _wire(ros, qos=1000, msg_type=Float64MultiArray):
@@ -50,7 +51,8 @@ def test_wall_shift_by_delay_in_order_none_lost(ros) -> None:
     late = max(0.0, float(np.percentile(np.diff(sent), 99)) - 1e-3)
     assert np.median(err) < 1e-3 + late, (np.median(err), late)
     assert err.max() < 0.2
-    level, _, values = relay._status()
+    level, _, taken = relay._status()
+    values = expand(taken)  # as published: the window's figures computed
     assert values['relayed'] == 300 and values['dropped'] == 0 and values['overflow'] == 0
     assert 0 <= values['delay_error_mean_ms'] < 5.0
     assert values['delay_error_p99_ms'] >= values['delay_error_mean_ms']

@@ -60,7 +60,7 @@ def test_each_message_goes_out_at_its_time_in_order_counted(ros, wired) -> None:
     assert all(e >= 0 for e in out.errors)  # hold time minus delay: never early
     assert [h - e for h, e in zip(out.held, out.errors, strict=True)] == [d - now for d in due]
     assert counted.count == len(due) and rel.buffered == 0
-    assert rel.collect().held == []  # each release is collected once
+    assert len(rel.collect().held) == 0  # each release is collected once
 
 
 def test_capacity_refuses_the_newest_and_the_buffer_grows_to_it(ros, wired) -> None:

@@ -13,6 +13,7 @@ from delay_control.nodes.stamps import stamp_ns
 from delay_control.nodes.compose import add_nodes, loop_specs
 from delay_control.nodes.delay_relay import DelayRelay
 from delay_control.nodes.plant_sim import PlantSim
+from delay_control.nodes.pacing import expand
 
 
 def test_total_input_delay_from_issue_to_application(ros) -> None:
@@ -55,7 +56,7 @@ def test_total_input_delay_from_issue_to_application(ros) -> None:
     late = max(0.0, plant.stats.report()['period_p99_ms'] * 1e-3 - h)
     assert totals.min() > delay - h, totals
     assert np.median(totals) < delay + 3 * h + late, (totals, late)
-    values = plant._status()[2]
+    values = expand(plant._status()[2])  # as published: the window's figures computed
     assert values['command_latency_mean_ms'] >= 0.0
 
 
