@@ -30,8 +30,10 @@ from rclpy.qos import ReliabilityPolicy
 from delay_control import sources
 from delay_control.nodes.stamps import steady_clock
 
-#: Backstop graph query period, s.
-PERIOD = 0.5
+#: Backstop graph query period, s.  Each query held the loop's thread 0.2-0.3 ms in a running loop
+#: (cold caches; 50 us in a tight loop); every 0.5 s on four watches they were 8 late ticks a second,
+#: a window's p99.  The count and the match events find a new writer at once; this is for what they miss.
+PERIOD = 2.0
 
 
 class SourceWatch:
