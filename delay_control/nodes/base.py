@@ -38,8 +38,6 @@ class LoopNode(Node):
         self.params = SchemaParams(self, self.kind, validate=validate, on_change=self._changed)
         self.rate_hz = float(self.params['rate_hz'])
         self.stats = LoopStats()
-        #: The node's work off the loop's thread (its diagnostics, a generator's next chunk).
-        self.worker = Worker(f'{node_name}_worker', lambda text: self.get_logger().error(f'worker: {text}'))
         self._now = now_ns(self)
         #: Lockstep: the sim time of the newest sample handled, ns (0 before the first, as sim time starts).
         self.sample_ns = 0
@@ -73,7 +71,14 @@ class LoopNode(Node):
         return {'loop': self.stats.take(), 'missed_deadlines': 0 if lockstep else self.pacer.missed}
 
     def start_diagnostics(self) -> None:
-        """Publish ``_status()`` on ``/diagnostics`` every ``diagnostics_period``."""
+        """Make :attr:`worker`; publish ``_status()`` on ``/diagnostics`` every ``diagnostics_period``.
+
+        Last in a node's ``__init__``: a node whose start is refused leaves no thread behind (one that
+        held the node kept its participant alive in the process, and in its ROS domain).
+        """
+        logger = self.get_logger()  # a name, not the node: the thread must not hold the node
+        #: The node's work off the loop's thread (its diagnostics, a generator's next chunk).
+        self.worker = Worker(f'{self.get_name()}_worker', lambda text: logger.error(f'worker: {text}'))
         self.diag = Diagnostics(self, self.params['diagnostics_period'], self._watched_status, self.worker,
                                 gate=self.gate, task=TASKS[self.kind], stamp=self._stamp_ns)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -72,9 +73,13 @@ def test_any_message_type_relayed_serialized(ros) -> None:
 
 
 def test_unknown_message_type_refused_at_start(ros) -> None:
+    threads = set(threading.enumerate())
     with pytest.raises(ConfigError, match='message_type'):
         DelayRelay(context=ros.context, namespace=ros.namespace,
                    parameter_overrides=[Parameter('message_type', value='no_such_pkg/msg/Nope')])
+    # and leaves no thread behind: a worker holding the node kept its participant alive, in the test
+    # process and its ROS domain, where later runs' nodes then did not answer (CI, 2026-12-21)
+    assert set(threading.enumerate()) == threads
 
 
 def _lockstep_run(ros, params, n):
