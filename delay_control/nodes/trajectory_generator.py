@@ -23,8 +23,8 @@ from delay_control.wire import TrajectoryEncoder, WireError, decode_stamp
 
 _PROFILE = {'profile', 'amplitude', 'omega', 'ramp', 'offset', 'phase'}
 #: The trajectory is evaluated this many samples at a time (one vectorised call, by the node's worker,
-#: ahead of its use): as cheap per sample as 1000 (about 1.2 us), in a fifth of the time the worker
-#: holds the GIL (bench/bench_generator.py).
+#: ahead of its use): as cheap per sample as 1000 (about 1.2 us), and each call holds the worker, and
+#: the GIL, a fifth as long (bench/bench_generator.py).
 CHUNK = 200
 
 
@@ -73,7 +73,8 @@ class TrajectoryGenerator(LoopNode):
         i = k - self._chunk_start
         if self._chunk_start < 0 or not 0 <= i < len(self._chunk):
             ahead, self._ahead = self._ahead, None
-            self._chunk = ahead[2] if ahead is not None and ahead[:2] == (self.profile, k) else self._chunk_at(k)
+            fresh = ahead is not None and ahead[0] is self.profile and ahead[1] == k
+            self._chunk = ahead[2] if fresh else self._chunk_at(k)
             self._chunk_start, i = k, 0
             self.worker.submit(self._prefetch, self.profile, k + CHUNK)
         return self._chunk[i]

@@ -10,7 +10,7 @@ from trajectory_msgs.msg import JointTrajectory
 from delay_control.core.trajectory import SineProfile
 from delay_control.nodes.qos import QOS_LOCKSTEP
 from delay_control.nodes.stamps import set_stamp, stamp_ns
-from delay_control.nodes.trajectory_generator import TrajectoryGenerator
+from delay_control.nodes.trajectory_generator import CHUNK, TrajectoryGenerator
 
 
 def _check(msgs, profile, t0_ns) -> None:
@@ -31,6 +31,8 @@ def test_wall_reference_equals_core_trajectory_at_stamps(ros) -> None:
               'offset': [0.05, 0.0], 'phase': [0.3, 0.0]}
     gen = ros.node(TrajectoryGenerator, values)
     assert ros.spin_until(lambda: len(got) >= 450, 10.0)  # past two chunks, the worker evaluated ahead
+    gen.worker.join()
+    assert gen._ahead is not None and gen._ahead[1] == gen._chunk_start + CHUNK  # the next one, ready
     profile = SineProfile(amplitude=(0.2, -0.1), omega=(3.0, 5.0), ramp=(50.0, 20.0), offset=(0.05, 0.0),
                           phase=(0.3, 0.0))
     stamps = [stamp_ns(m.header.stamp) for m in got]
