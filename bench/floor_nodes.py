@@ -49,7 +49,7 @@ import numpy as np
 from delay_control import realtime
 from delay_control.nodes import release
 from delay_control.nodes.gate import CountedPublisher
-from delay_control.nodes.process import make_executor, spin, stop_on_signals
+from delay_control.nodes.process import make_threads, make_executor, spin, stop_on_signals
 from delay_control.nodes.pacing import Pacer
 from delay_control.nodes.qos import QOS_PUB, QOS_SUB
 from delay_control.nodes.scheduling import go_realtime
@@ -261,8 +261,11 @@ def main() -> int:
     for node in nodes:
         executor.add_node(node)
     node = nodes[0]
-    settings = (realtime.Settings(policy='fifo', priority=args.realtime, lock_memory=True, gc='freeze', cpu_latency=0)
-                if args.realtime else realtime.Settings())
+    # at the default scheduler as the real processes are: the loop's thread the only one that preempts
+    batch = 'all' if args.role == ['recorder'] else 'others'
+    settings = (realtime.Settings(policy='fifo', priority=args.realtime, lock_memory=True, gc='freeze', cpu_latency=0,
+                                  batch=batch) if args.realtime else realtime.Settings(batch=batch))
+    make_threads(executor)
     go_realtime(settings, node.get_logger())
     try:
         spin(executor, stop=stop)

@@ -83,7 +83,8 @@ def _realtime_params(node: str) -> tuple[Param, ...]:
     return (
         Param('realtime.policy', v['realtime.policy'], 'scheduling policy: other (default scheduler), fifo or rr '
               f'(SCHED_FIFO/RR; default fifo, other when {REALTIME_ENV}=off; refused without the rtprio limit: the '
-              'node warns once and runs on)', choices=('other', 'fifo', 'rr'), read_only=True),
+              'node warns once and runs on; at the default scheduler the process\'s threads but the loop\'s run '
+              'SCHED_BATCH, which any user may set)', choices=('other', 'fifo', 'rr'), read_only=True),
         Param('realtime.priority', v['realtime.priority'], 'real-time priority for fifo/rr (ros2_control uses 50; '
               'the generator 45, below the loop)', lo=1, hi=99, read_only=True),
         Param('realtime.cpus', '', 'CPUs to run on, as taskset -c takes them (e.g. "1" or "0-1"); empty: all',

@@ -31,9 +31,15 @@ from typing import Any
 GIL_SWITCH_S = 1e-4
 POLICIES = ('other', 'fifo', 'rr')
 GC_MODES = ('default', 'freeze', 'manual')
+#: Which threads run SCHED_BATCH when the process runs at the default scheduler (:attr:`Settings.batch`).
+BATCH_MODES = ('', 'others', 'all')
+#: A thread of the loop besides the one that spins it (the relay's release) names itself so
+#: (``pthread_setname_np``, :func:`name_this_thread`): ``batch: others`` leaves it SCHED_OTHER.
+LOOP_THREAD_PREFIX = 'dc_loop'
 _POLICY = {'other': os.SCHED_OTHER, 'fifo': os.SCHED_FIFO, 'rr': os.SCHED_RR}
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _PR_SET_PDEATHSIG = 1
+_PR_SET_NAME = 15
 #: What to configure when the kernel refuses, said once per warning (ros2_control's controller_manager
 #: documentation: the limits, or a container's ulimits and capability).
 HOW_TO_PERMIT = ('add "<user> - rtprio 99" and "<user> - memlock unlimited" to /etc/security/limits.conf '
@@ -67,6 +73,13 @@ class Settings:
         cpu_latency: The longest wake-up latency the CPUs may have while the process runs, us
             (:data:`PM_QOS_DEVICE`, as cyclictest holds it): 0 keeps them out of idle states a
             timer's wake-up must leave first; -1 asks nothing.
+        batch: At the default scheduler (asked, or real time refused), which threads run
+            SCHED_BATCH, which any user may set: a batch thread does not preempt the one running
+            when it wakes.  ``others``: all but the calling thread (the loop's) and those named
+            :data:`LOOP_THREAD_PREFIX`, so DDS's, rclpy's timers' and the diagnostics' threads wait
+            for the loop's to block instead of interrupting its callbacks, as they do at a lower
+            SCHED_FIFO priority when real time is granted; ``all``: every thread (a process beside
+            the loop, the recorder); empty: none.
 
     """
 
@@ -76,6 +89,7 @@ class Settings:
     lock_memory: bool = False
     gc: str = 'default'
     cpu_latency: int = -1
+    batch: str = ''
 
     @property
     def realtime(self) -> bool:
@@ -113,6 +127,8 @@ def check(settings: Settings) -> str | None:
         return f'realtime.policy must be one of {", ".join(POLICIES)}, got {settings.policy!r}'
     if settings.gc not in GC_MODES:
         return f'realtime.gc must be one of {", ".join(GC_MODES)}, got {settings.gc!r}'
+    if settings.batch not in BATCH_MODES:
+        return f'batch must be one of {BATCH_MODES}, got {settings.batch!r}'
     if settings.realtime and not 1 <= settings.priority <= 99:
         return f'realtime.priority must be in [1, 99], got {settings.priority}'
     if not -1 <= settings.cpu_latency <= CPU_LATENCY_MAX:
@@ -135,6 +151,41 @@ def _threads() -> Iterable[int]:
         return [0]
 
 
+def _comm(tid: int) -> str:
+    try:
+        with open(f'/proc/self/task/{tid}/comm', encoding='utf-8') as f:
+            return f.read().strip()
+    except OSError:
+        return ''
+
+
+def _batch(keep_loop: bool) -> int:
+    """SCHED_BATCH for this process's threads (``keep_loop``: not the caller's, nor the loop's named ones).
+
+    Measured as a normal user, the composed loop, interleaved 20 s runs (README, *Process shapes*):
+    the loop's thread was preempted about 3000 times a second by the threads of its own process
+    and the recorder's, and 3-10 times with them at batch.  Returns how many threads were set.
+    """
+    if not hasattr(os, 'SCHED_BATCH'):  # not Linux
+        return 0
+    me = threading.get_native_id()
+    n = 0
+    for tid in _threads():
+        if keep_loop and (tid == me or _comm(tid).startswith(LOOP_THREAD_PREFIX)):
+            continue
+        try:
+            os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
+            n += 1
+        except (ProcessLookupError, PermissionError):  # a thread that just ended; one at SCHED_IDLE
+            pass
+    return n
+
+
+def name_this_thread(name: str) -> None:
+    """Name the calling thread for the kernel (``top -H``, ``perf``; :data:`LOOP_THREAD_PREFIX`), 15 bytes."""
+    _libc().prctl(_PR_SET_NAME, name.encode()[:15], 0, 0, 0)
+
+
 def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
     """Apply ``settings`` to every thread of this process.
 
@@ -145,7 +196,7 @@ def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
     """
     problems: list[str] = []
     applied: dict[str, object] = {'policy': 'other', 'priority': 0, 'cpus': '', 'memory_locked': False,
-                                  'gc': settings.gc, 'cpu_latency_us': None}
+                                  'gc': settings.gc, 'cpu_latency_us': None, 'batch': ''}
     if settings.cpus:
         cpus = parse_cpus(settings.cpus)
         try:
@@ -166,6 +217,8 @@ def apply(settings: Settings) -> tuple[dict[str, object], list[str]]:
         except PermissionError:
             problems.append(f'SCHED_{settings.policy.upper()} priority {settings.priority} not permitted '
                             '(running with the default scheduler)')
+    if settings.batch and applied['policy'] == 'other' and _batch(keep_loop=settings.batch == 'others'):
+        applied['batch'] = settings.batch
     if settings.lock_memory:
         libc = _libc()
         if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
@@ -245,6 +298,7 @@ def granted_text(applied: Mapping[str, Any] | None, asked: Mapping[str, Any] | N
     asked = asked or {}
     got = (f'SCHED_{str(applied["policy"]).upper()} {applied["priority"]}' if applied['policy'] != 'other'
            else 'default scheduler')
+    got = _batch_text(got, applied)
     refused = []
     if asked.get('policy', 'other') != 'other' and applied['policy'] == 'other':
         refused.append(f'SCHED_{str(asked["policy"]).upper()} {asked.get("priority", 50)}')
@@ -260,6 +314,11 @@ def granted_text(applied: Mapping[str, Any] | None, asked: Mapping[str, Any] | N
     return got + (f' ({listed} REFUSED)' if refused else '')
 
 
+def _batch_text(sched: str, applied: Mapping[str, Any]) -> str:
+    batch = applied.get('batch')
+    return 'SCHED_BATCH' if batch == 'all' else f'{sched}, other threads SCHED_BATCH' if batch == 'others' else sched
+
+
 def collect_young() -> int:
     """Collect the youngest generation (for ``gc: manual``, where a tick has time to spare).
 
@@ -273,6 +332,7 @@ def describe(applied: dict[str, object]) -> str:
     """One line for a log: ``SCHED_FIFO 50, cpus 1, memory locked, gc freeze``."""
     sched = (f'SCHED_{str(applied["policy"]).upper()} {applied["priority"]}' if applied['policy'] != 'other'
              else 'default scheduler')
+    sched = _batch_text(sched, applied)
     parts = [sched, f'cpus {applied["cpus"]}' if applied['cpus'] else 'all cpus',
              'memory locked' if applied['memory_locked'] else 'memory not locked', f'gc {applied["gc"]}']
     if applied.get('cpu_latency_us') is not None:

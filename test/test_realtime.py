@@ -74,7 +74,75 @@ def test_granted_settings_hold_on_every_thread() -> None:
     assert got['affinity'] == [0] and got['locked_kb'] > 1000
     assert not got['gc_enabled'] and got['frozen'] > 1000
     assert got['applied'] == {'policy': 'fifo', 'priority': 7, 'cpus': '0', 'memory_locked': True, 'gc': 'manual',
-                              'cpu_latency_us': None}
+                              'cpu_latency_us': None, 'batch': ''}
+
+
+# Three threads besides the main one (a plain one, one named a thread of the loop, a plain one started after
+# apply by a batched thread); prints each thread's policy by name (argv: root, settings as JSON).
+_THREADS = r'''
+import json, os, sys, threading
+sys.path.insert(0, sys.argv[1])
+from delay_control import realtime
+named, go, later, done = threading.Semaphore(0), threading.Event(), threading.Event(), threading.Event()
+def loop_thread():
+    realtime.name_this_thread('dc_loop_test')
+    named.release()
+    done.wait()
+def born_later():
+    realtime.name_this_thread('born_later')
+    later.set()
+    done.wait()
+def plain():
+    realtime.name_this_thread('plain')
+    named.release()
+    go.wait()
+    threading.Thread(target=born_later, daemon=True).start()
+    done.wait()
+for f in (loop_thread, plain):
+    threading.Thread(target=f, daemon=True).start()
+named.acquire(), named.acquire()
+applied, problems = realtime.apply(realtime.Settings(**json.loads(sys.argv[2])))
+go.set()
+later.wait(10)
+names = {t: open(f'/proc/self/task/{t}/comm').read().strip() for t in os.listdir('/proc/self/task')}
+names[str(os.getpid())] = 'main'
+print(json.dumps({'applied': applied, 'policy': {n: os.sched_getscheduler(int(t)) for t, n in names.items()}}))
+done.set()
+'''
+
+
+def _threads(settings: dict, prefix: list[str] | None = None) -> dict:
+    out = subprocess.run([*(prefix or []), sys.executable, '-c', _THREADS, str(ROOT), json.dumps(settings)],
+                         capture_output=True, text=True, timeout=30, check=False)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+@pytest.mark.skipif(not hasattr(os, 'SCHED_BATCH'), reason='SCHED_BATCH is Linux')
+def test_at_the_default_scheduler_only_the_loops_threads_preempt() -> None:
+    other, batch = os.SCHED_OTHER, os.SCHED_BATCH
+    got = _threads({'batch': 'others'})
+    assert got['policy'] == {'main': other, 'dc_loop_test': other, 'plain': batch, 'born_later': batch}
+    assert got['applied']['batch'] == 'others' and got['applied']['policy'] == 'other'
+    assert realtime.describe(got['applied']).startswith('default scheduler, other threads SCHED_BATCH, all cpus')
+    assert realtime.granted_text(got['applied']) == 'default scheduler, other threads SCHED_BATCH'
+    got = _threads({'batch': 'all'})  # a process beside the loop: every thread
+    assert set(got['policy'].values()) == {batch} and realtime.granted_text(got['applied']) == 'SCHED_BATCH'
+    assert set(_threads({})['policy'].values()) == {other}  # asked for nothing: nothing changes
+    assert 'batch' in realtime.check(realtime.Settings(batch='some'))
+
+
+@pytest.mark.skipif(shutil.which('setpriv') is None, reason='setpriv (util-linux) is needed to drop capabilities')
+def test_a_normal_user_refused_real_time_gets_the_batch_others_and_root_gets_fifo() -> None:
+    asked = {'policy': 'fifo', 'priority': 20, 'batch': 'others'}
+    if not (os.geteuid() == 0 and (resource.getrlimit(resource.RLIMIT_RTPRIO)[0] or
+                                   resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] == resource.RLIM_INFINITY)):
+        got = _threads(asked, prefix=UNPRIVILEGED)
+        assert got['policy'] == {'main': os.SCHED_OTHER, 'dc_loop_test': os.SCHED_OTHER, 'plain': os.SCHED_BATCH,
+                                 'born_later': os.SCHED_BATCH}
+    if os.geteuid() == 0:  # granted: every thread at the policy asked, none batched (a few ms of it)
+        got = _threads(asked)
+        assert set(got['policy'].values()) == {os.SCHED_FIFO} and got['applied']['batch'] == ''
 
 
 # Holds a CPU latency request until stdin closes (argv: root, settings as JSON); prints what apply said.

@@ -128,6 +128,7 @@ dc_release *dc_release_new(void *publish, const void *publisher, size_t size, si
         free(r);
         return NULL;
     }
+    pthread_setname_np(r->thread, "dc_loop_release"); /* realtime.LOOP_THREAD_PREFIX: not batched */
     r->started = 1;
     return r;
 }

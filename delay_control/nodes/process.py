@@ -59,6 +59,17 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
+def make_threads(executor: Any) -> None:
+    """Have the executor make its own threads now, so that the real-time settings cover them.
+
+    rclpy's ``EventsExecutor`` makes a timer thread per clock at its first spin, from the calling
+    thread: made after :func:`~delay_control.nodes.scheduling.go_realtime`, at the default scheduler
+    they would stay SCHED_OTHER and preempt the loop's thread about 2000 times a second
+    (``realtime.Settings.batch``).  A zero-timeout ``spin_once`` runs at most one ready callback.
+    """
+    executor.spin_once(timeout_sec=0)
+
+
 def spin(executor: Any, context: Any = None, stop: threading.Event | None = None) -> None:
     """Spin in this thread until ``stop`` is set or the context shuts down.
 
@@ -123,6 +134,7 @@ def run_nodes(specs: Callable[[], Iterable[NodeSpec]], args: list[str] | None = 
     try:
         nodes = add_nodes(executor, specs())
         logger = nodes[0].get_logger() if len(nodes) == 1 else rclpy.logging.get_logger('delay_control')
+        make_threads(executor)
         go_realtime(node_settings(nodes), logger)
         spin(executor, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -206,6 +206,7 @@ class ThreadRelease:
         return len(self._queue)
 
     def _loop(self) -> None:
+        realtime.name_this_thread('dc_loop_release')  # a thread of the loop (realtime.LOOP_THREAD_PREFIX)
         q = self._queue
         with self._cv:
             while not self._stop:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterator
 
@@ -41,6 +42,10 @@ def wired(request, ros) -> Iterator[tuple[release.Release, CountedPublisher, lis
         rel.close()  # before the publisher is destroyed
 
 
+def _thread_names() -> list[str]:
+    return [open(f'/proc/self/task/{t}/comm', encoding='utf-8').read().strip() for t in os.listdir('/proc/self/task')]
+
+
 def _data(x: float) -> bytes:
     return serialize_message(Float64MultiArray(data=[x]))
 
@@ -55,6 +60,8 @@ def test_each_message_goes_out_at_its_time_in_order_counted(ros, wired) -> None:
     assert ros.spin_until(lambda: len(got) == len(due), 10.0)
     assert [x for _, x in got] == [float(i) for i in range(len(due))]
     assert all(t >= d for (t, _), d in zip(got, due, strict=True))  # none before its time
+    # its thread is named a thread of the loop: at the default scheduler it is not batched (realtime.apply)
+    assert 'dc_loop_release' in _thread_names()
     out = rel.collect()
     assert len(out.held) == len(due) and out.failed == 0
     assert all(e >= 0 for e in out.errors)  # hold time minus delay: never early

@@ -107,7 +107,7 @@ def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_
     assert 'CPU wake-up latency 0 us (/dev/cpu_dma_latency) refused' in w and 'KERNEL=="cpu_dma_latency"' in w
     assert '"<user> - rtprio 99"' in w and '"<user> - memlock unlimited"' in w and '/etc/security/limits.conf' in w
     assert 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice' in w
-    assert 'real time: default scheduler, all cpus, memory not locked, gc freeze' in text
+    assert 'real time: default scheduler, other threads SCHED_BATCH, all cpus, memory not locked, gc freeze' in text
     assert node.proc.returncode == 0 and node.how_stopped == 'SIGINT', text
 
 
@@ -116,6 +116,9 @@ def test_realtime_off_keeps_the_default_scheduler(orchestrate, clamp_config) -> 
     assert o.wait(timeout=120) == 0, o.text()
     got = o.summary()['realtime']
     assert {v['applied']['policy'] for v in got.values()} == {'other'}, got
+    # below the loop's thread as at real time: the recorder's threads at batch, the loop process's others too
+    assert got['delay_control_recorder']['applied']['batch'] == 'all', got['delay_control_recorder']
+    assert {v['applied']['batch'] for n, v in got.items() if n != 'delay_control_recorder'} == {'others'}, got
     # the recorder times every message: its collector is frozen even so (a privilege it does not need)
     assert got['delay_control_recorder']['applied']['gc'] == 'freeze', got['delay_control_recorder']
     assert {v['applied']['gc'] for n, v in got.items() if n != 'delay_control_recorder'} == {'default'}, got
