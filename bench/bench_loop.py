@@ -76,13 +76,6 @@ def floor_groups(shape: str) -> list[tuple[str, ...]]:
     return [(n,) for n in FLOOR_ROLE]
 
 
-def _floor_batch(shape: str, group: tuple[str, ...]) -> str:
-    """The floor process's ``--batch``, as the real one's (``params.WHOLE_LOOP_BATCH``, ``plan.recorder_realtime``)."""
-    if shape != 'one':
-        return ''
-    return 'all' if group == ('recorder',) else params.WHOLE_LOOP_BATCH
-
-
 def floor(api: str, seconds: float, rt: bool, real: str | None = None,
           timing: dict[str, dict[str, float]] | None = None, shape: str = 'node', work: str = '',
           relay_delay: float = 0.0) -> dict[str, float]:
@@ -105,7 +98,6 @@ def floor(api: str, seconds: float, rt: bool, real: str | None = None,
         argv = [sys.executable, str(ROOT / 'bench' / 'floor_nodes.py'), *(FLOOR_ROLE[n] for n in group),
                 '--api', api, '--realtime', str(max(PRIO[n] for n in group) if rt else 0),
                 '--report', str(reports[node]), *(['--work', work] if work else []),
-                '--batch', _floor_batch(shape, group),
                 *(['--relay-delay', str(relay_delay)] if relay_delay else [])]
         if node == real and len(group) == 1:
             argv = _real_node(node)

@@ -248,8 +248,6 @@ def main() -> int:
     p.add_argument('--report', type=Path, help='on exit, write the timer\'s lateness here (JSON)')
     p.add_argument('--relay-delay', type=float, default=0.0, metavar='S',
                    help='the relay holds each message S seconds, released from a thread (0: forwards at once)')
-    p.add_argument('--batch', choices=realtime.BATCH_MODES, default='',
-                   help='at the default scheduler, which threads run SCHED_BATCH (as the real processes of the shape)')
     p.add_argument('--warmup', type=float, default=4.0, help='seconds of ticks the report leaves out')
     p.add_argument('--work', default='', metavar='ROLE=US,...', help='busy Python per callback, us, by role')
     args = p.parse_args()
@@ -263,8 +261,10 @@ def main() -> int:
     for node in nodes:
         executor.add_node(node)
     node = nodes[0]
+    # at the default scheduler as the real processes are: the loop's thread the only one that preempts
+    batch = 'all' if args.role == ['recorder'] else 'others'
     settings = (realtime.Settings(policy='fifo', priority=args.realtime, lock_memory=True, gc='freeze', cpu_latency=0,
-                                  batch=args.batch) if args.realtime else realtime.Settings(batch=args.batch))
+                                  batch=batch) if args.realtime else realtime.Settings(batch=batch))
     make_threads(executor)
     go_realtime(settings, node.get_logger())
     try:

@@ -48,12 +48,6 @@ PAUSED = Param('start_paused', False, 'publish nothing (no timer output, no diag
 #: Real time by role, what a node started by hand asks for (as ros2_control's controller_manager asks
 #: SCHED_FIFO 50) and ``run --realtime on`` gives it: the loop at 50, the generator below it.
 REALTIME_PRIORITY = {'plant_sim': 50, 'delay_relay': 50, 'predictor_controller': 50, 'trajectory_generator': 45}
-#: The whole loop in this process: at the default scheduler its other threads (rclpy's timer threads among
-#: them) run SCHED_BATCH, the loop's thread alone preempts (``realtime.Settings.batch``; README, *At the
-#: default scheduler, the loop's thread first*).  Not where a node's process shares the CPUs with other
-#: loop processes at SCHED_OTHER (``control``, ``node``): its batched timer threads then wait for theirs,
-#: and a normal user's loop missed 2.5-4x the deadlines (``bench_shapes.py``, 2026-12-22).
-WHOLE_LOOP_BATCH = 'others'
 #: ``off`` in the environment when a process starts: every node's defaults are the default scheduler
 #: and nothing locked (the test suite sets it: no SCHED_FIFO loops on its 2 cores); ``run`` reads it too.
 REALTIME_ENV = 'DELAY_CONTROL_REALTIME'
@@ -89,9 +83,8 @@ def _realtime_params(node: str) -> tuple[Param, ...]:
     return (
         Param('realtime.policy', v['realtime.policy'], 'scheduling policy: other (default scheduler), fifo or rr '
               f'(SCHED_FIFO/RR; default fifo, other when {REALTIME_ENV}=off; refused without the rtprio limit: the '
-              'node warns once and runs on; at the default scheduler, with the whole loop in one process, the '
-              'process\'s threads but the loop\'s run SCHED_BATCH, which any user may set)',
-              choices=('other', 'fifo', 'rr'), read_only=True),
+              'node warns once and runs on; at the default scheduler the process\'s threads but the loop\'s run '
+              'SCHED_BATCH, which any user may set)', choices=('other', 'fifo', 'rr'), read_only=True),
         Param('realtime.priority', v['realtime.priority'], 'real-time priority for fifo/rr (ros2_control uses 50; '
               'the generator 45, below the loop)', lo=1, hi=99, read_only=True),
         Param('realtime.cpus', '', 'CPUs to run on, as taskset -c takes them (e.g. "1" or "0-1"); empty: all',

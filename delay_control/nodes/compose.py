@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from delay_control import params, topics
+from delay_control import topics
 from delay_control.core.errors import ConfigError
 from delay_control.nodes.delay_relay import DelayRelay
 from delay_control.nodes.parameters import overrides as to_params
@@ -74,7 +74,7 @@ def main(args: list[str] | None = None) -> int:
     """
     # as rclpy.init would: sys.argv (program name first) unless given
     without, rest = _without(list(sys.argv if args is None else args))
-    return run_nodes(lambda: loop_specs(without=without), rest, batch=params.WHOLE_LOOP_BATCH if not without else '')
+    return run_nodes(lambda: loop_specs(without=without), rest)
 
 
 def _without(argv: list[str]) -> tuple[list[str], list[str]]:

@@ -6,7 +6,6 @@ composed loop (:mod:`delay_control.nodes.compose`).
 
 from __future__ import annotations
 
-import dataclasses
 import signal
 import threading
 import traceback
@@ -119,11 +118,10 @@ def add_nodes(executor: Any, specs: Iterable[NodeSpec]) -> list[Node]:
     return nodes
 
 
-def run_nodes(specs: Callable[[], Iterable[NodeSpec]], args: list[str] | None = None, batch: str = '') -> int:
+def run_nodes(specs: Callable[[], Iterable[NodeSpec]], args: list[str] | None = None) -> int:
     """The Jazzy ``main()`` pattern (ros2/demos talker) with an explicit executor, for one node or several.
 
     ``specs()`` is called once rclpy is up.  Runs until SIGINT/SIGTERM (or the parent's death).
-    ``batch``: :attr:`delay_control.realtime.Settings.batch` for this process.
     Returns the process exit code: 0 after a clean stop, 1 if a node refused to start or one of
     its callbacks raised (logged with the node's name: :mod:`delay_control.failures`).
     """
@@ -137,7 +135,7 @@ def run_nodes(specs: Callable[[], Iterable[NodeSpec]], args: list[str] | None = 
         nodes = add_nodes(executor, specs())
         logger = nodes[0].get_logger() if len(nodes) == 1 else rclpy.logging.get_logger('delay_control')
         make_threads(executor)
-        go_realtime(dataclasses.replace(node_settings(nodes), batch=batch), logger)
+        go_realtime(node_settings(nodes), logger)
         spin(executor, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

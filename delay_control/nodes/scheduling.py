@@ -14,10 +14,14 @@ REFUSED: list[str] = []
 
 
 def realtime_settings(values: Mapping[str, Any]) -> realtime.Settings:
-    """A node's ``realtime.*`` parameter values as :class:`delay_control.realtime.Settings`."""
+    """A node's ``realtime.*`` parameter values as :class:`delay_control.realtime.Settings`.
+
+    A node's process spins its loop in the calling thread: at the default scheduler its other
+    threads run SCHED_BATCH (``batch: others``), whatever the parameters.
+    """
     return realtime.Settings(policy=values['realtime.policy'], priority=int(values['realtime.priority']),
                              cpus=values['realtime.cpus'], lock_memory=bool(values['realtime.lock_memory']),
-                             gc=values['realtime.gc'], cpu_latency=int(values['realtime.cpu_latency']))
+                             gc=values['realtime.gc'], cpu_latency=int(values['realtime.cpu_latency']), batch='others')
 
 
 def go_realtime(settings: realtime.Settings, logger: Any) -> dict[str, object]:

@@ -276,28 +276,26 @@ def _realtime(cfg: dict[str, dict[str, Any]], mode: str) -> dict[str, dict[str, 
 def recorder_realtime(plan: RunPlan) -> dict[str, Any]:
     """The recorder's settings (:class:`delay_control.realtime.Settings` fields): below the loop.
 
-    Below it at the default scheduler too, beside the whole loop in one process: every thread of the
-    recorder SCHED_BATCH, which any user may set, so that none of its 4-5 thousand wake-ups a second
-    preempts the loop's thread (:data:`delay_control.params.WHOLE_LOOP_BATCH`).
+    Below it at the default scheduler too: every thread of the recorder SCHED_BATCH, which any user
+    may set, so that none of its 4-5 thousand wake-ups a second preempts the loop's thread.
 
     Its collector is frozen in every mode (no privilege needed): its log times time every message of
     the run, and a full collection of its start-up heap (115 ms measured) reads as a stall of the loop.
     """
     mode = plan.flags.get('realtime', 'on')
-    batch = 'all' if any(len(group) == len(NODES) for _, group in plan.groups) else ''
     if mode == 'off':
-        return {'policy': 'other', 'gc': 'freeze', 'batch': batch}
+        return {'policy': 'other', 'gc': 'freeze', 'batch': 'all'}
     if mode == 'config':  # as strong as the weakest node asks, one below it
         rt = [v for n, v in plan.config.items()
               if n in params.REALTIME_PRIORITY and v.get('realtime.policy') != 'other']
         if not rt:
-            return {'policy': 'other', 'gc': 'freeze', 'batch': batch}
+            return {'policy': 'other', 'gc': 'freeze', 'batch': 'all'}
         latency = [int(v['realtime.cpu_latency']) for v in rt if int(v.get('realtime.cpu_latency', -1)) >= 0]
         return {'policy': 'fifo', 'priority': max(1, min(int(v['realtime.priority']) for v in rt) - 5),
                 'lock_memory': any(v.get('realtime.lock_memory') for v in rt), 'gc': 'freeze',
-                'cpu_latency': min(latency, default=-1), 'batch': batch}
+                'cpu_latency': min(latency, default=-1), 'batch': 'all'}
     return {'policy': 'fifo', 'priority': RECORDER_PRIORITY, 'lock_memory': True, 'gc': 'freeze', 'cpu_latency': 0,
-            'batch': batch}
+            'batch': 'all'}
 
 
 def realtime_asked(plan: RunPlan, recorder: str) -> dict[str, dict[str, Any]]:

@@ -116,15 +116,3 @@ def test_a_step_up_of_the_relay_s_delay_past_the_plant_s_command_timeout_is_refu
     make_plan(overrides={'delay_relay': {**step['delay_relay'], 'delay_schedule': [6.0, 0.03]}},
               out=tmp_path / 'o')  # a step down leaves no gap
     make_plan(overrides={'delay_relay': {**step['delay_relay'], 'delay_model': 'drift'}}, out=tmp_path / 'o')
-
-
-def test_the_recorder_is_batched_only_beside_the_whole_loop_in_one_process(tmp_path) -> None:
-    """``plan.recorder_realtime``: SCHED_BATCH at the default scheduler for ``one``, not beside other loop processes."""
-    from delay_control.run.plan import recorder_realtime
-
-    def batch(**flags) -> str:
-        return recorder_realtime(make_plan(out=tmp_path / 'o', **flags))['batch']
-
-    assert batch(processes='one') == 'all' and batch(processes='one', realtime='off') == 'all'
-    assert batch(processes='control') == '' and batch(processes='node', realtime='off') == ''
-    assert batch(processes='one', plant='external') == ''  # the drive's own processes beside it

@@ -107,7 +107,7 @@ def test_a_node_started_by_a_normal_user_warns_once_how_to_permit_real_time_and_
     assert 'CPU wake-up latency 0 us (/dev/cpu_dma_latency) refused' in w and 'KERNEL=="cpu_dma_latency"' in w
     assert '"<user> - rtprio 99"' in w and '"<user> - memlock unlimited"' in w and '/etc/security/limits.conf' in w
     assert 'docker run --ulimit rtprio=99 --ulimit memlock=-1 --cap-add=sys_nice' in w
-    assert 'real time: default scheduler, all cpus, memory not locked, gc freeze' in text  # alone: no batch
+    assert 'real time: default scheduler, other threads SCHED_BATCH, all cpus, memory not locked, gc freeze' in text
     assert node.proc.returncode == 0 and node.how_stopped == 'SIGINT', text
 
 
