@@ -156,6 +156,9 @@ def test_a_killed_orchestrator_takes_every_process_with_it_commanding_zero(orche
         o = orchestrate('orphan', '--config', str(clamp_config), '--duration', '60', '--processes', 'node')
         o.wait_for('starting')
         probe.spin(2.0)
+        end = time.monotonic() + 15.0  # the probe, another participant, is found by discovery: a moment or seconds
+        while len(probe.got) <= 200 and time.monotonic() < end:
+            probe.spin(0.1)
         assert len(probe.got) > 200 and np.abs(np.array(probe.got)).max() > 0  # commanding
         pids = o.pids()
         os.kill(o.proc.pid, signal.SIGKILL)  # as the OOM killer would: no handler runs
