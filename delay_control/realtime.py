@@ -162,9 +162,10 @@ def _comm(tid: int) -> str:
 def _batch(keep_loop: bool) -> int:
     """SCHED_BATCH for this process's threads (``keep_loop``: not the caller's, nor the loop's named ones).
 
-    Measured as a normal user, the composed loop, interleaved 20 s runs (README, *Process shapes*):
-    the loop's thread was preempted about 3000 times a second by the threads of its own process
-    and the recorder's, and 3-10 times with them at batch.  Returns how many threads were set.
+    Measured as a normal user, the composed loop, interleaved 20 s runs (README, *At the default
+    scheduler, the loop's thread first*): the loop's thread was preempted about 3000 times a second
+    by the threads of its own process and the recorder's, and 3-10 times with them at batch.
+    Returns how many threads were set.
     """
     if not hasattr(os, 'SCHED_BATCH'):  # not Linux
         return 0
