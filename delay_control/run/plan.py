@@ -282,20 +282,23 @@ def recorder_realtime(plan: RunPlan) -> dict[str, Any]:
     Its collector is frozen in every mode (no privilege needed): its log times time every message of
     the run, and a full collection of its start-up heap (115 ms measured) reads as a stall of the loop.
     """
+    # gc frozen and every thread batched at the default scheduler, whatever the mode
+    return {**_recorder_scheduling(plan), 'gc': 'freeze', 'batch': 'all'}
+
+
+def _recorder_scheduling(plan: RunPlan) -> dict[str, Any]:
     mode = plan.flags.get('realtime', 'on')
     if mode == 'off':
-        return {'policy': 'other', 'gc': 'freeze', 'batch': 'all'}
+        return {'policy': 'other'}
     if mode == 'config':  # as strong as the weakest node asks, one below it
         rt = [v for n, v in plan.config.items()
               if n in params.REALTIME_PRIORITY and v.get('realtime.policy') != 'other']
         if not rt:
-            return {'policy': 'other', 'gc': 'freeze', 'batch': 'all'}
+            return {'policy': 'other'}
         latency = [int(v['realtime.cpu_latency']) for v in rt if int(v.get('realtime.cpu_latency', -1)) >= 0]
         return {'policy': 'fifo', 'priority': max(1, min(int(v['realtime.priority']) for v in rt) - 5),
-                'lock_memory': any(v.get('realtime.lock_memory') for v in rt), 'gc': 'freeze',
-                'cpu_latency': min(latency, default=-1), 'batch': 'all'}
-    return {'policy': 'fifo', 'priority': RECORDER_PRIORITY, 'lock_memory': True, 'gc': 'freeze', 'cpu_latency': 0,
-            'batch': 'all'}
+                'lock_memory': any(v.get('realtime.lock_memory') for v in rt), 'cpu_latency': min(latency, default=-1)}
+    return {'policy': 'fifo', 'priority': RECORDER_PRIORITY, 'lock_memory': True, 'cpu_latency': 0}
 
 
 def realtime_asked(plan: RunPlan, recorder: str) -> dict[str, dict[str, Any]]:
